@@ -1,0 +1,34 @@
+"""Shared test fixtures: where the real data lives, and skips with a reason when it does not."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+SHARED = Path(os.environ.get("FSD_SHARED", Path(__file__).resolve().parents[1].parent / "shared"))
+AV2_LOG = SHARED / "data" / "av2" / "val" / "7fab2350-7eaf-3b7e-a39d-6937a4c1bede"
+KITTI_ROOT = SHARED / "data" / "kitti"
+WAYMO_FIXTURE = SHARED / "fixtures" / "waymo_metrics"
+
+
+def _require(path: Path) -> Path:
+    if not path.exists():
+        pytest.skip(f"real data not available: {path} is absent (set FSD_SHARED to the shared/ folder)")
+    return path
+
+
+@pytest.fixture
+def av2_log() -> Path:
+    return _require(AV2_LOG)
+
+
+@pytest.fixture
+def kitti_root() -> Path:
+    return _require(KITTI_ROOT)
+
+
+@pytest.fixture
+def waymo_fixture() -> Path:
+    return _require(WAYMO_FIXTURE)
