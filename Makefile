@@ -30,5 +30,14 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/run_all.py
 
+# The official Waymo metric / conversion op lives in its own environment (TensorFlow pins); tests skip without it.
+waymo-env: .venv-waymo/.installed
+.venv-waymo/.installed:
+	test -x .venv-waymo/bin/python || $(PYTHON) -m venv .venv-waymo
+	.venv-waymo/bin/pip --disable-pip-version-check -q install 'tensorflow==2.13.*' numpy==1.24.3 scipy==1.10.1 \
+	  'pandas<2.2' 'pyarrow<16' absl-py immutabledict 'dask[dataframe]==2023.3.1' dacite==1.8.1 scikit-learn==1.2.2
+	.venv-waymo/bin/pip --disable-pip-version-check -q install --no-deps waymo-open-dataset-tf-2-12-0==1.6.7
+	touch $@
+
 clean:
 	rm -rf $(VENV) runs
