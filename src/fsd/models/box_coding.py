@@ -1,0 +1,53 @@
+"""Box codes. Boxes are (x, y, z, l, w, h, yaw), gravity centre, yaw CCW from +x (metres, radians).
+
+Group code (stage 1), relative to a group centre c: [x - cx, y - cy, z - cz, log l, log w, log h, sin yaw, cos yaw].
+Residual code (stage 2), in the canonical frame of a RoI r: [R(-yaw_r)(x - x_r), log(l/l_r), log(w/w_r),
+log(h/h_r), sin(yaw - yaw_r), cos(yaw - yaw_r)].
+"""
+
+from __future__ import annotations
+
+import torch
+
+CODE_SIZE = 8
+_MIN_SIZE = 1e-3
+
+
+def encode_group(boxes: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
+    """boxes (M, 7), centres (M, 3) -> codes (M, 8)."""
+    dims = boxes[:, 3:6].clamp(min=_MIN_SIZE)
+    return torch.cat(
+        [boxes[:, :3] - centres, dims.log(), boxes[:, 6:7].sin(), boxes[:, 6:7].cos()], dim=1
+    )
+
+
+def decode_group(codes: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
+    """codes (M, 8), centres (M, 3) -> boxes (M, 7)."""
+    dims = codes[:, 3:6].clamp(max=6.0).exp()
+    yaw = torch.atan2(codes[:, 6], codes[:, 7])[:, None]
+    return torch.cat([codes[:, :3] + centres, dims, yaw], dim=1)
+
+
+def rotate_z(xyz: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
+    """Rotate (M, 3) vectors by (M,) angles about +z (CCW)."""
+    c, s = angle.cos(), angle.sin()
+    x = xyz[:, 0] * c - xyz[:, 1] * s
+    y = xyz[:, 0] * s + xyz[:, 1] * c
+    return torch.stack([x, y, xyz[:, 2]], dim=1)
+
+
+def encode_residual(boxes: torch.Tensor, rois: torch.Tensor) -> torch.Tensor:
+    """boxes (M, 7) targets, rois (M, 7) -> residual codes (M, 8) in each RoI's canonical frame."""
+    local = rotate_z(boxes[:, :3] - rois[:, :3], -rois[:, 6])
+    ratio = (boxes[:, 3:6].clamp(min=_MIN_SIZE) / rois[:, 3:6].clamp(min=_MIN_SIZE)).log()
+    dyaw = boxes[:, 6:7] - rois[:, 6:7]
+    return torch.cat([local, ratio, dyaw.sin(), dyaw.cos()], dim=1)
+
+
+def decode_residual(codes: torch.Tensor, rois: torch.Tensor) -> torch.Tensor:
+    """codes (M, 8), rois (M, 7) -> boxes (M, 7)."""
+    centre = rotate_z(codes[:, :3], rois[:, 6]) + rois[:, :3]
+    dims = rois[:, 3:6] * codes[:, 3:6].clamp(max=4.0).exp()
+    yaw = rois[:, 6:7] + torch.atan2(codes[:, 6], codes[:, 7])[:, None]
+    yaw = torch.atan2(yaw.sin(), yaw.cos())
+    return torch.cat([centre, dims, yaw], dim=1)

@@ -1,0 +1,222 @@
+"""Typed, frozen configs of the FSD model.
+
+Defaults are the authors' Waymo settings (see ``/work/shared/reference/authors_settings.md``); :func:`small_config`
+is a CPU preset for tests and the demo. Per-class tuples follow ``FSDConfig.class_names`` order.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Literal
+
+Variant = Literal["plain", "agg", "nogc", "fsd"]
+
+
+@dataclass(frozen=True)
+class VFEConfig:
+    """Dynamic voxel feature encoder: per point [raw channels, offset to voxel mean, offset to voxel centre]."""
+
+    channels: tuple[int, ...] = (64, 64)
+
+
+@dataclass(frozen=True)
+class UNetConfig:
+    """Part-A2-style sparse U-Net. ``stage_channels[i]`` / ``stage_blocks[i]``: width and number of submanifold
+    convs of stage i; every stage after the first opens with a stride-2 sparse conv (that conv counts as a block)."""
+
+    stage_channels: tuple[int, ...] = (64, 64, 64, 128, 256)
+    stage_blocks: tuple[int, ...] = (1, 3, 3, 3, 3)
+    out_channels: int = 64
+
+
+@dataclass(frozen=True)
+class SSTConfig:
+    """SST-style single-stride sparse regional attention in BEV windows (shifted every second layer)."""
+
+    d_model: int = 128
+    num_heads: int = 8
+    num_layers: int = 8
+    ffn_channels: int = 256
+    window: tuple[int, int] = (12, 12)
+    out_channels: int = 64
+    dropout: float = 0.0
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    kind: Literal["unet", "sst"] = "unet"
+    voxel_size: tuple[float, float, float] = (0.25, 0.25, 0.2)
+    vfe: VFEConfig = field(default_factory=VFEConfig)
+    unet: UNetConfig = field(default_factory=UNetConfig)
+    sst: SSTConfig = field(default_factory=SSTConfig)
+
+
+@dataclass(frozen=True)
+class SegVoteConfig:
+    """Point segmentation (sigmoid focal) and centre voting (L1 on sign*sqrt-encoded offsets) heads."""
+
+    hidden: tuple[int, ...] = (128, 128)
+    focal_gamma: float = 3.0
+    focal_alpha: float = 0.8
+    seg_weight: float = 1.0
+    vote_weight: float = 1.0
+    sqrt_vote_encoding: bool = True
+
+
+@dataclass(frozen=True)
+class GroupingConfig:
+    """Foreground selection and CCL on voted centres (all lengths in metres)."""
+
+    pre_voxel_size: float | None = 0.1
+    score_thresholds: tuple[float, ...] = (0.3, 0.25, 0.25)
+    warmup_iters: int = 4000
+    warmup_topk: tuple[int, ...] = (600, 200, 200)
+    buffer_start: float = 0.3
+    buffer_decay_iters: int = 8000
+    vote_voxel_sizes: tuple[float, ...] = (0.3, 0.05, 0.2)
+    connect_dists: tuple[float, ...] = (0.6, 0.1, 0.4)
+    min_votes: int = 2
+
+
+@dataclass(frozen=True)
+class SIRConfig:
+    """Sparse instance recognition: ``num_blocks`` blocks of Eq. 1-2, each with two LinNormAct of ``hidden``."""
+
+    num_blocks: int = 3
+    hidden: int = 128
+    rel_mlp: bool = True
+    coord_scale: tuple[float, float, float] = (20.0, 20.0, 4.0)
+    norm_eps: float = 1e-3
+
+
+@dataclass(frozen=True)
+class HeadConfig:
+    """Stage-1 sparse prediction head (one prediction per group)."""
+
+    shared: tuple[int, ...] = (1024, 1024)
+    focal_gamma: float = 2.0
+    focal_alpha: float = 0.25
+    cls_weight: float = 2.0
+    center_weight: float = 0.5
+    size_weight: float = 0.5
+    rot_weight: float = 0.2
+    nms_iou: float = 0.25
+    score_threshold: float = 0.1
+    max_proposals: int = 500
+
+
+@dataclass(frozen=True)
+class GroupCorrectionConfig:
+    """Group correction (SIR2) on stage-1 proposals."""
+
+    enlarge: float = 0.5
+    max_points_per_roi: int = 256
+    sir: SIRConfig = field(default_factory=lambda: SIRConfig(num_blocks=6))
+    mlp: tuple[int, ...] = (512, 512)
+    dropout: float = 0.1
+    assign_iou: tuple[float, ...] = (0.45, 0.35, 0.35)
+    soft_label: Literal["paper", "release"] = "paper"
+    release_pos_iou: tuple[float, ...] = (0.8, 0.65, 0.65)
+    release_neg_iou: tuple[float, ...] = (0.2, 0.15, 0.15)
+    rois_per_sample: int = 128
+    pos_fraction: float = 0.55
+    hard_neg_fraction: float = 0.8
+    hard_neg_iou: float = 0.1
+    reg_weight: float = 2.0
+    iou_weight: float = 1.0
+    add_gt_rois: bool = False
+    final_nms_iou: float | None = None
+
+
+@dataclass(frozen=True)
+class FSDConfig:
+    """The whole detector. ``variant`` switches the paper's ablations:
+
+    plain: predict from each foreground voxel; agg: pool groups without SIR; nogc: no group correction; fsd: full.
+    """
+
+    class_names: tuple[str, ...] = ("Vehicle", "Pedestrian", "Cyclist")
+    point_channels: tuple[str, ...] = ("x", "y", "z", "intensity", "elongation")
+    tanh_channels: tuple[str, ...] = ("intensity", "elongation")
+    point_range: tuple[float, float, float, float, float, float] = (-80.0, -80.0, -2.0, 80.0, 80.0, 4.0)
+    variant: Variant = "fsd"
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    seg: SegVoteConfig = field(default_factory=SegVoteConfig)
+    grouping: GroupingConfig = field(default_factory=GroupingConfig)
+    sir: SIRConfig = field(default_factory=SIRConfig)
+    head: HeadConfig = field(default_factory=HeadConfig)
+    gc: GroupCorrectionConfig = field(default_factory=GroupCorrectionConfig)
+
+    def __post_init__(self) -> None:
+        k = len(self.class_names)
+        if k == 0:
+            raise ValueError("FSDConfig.class_names: at least one class is required")
+        if tuple(self.point_channels[:3]) != ("x", "y", "z"):
+            raise ValueError(f"FSDConfig.point_channels must start with x, y, z, got {self.point_channels}")
+        per_class = {
+            "grouping.score_thresholds": self.grouping.score_thresholds,
+            "grouping.warmup_topk": self.grouping.warmup_topk,
+            "grouping.vote_voxel_sizes": self.grouping.vote_voxel_sizes,
+            "grouping.connect_dists": self.grouping.connect_dists,
+            "gc.assign_iou": self.gc.assign_iou,
+            "gc.release_pos_iou": self.gc.release_pos_iou,
+            "gc.release_neg_iou": self.gc.release_neg_iou,
+        }
+        for name, values in per_class.items():
+            if len(values) != k:
+                raise ValueError(f"FSDConfig.{name} has {len(values)} entries, expected one per class ({k})")
+        if self.variant not in ("plain", "agg", "nogc", "fsd"):
+            raise ValueError(f"FSDConfig.variant: {self.variant!r} is not one of plain/agg/nogc/fsd")
+        r = self.point_range
+        if not (r[0] < r[3] and r[1] < r[4] and r[2] < r[5]):
+            raise ValueError(f"FSDConfig.point_range {r} must be (xmin, ymin, zmin, xmax, ymax, zmax)")
+        u = self.encoder.unet
+        if len(u.stage_channels) != len(u.stage_blocks) or not u.stage_channels:
+            raise ValueError("FSDConfig.encoder.unet: stage_channels and stage_blocks must have the same length")
+
+
+def waymo_config() -> FSDConfig:
+    """The authors' Waymo FSD settings (the dataclass defaults)."""
+    return FSDConfig()
+
+
+def small_config(**overrides: object) -> FSDConfig:
+    """CPU preset for tests and the demo: Vehicle/Pedestrian/Cyclist, x/y/z/intensity, a 3-stage 16/32/64 U-Net,
+    SIR hidden 64, short warm-up. Keyword overrides replace top-level fields."""
+    cfg = FSDConfig(
+        class_names=("Vehicle", "Pedestrian", "Cyclist"),
+        point_channels=("x", "y", "z", "intensity"),
+        tanh_channels=(),
+        point_range=(-51.2, -51.2, -3.0, 51.2, 51.2, 3.0),
+        variant="fsd",
+        encoder=EncoderConfig(
+            kind="unet",
+            voxel_size=(0.3, 0.3, 0.3),
+            vfe=VFEConfig(channels=(16, 32)),
+            unet=UNetConfig(stage_channels=(16, 32, 64), stage_blocks=(1, 2, 2), out_channels=32),
+            sst=SSTConfig(d_model=32, num_heads=4, num_layers=2, ffn_channels=64, window=(12, 12), out_channels=32),
+        ),
+        seg=SegVoteConfig(hidden=(64,)),
+        grouping=GroupingConfig(
+            pre_voxel_size=0.2,
+            score_thresholds=(0.3, 0.25, 0.25),
+            warmup_iters=100,
+            warmup_topk=(300, 100, 100),
+            buffer_start=0.2,
+            buffer_decay_iters=200,
+            vote_voxel_sizes=(0.3, 0.05, 0.2),
+            connect_dists=(0.6, 0.1, 0.4),
+        ),
+        sir=SIRConfig(num_blocks=3, hidden=64),
+        head=HeadConfig(shared=(128, 128)),
+        gc=GroupCorrectionConfig(
+            max_points_per_roi=128,
+            sir=SIRConfig(num_blocks=3, hidden=64),
+            mlp=(128, 128),
+            dropout=0.0,
+            rois_per_sample=48,
+            add_gt_rois=True,
+        ),
+    )
+    return dataclasses.replace(cfg, **overrides)  # type: ignore[arg-type]

@@ -1,0 +1,1 @@
+"""Sparse voxel encoders and the voxel feature encoder."""

@@ -1,0 +1,105 @@
+"""SST-style single-stride sparse regional attention encoder (FSD_sst).
+
+Voxels are split into BEV windows of ``window`` voxels (x, y); self-attention runs among the voxels of each
+window, the windows shifted by half a window every second layer (SST / Swin). Windows are padded in buckets
+of similar size so that a few huge windows do not pad all the others. Positions enter as a learned embedding of
+the voxel's position inside its window.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from fsd.models.config import SSTConfig
+
+_BUCKETS = (16, 32, 64, 128, 256, 512, 1024, 1 << 30)
+
+
+class _AttentionLayer(nn.Module):
+    def __init__(self, d: int, heads: int, ffn: int, dropout: float) -> None:
+        super().__init__()
+        self.attn = nn.MultiheadAttention(d, heads, dropout=dropout, batch_first=True)
+        self.norm1 = nn.LayerNorm(d)
+        self.norm2 = nn.LayerNorm(d)
+        self.ffn = nn.Sequential(nn.Linear(d, ffn), nn.GELU(), nn.Linear(ffn, d))
+
+    def forward(self, x: torch.Tensor, pos: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
+        """x, pos: (W, T, d); pad: (W, T) bool, True = padding."""
+        q = x + pos
+        y, _ = self.attn(q, q, x, key_padding_mask=pad, need_weights=False)
+        x = self.norm1(x + y)
+        return self.norm2(x + self.ffn(x))
+
+
+def window_partition(
+    coords: torch.Tensor, window: tuple[int, int], shift: bool
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """coords (V, 4) [b, z, y, x] -> (window id (V,) int64 dense in 0..W-1, in-window xy position (V, 2) long)."""
+    wx, wy = window
+    x = coords[:, 3] + (wx // 2 if shift else 0)
+    y = coords[:, 2] + (wy // 2 if shift else 0)
+    key = torch.stack([coords[:, 0], y // wy, x // wx], dim=1)
+    _, win = torch.unique(key, dim=0, return_inverse=True)
+    return win, torch.stack([x % wx, y % wy], dim=1)
+
+
+class SSTEncoder(nn.Module):
+    """(V, in_channels) voxel features + coords -> (V, out_channels) voxel features (same voxels)."""
+
+    def __init__(self, in_channels: int, cfg: SSTConfig, grid_z: int) -> None:
+        super().__init__()
+        self.cfg = cfg
+        d = cfg.d_model
+        self.grid_z = max(grid_z, 1)
+        self.proj_in = nn.Linear(in_channels, d)
+        self.pos = nn.Sequential(nn.Linear(3, d), nn.ReLU(inplace=True), nn.Linear(d, d))
+        self.layers = nn.ModuleList(
+            [_AttentionLayer(d, cfg.num_heads, cfg.ffn_channels, cfg.dropout) for _ in range(cfg.num_layers)]
+        )
+        self.proj_out = nn.Sequential(nn.Linear(d, cfg.out_channels), nn.LayerNorm(cfg.out_channels), nn.GELU())
+        self.out_channels = cfg.out_channels
+
+    def forward(self, feats: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
+        x = self.proj_in(feats)
+        if x.shape[0] == 0:
+            return self.proj_out(x)
+        wx, wy = self.cfg.window
+        for i, layer in enumerate(self.layers):
+            win, local = window_partition(coords, self.cfg.window, shift=i % 2 == 1)
+            rel = torch.stack(
+                [local[:, 0] / wx - 0.5, local[:, 1] / wy - 0.5, coords[:, 1].to(x.dtype) / self.grid_z - 0.5], 1
+            ).to(x.dtype)
+            x = self._windowed(layer, x, self.pos(rel), win)
+        return self.proj_out(x)
+
+    @staticmethod
+    def _windowed(layer: _AttentionLayer, x: torch.Tensor, pos: torch.Tensor, win: torch.Tensor) -> torch.Tensor:
+        order = torch.argsort(win, stable=True)
+        win_sorted = win[order]
+        num_win = int(win_sorted[-1]) + 1
+        counts = torch.bincount(win_sorted, minlength=num_win)
+        starts = torch.cumsum(counts, 0) - counts
+        rank = torch.arange(win.shape[0], device=x.device) - starts[win_sorted]
+        out = x.clone()
+        lower = 0
+        for cap in _BUCKETS:
+            sel_win = ((counts > lower) & (counts <= cap)).nonzero().flatten()
+            lower = cap
+            if sel_win.numel() == 0:
+                continue
+            t = int(counts[sel_win].max())
+            slot = torch.full((num_win,), -1, dtype=torch.long, device=x.device)
+            slot[sel_win] = torch.arange(sel_win.numel(), device=x.device)
+            member = slot[win_sorted] >= 0
+            idx = order[member]
+            w_i, r_i = slot[win_sorted[member]], rank[member]
+            dense = x.new_zeros(sel_win.numel(), t, x.shape[1])
+            dense_pos = x.new_zeros(sel_win.numel(), t, x.shape[1])
+            pad = torch.ones(sel_win.numel(), t, dtype=torch.bool, device=x.device)
+            dense[w_i, r_i] = x[idx]
+            dense_pos[w_i, r_i] = pos[idx]
+            pad[w_i, r_i] = False
+            y = layer(dense, dense_pos, pad)
+            out[idx] = y[w_i, r_i]
+        return out

@@ -1,0 +1,208 @@
+"""Group correction (paper Sec. 3.4): the points inside each (enlarged) proposal form its group regardless of the
+earlier grouping, with a copy for every proposal a point lies in; SIR2 with the point-to-boundary geometry as extra
+features predicts a residual to the box (L1) and an IoU score trained with BCE on a soft label.
+
+Per point and RoI the 13-d geometry vector of the release: local xyz in the RoI frame (3), distances to the 6 faces
+(6), an "in the margin" flag (inside the enlarged box, outside the proposal) (1), xyz minus the RoI bottom centre
+in the RoI frame (3). It enters as a point feature (/10) and as SIR2's relative coordinate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from fsd.models.box_coding import CODE_SIZE, decode_residual, encode_residual, rotate_z
+from fsd.models.config import GroupCorrectionConfig
+from fsd.models.losses import l1_sum, paper_iou_label, release_iou_label, soft_bce_sum
+from fsd.models.segmentation import mlp
+from fsd.models.sir import SIR
+from fsd.ops.iou3d import iou_3d
+from fsd.ops.points_in_boxes import points_in_boxes_pairs
+from fsd.ops.scatter import Groups
+
+GEOMETRY_CHANNELS = 13
+
+
+def enlarge_boxes(boxes: torch.Tensor, extra: float) -> torch.Tensor:
+    """Grow l, w, h of (R, 7) boxes by ``extra`` metres in total (extra / 2 per side)."""
+    out = boxes.clone()
+    out[:, 3:6] = out[:, 3:6] + extra
+    return out
+
+
+def roi_geometry(xyz: torch.Tensor, rois: torch.Tensor) -> torch.Tensor:
+    """(P, 3) points paired with (P, 7) RoIs -> (P, 13) geometry vector (metres; flag 0/1)."""
+    local = rotate_z(xyz - rois[:, :3], -rois[:, 6])
+    half = rois[:, 3:6] / 2
+    faces = torch.cat([half - local, half + local], dim=1)
+    margin = (faces.min(dim=1).values < 0).to(xyz.dtype)[:, None]
+    bottom = local.clone()
+    bottom[:, 2] = bottom[:, 2] + half[:, 2]
+    return torch.cat([local, faces, margin, bottom], dim=1)
+
+
+def points_in_rois(
+    xyz: torch.Tensor,
+    batch_idx: torch.Tensor,
+    rois: torch.Tensor,
+    roi_batch: torch.Tensor,
+    max_per_roi: int,
+    training: bool,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every (point, RoI) pair of the same sample with the point inside the RoI, at most ``max_per_roi`` per RoI
+    (random subset in training, a fixed pseudo-random subset in eval). Returns (point_idx (P,), roi_idx (P,))."""
+    dev = xyz.device
+    pts_all, roi_all = [], []
+    for b in torch.unique(roi_batch).tolist():
+        ps = (batch_idx == b).nonzero().flatten()
+        rs = (roi_batch == b).nonzero().flatten()
+        if ps.numel() == 0 or rs.numel() == 0:
+            continue
+        pi, ri = points_in_boxes_pairs(xyz[ps], rois[rs])
+        pts_all.append(ps[pi])
+        roi_all.append(rs[ri])
+    if not pts_all:
+        empty = torch.zeros(0, dtype=torch.long, device=dev)
+        return empty, empty.clone()
+    pts, roi = torch.cat(pts_all), torch.cat(roi_all)
+    if pts.numel() == 0:
+        return pts, roi
+    if training:
+        key = torch.rand(pts.shape[0], device=dev)
+    else:
+        key = ((pts * 2654435761) % 1000003).to(torch.float32)
+    order = torch.argsort(key)
+    order = order[torch.argsort(roi[order], stable=True)]
+    pts, roi = pts[order], roi[order]
+    counts = torch.bincount(roi, minlength=rois.shape[0])
+    starts = torch.cumsum(counts, 0) - counts
+    rank = torch.arange(roi.shape[0], device=dev) - starts[roi]
+    keep = rank < max_per_roi
+    return pts[keep], roi[keep]
+
+
+@dataclass
+class RoiTargets:
+    """Sampled RoIs: index (R',) into the RoIs, their max IoU (R',) with a GT of their class and sample, the
+    matched GT box (R', 7) and whether the IoU reaches the class's assignment threshold (R',) bool."""
+
+    index: torch.Tensor
+    iou: torch.Tensor
+    gt: torch.Tensor
+    positive: torch.Tensor
+
+
+def sample_rois(
+    rois: torch.Tensor,
+    roi_batch: torch.Tensor,
+    roi_class: torch.Tensor,
+    gt_boxes: list[torch.Tensor],
+    gt_labels: list[torch.Tensor],
+    cfg: GroupCorrectionConfig,
+) -> RoiTargets:
+    """Per sample: 3D IoU against GT of the same class, then at most ``rois_per_sample`` RoIs with
+    ``pos_fraction`` positives; negatives ``hard_neg_fraction`` from IoU in [hard_neg_iou, thr), the rest below."""
+    dev = rois.device
+    r = rois.shape[0]
+    max_iou = rois.new_zeros(r)
+    gt = rois.new_zeros(r, 7)
+    for b, (boxes, lab) in enumerate(zip(gt_boxes, gt_labels)):
+        sel = (roi_batch == b).nonzero().flatten()
+        if sel.numel() == 0 or boxes.shape[0] == 0:
+            continue
+        boxes = boxes[:, :7].to(rois.dtype)
+        iou = iou_3d(rois[sel].detach(), boxes)
+        iou = torch.where(roi_class[sel][:, None] == lab[None, :], iou, torch.zeros_like(iou))
+        best, arg = iou.max(dim=1)
+        max_iou[sel] = best
+        gt[sel] = boxes[arg]
+    thr = torch.tensor(cfg.assign_iou, dtype=rois.dtype, device=dev)[roi_class]
+    positive = max_iou >= thr
+    chosen = []
+    for b in torch.unique(roi_batch).tolist():
+        sel = (roi_batch == b).nonzero().flatten()
+        pos = sel[positive[sel]]
+        neg = sel[~positive[sel]]
+        n_pos = min(pos.numel(), int(round(cfg.rois_per_sample * cfg.pos_fraction)))
+        n_neg = min(neg.numel(), cfg.rois_per_sample - n_pos)
+        pos = pos[torch.randperm(pos.numel(), device=dev)[:n_pos]]
+        hard = neg[max_iou[neg] >= cfg.hard_neg_iou]
+        easy = neg[max_iou[neg] < cfg.hard_neg_iou]
+        n_hard = min(hard.numel(), int(round(n_neg * cfg.hard_neg_fraction)))
+        n_easy = min(easy.numel(), n_neg - n_hard)
+        n_hard = min(hard.numel(), n_neg - n_easy)
+        hard = hard[torch.randperm(hard.numel(), device=dev)[:n_hard]]
+        easy = easy[torch.randperm(easy.numel(), device=dev)[:n_easy]]
+        chosen.extend([pos, hard, easy])
+    index = torch.cat(chosen) if chosen else torch.zeros(0, dtype=torch.long, device=dev)
+    return RoiTargets(index, max_iou[index], gt[index], positive[index])
+
+
+class GroupCorrection(nn.Module):
+    """SIR2 on the points of each enlarged RoI.
+
+    forward(rois (R, 7), roi_batch (R,), xyz (P, 3), batch_idx (P,), point_feats (P, F)) ->
+    (iou logits (R,), residual codes (R, 8), has_points (R,) bool).
+    """
+
+    def __init__(self, point_channels: int, cfg: GroupCorrectionConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.sir = SIR(point_channels + GEOMETRY_CHANNELS, GEOMETRY_CHANNELS, cfg.sir)
+        c = self.sir.out_channels
+        hidden = list(cfg.mlp)
+        last = hidden[-1] if hidden else c
+        self.cls = nn.Sequential(mlp([c, *hidden], norm="ln"), nn.Dropout(cfg.dropout), nn.Linear(last, 1))
+        self.reg = nn.Sequential(mlp([c, *hidden], norm="ln"), nn.Dropout(cfg.dropout), nn.Linear(last, CODE_SIZE))
+        reg_out = self.reg[-1]
+        assert isinstance(reg_out, nn.Linear)
+        nn.init.normal_(reg_out.weight, std=1e-3)
+        with torch.no_grad():
+            reg_out.bias.zero_()
+            reg_out.bias[7] = 1.0  # cos(dyaw) = 1: start at the RoI
+
+    def forward(
+        self,
+        rois: torch.Tensor,
+        roi_batch: torch.Tensor,
+        xyz: torch.Tensor,
+        batch_idx: torch.Tensor,
+        point_feats: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        r = rois.shape[0]
+        rois = rois.detach()
+        big = enlarge_boxes(rois, self.cfg.enlarge)
+        pi, ri = points_in_rois(xyz, batch_idx, big, roi_batch, self.cfg.max_points_per_roi, self.training)
+        has_points = torch.bincount(ri, minlength=r) > 0
+        geo = roi_geometry(xyz[pi], rois[ri])
+        feats = torch.cat([point_feats[pi], geo / 10.0], dim=1)
+        groups = Groups.from_ids(ri, r)
+        _, g = self.sir(feats, geo, ri, groups)
+        return self.cls(g).squeeze(1), self.reg(g), has_points
+
+    @staticmethod
+    def decode(codes: torch.Tensor, rois: torch.Tensor) -> torch.Tensor:
+        return decode_residual(codes, rois)
+
+    def loss(
+        self, logits: torch.Tensor, codes: torch.Tensor, rois: torch.Tensor, roi_class: torch.Tensor,
+        targets: RoiTargets,
+    ) -> dict[str, torch.Tensor]:
+        """logits / codes / rois / roi_class of the sampled RoIs (R',)."""
+        cfg = self.cfg
+        if cfg.soft_label == "paper":
+            q = paper_iou_label(targets.iou)
+        else:
+            pos = torch.tensor(cfg.release_pos_iou, dtype=rois.dtype, device=rois.device)[roi_class]
+            neg = torch.tensor(cfg.release_neg_iou, dtype=rois.dtype, device=rois.device)[roi_class]
+            q = release_iou_label(targets.iou, pos, neg)
+        n = max(int(logits.shape[0]), 1)
+        iou_loss = soft_bce_sum(logits, q.detach()) / n
+        p = targets.positive
+        num_pos = p.sum().clamp(min=1).to(codes.dtype)
+        tcode = encode_residual(targets.gt[p], rois[p].detach())
+        res = l1_sum(codes[p], tcode) / num_pos
+        return {"loss_iou": cfg.iou_weight * iou_loss, "loss_res": cfg.reg_weight * res}

@@ -1,0 +1,194 @@
+"""Instance point grouping (paper Sec. 3.2): pre-voxelization, per-class foreground selection and CCL on voted
+centres in BEV.
+
+Foreground selection follows the release: score > threshold + buffer, where during training the first
+``warmup_iters`` steps use the per-sample top-k points of each class instead, after which the buffer decays
+linearly from ``buffer_start`` to 0 over ``buffer_decay_iters`` steps. In training at least one point per sample is
+kept. Voted centres of a class are voxelized (``vote_voxel_sizes``), voxels with fewer than ``min_votes`` votes
+are dropped, and voxel means connected when closer than ``connect_dists`` in xy. A group is keyed by
+(class, sample, component); a point selected for two classes appears in two groups.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from fsd.models.config import GroupingConfig
+from fsd.ops.ccl import connected_components
+from fsd.ops.scatter import Groups, scatter_mean
+from fsd.ops.voxelize import voxelize
+
+
+@dataclass
+class PrevoxelPoints:
+    """Points after averaging every field per pre-voxel. xyz (P, 3); batch_idx (P,); fields (P, F) concatenated
+    fields in the order given; source (N,) int64 pre-voxel of every original point."""
+
+    xyz: torch.Tensor
+    batch_idx: torch.Tensor
+    fields: torch.Tensor
+    source: torch.Tensor
+
+
+def pre_voxelize(
+    xyz: torch.Tensor,
+    batch_idx: torch.Tensor,
+    fields: torch.Tensor,
+    voxel_size: float | None,
+    point_range: tuple[float, ...],
+) -> PrevoxelPoints:
+    """Average xyz and (N, F) fields per cubic voxel of ``voxel_size`` metres (None: identity)."""
+    n = xyz.shape[0]
+    if voxel_size is None or n == 0:
+        return PrevoxelPoints(xyz, batch_idx, fields, torch.arange(n, device=xyz.device))
+    vox = voxelize(xyz, batch_idx, (voxel_size,) * 3, point_range, policy="clamp")
+    groups = Groups.from_ids(vox.point2voxel, int(vox.coords.shape[0]))
+    pooled = scatter_mean(torch.cat([xyz, fields], dim=1), groups)
+    return PrevoxelPoints(pooled[:, :3], vox.coords[:, 0].clone(), pooled[:, 3:], vox.point2voxel)
+
+
+def score_buffer(cfg: GroupingConfig, step: int) -> float:
+    """Threshold buffer at a training step (0 after the decay)."""
+    if step < cfg.warmup_iters:
+        return cfg.buffer_start
+    if cfg.buffer_decay_iters <= 0:
+        return 0.0
+    t = min(1.0, (step - cfg.warmup_iters) / cfg.buffer_decay_iters)
+    return cfg.buffer_start * (1.0 - t)
+
+
+def select_foreground(
+    scores: torch.Tensor, batch_idx: torch.Tensor, batch_size: int, cfg: GroupingConfig, step: int, training: bool
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """scores (P, K) probabilities -> (point index (S,), class index (S,)) of the selected (point, class) pairs."""
+    p, k = scores.shape
+    dev = scores.device
+    picked = torch.zeros(p, k, dtype=torch.bool, device=dev)
+    if p == 0:
+        return torch.zeros(0, dtype=torch.long, device=dev), torch.zeros(0, dtype=torch.long, device=dev)
+    if training and step < cfg.warmup_iters:
+        for b in range(batch_size):
+            sel = (batch_idx == b).nonzero().flatten()
+            if sel.numel() == 0:
+                continue
+            for c in range(k):
+                top = min(cfg.warmup_topk[c], sel.numel())
+                idx = torch.topk(scores[sel, c], top).indices
+                picked[sel[idx], c] = True
+    else:
+        buf = score_buffer(cfg, step) if training else 0.0
+        thr = torch.tensor(cfg.score_thresholds, dtype=scores.dtype, device=dev) + buf
+        picked = scores > thr[None]
+    if training:
+        # Keep at least one point per sample so that every sample feeds the later stages.
+        for b in range(batch_size):
+            sel = (batch_idx == b).nonzero().flatten()
+            if sel.numel() and not bool(picked[sel].any()):
+                flat = int(torch.argmax(scores[sel]))
+                picked[sel[flat // k], flat % k] = True
+    pi, ci = picked.nonzero(as_tuple=True)
+    return pi, ci
+
+
+@dataclass
+class Grouping:
+    """Groups of (point, class) copies.
+
+    point_idx (S,) into the pre-voxelized points; class_idx (S,); centres (S, 3) voted centres; group_ids (S,) in
+    0..M-1; groups: the Groups of group_ids; group_class (M,), group_batch (M,); group_centre (M, 3) mean voted
+    centre.
+    """
+
+    point_idx: torch.Tensor
+    class_idx: torch.Tensor
+    centres: torch.Tensor
+    group_ids: torch.Tensor
+    groups: Groups
+    group_class: torch.Tensor
+    group_batch: torch.Tensor
+    group_centre: torch.Tensor
+
+    @property
+    def num_groups(self) -> int:
+        return int(self.group_class.shape[0])
+
+
+def _vote_range(centres: torch.Tensor, cell: float) -> tuple[float, ...]:
+    lo = centres.min(0).values.floor() - cell
+    hi = centres.max(0).values.ceil() + cell
+    # A single z slab: grouping is in BEV.
+    return (float(lo[0]), float(lo[1]), float(lo[2]) - 1.0, float(hi[0]), float(hi[1]), float(lo[2]) + 1e4)
+
+
+def make_groups(
+    point_idx: torch.Tensor,
+    class_idx: torch.Tensor,
+    centres: torch.Tensor,
+    batch_idx: torch.Tensor,
+    num_classes: int,
+    cfg: GroupingConfig,
+) -> Grouping:
+    """CCL per class on voted ``centres`` (S, 3) of the selected copies; ``batch_idx`` (S,)."""
+    dev = centres.device
+    keep_all, gid_all = [], []
+    offset = 0
+    for c in range(num_classes):
+        sel = (class_idx == c).nonzero().flatten()
+        if sel.numel() == 0:
+            continue
+        cell = cfg.vote_voxel_sizes[c]
+        cen = centres[sel].detach()
+        rng = _vote_range(cen, cell)
+        vox = voxelize(cen, batch_idx[sel], (cell, cell, rng[5] - rng[2]), rng, policy="clamp")
+        nv = int(vox.coords.shape[0])
+        counts = torch.bincount(vox.point2voxel, minlength=nv)
+        vgroups = Groups.from_ids(vox.point2voxel, nv)
+        vmean = scatter_mean(cen[:, :2], vgroups)
+        good = counts >= cfg.min_votes
+        if not bool(good.any()):
+            continue
+        good_idx = good.nonzero().flatten()
+        labels = connected_components(vmean[good_idx], cfg.connect_dists[c], batch_idx=vox.coords[good_idx, 0])
+        vlabel = torch.full((nv,), -1, dtype=torch.long, device=dev)
+        vlabel[good_idx] = labels
+        plabel = vlabel[vox.point2voxel]
+        ok = plabel >= 0
+        keep_all.append(sel[ok])
+        gid_all.append(plabel[ok] + offset)
+        offset += int(labels.max()) + 1 if labels.numel() else 0
+    if keep_all:
+        keep = torch.cat(keep_all)
+        gid = torch.cat(gid_all)
+    else:
+        keep = torch.zeros(0, dtype=torch.long, device=dev)
+        gid = torch.zeros(0, dtype=torch.long, device=dev)
+    return finish_groups(point_idx[keep], class_idx[keep], centres[keep], batch_idx[keep], gid)
+
+
+def finish_groups(
+    point_idx: torch.Tensor,
+    class_idx: torch.Tensor,
+    centres: torch.Tensor,
+    batch_idx: torch.Tensor,
+    gid: torch.Tensor,
+) -> Grouping:
+    """Compact group ids (S,) to 0..M-1 and compute per-group class, sample and mean voted centre."""
+    uniq, gid = torch.unique(gid, return_inverse=True)
+    m = int(uniq.shape[0])
+    groups = Groups.from_ids(gid, m)
+    group_class = torch.zeros(m, dtype=torch.long, device=gid.device)
+    group_batch = torch.zeros(m, dtype=torch.long, device=gid.device)
+    group_class[gid] = class_idx
+    group_batch[gid] = batch_idx
+    group_centre = scatter_mean(centres, groups)
+    return Grouping(point_idx, class_idx, centres, gid, groups, group_class, group_batch, group_centre)
+
+
+def singleton_groups(
+    point_idx: torch.Tensor, class_idx: torch.Tensor, centres: torch.Tensor, batch_idx: torch.Tensor
+) -> Grouping:
+    """Every selected copy its own group (FSD_plain)."""
+    gid = torch.arange(point_idx.shape[0], device=point_idx.device)
+    return finish_groups(point_idx, class_idx, centres, batch_idx, gid)

@@ -1,0 +1,50 @@
+"""Loss functions of FSD: sigmoid focal loss, masked L1 and soft-label binary cross entropy.
+
+Each returns a sum; the caller divides by the normaliser it wants (number of positives, of points, ...).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+
+def sigmoid_focal_loss(
+    logits: torch.Tensor, targets: torch.Tensor, gamma: float, alpha: float, weights: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Sum of the binary focal loss (Lin et al.) over all elements.
+
+    logits, targets: (N, K) or (N,) float; targets in [0, 1]. weights: broadcastable to logits, e.g. 0 for ignored.
+    """
+    p = torch.sigmoid(logits)
+    ce = F.binary_cross_entropy_with_logits(logits, targets, reduction="none")
+    p_t = p * targets + (1 - p) * (1 - targets)
+    loss = ce * (1 - p_t).pow(gamma)
+    if alpha >= 0:
+        loss = loss * (alpha * targets + (1 - alpha) * (1 - targets))
+    if weights is not None:
+        loss = loss * weights
+    return loss.sum()
+
+
+def l1_sum(pred: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+    """Sum of |pred - target| (same shapes), optionally weighted element-wise."""
+    loss = (pred - target).abs()
+    if weights is not None:
+        loss = loss * weights
+    return loss.sum()
+
+
+def soft_bce_sum(logits: torch.Tensor, soft_targets: torch.Tensor) -> torch.Tensor:
+    """Sum of binary cross entropy of ``sigmoid(logits)`` against soft labels in [0, 1]; (N,) each."""
+    return F.binary_cross_entropy_with_logits(logits, soft_targets, reduction="sum")
+
+
+def paper_iou_label(iou: torch.Tensor) -> torch.Tensor:
+    """The paper's soft label q = min(1, max(0, 2 IoU - 0.5)) (Sec. 3.4)."""
+    return (2 * iou - 0.5).clamp(0.0, 1.0)
+
+
+def release_iou_label(iou: torch.Tensor, pos: torch.Tensor, neg: torch.Tensor) -> torch.Tensor:
+    """The release's soft label clip((IoU - neg) / (pos - neg), 0, 1); pos/neg per element (N,)."""
+    return ((iou - neg) / (pos - neg)).clamp(0.0, 1.0)

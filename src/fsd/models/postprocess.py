@@ -1,0 +1,61 @@
+"""Post-processing: per-class rotated NMS and conversion to per-sample :class:`fsd.structures.Detections`."""
+
+from __future__ import annotations
+
+import torch
+
+from fsd.ops.iou3d import batched_nms_rotated
+from fsd.structures.batch import Detections
+
+
+def select_boxes(
+    boxes: torch.Tensor,
+    scores: torch.Tensor,
+    labels: torch.Tensor,
+    batch_idx: torch.Tensor,
+    iou_threshold: float | None,
+    score_threshold: float,
+    max_per_sample: int,
+) -> torch.Tensor:
+    """Indices (K,) of boxes kept by score threshold, per-sample class-wise rotated BEV NMS and a per-sample cap.
+
+    boxes (R, 7), scores / labels / batch_idx (R,). ``iou_threshold`` None skips NMS. Kept indices are grouped by
+    sample and sorted by score within each sample.
+    """
+    keep_all = []
+    for b in torch.unique(batch_idx).tolist():
+        idx = ((batch_idx == b) & (scores > score_threshold)).nonzero().flatten()
+        if idx.numel() == 0:
+            continue
+        if iou_threshold is None:
+            order = torch.sort(scores[idx], descending=True, stable=True).indices
+            kept = idx[order]
+        else:
+            kept = idx[batched_nms_rotated(boxes[idx], scores[idx], labels[idx], iou_threshold)]
+        keep_all.append(kept[:max_per_sample])
+    if not keep_all:
+        return torch.zeros(0, dtype=torch.long, device=boxes.device)
+    return torch.cat(keep_all)
+
+
+def to_detections(
+    boxes: torch.Tensor,
+    scores: torch.Tensor,
+    labels: torch.Tensor,
+    batch_idx: torch.Tensor,
+    batch_size: int,
+    class_names: tuple[str, ...],
+) -> list[Detections]:
+    """Split flat (K, 7) boxes / (K,) scores / labels by ``batch_idx`` into one Detections per sample."""
+    out = []
+    for b in range(batch_size):
+        m = batch_idx == b
+        out.append(
+            Detections(
+                boxes[m].detach().float().contiguous(),
+                scores[m].detach().float().contiguous(),
+                labels[m].detach().long().contiguous(),
+                class_names,
+            )
+        )
+    return out

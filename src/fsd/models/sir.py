@@ -1,0 +1,80 @@
+"""Sparse Instance Recognition (paper Sec. 3.3, Eq. 1-2).
+
+One block, for points F (S, C) in groups I (S,) with relative coordinates R = X - p_avg(X', I)[I]:
+
+    F'  = LinNormAct(CAT(F, R))                       (Eq. 1)
+    F'' = LinNormAct(CAT(F', p_max(F', I)[I]))        (Eq. 2)
+
+LinNormAct = Linear -> LayerNorm -> GELU. As in the release, the block input CAT(F, R) is optionally multiplied
+element-wise by a small MLP of R / 10 (``rel_mlp``). The block's group feature is CAT(p_max(F'), p_max(F'')); the
+SIR group feature concatenates those of all blocks.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from fsd.models.config import SIRConfig
+from fsd.ops.scatter import Groups, scatter_max
+
+
+class LinNormAct(nn.Sequential):
+    def __init__(self, c_in: int, c_out: int, eps: float) -> None:
+        super().__init__(nn.Linear(c_in, c_out, bias=False), nn.LayerNorm(c_out, eps=eps), nn.GELU())
+
+
+class SIRBlock(nn.Module):
+    """(S, in_channels) point features -> (S, hidden) point features and (M, 2 * hidden) group features."""
+
+    def __init__(self, in_channels: int, rel_channels: int, hidden: int, rel_mlp: bool, eps: float) -> None:
+        super().__init__()
+        c = in_channels + rel_channels
+        self.rel_mlp = (
+            nn.Sequential(nn.Linear(rel_channels, 16), nn.ReLU(inplace=True), nn.Linear(16, 32),
+                          nn.ReLU(inplace=True), nn.Linear(32, c))
+            if rel_mlp
+            else None
+        )
+        self.lin1 = LinNormAct(c, hidden, eps)
+        self.lin2 = LinNormAct(2 * hidden, hidden, eps)
+
+    def forward(
+        self, feats: torch.Tensor, rel: torch.Tensor, ids: torch.Tensor, groups: Groups
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        x = torch.cat([feats, rel], dim=1)
+        if self.rel_mlp is not None:
+            x = x * self.rel_mlp(rel / 10.0)
+        f1 = self.lin1(x)
+        g1, _ = scatter_max(f1, groups)
+        f2 = self.lin2(torch.cat([f1, g1[ids]], dim=1))
+        g2, _ = scatter_max(f2, groups)
+        return f2, torch.cat([g1, g2], dim=1)
+
+
+class SIR(nn.Module):
+    """A stack of ``cfg.num_blocks`` SIR blocks.
+
+    forward(feats (S, C), rel (S, R), ids (S,), groups) -> (point features (S, hidden),
+    group features (M, 2 * hidden * num_blocks)).
+    """
+
+    def __init__(self, in_channels: int, rel_channels: int, cfg: SIRConfig) -> None:
+        super().__init__()
+        blocks = []
+        c = in_channels
+        for _ in range(cfg.num_blocks):
+            blocks.append(SIRBlock(c, rel_channels, cfg.hidden, cfg.rel_mlp, cfg.norm_eps))
+            c = cfg.hidden
+        self.blocks = nn.ModuleList(blocks)
+        self.out_channels = 2 * cfg.hidden * cfg.num_blocks
+        self.point_channels = cfg.hidden
+
+    def forward(
+        self, feats: torch.Tensor, rel: torch.Tensor, ids: torch.Tensor, groups: Groups
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        pooled = []
+        for block in self.blocks:
+            feats, g = block(feats, rel, ids, groups)
+            pooled.append(g)
+        return feats, torch.cat(pooled, dim=1)
