@@ -1,0 +1,12 @@
+"""Dataset readers (AV2, KITTI, Waymo v2, synthetic logs in AV2 layout) -> :class:`fsd.structures.Sequence`.
+
+``open_dataset(path)`` / ``open_log(path)`` detect the layout; the per-dataset readers live in
+``fsd.data.av2``, ``fsd.data.kitti`` and ``fsd.data.waymo``; class names and group maps in
+``fsd.data.classes``.
+"""
+
+from fsd.data.av2 import open_av2_log
+from fsd.data.kitti import open_kitti
+from fsd.data.loading import detect_layout, open_dataset, open_log
+
+__all__ = ["detect_layout", "open_av2_log", "open_dataset", "open_kitti", "open_log"]
