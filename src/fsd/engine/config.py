@@ -1,0 +1,104 @@
+"""The run config: data, model, train and eval sections, loaded from YAML (``fsd train CONFIG --set k=v``).
+
+The ``model`` section is :class:`fsd.models.config.FSDConfig`; everything else is defined here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from fsd.config import load_config
+from fsd.data.copy_paste import CopyPasteConfig
+from fsd.data.transforms import AugmentConfig
+from fsd.models.config import FSDConfig
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Where the logs are and how training samples are made.
+
+    root:          dataset folder read by ``fsd.data.loading.open_dataset``; ``root/<split>`` is used when it
+                   exists, else ``root`` itself.
+    point_range:   (6,) crop of the input, metres (x_min, y_min, z_min, x_max, y_max, z_max).
+    class_map:     extra dataset-class -> model-class names (see :class:`fsd.data.dataset.ClassMap`).
+    frame_stride:  use every k-th sweep of each log for training.
+    num_workers:   DataLoader worker processes (0 = load in the training process).
+    """
+
+    root: str = ""
+    train_split: str = "train"
+    val_split: str = "val"
+    point_range: tuple[float, float, float, float, float, float] = (-74.88, -74.88, -2.0, 74.88, 74.88, 4.0)
+    class_map: dict[str, str] = field(default_factory=dict)
+    frame_stride: int = 1
+    num_workers: int = 0
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    copy_paste: CopyPasteConfig = field(
+        default_factory=lambda: CopyPasteConfig(sample_counts={"Vehicle": 5, "Pedestrian": 5, "Cyclist": 3})
+    )
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation (authors' Waymo defaults: AdamW, one-cycle 3e-5 -> 3e-3 -> 3e-8, clip 10, 12 epochs).
+
+    batch_size is per process; the global batch is ``batch_size * world_size``. ``max_steps`` (when set)
+    replaces ``epochs`` as the length of the run. ``lr`` is the peak of the one-cycle schedule.
+    ``copy_paste_off_epochs``: copy-paste (and nothing else) is switched off for this many final epochs.
+    """
+
+    epochs: int = 12
+    max_steps: int | None = None
+    batch_size: int = 2
+    lr: float = 3e-3
+    weight_decay: float = 0.05
+    betas: tuple[float, float] = (0.9, 0.99)
+    pct_start: float = 0.1
+    div_factor: float = 100.0
+    final_div_factor: float = 1000.0
+    grad_clip: float | None = 10.0
+    amp: bool = True
+    amp_dtype: Literal["bf16", "fp16"] = "bf16"
+    seed: int = 0
+    device: str = "auto"
+    log_every: int = 10
+    ckpt_every: int = 500
+    copy_paste_off_epochs: int = 1
+
+    def __post_init__(self) -> None:
+        if self.batch_size < 1:
+            raise ValueError(f"train.batch_size must be >= 1, got {self.batch_size}")
+        if self.epochs < 1:
+            raise ValueError(f"train.epochs must be >= 1, got {self.epochs}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ValueError(f"train.max_steps must be >= 1, got {self.max_steps}")
+        if self.ckpt_every < 1 or self.log_every < 1:
+            raise ValueError("train.ckpt_every and train.log_every must be >= 1")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Evaluation: which split, batch size, and the AV2-style maximum range (metres)."""
+
+    split: str = "val"
+    batch_size: int = 1
+    frame_stride: int = 1
+    max_range: float = 200.0
+    iou_thresholds: dict[str, float] = field(
+        default_factory=lambda: {"Vehicle": 0.7, "Pedestrian": 0.5, "Cyclist": 0.5}
+    )
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    data: DataConfig = field(default_factory=DataConfig)
+    model: FSDConfig = field(default_factory=FSDConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+
+def load_run_config(path: str | Path | None, overrides: list[str] | None = None) -> RunConfig:
+    """A :class:`RunConfig` from a YAML file or packaged name (small / waymo / av2) plus overrides."""
+    return load_config(RunConfig, path, overrides)
