@@ -1,0 +1,73 @@
+# Argoverse 2 FSD, the authors' release settings (single stage: variant nogc).
+# 26 competition classes in the authors' 6 groups, in group order:
+#   vehicle: REGULAR_VEHICLE
+#   pedestrian_like: PEDESTRIAN, BICYCLIST, MOTORCYCLIST, WHEELED_RIDER
+#   small_static: BOLLARD, CONSTRUCTION_CONE, SIGN, CONSTRUCTION_BARREL, STOP_SIGN,
+#     MOBILE_PEDESTRIAN_CROSSING_SIGN
+#   large_vehicle: LARGE_VEHICLE, BUS, BOX_TRUCK, TRUCK, VEHICULAR_TRAILER, TRUCK_CAB, SCHOOL_BUS,
+#     ARTICULATED_BUS, MESSAGE_BOARD_TRAILER
+#   two_wheeler_device: BICYCLE, MOTORCYCLE, WHEELED_DEVICE, WHEELCHAIR, STROLLER
+#   dog: DOG
+# Per-class values below repeat their group's value (grouping score thresholds 0.4/0.25/..., vote voxel sizes
+# 0.3/0.05/0.08/0.5/0.1/0.08 m, connection distances 0.6/0.1/0.15/1.0/0.2/0.15 m).
+# The authors' lr is 1e-5 base (x100 peak = 1e-3), batch 1 per GPU on 8 GPUs, 12 epochs, initialised from a
+# segmentation-only pretraining (not reproduced here). Evaluation: AV2 metrics at max range 200 m.
+# Not expressible in FSDConfig yet: the release's softmax segmentation over 26 classes + background and
+# group-level heads; here each class has its own sigmoid channel and head output.
+data:
+  root: data/av2
+  train_split: train
+  val_split: val
+  point_range: [-204.8, -204.8, -3.2, 204.8, 204.8, 3.2]
+  copy_paste:
+    enabled: false
+    sample_counts: {}
+model:
+  class_names: [REGULAR_VEHICLE, PEDESTRIAN, BICYCLIST, MOTORCYCLIST, WHEELED_RIDER, BOLLARD, CONSTRUCTION_CONE,
+    SIGN, CONSTRUCTION_BARREL, STOP_SIGN, MOBILE_PEDESTRIAN_CROSSING_SIGN, LARGE_VEHICLE, BUS, BOX_TRUCK, TRUCK,
+    VEHICULAR_TRAILER, TRUCK_CAB, SCHOOL_BUS, ARTICULATED_BUS, MESSAGE_BOARD_TRAILER, BICYCLE, MOTORCYCLE, WHEELED_DEVICE,
+    WHEELCHAIR, STROLLER, DOG]
+  point_channels: [x, y, z, intensity]
+  tanh_channels: []
+  point_range: [-204.8, -204.8, -3.2, 204.8, 204.8, 3.2]
+  variant: nogc
+  encoder:
+    kind: unet
+    voxel_size: [0.2, 0.2, 0.2]
+    unet:
+      stage_channels: [64, 64, 128, 256]
+      stage_blocks: [1, 3, 3, 3]
+      out_channels: 64
+  grouping:
+    score_thresholds: [0.4, 0.25, 0.25, 0.25, 0.25, 0.25, 0.25, 0.25, 0.25, 0.25, 0.25, 0.25, 0.25, 0.25, 0.25,
+      0.25, 0.25, 0.25, 0.25, 0.25, 0.25, 0.25, 0.25, 0.25, 0.25, 0.25]
+    warmup_topk: [600, 200, 200, 200, 200, 200, 200, 200, 200, 200, 200, 200, 200, 200, 200, 200, 200, 200, 200,
+      200, 200, 200, 200, 200, 200, 200]
+    vote_voxel_sizes: [0.3, 0.05, 0.05, 0.05, 0.05, 0.08, 0.08, 0.08, 0.08, 0.08, 0.08, 0.5, 0.5, 0.5, 0.5, 0.5,
+      0.5, 0.5, 0.5, 0.5, 0.1, 0.1, 0.1, 0.1, 0.1, 0.08]
+    connect_dists: [0.6, 0.1, 0.1, 0.1, 0.1, 0.15, 0.15, 0.15, 0.15, 0.15, 0.15, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0,
+      1.0, 1.0, 1.0, 0.2, 0.2, 0.2, 0.2, 0.2, 0.15]
+  head:
+    focal_gamma: 1.0
+    focal_alpha: 0.25
+    cls_weight: 4.0
+    center_weight: 0.25
+    size_weight: 0.25
+    rot_weight: 0.1
+  gc:
+    assign_iou: [0.45, 0.35, 0.35, 0.35, 0.35, 0.35, 0.35, 0.35, 0.35, 0.35, 0.35, 0.45, 0.45, 0.45, 0.45, 0.45,
+      0.45, 0.45, 0.45, 0.45, 0.35, 0.35, 0.35, 0.35, 0.35, 0.35]
+    release_pos_iou: [0.8, 0.65, 0.65, 0.65, 0.65, 0.65, 0.65, 0.65, 0.65, 0.65, 0.65, 0.8, 0.8, 0.8, 0.8, 0.8,
+      0.8, 0.8, 0.8, 0.8, 0.65, 0.65, 0.65, 0.65, 0.65, 0.65]
+    release_neg_iou: [0.2, 0.15, 0.15, 0.15, 0.15, 0.15, 0.15, 0.15, 0.15, 0.15, 0.15, 0.2, 0.2, 0.2, 0.2, 0.2,
+      0.2, 0.2, 0.2, 0.2, 0.15, 0.15, 0.15, 0.15, 0.15, 0.15]
+train:
+  epochs: 12
+  batch_size: 1
+  lr: 0.001
+  div_factor: 100.0
+  final_div_factor: 1000.0
+  grad_clip: 10.0
+eval:
+  split: val
+  max_range: 200.0

@@ -1,0 +1,59 @@
+# Small FSD for CPU: tests and `fsd demo` (synthetic street scenes in AV2 layout, x/y/z/intensity).
+# The model section mirrors fsd.models.config.small_config() (written by the model engineer).
+data:
+  root: ""
+  train_split: train
+  val_split: val
+  point_range: [-51.2, -51.2, -3.0, 51.2, 51.2, 3.0]
+  augment:
+    flip_x: 0.5
+    flip_y: 0.5
+    rotation: [-0.78539816, 0.78539816]
+    scaling: [0.95, 1.05]
+    translation_std: [0.0, 0.0, 0.1]
+  copy_paste:
+    enabled: true
+    sample_counts: {Vehicle: 3, Pedestrian: 3, Cyclist: 2}
+    min_points: 5
+model:
+  class_names: [Vehicle, Pedestrian, Cyclist]
+  point_channels: [x, y, z, intensity]
+  tanh_channels: []
+  point_range: [-51.2, -51.2, -3.0, 51.2, 51.2, 3.0]
+  variant: fsd
+  encoder:
+    voxel_size: [0.3, 0.3, 0.3]
+    vfe: {channels: [16, 32]}
+    unet: {stage_channels: [16, 32, 64], stage_blocks: [1, 2, 2], out_channels: 32}
+    sst: {d_model: 32, num_heads: 4, num_layers: 2, ffn_channels: 64, out_channels: 32}
+  seg: {hidden: [64]}
+  grouping:
+    pre_voxel_size: 0.2
+    warmup_iters: 100
+    warmup_topk: [300, 100, 100]
+    buffer_start: 0.2
+    buffer_decay_iters: 200
+  sir: {hidden: 64}
+  head: {shared: [128, 128]}
+  gc:
+    max_points_per_roi: 128
+    sir: {num_blocks: 3, hidden: 64}
+    mlp: [128, 128]
+    dropout: 0.0
+    rois_per_sample: 48
+    add_gt_rois: true
+train:
+  epochs: 4
+  batch_size: 2
+  lr: 3.0e-3
+  div_factor: 10.0
+  final_div_factor: 100.0
+  pct_start: 0.15
+  weight_decay: 0.01
+  grad_clip: 10.0
+  log_every: 10
+  ckpt_every: 100
+  device: auto
+eval:
+  split: val
+  iou_thresholds: {Vehicle: 0.7, Pedestrian: 0.5, Cyclist: 0.5}
