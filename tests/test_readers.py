@@ -1,4 +1,4 @@
-"""Dataset readers against real AV2 / KITTI data and hand-written logs; bad input names the file and the field."""
+"""Readers against real AV2 / KITTI data and hand-written logs; bad input names the file and the field."""
 
 from __future__ import annotations
 
@@ -81,7 +81,10 @@ def write_av2_log(
             {
                 "timestamp_ns": np.array(list(poses), dtype=np.int64),
                 **{k: np.array([q[i] for q in quat]) for i, k in enumerate(("qw", "qx", "qy", "qz"))},
-                **{k: np.array([T[i, 3] for T in poses.values()]) for i, k in enumerate(("tx_m", "ty_m", "tz_m"))},
+                **{
+                    k: np.array([T[i, 3] for T in poses.values()])
+                    for i, k in enumerate(("tx_m", "ty_m", "tz_m"))
+                },
             }
         ),
         log_dir / "city_SE3_egovehicle.feather",
@@ -115,7 +118,8 @@ def _tiny_sweeps(n: int = 50, seed: int = 0) -> dict[int, np.ndarray]:
     out = {}
     for ts in (1_000_000_000, 1_100_000_000):
         pts = np.concatenate([rng.uniform(-20, 20, (n, 3)), rng.integers(0, 255, (n, 1))], axis=1)
-        out[ts] = pts.astype(np.float16).astype(np.float64)  # exactly representable after the float16 round trip
+        # Exactly representable after the float16 round trip of the writer.
+        out[ts] = pts.astype(np.float16).astype(np.float64)
     return out
 
 
@@ -170,12 +174,16 @@ def test_av2_optional_channels_and_dataset_detection(av2_log: Path) -> None:
 # --------------------------------------------------------------------------------------- AV2, hand-made logs
 def test_av2_tiny_log_round_trip(tmp_path: Path) -> None:
     sweeps = _tiny_sweeps()
-    boxes = {ts: np.array([[1.0, 2.0, 0.5, 4.0, 2.0, 1.5, 0.3], [-5.0, 3.0, 0.9, 0.8, 0.6, 1.8, -2.0]])
-             for ts in sweeps}
+    boxes = {
+        ts: np.array([[1.0, 2.0, 0.5, 4.0, 2.0, 1.5, 0.3], [-5.0, 3.0, 0.9, 0.8, 0.6, 1.8, -2.0]])
+        for ts in sweeps
+    }
     yaw = 0.2
     R = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
-    poses = {ts: make_se3(np.linalg.matrix_power(R, i), np.array([10.0 * i, 5.0, 0.0]))
-             for i, ts in enumerate(sweeps)}
+    poses = {
+        ts: make_se3(np.linalg.matrix_power(R, i), np.array([10.0 * i, 5.0, 0.0]))
+        for i, ts in enumerate(sweeps)
+    }
     log = write_av2_log(tmp_path / "train" / "log_a", sweeps, boxes, poses)
     seq = open_av2_log(log)
     assert len(seq) == 2 and seq.log_id == "log_a"
@@ -187,7 +195,9 @@ def test_av2_tiny_log_round_trip(tmp_path: Path) -> None:
         assert list(frame.track_ids) == ["track0", "track1"]
         np.testing.assert_allclose(frame.city_T_ego, poses[ts], atol=1e-12)
     ts0, ts1 = sweeps
-    np.testing.assert_allclose(seq.relative_pose(ts1, ts0), np.linalg.inv(poses[ts1]) @ poses[ts0], atol=1e-12)
+    np.testing.assert_allclose(
+        seq.relative_pose(ts1, ts0), np.linalg.inv(poses[ts1]) @ poses[ts0], atol=1e-12
+    )
     # Unlabelled logs (no annotations.feather) read with empty boxes.
     bare = write_av2_log(tmp_path / "test" / "log_b", sweeps)
     frame = open_av2_log(bare)[1]
@@ -257,7 +267,9 @@ def test_av2_bad_log_files(tmp_path: Path) -> None:
     # A pose missing at a sweep timestamp.
     poses = feather.read_table(log / "city_SE3_egovehicle.feather")
     feather.write_feather(poses.slice(0, 1), log / "city_SE3_egovehicle.feather")
-    with pytest.raises(ValueError, match=r"city_SE3_egovehicle\.feather.*no pose at sweep timestamp_ns 1100000000"):
+    with pytest.raises(
+        ValueError, match=r"city_SE3_egovehicle\.feather.*no pose at sweep timestamp_ns 1100000000"
+    ):
         open_av2_log(log)
     (log / "city_SE3_egovehicle.feather").unlink()
     with pytest.raises(FileNotFoundError, match="city_SE3_egovehicle.feather"):
@@ -315,9 +327,12 @@ def test_kitti_bad_input(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match=r"000000\.txt:1: field 'l' is not a number"):
         read_kitti_labels(split / "label_2" / "000000.txt")
     (split / "label_2" / "000000.txt").write_text(
-        "Car 0.0 0 0.1 1 2 3 4 1.5 1.6 4.0 1.0 1.5 10.0 0.1\nDontCare -1 -1 -10 1 2 3 4 -1 -1 -1 -1000 -1000 -1000 -10\n"
+        "Car 0.0 0 0.1 1 2 3 4 1.5 1.6 4.0 1.0 1.5 10.0 0.1\n"
+        "DontCare -1 -1 -10 1 2 3 4 -1 -1 -1 -1000 -1000 -1000 -10\n"
     )
-    (split / "calib" / "000000.txt").write_text("P2: " + " ".join(["1"] * 12) + "\nR0_rect: 1 0 0 0 1 0 0 0 1\n")
+    (split / "calib" / "000000.txt").write_text(
+        "P2: " + " ".join(["1"] * 12) + "\nR0_rect: 1 0 0 0 1 0 0 0 1\n"
+    )
     with pytest.raises(ValueError, match=r"000000\.txt: missing calibration key 'Tr_velo_to_cam'"):
         open_kitti(tmp_path)[0]
     tr = "0 -1 0 0 0 0 -1 0 1 0 0 0"
@@ -326,7 +341,9 @@ def test_kitti_bad_input(tmp_path: Path) -> None:
     )
     frame = open_kitti(tmp_path)[0]
     assert list(frame.class_names) == ["Car"]  # DontCare dropped
-    np.testing.assert_allclose(frame.boxes.tensor[0], [10.0, -1.0, -1.5 + 0.75, 4.0, 1.6, 1.5, -np.pi / 2 - 0.1])
+    np.testing.assert_allclose(
+        frame.boxes.tensor[0], [10.0, -1.0, -1.5 + 0.75, 4.0, 1.6, 1.5, -np.pi / 2 - 0.1]
+    )
     with pytest.raises(FileNotFoundError, match="000001.bin"):
         read_kitti_velodyne(split / "velodyne" / "000001.bin")
 
@@ -344,13 +361,20 @@ def test_class_lists_and_groups() -> None:
     assert len(AV2_CATEGORIES) == 30 == len(set(AV2_CATEGORIES))
     assert len(AV2_COMPETITION_CLASSES) == 26 == len(set(AV2_COMPETITION_CLASSES))
     assert set(AV2_CATEGORIES) - set(AV2_COMPETITION_CLASSES) == {
-        "RAILED_VEHICLE", "OFFICIAL_SIGNALER", "TRAFFIC_LIGHT_TRAILER", "ANIMAL"
+        "RAILED_VEHICLE",
+        "OFFICIAL_SIGNALER",
+        "TRAFFIC_LIGHT_TRAILER",
+        "ANIMAL",
     }
     assert [len(g) for g in AV2_CLASS_GROUPS] == [1, 4, 6, 9, 5, 1]
     names = np.array(["BUS", "DOG", "ANIMAL", "REGULAR_VEHICLE", "STROLLER"])
     assert list(group_indices(names, AV2_CLASS_GROUPS)) == [3, 5, -1, 0, 4]
     assert list(class_indices(names, AV2_COMPETITION_CLASSES)) == [
-        AV2_COMPETITION_CLASSES.index("BUS"), 25, -1, 0, AV2_COMPETITION_CLASSES.index("STROLLER")
+        AV2_COMPETITION_CLASSES.index("BUS"),
+        25,
+        -1,
+        0,
+        AV2_COMPETITION_CLASSES.index("STROLLER"),
     ]
     with pytest.raises(ValueError, match="'BUS' is in group 0 and group 1"):
         group_indices(names, [("BUS",), ("BUS", "DOG")])
