@@ -1,0 +1,276 @@
+"""Argoverse 2 3D detection metrics (AP, ATE, ASE, AOE, CDS), reproducing ``av2.evaluation.detection`` 0.3.x.
+
+Rules (sources in ``docs/metrics.md``), per sweep and category:
+
+- detections are ranked by score (``np.argsort(-score)``, as av2); a detection is evaluated when its centre is
+  within ``max_range_m`` (3D Euclidean norm, strict ``<``) and it is among the first
+  ``max_detections_per_category`` (100) such detections; a ground truth is evaluated when within range and
+  ``num_interior_pts > 0``; optionally both must have a cuboid vertex inside the map's region of interest;
+- every evaluated detection is assigned to its nearest evaluated ground truth (3D centre distance); a ground
+  truth's candidate is the highest-ranked detection assigned to it, a TP at threshold t when its distance < t
+  (t in 0.5, 1, 2, 4 m); every other detection is an FP;
+- over the whole set, detections of a category are sorted by score (stable), precision
+  ``cum_tp / (cum_tp + cum_fp + eps)`` is made monotone (running max from high recall), sampled at 101
+  recalls in [0, 1] by linear interpolation (0 beyond the last recall), and averaged; AP is the mean over
+  thresholds;
+- ATE (3D centre distance), ASE (``1 - prod(min(dims)) / prod(max(dims))``) and AOE (absolute wrapped yaw
+  error) are averaged over the TPs at 2 m (defaults 2 m, 1, pi without TPs); CDS = AP * mean(1 - ATE / 2,
+  1 - ASE, 1 - AOE / pi);
+- a category without evaluated ground truth gets AP 0, ATE 2, ASE 1, AOE pi, CDS 0; ``AVERAGE_METRICS`` is the
+  plain mean over the evaluated category list (26 competition categories by default).
+
+Region-of-interest filtering (``dataset_dir``) needs the ``av2`` package: the ROI raster is rasterised from
+the log's vector map and dilated by av2 itself (PIL / OpenCV), which this module does not re-implement.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.distance import cdist
+from scipy.spatial.transform import Rotation
+
+from fsd.eval.io import AV2_COMPETITION_CATEGORIES, Av2Table
+
+AFFINITY_THRESHOLDS_M = (0.5, 1.0, 2.0, 4.0)
+TP_THRESHOLD_M = 2.0
+NUM_RECALL_SAMPLES = 101
+MAX_RANGE_M = 150.0
+MAX_DETECTIONS_PER_CATEGORY = 100
+_EPS = float(np.finfo(np.float64).eps)
+_TP_NORMALIZATION = np.array([TP_THRESHOLD_M, 1.0, np.pi])
+
+
+@dataclass(frozen=True)
+class Av2Metric:
+    """Summary of one category (or the average): AP in [0, 1], ATE metres, ASE in [0, 1], AOE radians, CDS."""
+
+    ap: float
+    ate: float
+    ase: float
+    aoe: float
+    cds: float
+
+    def to_json(self) -> dict[str, float]:
+        return {"AP": self.ap, "ATE": self.ate, "ASE": self.ase, "AOE": self.aoe, "CDS": self.cds}
+
+
+def yaw_from_quat(quat_wxyz: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(N,) yaw: z of the extrinsic xyz Euler angles (av2's ``mat_to_xyz(quat_to_mat(q))[..., 2]``)."""
+    if len(quat_wxyz) == 0:
+        return np.zeros(0)
+    mat = Rotation.from_quat(quat_wxyz[:, [1, 2, 3, 0]]).as_matrix()
+    return np.asarray(Rotation.from_matrix(mat).as_euler("xyz", degrees=False)[:, 2])
+
+
+def wrap_angles(angles: NDArray[np.float64], period: float = np.pi) -> NDArray[np.float64]:
+    """Absolute angle error mapped to [0, pi) as av2's ``wrap_angles``."""
+    angles = np.abs(angles)
+    divs, mods = np.divmod(angles, period)
+    return np.where(divs != 0, period - mods, angles)
+
+
+def average_precision(tps: NDArray[np.bool_], num_gts: int, num_samples: int = NUM_RECALL_SAMPLES) -> float:
+    """AP of detections ``tps`` (K,) bool ranked by score against ``num_gts`` ground truths (VOC envelope)."""
+    cum_tp = np.cumsum(tps)
+    cum_fp = np.cumsum(~tps)
+    precision = cum_tp / (cum_tp + cum_fp + _EPS)
+    recall = cum_tp / num_gts
+    precision = np.maximum.accumulate(precision[::-1])[::-1]
+    sampled = np.interp(np.linspace(0, 1, num_samples, endpoint=True), recall, precision, right=0)
+    return float(np.mean(sampled))
+
+
+def _cuboid_vertices(
+    translation: NDArray[np.float64], dims: NDArray[np.float64], quat_wxyz: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """(N, 8, 3) cuboid corners in the frame of ``translation``."""
+    signs = np.array([[sx, sy, sz] for sx in (1, -1) for sy in (1, -1) for sz in (1, -1)], float) / 2.0
+    rot = Rotation.from_quat(quat_wxyz[:, [1, 2, 3, 0]]).as_matrix()
+    local = signs[None] * dims[:, None, :]
+    return np.einsum("nij,nkj->nki", rot, local) + translation[:, None, :]
+
+
+class RoiFilter:
+    """Region-of-interest test from each log's map (needs ``av2``: see the module docstring).
+
+    ``mask(table)`` -> (N,) bool: True when any cuboid vertex lies in the ROI raster (av2's rule).
+    """
+
+    def __init__(self, dataset_dir: str | Path) -> None:
+        try:
+            from av2.map.map_api import ArgoverseStaticMap, RasterLayerType
+            from av2.utils.io import read_city_SE3_ego
+        except ImportError as e:  # pragma: no cover - depends on the optional package
+            raise ImportError(
+                "ROI filtering (--dataset-dir) needs the av2 package (pip install --no-deps av2==0.3.6 "
+                "plus its evaluator imports: see docs/metrics.md)"
+            ) from e
+        self._root = Path(dataset_dir)
+        if not self._root.is_dir():
+            raise FileNotFoundError(f"dataset directory not found: {self._root}")
+        self._avm_cls, self._layer, self._read_poses = (
+            ArgoverseStaticMap,
+            RasterLayerType.ROI,
+            read_city_SE3_ego,
+        )
+        self._cache: dict[str, tuple[object, dict[int, object]]] = {}
+
+    def _log(self, log_id: str) -> tuple[object, dict[int, object]]:
+        if log_id not in self._cache:
+            log_dir = self._root / log_id
+            if not (log_dir / "map").is_dir():
+                raise FileNotFoundError(f"log {log_id}: no map folder under {log_dir}")
+            avm = self._avm_cls.from_map_dir(log_dir / "map", build_raster=True)
+            self._cache[log_id] = (avm, self._read_poses(log_dir))
+        return self._cache[log_id]
+
+    def mask(self, table: Av2Table) -> NDArray[np.bool_]:
+        out = np.zeros(len(table), bool)
+        keys = np.char.add(np.char.add(table.log_id, ":"), table.timestamp_ns.astype(str))
+        for key in np.unique(keys):
+            rows = np.flatnonzero(keys == key)
+            log_id, ts = str(key).rsplit(":", 1)
+            avm, poses = self._log(log_id)
+            if int(ts) not in poses:
+                raise KeyError(f"log {log_id}: no ego pose at timestamp_ns {ts}")
+            pose = poses[int(ts)]
+            verts = _cuboid_vertices(table.translation[rows], table.dims[rows], table.quat_wxyz[rows])
+            city = verts.reshape(-1, 3) @ np.asarray(pose.rotation).T + np.asarray(pose.translation)  # type: ignore[attr-defined]
+            inside = avm.get_raster_layer_points_boolean(city[:, :2], self._layer)  # type: ignore[attr-defined]
+            out[rows] = np.asarray(inside, bool).reshape(-1, 8).any(axis=1)
+        return out
+
+
+def _group_bounds(keys: Sequence[NDArray[np.generic]]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Stable lexicographic order of rows by ``keys`` (first key most significant) and group start offsets."""
+    n = len(keys[0])
+    if n == 0:
+        return np.zeros(0, np.int64), np.zeros(1, np.int64)
+    order = np.lexsort(tuple(reversed(keys)))
+    change = np.zeros(n, bool)
+    change[0] = True
+    for k in keys:
+        ks = k[order]
+        change[1:] |= ks[1:] != ks[:-1]
+    starts = np.flatnonzero(change)
+    return order.astype(np.int64), np.append(starts, n).astype(np.int64)
+
+
+def evaluate_av2(
+    gt: Av2Table,
+    pred: Av2Table,
+    categories: Sequence[str] = AV2_COMPETITION_CATEGORIES,
+    max_range_m: float = MAX_RANGE_M,
+    max_detections_per_category: int = MAX_DETECTIONS_PER_CATEGORY,
+    dataset_dir: str | Path | None = None,
+    affinity_thresholds_m: Sequence[float] = AFFINITY_THRESHOLDS_M,
+    num_recall_samples: int = NUM_RECALL_SAMPLES,
+) -> dict[str, Av2Metric]:
+    """AV2 metrics per category and ``AVERAGE_METRICS`` (see the module docstring for every rule).
+
+    gt, pred: validated tables (``num_interior_pts`` / ``score``). ``dataset_dir``: the split root holding
+    ``<log_id>/map`` and ``<log_id>/city_SE3_egovehicle.feather``; when given, only objects in the ROI count.
+    """
+    if pred.score is None:
+        raise KeyError(f"{pred.source}: prediction table has no column 'score'")
+    if gt.num_interior_pts is None:
+        raise KeyError(f"{gt.source}: ground-truth table has no column 'num_interior_pts'")
+    if len(gt) == 0:
+        raise ValueError(f"{gt.source}: the ground-truth table is empty; nothing to evaluate")
+    if len(pred) == 0:
+        warnings.warn(f"{pred.source}: no predictions; every AP is 0", RuntimeWarning, stacklevel=2)
+    unknown = sorted(set(categories) - set(AV2_COMPETITION_CATEGORIES))
+    if unknown:
+        raise ValueError(f"categories: unknown AV2 competition categories {unknown}")
+    thresholds = tuple(float(t) for t in affinity_thresholds_m)
+    tp_index = len(thresholds) // 2  # av2 reads the TP errors at the middle threshold (2 m by default)
+    tp_threshold = thresholds[tp_index]
+
+    roi = RoiFilter(dataset_dir) if dataset_dir is not None else None
+    g_ok = (np.linalg.norm(gt.translation, axis=1) < max_range_m) & (gt.num_interior_pts > 0)
+    if roi is not None:
+        g_ok &= roi.mask(gt)
+    p_roi = roi.mask(pred) if roi is not None else np.ones(len(pred), bool)
+    p_in_range = np.linalg.norm(pred.translation, axis=1) < max_range_m
+
+    n_t = len(thresholds)
+    p_tp = np.zeros((len(pred), n_t), bool)
+    p_err = np.tile(_TP_NORMALIZATION, (len(pred), 1))
+    p_eval = np.zeros(len(pred), bool)
+    p_yaw, g_yaw = yaw_from_quat(pred.quat_wxyz), yaw_from_quat(gt.quat_wxyz)
+
+    # Group both tables by (log_id, timestamp_ns, category) in av2's (stable, lexicographic) order.
+    g_order, g_starts = _group_bounds([gt.log_id, gt.timestamp_ns, gt.category])
+    g_groups = {
+        (str(gt.log_id[g_order[s]]), int(gt.timestamp_ns[g_order[s]]), str(gt.category[g_order[s]])): g_order[
+            s:e
+        ]
+        for s, e in zip(g_starts[:-1], g_starts[1:])
+    }
+    p_order, p_starts = _group_bounds([pred.log_id, pred.timestamp_ns, pred.category])
+    wanted = set(categories)
+    for s, e in zip(p_starts[:-1], p_starts[1:]):
+        rows = p_order[s:e]
+        key = (str(pred.log_id[rows[0]]), int(pred.timestamp_ns[rows[0]]), str(pred.category[rows[0]]))
+        if key[2] not in wanted:
+            continue
+        rows = rows[np.argsort(-pred.score[rows])]  # av2's (unstable) ranking, on the same array order
+        ok = p_in_range[rows] & p_roi[rows]
+        cum = np.cumsum(ok)
+        over = np.flatnonzero(cum > max_detections_per_category)
+        if len(over):
+            ok[over[0] :] = False
+        p_eval[rows] = ok
+        g_rows = g_groups.get(key, np.zeros(0, np.int64))
+        g_rows = g_rows[g_ok[g_rows]]
+        d_rows = rows[ok]
+        if len(d_rows) == 0 or len(g_rows) == 0:
+            continue
+        dist = cdist(pred.translation[d_rows], gt.translation[g_rows])
+        nearest = dist.argmin(axis=1)
+        nearest_dist = dist[np.arange(len(d_rows)), nearest]
+        assigned_gt, first_dt = np.unique(nearest, return_index=True)
+        for i, t in enumerate(thresholds):
+            hit = nearest_dist[first_dt] < t
+            p_tp[d_rows[first_dt[hit]], i] = True
+            if i == tp_index and hit.any():
+                dts, gts = d_rows[first_dt[hit]], g_rows[assigned_gt[hit]]
+                ate = np.linalg.norm(pred.translation[dts] - gt.translation[gts], axis=1)
+                inter = np.minimum(pred.dims[dts], gt.dims[gts]).prod(axis=1)
+                union = np.maximum(pred.dims[dts], gt.dims[gts]).prod(axis=1)
+                aoe = wrap_angles(p_yaw[dts] - g_yaw[gts])
+                p_err[dts] = np.stack([ate, 1.0 - inter / union, aoe], axis=1)
+
+    # Global ranking: av2 stable-sorts by score the table already sorted by (log_id, timestamp_ns, category).
+    ranked = p_order[np.argsort(-pred.score[p_order], kind="stable")] if len(pred) else p_order
+    norm = np.array([tp_threshold, 1.0, np.pi])
+    out: dict[str, Av2Metric] = {}
+    for cat in categories:
+        num_gts = int((g_ok & (gt.category == cat)).sum())
+        if num_gts == 0:
+            out[cat] = Av2Metric(0.0, tp_threshold, 1.0, float(np.pi), 0.0)
+            continue
+        rows = ranked[(pred.category[ranked] == cat) & p_eval[ranked]]
+        aps = [
+            average_precision(p_tp[rows, i], num_gts, num_recall_samples) if len(rows) else 0.0
+            for i in range(n_t)
+        ]
+        mean_ap = float(np.mean(aps))
+        is_tp = p_tp[rows, tp_index]
+        errors = p_err[rows[is_tp]].mean(axis=0) if is_tp.any() else norm.copy()
+        cds = mean_ap * float(np.mean(1.0 - errors / norm))
+        out[cat] = Av2Metric(mean_ap, float(errors[0]), float(errors[1]), float(errors[2]), cds)
+    values = np.array([[m.ap, m.ate, m.ase, m.aoe, m.cds] for m in out.values()])
+    out["AVERAGE_METRICS"] = Av2Metric(*(float(v) for v in values.mean(axis=0)))
+    return out
+
+
+def metrics_to_json(metrics: dict[str, Av2Metric]) -> dict[str, dict[str, float]]:
+    """The CLI's JSON: category (and ``AVERAGE_METRICS``) -> {"AP", "ATE", "ASE", "AOE", "CDS"}."""
+    return {name: m.to_json() for name, m in metrics.items()}
