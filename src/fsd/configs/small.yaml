@@ -56,4 +56,3 @@ train:
   device: auto
 eval:
   split: val
-  iou_thresholds: {Vehicle: 0.7, Pedestrian: 0.5, Cyclist: 0.5}

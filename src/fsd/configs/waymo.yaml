@@ -38,4 +38,3 @@ train:
   copy_paste_off_epochs: 1
 eval:
   split: validation
-  iou_thresholds: {Vehicle: 0.7, Pedestrian: 0.5, Cyclist: 0.5}

@@ -165,9 +165,9 @@ class GTDatabase:
         width = frame.boxes.tensor.shape[1]
         cand = np.stack([self._box_like(s.box, width) for s in chosen])
         existing = frame.boxes.tensor
-        hits_gt = (
-            bev_overlaps(cand, existing).any(axis=1) if len(existing) else np.zeros(len(cand), dtype=bool)
-        )
+        hits_gt: NDArray[np.bool_] = np.zeros(len(cand), dtype=bool)
+        if len(existing):
+            hits_gt = np.asarray(bev_overlaps(cand, existing).any(axis=1))
         mutual = bev_overlaps(cand, cand)
         accepted: list[int] = []
         for i in range(len(cand)):

@@ -82,7 +82,7 @@ def range_crop(frame: Frame, point_range: tuple[float, ...] | NDArray[np.floatin
     if r.shape != (6,) or not (r[:3] < r[3:]).all():
         raise ValueError(f"point_range must be (x_min, y_min, z_min, x_max, y_max, z_max), got {r.tolist()}")
     xyz = frame.xyz
-    keep = ((xyz >= r[:3]) & (xyz < r[3:])).all(axis=1)
+    keep: NDArray[np.bool_] = np.asarray(((xyz >= r[:3]) & (xyz < r[3:])).all(axis=1))
     out = frame.select_points(keep)
     if len(frame.boxes):
         ctr = frame.boxes.center

@@ -11,10 +11,15 @@ import os
 import random
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
+from torch import nn
+
+if TYPE_CHECKING:
+    from fsd.engine.config import RunConfig
+    from fsd.models.config import FSDConfig
 
 FORMAT_VERSION = 1
 
@@ -83,3 +88,30 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     if data.get("format_version", 0) > FORMAT_VERSION:
         raise ValueError(f"checkpoint {path}: format {data['format_version']} is newer than {FORMAT_VERSION}")
     return data
+
+
+def build_model(config: FSDConfig) -> nn.Module:
+    """The FSD detector of a model config."""
+    from fsd.models.fsd import FSD
+
+    return FSD(config)
+
+
+def model_from_checkpoint(
+    path: str | Path, device: str | torch.device = "cpu"
+) -> tuple[nn.Module, RunConfig]:
+    """The detector and the resolved run config stored in a checkpoint (weights loaded, eval mode)."""
+    from fsd.config import from_dict
+    from fsd.engine.config import RunConfig
+
+    state = load_checkpoint(path, map_location=device)
+    if "config" not in state:
+        raise ValueError(f"checkpoint {path}: no 'config' entry; it was not written by fsd train")
+    cfg = from_dict(RunConfig, state["config"])
+    model = build_model(cfg.model)
+    try:
+        model.load_state_dict(state["model"])
+    except RuntimeError as e:
+        raise ValueError(f"checkpoint {path}: weights do not fit the model of its config: {e}") from e
+    model.to(device).eval()
+    return model, cfg

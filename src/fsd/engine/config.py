@@ -80,15 +80,15 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class EvalConfig:
-    """Evaluation: which split, batch size, and the AV2-style maximum range (metres)."""
+    """Evaluation: which split, batch size, and the AV2-style maximum range (metres).
+
+    IoU thresholds are Waymo's (0.7 vehicle, 0.5 pedestrian / cyclist), fixed in ``fsd.eval.waymo``.
+    """
 
     split: str = "val"
     batch_size: int = 1
     frame_stride: int = 1
     max_range: float = 200.0
-    iou_thresholds: dict[str, float] = field(
-        default_factory=lambda: {"Vehicle": 0.7, "Pedestrian": 0.5, "Cyclist": 0.5}
-    )
 
 
 @dataclass(frozen=True)

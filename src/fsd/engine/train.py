@@ -72,7 +72,8 @@ def seed_everything(seed: int) -> None:
 
 def param_groups(model: nn.Module, weight_decay: float) -> list[dict[str, Any]]:
     """Two AdamW groups: weight decay on weight matrices / kernels, none on norm parameters and biases."""
-    decay, no_decay = [], []
+    decay: list[nn.Parameter] = []
+    no_decay: list[nn.Parameter] = []
     for name, p in model.named_parameters():
         if not p.requires_grad:
             continue
@@ -104,7 +105,7 @@ class ResumableSampler(torch.utils.data.Sampler[int]):
     """A :class:`DistributedSampler` whose epoch can start after the first ``skip`` samples (for resume)."""
 
     def __init__(self, dataset: DetectionDataset, info: DistInfo, seed: int) -> None:
-        self.inner = DistributedSampler(
+        self.inner: DistributedSampler[int] = DistributedSampler(
             dataset, num_replicas=info.world_size, rank=info.rank, shuffle=True, seed=seed, drop_last=False
         )
         self.skip = 0

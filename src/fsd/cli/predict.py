@@ -1,0 +1,44 @@
+"""``fsd predict CONFIG --ckpt CKPT --data DIR --out FILE [--format waymo|av2] [--gt FILE]``."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = subparsers.add_parser(
+        "predict",
+        help="write predictions for `fsd metrics` (Waymo parquet or AV2 feather)",
+        description="Format from the extension (.parquet = waymo, .feather = av2) unless --format is given.",
+    )
+    p.add_argument("config", help="YAML file or packaged config name (small, waymo, av2)")
+    p.add_argument("--ckpt", required=True, help="checkpoint written by fsd train")
+    p.add_argument("--data", required=True, help="a dataset root, split or log")
+    p.add_argument("--out", required=True, help="prediction file (.parquet or .feather)")
+    p.add_argument("--format", choices=("waymo", "av2"), help="file format (default: from --out's extension)")
+    p.add_argument("--split", help="split under --data (default eval.split when that folder exists)")
+    p.add_argument("--gt", help="also write the matching ground-truth table here")
+    p.add_argument("--device", default="auto")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from fsd.engine.checkpoint import model_from_checkpoint
+    from fsd.engine.config import load_run_config
+    from fsd.engine.data import eval_dataset, open_split
+    from fsd.engine.distributed import pick_device
+    from fsd.engine.evaluate import run_inference
+    from fsd.engine.predict import format_from_path, write_predictions
+
+    fmt = format_from_path(args.out, args.format)
+    cfg = load_run_config(args.config, [f"data.root={args.data}"])
+    device = pick_device(args.device)
+    model, ckpt_cfg = model_from_checkpoint(args.ckpt, device)
+    cfg = replace(cfg, model=ckpt_cfg.model)
+    dataset = eval_dataset(cfg, open_split(args.data, args.split or cfg.eval.split))
+    frames, dets = run_inference(model, dataset, cfg.model.point_channels, device, cfg.eval.batch_size)
+    rows = write_predictions(frames, dets, args.out, fmt, args.gt)
+    print(f"wrote {rows} {fmt} predictions for {len(frames)} sweeps to {args.out}")
+    return 0
