@@ -351,3 +351,57 @@ def open_av2_log(
         )
 
     return Sequence(log_id=log_id, timestamps_ns=stamps, poses=poses, loader=load)
+
+
+# ----------------------------------------------------------------------------------------------- predictions
+PREDICTION_COLUMNS: tuple[str, ...] = ("log_id", "timestamp_ns", "category", *_BOX_FLOAT_COLUMNS, "score")
+
+
+@dataclass(frozen=True)
+class AV2Predictions:
+    """Detections in the AV2 evaluation feather format (one row per box, ego frame at ``timestamp_ns``).
+
+    log_ids / categories (K,) str; timestamps_ns (K,) int64; boxes (K, 7) internal convention; scores (K,).
+    """
+
+    log_ids: NDArray[np.str_]
+    timestamps_ns: NDArray[np.int64]
+    boxes: Boxes3D
+    categories: NDArray[np.str_]
+    scores: NDArray[np.float64]
+
+    def __len__(self) -> int:
+        return int(len(self.scores))
+
+    def select(self, log_id: str | None = None, timestamp_ns: int | None = None) -> AV2Predictions:
+        """The rows of one log and/or one sweep."""
+        keep = np.ones(len(self), dtype=bool)
+        if log_id is not None:
+            keep &= self.log_ids == log_id
+        if timestamp_ns is not None:
+            keep &= self.timestamps_ns == timestamp_ns
+        return AV2Predictions(
+            self.log_ids[keep], self.timestamps_ns[keep], self.boxes[keep], self.categories[keep],
+            self.scores[keep],
+        )  # fmt: skip
+
+
+def read_predictions(path: Path | str) -> AV2Predictions:
+    """An AV2 predictions feather (columns :data:`PREDICTION_COLUMNS`); errors name the file and column."""
+    path = Path(path)
+    table = read_feather(path, PREDICTION_COLUMNS, "AV2 predictions")
+    vals = {c: numeric_column(table, c, path).astype(np.float64) for c in (*_BOX_FLOAT_COLUMNS, "score")}
+    for c, v in vals.items():
+        _require_finite(v, c, path)
+    boxes = Boxes3D.from_av2(
+        np.stack([vals["tx_m"], vals["ty_m"], vals["tz_m"]], axis=1),
+        np.stack([vals["length_m"], vals["width_m"], vals["height_m"]], axis=1),
+        np.stack([vals["qw"], vals["qx"], vals["qy"], vals["qz"]], axis=1),
+    )
+    return AV2Predictions(
+        log_ids=string_column(table, "log_id", path),
+        timestamps_ns=numeric_column(table, "timestamp_ns", path, np.int64).astype(np.int64),
+        boxes=boxes,
+        categories=string_column(table, "category", path),
+        scores=vals["score"],
+    )
