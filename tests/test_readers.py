@@ -212,11 +212,19 @@ def test_av2_tiny_log_round_trip(tmp_path: Path) -> None:
 
 
 def test_av2_reads_synthetic_logs_unchanged(tmp_path: Path) -> None:
-    synth = pytest.importorskip("fsd.data.synthetic", reason="the synthetic world has not landed")
-    writer = getattr(synth, "write_dataset", None) or getattr(synth, "synthesize_dataset", None)
-    if writer is None:
-        pytest.skip("fsd.data.synthetic has no write_dataset yet")
-    pytest.skip("synthetic writer API not wired into this test yet")
+    synth = pytest.importorskip("fsd.data.synthetic", reason="the synthetic world is not in this checkout")
+    config = synth.WorldConfig(sensor=synth.SensorConfig(beams=16, azimuth_resolution_deg=0.8))
+    synth.write_dataset(tmp_path, split="val", num_logs=1, num_frames=2, seed=3, config=config, progress=None)
+    assert detect_layout(tmp_path) == "av2"
+    (seq,) = open_dataset(tmp_path)
+    assert len(seq) == 2
+    for frame in seq:
+        assert frame.channels == ("x", "y", "z", "intensity") and frame.num_points > 1000
+        assert len(frame.boxes) > 0 and set(frame.class_names) <= set(AV2_CATEGORIES)
+        # The stored counts are reproduced on the points as read back (float16 on disk).
+        assert _shapely_counts(frame.xyz.astype(np.float64), frame.boxes) == list(frame.num_interior_pts)
+    rel = seq.relative_pose(int(seq.timestamps_ns[1]), int(seq.timestamps_ns[0]))
+    np.testing.assert_allclose(rel[:3, :3] @ rel[:3, :3].T, np.eye(3), atol=1e-9)
 
 
 # ------------------------------------------------------------------------------------------ AV2, bad input
