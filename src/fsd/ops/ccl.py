@@ -1,0 +1,360 @@
+"""Connected components of points under a distance threshold, in BEV (xy) or 3D, in pure torch.
+
+Two points are connected when ``||p_i - p_j|| <= radius`` (``scipy.spatial.cKDTree.query_pairs``'s rule, squared
+distances in float64); components never span two batch samples or two classes. Memory is linear in the number of
+points and neighbour pairs (no N x N matrix):
+
+1. hash points into cells of side ``radius`` (key packs sample, class and cell), sort by key;
+2. for the cell itself and half of its neighbour cells (4 + 1 in 2D, 13 + 1 in 3D), enumerate candidate pairs
+   and keep those within ``radius``;
+3. label propagation with hooking and pointer jumping: every node points to a node of its component with a lower
+   index, edges whose ends already agree are dropped each round, and the fixed point labels each component by its
+   lowest point index, so labels ``0..K-1`` come out in order of first appearance.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import torch
+from torch import Tensor
+
+# Enumerate candidate pairs in chunks of about this many, to bound temporary memory.
+_PAIR_CHUNK = 1 << 22
+# First batch of undecided cell pairs checked point by point (later batches double).
+_FIRST_BATCH = 1024
+
+
+def _half_stencil(dim: int) -> list[tuple[int, ...]]:
+    """Neighbour cell offsets with the zero offset first and one of each (+o, -o) pair."""
+    offs = [o for o in itertools.product((-1, 0, 1), repeat=dim) if o > (0,) * dim]
+    return [(0,) * dim, *offs]
+
+
+def _check_ids(ids: Tensor | None, n: int, name: str, dev: torch.device) -> Tensor:
+    if ids is None:
+        return torch.zeros(n, dtype=torch.int64, device=dev)
+    if not isinstance(ids, Tensor) or ids.dtype != torch.int64 or ids.shape != (n,):
+        raise ValueError(
+            f"connected_components: {name} must be an int64 tensor of shape ({n},), got "
+            f"{getattr(ids, 'dtype', type(ids))} {tuple(getattr(ids, 'shape', ()))}"
+        )
+    if n and int(ids.min()) < 0:
+        raise ValueError(f"connected_components: {name} has a negative value {int(ids.min())}")
+    return ids.to(dev)
+
+
+def _segment_pairs(first: Tensor, start: Tensor, length: Tensor) -> tuple[Tensor, Tensor]:
+    """Expand (first[i], start[i] + k) for k < length[i]: (P,), (P,) int64."""
+    total = int(length.sum())
+    rows = torch.repeat_interleave(torch.arange(first.numel(), device=first.device), length, output_size=total)
+    seg_start = torch.cumsum(length, 0) - length
+    within = torch.arange(total, device=first.device) - seg_start[rows]
+    return first[rows], start[rows] + within
+
+
+def radius_pairs(points: Tensor, radius: float, group: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """All pairs (i < j) with ``||p_i - p_j|| <= radius`` and ``group[i] == group[j]``.
+
+    Args:
+        points: (N, D) float, D in {2, 3}, metres (computed in float64).
+        radius: >= 0 metres.
+        group: (N,) int64 >= 0, pairs only within a group (default: one group).
+
+    Returns:
+        (i (P,), j (P,)) int64 with i < j, in no particular order.
+    """
+    n, dim = points.shape
+    dev = points.device
+    p = points.to(torch.float64)
+    group = torch.zeros(n, dtype=torch.int64, device=dev) if group is None else group
+    empty = torch.zeros(0, dtype=torch.int64, device=dev)
+    if n < 2:
+        return empty, empty
+    if radius == 0.0:
+        # Only coincident points connect: group equal rows.
+        _, inv = torch.unique(torch.cat([group[:, None].to(torch.float64), p], 1), dim=0, return_inverse=True)
+        order = torch.argsort(inv, stable=True)
+        same = inv[order][1:] == inv[order][:-1]
+        a, b = order[:-1][same], order[1:][same]
+        return torch.minimum(a, b), torch.maximum(a, b)
+    # Cells slightly larger than the radius, so that float rounding in p / cell can never put two points within
+    # the radius more than one cell apart.
+    cell = torch.floor(p / (radius * (1.0 + 1e-9))).to(torch.int64)
+    cell = cell - cell.min(0).values + 1  # >= 1 so that neighbours (-1) stay >= 0 without wrapping
+    span = cell.max(0).values + 2
+    key = group.clone()
+    for d in range(dim):
+        key = key * int(span[d]) + cell[:, d]
+    limit = int(group.max() + 1)
+    for d in range(dim):
+        limit *= int(span[d])
+    if limit >= 2**62:
+        raise ValueError(
+            f"connected_components: the cell grid is too large to hash ({limit} cells); the points span "
+            f"{(p.max(0).values - p.min(0).values).tolist()} m at radius {radius}"
+        )
+    order = torch.argsort(key)
+    skey = key[order]
+    ps = p[order]
+    ukey, counts = torch.unique_consecutive(skey, return_counts=True)
+    starts = torch.cumsum(counts, 0) - counts
+    cell_of = torch.repeat_interleave(torch.arange(ukey.numel(), device=dev), counts)
+    pos = torch.arange(n, device=dev)
+    r2 = float(radius) * float(radius)
+    out_i: list[Tensor] = []
+    out_j: list[Tensor] = []
+    strides = [1] * dim
+    for d in range(dim - 2, -1, -1):
+        strides[d] = strides[d + 1] * int(span[d + 1])
+    for off in _half_stencil(dim):
+        delta = sum(o * s for o, s in zip(off, strides))
+        if delta == 0:
+            # Same cell: partners after me in the sorted order.
+            first = pos
+            start = pos + 1
+            length = starts[cell_of] + counts[cell_of] - start
+        else:
+            target = ukey + delta
+            hit = torch.searchsorted(ukey, target).clamp(max=ukey.numel() - 1)
+            found = ukey[hit] == target
+            # Per point: the neighbour cell's segment (empty when the cell is not occupied).
+            first = pos
+            start = starts[hit][cell_of]
+            length = torch.where(found, counts[hit], 0)[cell_of]
+        keep = length > 0
+        first, start, length = first[keep], start[keep], length[keep]
+        if first.numel() == 0:
+            continue
+        csum = torch.cumsum(length, 0)
+        m = first.numel()
+        lo, done = 0, 0
+        while lo < m:
+            # Rows [lo, hi) expand to at most _PAIR_CHUNK candidates (at least one row).
+            hi = max(int(torch.searchsorted(csum, done + _PAIR_CHUNK, right=True)), lo + 1)
+            a, b = _segment_pairs(first[lo:hi], start[lo:hi], length[lo:hi])
+            diff = ps[a] - ps[b]
+            d2 = diff[:, 0] * diff[:, 0]
+            for d in range(1, dim):
+                d2 = d2 + diff[:, d] * diff[:, d]
+            close = d2 <= r2
+            out_i.append(a[close])
+            out_j.append(b[close])
+            done = int(csum[hi - 1])
+            lo = hi
+    if not out_i:
+        return empty, empty
+    a = order[torch.cat(out_i)]
+    b = order[torch.cat(out_j)]
+    return torch.minimum(a, b), torch.maximum(a, b)
+
+
+def components_from_edges(num_nodes: int, i: Tensor, j: Tensor) -> Tensor:
+    """Connected components of an undirected graph: (N,) int64 labels 0..K-1 in order of first appearance."""
+    if num_nodes == 0:
+        return torch.zeros(0, dtype=torch.int64, device=i.device)
+    return _first_appearance(_propagate(torch.arange(num_nodes, device=i.device), i, j), num_nodes)
+
+
+def _first_appearance(labels: Tensor, num_labels: int) -> Tensor:
+    """Relabel (N,) ids in ``[0, num_labels)`` to 0..K-1 in order of each id's lowest point index."""
+    n = labels.numel()
+    dev = labels.device
+    first = torch.full((num_labels,), n, dtype=torch.int64, device=dev)
+    first.scatter_reduce_(0, labels, torch.arange(n, device=dev), "amin")
+    rank = torch.empty_like(first)
+    rank[torch.argsort(first)] = torch.arange(num_labels, device=dev)
+    return rank[labels]
+
+
+def _components_by_cells(p: Tensor, radius: float, group: Tensor) -> tuple[Tensor, int]:
+    """Component of each point via sub-cells of side radius / sqrt(D): ((N,) int64 root cell, number of cells).
+
+    Points sharing a sub-cell are always within the radius, so sub-cells are the graph's nodes. A pair of nearby
+    sub-cells is linked outright when the bounding boxes of their points are entirely within the radius, skipped
+    when they are farther apart than it, and otherwise decided point by point, but only when the two sub-cells are
+    not already known to be connected.
+    """
+    n, dim = p.shape
+    dev = p.device
+    r2 = radius * radius
+    side = radius / dim**0.5 * (1.0 - 1e-7)  # margin: in-cell distances stay < radius despite rounding
+    cell = torch.floor(p / side).to(torch.int64)
+    cell = cell - cell.min(0).values + 2  # >= 2 so that neighbours (-2) stay >= 0 without wrapping
+    span = cell.max(0).values + 3
+    limit = int(group.max() + 1)
+    for d in range(dim):
+        limit *= int(span[d])
+    if limit >= 2**62:
+        raise ValueError(
+            f"connected_components: the cell grid is too large to hash ({limit} cells); the points span "
+            f"{(p.max(0).values - p.min(0).values).tolist()} m at radius {radius}"
+        )
+    key = group.clone()
+    for d in range(dim):
+        key = key * int(span[d]) + cell[:, d]
+    order = torch.argsort(key)
+    skey = key[order]
+    ps = p[order]
+    ukey, cell_of, counts = torch.unique_consecutive(skey, return_inverse=True, return_counts=True)
+    nc = ukey.numel()
+    starts = torch.cumsum(counts, 0) - counts
+    idx = cell_of[:, None].expand(n, dim)
+    bmin = ps.new_empty(nc, dim).scatter_reduce_(0, idx, ps, "amin", include_self=False)
+    bmax = ps.new_empty(nc, dim).scatter_reduce_(0, idx, ps, "amax", include_self=False)
+    strides = [1] * dim
+    for d in range(dim - 2, -1, -1):
+        strides[d] = strides[d + 1] * int(span[d + 1])
+    sure_a: list[Tensor] = []
+    sure_b: list[Tensor] = []
+    maybe_a: list[Tensor] = []
+    maybe_b: list[Tensor] = []
+    maybe_d: list[Tensor] = []
+    cells = torch.arange(nc, device=dev)
+    for off in itertools.product(range(-2, 3), repeat=dim):
+        if not off > (0,) * dim:
+            continue
+        gap2 = sum((max(abs(o) - 1, 0) * side) ** 2 for o in off)
+        if gap2 > r2:
+            continue
+        target = ukey + sum(o * s for o, s in zip(off, strides))
+        hit = torch.searchsorted(ukey, target).clamp(max=nc - 1)
+        found = ukey[hit] == target
+        a, b = cells[found], hit[found]
+        far = torch.maximum(bmax[a] - bmin[b], bmax[b] - bmin[a])
+        near = torch.clamp(torch.maximum(bmin[b] - bmax[a], bmin[a] - bmax[b]), min=0)
+        far2 = (far * far).sum(1)
+        near2 = (near * near).sum(1)
+        sure = far2 <= r2
+        maybe = ~sure & (near2 <= r2)
+        sure_a.append(a[sure])
+        sure_b.append(b[sure])
+        maybe_a.append(a[maybe])
+        maybe_b.append(b[maybe])
+        maybe_d.append(near2[maybe])
+    ea, eb = torch.cat(sure_a), torch.cat(sure_b)
+    labels = _propagate(cells.clone(), ea, eb)
+    # Closest cell pairs first: they are the likeliest links, and each batch's links let later batches skip
+    # cell pairs already connected. Batches grow geometrically, so there are O(log) of them.
+    by_gap = torch.argsort(torch.cat(maybe_d))
+    ma, mb = torch.cat(maybe_a)[by_gap], torch.cat(maybe_b)[by_gap]
+    bounds = [0]
+    while bounds[-1] < ma.numel():
+        bounds.append(min(ma.numel(), max(_FIRST_BATCH, 2 * bounds[-1])))
+    for lo, hi in zip(bounds[:-1], bounds[1:]):
+        a, b = ma[lo:hi], mb[lo:hi]
+        open_ = labels[a] != labels[b]
+        a, b = a[open_], b[open_]
+        if a.numel() == 0:
+            continue
+        # Every point of cell a against every point of cell b (pairs expanded in bounded batches).
+        na = counts[a]
+        rows_a = torch.repeat_interleave(torch.arange(a.numel(), device=dev), na)
+        pa = starts[a][rows_a] + (torch.arange(rows_a.numel(), device=dev) - (torch.cumsum(na, 0) - na)[rows_a])
+        pb_start, pb_len = starts[b][rows_a], counts[b][rows_a]
+        i, j = _close_pairs(ps, pa, pb_start, pb_len, r2)
+        linked = torch.unique(cell_of[i] * nc + cell_of[j])
+        la, lb = linked // nc, linked % nc
+        labels = _propagate(labels, la, lb)
+    point_label = torch.empty(n, dtype=torch.int64, device=dev)
+    point_label[order] = labels[cell_of]
+    return point_label, nc
+
+
+def _close_pairs(ps: Tensor, first: Tensor, start: Tensor, length: Tensor, r2: float) -> tuple[Tensor, Tensor]:
+    """Pairs (first[k], start[k] + t), t < length[k], whose squared distance is <= r2 (sorted-point indices)."""
+    out_i: list[Tensor] = []
+    out_j: list[Tensor] = []
+    keep = length > 0
+    first, start, length = first[keep], start[keep], length[keep]
+    m = first.numel()
+    if m == 0:
+        e = torch.zeros(0, dtype=torch.int64, device=ps.device)
+        return e, e
+    csum = torch.cumsum(length, 0)
+    lo, done = 0, 0
+    dim = ps.shape[1]
+    while lo < m:
+        # Rows [lo, hi) expand to at most _PAIR_CHUNK candidates (at least one row).
+        hi = max(int(torch.searchsorted(csum, done + _PAIR_CHUNK, right=True)), lo + 1)
+        a, b = _segment_pairs(first[lo:hi], start[lo:hi], length[lo:hi])
+        diff = ps[a] - ps[b]
+        d2 = diff[:, 0] * diff[:, 0]
+        for d in range(1, dim):
+            d2 = d2 + diff[:, d] * diff[:, d]
+        close = d2 <= r2
+        out_i.append(a[close])
+        out_j.append(b[close])
+        done = int(csum[hi - 1])
+        lo = hi
+    return torch.cat(out_i), torch.cat(out_j)
+
+
+def _propagate(labels: Tensor, i: Tensor, j: Tensor) -> Tensor:
+    """Merge the components of ``labels`` along the edges (i, j).
+
+    ``labels`` (N,) int64 is a forest of rooted trees, fully compressed (every node points at its root, a root at
+    itself) with ``labels[k] <= k``. Each round hooks the larger root of every disagreeing edge onto the smaller
+    one, then pointer-jumps until compressed again. Only roots are ever re-pointed, so trees only merge and an edge
+    whose ends agree keeps agreeing: it is dropped. Returns labels pointing at each component's lowest node.
+    """
+    src, dst = i, j
+    while src.numel():
+        ls, ld = labels[src], labels[dst]
+        new = labels.clone()
+        new.scatter_reduce_(0, torch.maximum(ls, ld), torch.minimum(ls, ld), "amin")
+        while True:
+            jumped = new[new]
+            if torch.equal(jumped, new):
+                break
+            new = jumped
+        labels = new
+        differ = labels[src] != labels[dst]
+        src, dst = src[differ], dst[differ]
+    return labels
+
+
+def connected_components(
+    points: Tensor,
+    radius: float,
+    batch_idx: Tensor | None = None,
+    class_idx: Tensor | None = None,
+) -> Tensor:
+    """Connected components of points linked when within ``radius``.
+
+    Args:
+        points: (N, 2) for BEV or (N, 3), float, metres; distances are computed in float64.
+        radius: link distance in metres (>= 0); ``||p_i - p_j|| <= radius`` links i and j.
+        batch_idx: (N,) int64 sample of each point; never linked across samples.
+        class_idx: (N,) int64 class of each point; never linked across classes.
+
+    Returns:
+        (N,) int64 labels in ``0..K-1``, numbered in order of each component's first point.
+    """
+    if not isinstance(points, Tensor) or not points.is_floating_point():
+        raise ValueError(
+            f"connected_components: points must be a float tensor, got {getattr(points, 'dtype', type(points))}"
+        )
+    if points.dim() != 2 or points.shape[1] not in (2, 3):
+        raise ValueError(f"connected_components: points must be (N, 2) or (N, 3), got {tuple(points.shape)}")
+    radius = float(radius)
+    if not radius >= 0 or radius == float("inf"):
+        raise ValueError(f"connected_components: radius must be finite and >= 0, got {radius}")
+    n = points.shape[0]
+    dev = points.device
+    if n and not bool(torch.isfinite(points).all()):
+        bad = int(torch.nonzero(~torch.isfinite(points).all(1))[0, 0])
+        raise ValueError(f"connected_components: points has a non-finite coordinate at row {bad}")
+    b = _check_ids(batch_idx, n, "batch_idx", dev)
+    c = _check_ids(class_idx, n, "class_idx", dev)
+    if n == 0:
+        return torch.zeros(0, dtype=torch.int64, device=dev)
+    if batch_idx is None and class_idx is None:
+        group = b
+    else:
+        _, group = torch.unique(b * (int(c.max()) + 1) + c, return_inverse=True)
+    if radius == 0.0:
+        i, j = radius_pairs(points, radius, group)
+        return components_from_edges(n, i, j)
+    cell_label, num_cells = _components_by_cells(points.to(torch.float64), radius, group)
+    return _first_appearance(cell_label, num_cells)

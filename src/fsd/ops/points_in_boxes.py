@@ -1,0 +1,112 @@
+"""Which points lie inside which rotated 3D boxes (internal convention: x, y, z gravity centre, l, w, h, yaw).
+
+A point is inside when, in the box frame (rotated by -yaw about the centre), ``|x| <= l/2 + margin``,
+``|y| <= w/2 + margin`` and ``|z| <= h/2 + margin`` (boundaries count as inside). Work is chunked over points so
+the (chunk, M) temporaries stay bounded; overlapping boxes give every (point, box) pair.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+
+import torch
+from torch import Tensor
+
+# About this many (point, box) pairs are evaluated at once.
+_CHUNK_PAIRS = 1 << 22
+
+
+def _check(xyz: Tensor, boxes: Tensor, op: str) -> tuple[Tensor, Tensor]:
+    if not isinstance(xyz, Tensor) or not xyz.is_floating_point():
+        raise ValueError(f"{op}: points must be a float tensor, got {getattr(xyz, 'dtype', type(xyz))}")
+    if not isinstance(boxes, Tensor) or not boxes.is_floating_point():
+        raise ValueError(f"{op}: boxes must be a float tensor, got {getattr(boxes, 'dtype', type(boxes))}")
+    if xyz.dim() != 2 or xyz.shape[1] < 3:
+        raise ValueError(f"{op}: points must be (N, >=3), got shape {tuple(xyz.shape)}")
+    if boxes.dim() != 2 or boxes.shape[1] < 7:
+        raise ValueError(f"{op}: boxes must be (M, >=7) (x, y, z, l, w, h, yaw, ...), got {tuple(boxes.shape)}")
+    if xyz.numel() and not bool(torch.isfinite(xyz[:, :3]).all()):
+        bad = int(torch.nonzero(~torch.isfinite(xyz[:, :3]).all(1))[0, 0])
+        raise ValueError(f"{op}: points has a non-finite coordinate at row {bad}")
+    if boxes.numel() and not bool(torch.isfinite(boxes[:, :7]).all()):
+        bad = int(torch.nonzero(~torch.isfinite(boxes[:, :7]).all(1))[0, 0])
+        raise ValueError(f"{op}: boxes has a non-finite value at box {bad}")
+    if boxes.numel() and bool((boxes[:, 3:6] < 0).any()):
+        bad = int(torch.nonzero((boxes[:, 3:6] < 0).any(1))[0, 0])
+        raise ValueError(f"{op}: box {bad} has a negative size {boxes[bad, 3:6].tolist()}")
+    dtype = torch.promote_types(xyz.dtype, boxes.dtype)
+    return xyz[:, :3].to(dtype), boxes[:, :7].to(dtype=dtype, device=xyz.device)
+
+
+def _margin(margin: float | Sequence[float], like: Tensor) -> Tensor:
+    m = torch.as_tensor(margin, dtype=like.dtype, device=like.device).reshape(-1)
+    if m.numel() not in (1, 3) or not bool(torch.isfinite(m).all()):
+        raise ValueError(f"points_in_boxes: margin must be a finite float or 3 floats, got {margin}")
+    return m.expand(3)
+
+
+def _chunks(xyz: Tensor, boxes: Tensor, margin: float | Sequence[float]) -> Iterator[tuple[int, Tensor]]:
+    """Yield (first point index, (chunk, M) bool inside mask)."""
+    n, m = xyz.shape[0], boxes.shape[0]
+    half = boxes[:, 3:6] / 2 + _margin(margin, boxes)
+    c, s = torch.cos(boxes[:, 6]), torch.sin(boxes[:, 6])
+    step = max(1, _CHUNK_PAIRS // max(m, 1))
+    for lo in range(0, n, step):
+        p = xyz[lo : lo + step]
+        d = p[:, None, :] - boxes[None, :, :3]
+        lx = d[..., 0] * c + d[..., 1] * s
+        ly = -d[..., 0] * s + d[..., 1] * c
+        inside = (lx.abs() <= half[:, 0]) & (ly.abs() <= half[:, 1]) & (d[..., 2].abs() <= half[:, 2])
+        yield lo, inside
+
+
+def points_in_boxes_mask(xyz: Tensor, boxes: Tensor, margin: float | Sequence[float] = 0.0) -> Tensor:
+    """(N, M) bool: point n inside box m.
+
+    Args:
+        xyz: (N, >=3) float points, metres (columns 0-2 used).
+        boxes: (M, >=7) float boxes (x, y, z, l, w, h, yaw, ...), metres / radians.
+        margin: metres added to every half-extent (the box grows by ``margin`` on each side); one value or
+            (mx, my, mz).
+    """
+    xyz, boxes = _check(xyz, boxes, "points_in_boxes_mask")
+    out = torch.zeros((xyz.shape[0], boxes.shape[0]), dtype=torch.bool, device=xyz.device)
+    if out.numel() == 0:
+        return out
+    for lo, inside in _chunks(xyz, boxes, margin):
+        out[lo : lo + inside.shape[0]] = inside
+    return out
+
+
+def points_in_boxes_pairs(
+    xyz: Tensor, boxes: Tensor, margin: float | Sequence[float] = 0.0
+) -> tuple[Tensor, Tensor]:
+    """Every (point, box) pair with the point inside the box: (point_idx (P,), box_idx (P,)) int64.
+
+    Sorted by point, then box. A point inside two overlapping boxes appears twice.
+    """
+    xyz, boxes = _check(xyz, boxes, "points_in_boxes_pairs")
+    pi: list[Tensor] = []
+    bi: list[Tensor] = []
+    if xyz.shape[0] and boxes.shape[0]:
+        for lo, inside in _chunks(xyz, boxes, margin):
+            nz = torch.nonzero(inside)
+            pi.append(nz[:, 0] + lo)
+            bi.append(nz[:, 1])
+    if not pi:
+        e = torch.zeros(0, dtype=torch.int64, device=xyz.device)
+        return e, e.clone()
+    return torch.cat(pi), torch.cat(bi)
+
+
+def points_in_boxes_first(xyz: Tensor, boxes: Tensor, margin: float | Sequence[float] = 0.0) -> Tensor:
+    """(N,) int64: index of the first (lowest-index) box containing each point, -1 when none."""
+    xyz, boxes = _check(xyz, boxes, "points_in_boxes_first")
+    out = torch.full((xyz.shape[0],), -1, dtype=torch.int64, device=xyz.device)
+    if xyz.shape[0] == 0 or boxes.shape[0] == 0:
+        return out
+    for lo, inside in _chunks(xyz, boxes, margin):
+        hit = inside.any(1)
+        first = torch.argmax(inside.to(torch.uint8), dim=1)  # first True (argmax returns the first maximum)
+        out[lo : lo + inside.shape[0]] = torch.where(hit, first, -1)
+    return out

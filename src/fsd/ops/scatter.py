@@ -1,0 +1,172 @@
+"""Dynamic pooling over group ids (N points -> M groups) and broadcast back, as in the paper's appendix.
+
+A :class:`Groups` is computed once per grouping (sorted order, offsets, counts) and reused by every SIR layer.
+Reductions go through ``Tensor.scatter_reduce_`` / ``index_add_`` with an *expanded* index: on CPU that hits
+PyTorch's sorted-segment fast path (it radix-sorts the index and reduces contiguous row segments vectorised over
+the channels), which measured faster than ``torch.segment_reduce`` on pre-sorted rows (see docs/ops.md and
+``benchmarks/ops.py``). Broadcasting back is plain indexing: ``pooled[groups.ids]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+
+@dataclass(frozen=True)
+class Groups:
+    """A grouping of N rows into M groups, computed once and shared by every pooling over it.
+
+    Attributes:
+        ids: (N,) int64 group of each row, in ``[0, num_groups)``.
+        num_groups: M (groups with no rows are allowed: they pool to zeros).
+        order: (N,) int64 stable argsort of ``ids`` (rows of group g are ``order[offsets[g]:offsets[g+1]]``).
+        offsets: (M + 1,) int64 segment starts in ``order``.
+        counts: (M,) int64 rows per group.
+    """
+
+    ids: Tensor
+    num_groups: int
+    order: Tensor
+    offsets: Tensor
+    counts: Tensor
+
+    @staticmethod
+    def from_ids(ids: Tensor, num_groups: int | None = None) -> Groups:
+        """Group rows by ``ids`` ((N,) int64, values in ``[0, num_groups)``; default ``num_groups = max + 1``)."""
+        if not isinstance(ids, Tensor) or ids.dtype != torch.int64:
+            raise ValueError(f"Groups.from_ids: ids must be an int64 tensor, got {getattr(ids, 'dtype', type(ids))}")
+        if ids.dim() != 1:
+            raise ValueError(f"Groups.from_ids: ids must be 1-D (N,), got shape {tuple(ids.shape)}")
+        n = ids.numel()
+        if n:
+            lo, hi = int(ids.min()), int(ids.max())
+            if lo < 0:
+                raise ValueError(f"Groups.from_ids: group id {lo} is negative")
+            if num_groups is None:
+                num_groups = hi + 1
+            elif hi >= num_groups:
+                raise ValueError(f"Groups.from_ids: group id {hi} out of range for num_groups={num_groups}")
+        elif num_groups is None:
+            num_groups = 0
+        if num_groups < 0:
+            raise ValueError(f"Groups.from_ids: num_groups must be >= 0, got {num_groups}")
+        order = torch.argsort(ids, stable=True)
+        counts = torch.bincount(ids, minlength=num_groups)
+        offsets = torch.zeros(num_groups + 1, dtype=torch.int64, device=ids.device)
+        torch.cumsum(counts, 0, out=offsets[1:])
+        return Groups(ids=ids, num_groups=int(num_groups), order=order, offsets=offsets, counts=counts)
+
+    def __len__(self) -> int:
+        return self.num_groups
+
+    @property
+    def num_rows(self) -> int:
+        return int(self.ids.numel())
+
+    def broadcast(self, pooled: Tensor) -> Tensor:
+        """(M, ...) per-group values -> (N, ...) per-row values (``pooled[ids]``; differentiable)."""
+        if pooled.shape[0] != self.num_groups:
+            raise ValueError(f"broadcast: pooled has {pooled.shape[0]} rows, groups has {self.num_groups}")
+        return pooled[self.ids]
+
+
+def _check(values: Tensor, groups: Groups, op: str) -> Tensor:
+    if not isinstance(values, Tensor) or not values.is_floating_point():
+        raise ValueError(f"{op}: values must be a floating-point tensor, got {getattr(values, 'dtype', type(values))}")
+    if values.dim() not in (1, 2):
+        raise ValueError(f"{op}: values must be (N,) or (N, C), got shape {tuple(values.shape)}")
+    if values.shape[0] != groups.num_rows:
+        raise ValueError(f"{op}: values has {values.shape[0]} rows but groups has {groups.num_rows} ids")
+    if values.device != groups.ids.device:
+        raise ValueError(f"{op}: values on {values.device}, groups on {groups.ids.device}")
+    return values
+
+
+def _index(values: Tensor, groups: Groups) -> Tensor:
+    # An expanded (stride-0) index is what selects PyTorch's sorted-segment CPU kernel.
+    return groups.ids.view(-1, *([1] * (values.dim() - 1))).expand_as(values)
+
+
+def scatter_sum(values: Tensor, groups: Groups) -> Tensor:
+    """Per-group sum: values (N, C) or (N,) -> (M, C) or (M,); empty groups give 0. Differentiable."""
+    _check(values, groups, "scatter_sum")
+    out = values.new_zeros((groups.num_groups, *values.shape[1:]))
+    return out.index_add(0, groups.ids, values)
+
+
+def scatter_mean(values: Tensor, groups: Groups) -> Tensor:
+    """Per-group mean: values (N, C) or (N,) -> (M, C) or (M,); empty groups give 0. Differentiable."""
+    total = scatter_sum(values, groups)
+    denom = groups.counts.clamp(min=1).to(values.dtype)
+    return total / denom.view(-1, *([1] * (values.dim() - 1)))
+
+
+def scatter_amax(values: Tensor, groups: Groups) -> Tensor:
+    """Per-group maximum without the argmax (the fast path SIR layers use): (N, C) -> (M, C).
+
+    Empty groups give 0. Gradient (PyTorch's ``scatter_reduce`` rule): the upstream gradient is shared evenly by
+    the rows that attain the maximum (one row in the generic, tie-free case).
+    """
+    _check(values, groups, "scatter_amax")
+    out = values.new_zeros((groups.num_groups, *values.shape[1:]))
+    if values.numel() == 0:
+        return out + values.sum() * 0  # keeps the autograd graph for empty inputs
+    return out.scatter_reduce(0, _index(values, groups), values, "amax", include_self=False)
+
+
+def _argmax_of(values: Tensor, pooled: Tensor, groups: Groups) -> Tensor:
+    """(M, C) int64 row index of the first maximum per group and channel, -1 for empty groups."""
+    n = values.shape[0]
+    hit = values == pooled[groups.ids]
+    rows = torch.arange(n, device=values.device).view(-1, *([1] * (values.dim() - 1)))
+    cand = torch.where(hit, rows, n)
+    arg = torch.full(pooled.shape, n, dtype=torch.int64, device=values.device)
+    arg.scatter_reduce_(0, _index(values, groups), cand, "amin", include_self=True)
+    return torch.where(arg == n, -1, arg)
+
+
+class _ScatterMax(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, values: Tensor, groups: Groups) -> tuple[Tensor, Tensor]:  # type: ignore[override]
+        with torch.no_grad():
+            pooled = values.new_zeros((groups.num_groups, *values.shape[1:]))
+            if values.numel():
+                pooled.scatter_reduce_(0, _index(values, groups), values, "amax", include_self=False)
+            argmax = _argmax_of(values, pooled, groups)
+        ctx.save_for_backward(argmax)
+        ctx.n = values.shape[0]
+        ctx.mark_non_differentiable(argmax)
+        return pooled, argmax
+
+    @staticmethod
+    def backward(ctx, grad_pooled: Tensor, _grad_arg: Tensor) -> tuple[Tensor, None]:  # type: ignore[override]
+        (argmax,) = ctx.saved_tensors
+        grad = grad_pooled.new_zeros((ctx.n, *grad_pooled.shape[1:]))
+        valid = argmax >= 0
+        # The whole upstream gradient goes to the argmax row (torch_scatter's rule); empty groups send nothing.
+        grad.scatter_add_(0, argmax.clamp(min=0), torch.where(valid, grad_pooled, 0))
+        return grad, None
+
+
+def scatter_max(values: Tensor, groups: Groups) -> tuple[Tensor, Tensor]:
+    """Per-group maximum and its argmax.
+
+    Args:
+        values: (N, C) or (N,) float.
+        groups: the grouping of the N rows into M groups.
+
+    Returns:
+        pooled (M, C) (0 for empty groups) and argmax (M, C) int64: the first row (lowest index) attaining the
+        maximum, -1 for empty groups. The gradient flows to the argmax row only.
+    """
+    _check(values, groups, "scatter_max")
+    pooled, argmax = _ScatterMax.apply(values, groups)
+    return pooled, argmax
+
+
+def broadcast(pooled: Tensor, groups: Groups) -> Tensor:
+    """(M, ...) -> (N, ...) by indexing with the group ids (differentiable)."""
+    return groups.broadcast(pooled)
