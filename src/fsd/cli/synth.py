@@ -1,0 +1,56 @@
+"""``fsd synth``: write synthetic LiDAR logs in the Argoverse 2 sensor-dataset layout."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+
+def add_parser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "synth",
+        help="simulate LiDAR logs of a synthetic street and write them in the AV2 layout",
+        description="Ray-cast a spinning multi-beam LiDAR through procedurally built streets and write "
+        "{out}/{split}/{log_id}/ in the Argoverse 2 sensor-dataset layout.",
+    )
+    p.add_argument("--out", required=True, type=Path, help="dataset root (split folder inside)")
+    p.add_argument("--split", default="train", help="split folder name (default train)")
+    p.add_argument("--logs", type=int, default=8, help="number of logs (default 8)")
+    p.add_argument("--frames", type=int, default=40, help="sweeps per log at 10 Hz (default 40)")
+    p.add_argument("--seed", type=int, default=0, help="world seed; log i uses (seed, i) (default 0)")
+    p.add_argument("--range", dest="max_range", type=float, default=75.0, help="max range, m (default 75)")
+    p.add_argument("--beams", type=int, default=None, help="number of lasers (default 64; 32 with --light)")
+    p.add_argument("--azimuth-res", type=float, default=None, help="azimuth step, deg (default 0.2)")
+    p.add_argument(
+        "--light", action="store_true", help="CPU-demo sensor: 32 beams at 0.3 deg (~35k points per sweep)"
+    )
+    p.add_argument("--large-vehicles-rich", action="store_true", help="about half the vehicles 8-18 m long")
+    p.add_argument("--quiet", action="store_true", help="no per-log progress lines")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from fsd.data.synthetic import WorldConfig, write_dataset
+
+    if args.logs < 1 or args.frames < 1:
+        raise ValueError(f"--logs and --frames must be >= 1, got {args.logs} and {args.frames}")
+    config = WorldConfig.cpu_demo(args.max_range) if args.light else WorldConfig()
+    sensor = replace(config.sensor, max_range_m=args.max_range)
+    if args.beams is not None:
+        sensor = replace(sensor, beams=args.beams)
+    if args.azimuth_res is not None:
+        sensor = replace(sensor, azimuth_resolution_deg=args.azimuth_res)
+    config = replace(config, sensor=sensor)
+    if args.large_vehicles_rich:
+        config = WorldConfig.large_vehicles_rich(config)
+    start = time.perf_counter()
+    progress = None if args.quiet else print
+    dirs = write_dataset(args.out, args.split, args.logs, args.frames, args.seed, config, progress=progress)
+    print(
+        f"wrote {len(dirs)} logs x {args.frames} sweeps to {args.out / args.split} "
+        f"in {time.perf_counter() - start:.1f} s"
+    )
+    return 0

@@ -1,0 +1,228 @@
+"""Actor templates: AV2 category, realistic size distribution, and a shape made of a few solid primitives.
+
+Parts are in the actor's box frame: origin at the gravity centre of its GT box, x forward, z up; every part
+lies
+inside the (length, width, height) box so that the GT box is tight around what the sensor can hit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fsd.data.synthetic.raycast import BOX, CYLINDER, ELLIPSOID, Primitives
+
+REGULAR_VEHICLE = "REGULAR_VEHICLE"
+LARGE_CATEGORIES = ("BOX_TRUCK", "TRUCK", "BUS", "ARTICULATED_BUS", "LARGE_VEHICLE")
+LARGE_WEIGHTS = (0.25, 0.2, 0.25, 0.1, 0.2)
+PEDESTRIAN = "PEDESTRIAN"
+BICYCLIST = "BICYCLIST"
+BICYCLE = "BICYCLE"
+
+# (length range, width range, height range) in metres, per category.
+SIZES: dict[str, tuple[tuple[float, float], tuple[float, float], tuple[float, float]]] = {
+    REGULAR_VEHICLE: ((3.6, 5.4), (1.7, 2.05), (1.4, 1.95)),
+    "BOX_TRUCK": ((8.0, 10.0), (2.4, 2.6), (3.2, 3.8)),
+    "TRUCK": ((12.0, 18.0), (2.45, 2.6), (3.4, 4.0)),
+    "BUS": ((10.5, 13.0), (2.5, 2.6), (3.0, 3.4)),
+    "ARTICULATED_BUS": ((17.0, 18.0), (2.5, 2.6), (3.0, 3.4)),
+    "LARGE_VEHICLE": ((8.0, 12.0), (2.3, 2.6), (2.8, 3.6)),
+    PEDESTRIAN: ((0.45, 0.9), (0.55, 0.75), (1.5, 1.95)),
+    BICYCLIST: ((1.7, 1.9), (0.6, 0.8), (1.6, 1.9)),
+    BICYCLE: ((1.6, 1.8), (0.55, 0.65), (1.0, 1.1)),
+}
+
+
+@dataclass(frozen=True)
+class ActorShape:
+    """A category, its GT box dims (3,) l/w/h in metres, its parts (``Primitives``, box frame)."""
+
+    category: str
+    dims: NDArray[np.float64]
+    parts: Primitives
+
+
+# The parts are built for a body MARGIN smaller than the GT box on every side but the bottom, so that range
+# noise
+# (a few cm) does not push surface points out of their own box; AV2's labelled boxes are similarly a little
+# loose.
+MARGIN = 0.05
+
+
+def _inner(length: float, width: float, height: float) -> tuple[float, float, float]:
+    return length - 2 * MARGIN, width - 2 * MARGIN, height - MARGIN
+
+
+def _parts(rows: list[tuple]) -> Primitives:
+    """Rows of (kind, cx, cy, cz, hx, hy, hz, reflectivity) around the inner body -> Primitives."""
+    a = np.asarray(rows, dtype=np.float64).reshape(-1, 8)
+    a[:, 3] -= MARGIN / 2  # inner body centre sits MARGIN / 2 below the GT centre: both bottoms on the ground
+    n = len(a)
+    return Primitives(
+        a[:, 0].astype(np.int64),
+        a[:, 1:4].copy(),
+        a[:, 4:7].copy(),
+        np.zeros(n),
+        a[:, 7].copy(),
+        np.full(n, -1, dtype=np.int64),
+    )
+
+
+def _wheels(length: float, width: float, bottom: float, radius: float, axles_x: list[float]) -> list[tuple]:
+    tyre = 0.05
+    half_w = min(0.13, width * 0.07)
+    rows = []
+    for x in axles_x:
+        for side in (-1, 1):
+            rows.append((BOX, x, side * (width / 2 - half_w), bottom + radius, radius, half_w, radius, tyre))
+    return rows
+
+
+def vehicle_shape(rng: np.random.Generator, category: str = REGULAR_VEHICLE) -> ActorShape:
+    """A car (REGULAR_VEHICLE) or a large vehicle (``LARGE_CATEGORIES``): wheels, body, cabin/cargo."""
+    (l0, l1), (w0, w1), (h0, h1) = SIZES[category]
+    dims = np.array([rng.uniform(l0, l1), rng.uniform(w0, w1), rng.uniform(h0, h1)])
+    length, width, height = _inner(*dims)
+    paint = float(rng.uniform(0.05, 0.6))
+    b = -height / 2  # box bottom in the box frame
+    rows: list[tuple] = []
+    if category == REGULAR_VEHICLE:
+        r = 0.32
+        clearance = 0.25
+        belt = clearance + 0.5 * (height - clearance)
+        rows.append(
+            (BOX, 0.0, 0.0, b + (clearance + belt) / 2, length / 2, width / 2, (belt - clearance) / 2, paint)
+        )
+        cabin_len = length * rng.uniform(0.45, 0.6)
+        cabin_x = -length * rng.uniform(0.0, 0.1)
+        rows.append(
+            (
+                BOX,
+                cabin_x,
+                0.0,
+                b + (belt + height) / 2,
+                cabin_len / 2,
+                width * 0.45,
+                (height - belt) / 2,
+                paint * 0.5,
+            )
+        )
+        axle = length / 2 - max(0.75, 0.18 * length)
+        rows += _wheels(length, width, b, r, [axle, -axle])
+    elif category == "TRUCK" or category == "BOX_TRUCK":
+        r = 0.5
+        cab_len = 2.4 if category == "BOX_TRUCK" else 3.0
+        cab_h = min(height, 3.0 if category == "TRUCK" else 2.7)
+        rows.append(
+            (
+                BOX,
+                length / 2 - cab_len / 2,
+                0.0,
+                b + (0.5 + cab_h) / 2,
+                cab_len / 2,
+                width / 2,
+                (cab_h - 0.5) / 2,
+                paint,
+            )
+        )
+        cargo_len = length - cab_len - 0.4
+        cargo_x = -length / 2 + cargo_len / 2
+        cargo_bottom = 1.1
+        rows.append(
+            (
+                BOX,
+                cargo_x,
+                0.0,
+                b + (cargo_bottom + height) / 2,
+                cargo_len / 2,
+                width / 2,
+                (height - cargo_bottom) / 2,
+                float(rng.uniform(0.2, 0.6)),
+            )
+        )
+        axles = [length / 2 - 1.2, -length / 2 + 1.2, -length / 2 + 2.4]
+        rows += _wheels(length, width, b, r, axles)
+    elif category == "ARTICULATED_BUS":
+        r = 0.5
+        seg = (length - 0.6) / 2
+        for x in (length / 2 - seg / 2, -length / 2 + seg / 2):
+            rows.append(
+                (BOX, x, 0.0, b + (0.35 + height) / 2, seg / 2, width / 2, (height - 0.35) / 2, paint)
+            )
+        rows.append((BOX, 0.0, 0.0, b + (0.5 + height - 0.2) / 2, 0.3, width * 0.4, (height - 0.7) / 2, 0.1))
+        rows += _wheels(length, width, b, r, [length / 2 - 2.5, 0.8, -length / 2 + 2.2])
+    else:  # BUS, LARGE_VEHICLE: one tall body
+        r = 0.5
+        rows.append((BOX, 0.0, 0.0, b + (0.4 + height) / 2, length / 2, width / 2, (height - 0.4) / 2, paint))
+        rows += _wheels(length, width, b, r, [length / 2 - 2.3, -length / 2 + 2.6])
+    return ActorShape(category, dims, _parts(rows))
+
+
+def pedestrian_shape(rng: np.random.Generator) -> ActorShape:
+    """Legs, torso and head; the box is longer than the body when walking (stride)."""
+    (l0, l1), (w0, w1), (h0, h1) = SIZES[PEDESTRIAN]
+    dims = np.array([rng.uniform(l0, l1), rng.uniform(w0, w1), rng.uniform(h0, h1)])
+    length, width, height = _inner(*dims)
+    cloth = float(rng.uniform(0.1, 0.35))
+    b = -height / 2
+    hip, shoulder = 0.5 * height, 0.82 * height
+    head_r, head_h = 0.1, 0.12
+    stride = length / 2 - 0.02
+    rows = [
+        (BOX, 0.0, 0.0, b + hip / 2, min(stride, 0.3), 0.17, hip / 2, cloth),
+        (BOX, 0.0, 0.0, b + (hip + shoulder) / 2, 0.14, min(width / 2, 0.25), (shoulder - hip) / 2, cloth),
+        (ELLIPSOID, 0.0, 0.0, b + height - head_h, head_r, head_r, head_h, 0.2),
+    ]
+    return ActorShape(PEDESTRIAN, dims, _parts(rows))
+
+
+def bicycle_shape(rng: np.random.Generator, with_rider: bool) -> ActorShape:
+    """A bicycle (thin frame + handlebar) and, for BICYCLIST, a rider on top."""
+    cat = BICYCLIST if with_rider else BICYCLE
+    (l0, l1), (w0, w1), (h0, h1) = SIZES[cat]
+    dims = np.array([rng.uniform(l0, l1), rng.uniform(w0, w1), rng.uniform(h0, h1)])
+    length, width, height = _inner(*dims)
+    b = -height / 2
+    frame_h = 1.0
+    rows: list[tuple] = [
+        (BOX, 0.0, 0.0, b + frame_h / 2, length / 2, 0.05, frame_h / 2, 0.3),
+        (BOX, length / 2 - 0.35, 0.0, b + frame_h - 0.03, 0.05, width / 2 - 0.02, 0.03, 0.4),
+    ]
+    if with_rider:
+        cloth = float(rng.uniform(0.1, 0.35))
+        rows.append(
+            (
+                BOX,
+                -0.1,
+                0.0,
+                b + (0.8 + height - 0.25) / 2,
+                0.22,
+                min(width / 2 - 0.05, 0.23),
+                (height - 0.25 - 0.8) / 2,
+                cloth,
+            )
+        )
+        rows.append((ELLIPSOID, 0.05, 0.0, b + height - 0.12, 0.1, 0.1, 0.12, 0.2))
+    return ActorShape(cat, dims, _parts(rows))
+
+
+def static_cylinder(x: float, y: float, z_bottom: float, radius: float, height: float, refl: float) -> tuple:
+    return (CYLINDER, x, y, z_bottom + height / 2, radius, radius, height / 2, refl)
+
+
+__all__ = [
+    "BICYCLE",
+    "BICYCLIST",
+    "LARGE_CATEGORIES",
+    "LARGE_WEIGHTS",
+    "PEDESTRIAN",
+    "REGULAR_VEHICLE",
+    "SIZES",
+    "ActorShape",
+    "bicycle_shape",
+    "pedestrian_shape",
+    "static_cylinder",
+    "vehicle_shape",
+]

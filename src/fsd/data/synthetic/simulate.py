@@ -1,0 +1,275 @@
+"""Simulate LiDAR sweeps of a synthetic world: ray casting, sensor effects, GT boxes and per-point labels."""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fsd.data.synthetic import road as rd
+from fsd.data.synthetic.config import SensorConfig, WorldConfig
+from fsd.data.synthetic.geometry import points_in_box_mask
+from fsd.data.synthetic.raycast import GROUND, NO_HIT, Hits, Primitives, RayGrid, cast
+from fsd.data.synthetic.scene import Scene, build_scene
+from fsd.structures import Boxes3D, Frame, make_se3
+
+CHANNELS = ("x", "y", "z", "intensity")
+# First timestamp of synthetic logs (ns); logs are spaced far apart so that timestamps never collide.
+BASE_TIMESTAMP_NS = 315_900_000_000_000_000
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """One simulated sweep: the :class:`Frame` plus the raw per-point sensor fields AV2 stores.
+
+    laser_number: (N,) uint8 laser index (0 = top beam); offset_ns: (N,) int32 firing time from the sweep
+    start.
+    """
+
+    frame: Frame
+    laser_number: NDArray[np.uint8]
+    offset_ns: NDArray[np.int32]
+
+
+def _rz(yaw: float) -> NDArray[np.float64]:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def actor_primitives(scene: Scene, k: int) -> Primitives:
+    """City-frame primitives of every actor at frame ``k``; ``owner`` = actor index."""
+    parts = []
+    for i, actor in enumerate(scene.actors):
+        x, y = actor.xy[k]
+        yaw = float(actor.yaw[k])
+        zc = float(scene.ground.height(np.array(x), np.array(y))) + actor.shape.dims[2] / 2
+        p = actor.shape.parts
+        c, s = np.cos(yaw), np.sin(yaw)
+        centre = np.stack(
+            [
+                x + c * p.center[:, 0] - s * p.center[:, 1],
+                y + s * p.center[:, 0] + c * p.center[:, 1],
+                zc + p.center[:, 2],
+            ],
+            axis=1,
+        )
+        parts.append(Primitives(p.kind, centre, p.half, p.yaw + yaw, p.reflectivity, np.full(len(p), i)))
+    return Primitives.concat(parts)
+
+
+def ground_reflectivity(scene: Scene, xy: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(N,) reflectivity of the ground at city ``xy`` (N, 2): asphalt, painted lane lines, concrete, grass."""
+    s, lat = scene.road.coordinates(xy)
+    a = np.abs(lat)
+    refl = np.where(a < rd.KERB_L, 0.07, np.where(a < rd.SIDEWALK_OUTER_L, 0.16, 0.22))
+    edge = np.abs(a - rd.ROAD_HALF_WIDTH) < 0.08
+    centre = a < 0.12
+    dashed = (np.abs(a - rd.LANE_WIDTH) < 0.07) & ((s % 12.0) < 4.0)
+    refl = np.where(edge | centre | dashed, 0.55, refl)
+    if scene.junction_s is not None:
+        # The cross street: asphalt through the frontage, no painted lines across it.
+        cross = np.abs(s - scene.junction_s) < rd.JUNCTION_HALF_WIDTH
+        refl = np.where(cross & (a >= rd.ROAD_HALF_WIDTH - 0.2), 0.07, refl)
+    return refl
+
+
+def simulate_sweep(
+    scene: Scene,
+    sensor: SensorConfig,
+    k: int,
+    rng: np.random.Generator,
+    log_id: str = "",
+    timestamp_ns: int = 0,
+) -> Sweep:
+    """Simulate frame ``k`` of ``scene``: points, GT boxes with velocity (ego frame), labels."""
+    ex, ey = scene.ego_xy[k]
+    eyaw = float(scene.ego_yaw[k])
+    ez = float(scene.ground.height(np.array(ex), np.array(ey)))
+    city_T_ego = make_se3(_rz(eyaw), np.array([ex, ey, ez]))
+    sensor_ego = np.array([sensor.mount_x_m, 0.0, sensor.mount_height_m])
+    sensor_city = city_T_ego[:3, :3] @ sensor_ego + city_T_ego[:3, 3]
+
+    grid = RayGrid.make(
+        sensor.beams, sensor.fov_up_deg, sensor.fov_down_deg, sensor.columns, float(rng.uniform())
+    )
+    dirs = grid.directions()  # (B, A, 3) sensor frame == ego axes
+    dirs_city = dirs @ _rz(eyaw).T
+    t_ground, cos_ground = scene.ground.intersect(sensor_city, dirs_city, sensor.max_range_m * 1.05)
+    ground = Hits(t_ground, np.where(np.isfinite(t_ground), GROUND, NO_HIT), cos_ground)
+
+    prims_city = Primitives.concat([scene.static, actor_primitives(scene, k)])
+    prims = prims_city.moved(sensor_city[0], sensor_city[1], sensor_city[2], -eyaw)
+    hits = cast(grid, prims, sensor.max_range_m, ground)
+
+    # Sensor model: range noise, range limits, random and range-dependent dropout (drawn for hit rays only).
+    rows, cols = np.nonzero(hits.prim != NO_HIT)
+    t_true = hits.t[rows, cols]
+    t = t_true + rng.normal(0.0, sensor.range_noise_m, len(t_true)) if sensor.range_noise_m > 0 else t_true
+    keep_p = (1 - sensor.dropout) * (1 - sensor.far_dropout * np.clip(t_true / sensor.max_range_m, 0, 1) ** 2)
+    valid = (t >= sensor.min_range_m) & (t <= sensor.max_range_m) & (rng.uniform(size=len(t)) < keep_p)
+    rows, cols, tv = rows[valid], cols[valid], t[valid]
+    xyz = sensor_ego + tv[:, None] * dirs[rows, cols]
+    if sensor.quantize_float16:
+        xyz = xyz.astype(np.float16).astype(np.float64)
+    prim = hits.prim[rows, cols]
+
+    # Intensity: reflectivity x (ambient + Lambertian) with log-normal speckle, in AV2's 0-255 scale.
+    refl = np.empty(len(prim))
+    on_ground = prim == GROUND
+    refl[~on_ground] = prims.reflectivity[prim[~on_ground]]
+    if on_ground.any():
+        gxy = sensor_city[:2] + (tv[on_ground, None] * dirs_city[rows[on_ground], cols[on_ground]])[:, :2]
+        refl[on_ground] = ground_reflectivity(scene, gxy)
+    speckle = (
+        np.exp(rng.normal(0.0, sensor.intensity_noise, len(prim))) if sensor.intensity_noise > 0 else 1.0
+    )
+    intensity = np.clip(np.round(255 * refl * (0.25 + 0.75 * hits.cos_inc[rows, cols]) * speckle), 0, 255)
+
+    # Ground truth: actors whose centre is within range, in the ego frame.
+    ego_R = _rz(-eyaw)
+    boxes: list[list[float]] = []
+    names: list[str] = []
+    tracks: list[str] = []
+    label_of_actor = np.full(len(scene.actors), -1, dtype=np.int64)
+    for i, actor in enumerate(scene.actors):
+        d = actor.xy[k] - np.array([ex, ey])
+        if np.hypot(*d) > sensor.max_range_m:
+            continue
+        zc = (
+            float(scene.ground.height(np.array(actor.xy[k, 0]), np.array(actor.xy[k, 1])))
+            + actor.shape.dims[2] / 2
+        )
+        centre = ego_R @ np.array([d[0], d[1], zc - ez])
+        vel = ego_R[:2, :2] @ actor.velocity[k]
+        yaw = (actor.yaw[k] - eyaw + np.pi) % (2 * np.pi) - np.pi
+        label_of_actor[i] = len(boxes)
+        boxes.append([*centre, *actor.shape.dims, yaw, *vel])
+        names.append(actor.category)
+        tracks.append(actor.track_id)
+    box_arr = np.asarray(boxes, dtype=np.float64).reshape(-1, 9)
+
+    owner = np.where(on_ground, -1, prims.owner[np.where(on_ground, 0, prim)])
+    point_labels = np.where(owner >= 0, label_of_actor[np.maximum(owner, 0)], -1)
+    counts = _count_interior(grid, xyz, rows, cols, box_arr, sensor_ego)
+
+    # Firing time within the revolution and laser index (0 = top beam), as AV2 stores them.
+    period_ns = 1e9 / sensor.rate_hz
+    offset_ns = np.round(cols / grid.shape[1] * period_ns).astype(np.int32)
+    laser = (grid.shape[0] - 1 - rows).astype(np.uint8)
+    order = np.argsort(offset_ns, kind="stable")
+    points = np.concatenate([xyz, intensity[:, None]], axis=1)[order].astype(np.float32)
+    frame = Frame(
+        points=points,
+        timestamp_ns=int(timestamp_ns),
+        city_T_ego=city_T_ego,
+        channels=CHANNELS,
+        boxes=Boxes3D(box_arr),
+        class_names=np.array(names, dtype=str),
+        track_ids=np.array(tracks, dtype=str),
+        num_interior_pts=counts,
+        log_id=log_id,
+        point_labels=point_labels[order].astype(np.int64),
+    )
+    return Sweep(frame, laser[order], offset_ns[order])
+
+
+def _count_interior(
+    grid: RayGrid,
+    xyz: NDArray[np.float64],
+    rows: NDArray[np.int64],
+    cols: NDArray[np.int64],
+    boxes: NDArray[np.float64],
+    sensor_ego: NDArray[np.float64],
+) -> NDArray[np.int64]:
+    """(M,) points inside each box, testing only the points on rays of the box's angular window.
+
+    A point inside a convex box lies on a ray that passes through the box, so the window (the same one the
+    caster
+    uses, with a margin) holds every candidate; the exact test is the plain rotated-box check.
+    """
+    index = np.full(grid.shape, -1, dtype=np.int64)
+    index[rows, cols] = np.arange(len(rows))
+    out = np.zeros(len(boxes), dtype=np.int64)
+    for m, box in enumerate(boxes):
+        c = box[:3] - sensor_ego
+        win = grid.window(
+            (float(c[0]), float(c[1])),
+            float(np.hypot(box[3], box[4]) / 2 + 0.05),
+            float(c[2] - box[5] / 2 - 0.05),
+            float(c[2] + box[5] / 2 + 0.05),
+            margin=2,
+        )
+        if win is None:
+            continue
+        cand = index[win[0], win[1]].ravel()
+        cand = cand[cand >= 0]
+        if len(cand):
+            out[m] = int(points_in_box_mask(xyz[cand], box[:7]).sum())
+    return out
+
+
+def log_rng(seed: int, log_index: int) -> np.random.Generator:
+    """The generator of one log: seeded by (seed, log index) so logs are independent and reproducible."""
+    return np.random.default_rng([int(seed), int(log_index)])
+
+
+@dataclass(frozen=True)
+class SyntheticLog:
+    """One log's world, ready to be swept: ``log_id`` (uuid), :class:`Scene`, first timestamp (ns)."""
+
+    config: WorldConfig
+    seed: int
+    log_index: int
+    log_id: str
+    scene: Scene
+    first_timestamp_ns: int
+
+    @property
+    def num_frames(self) -> int:
+        return int(len(self.scene.times_s))
+
+    def timestamps_ns(self) -> NDArray[np.int64]:
+        step_ns = int(round(1e9 / self.config.sensor.rate_hz))
+        return self.first_timestamp_ns + np.arange(self.num_frames, dtype=np.int64) * step_ns
+
+    def sweeps(self) -> Iterator[Sweep]:
+        """The log's sweeps in time order (sensor noise seeded by (seed, log_index, 1))."""
+        sensor_rng = np.random.default_rng([int(self.seed), int(self.log_index), 1])
+        for k, ts in enumerate(self.timestamps_ns()):
+            yield simulate_sweep(self.scene, self.config.sensor, k, sensor_rng, self.log_id, int(ts))
+
+
+def make_log(config: WorldConfig, seed: int, num_frames: int, log_index: int = 0) -> SyntheticLog:
+    """Build the world of log ``log_index`` for ``seed`` (numpy Generator seeded by (seed, log_index))."""
+    if num_frames < 1:
+        raise ValueError(f"num_frames must be >= 1, got {num_frames}")
+    rng = log_rng(seed, log_index)
+    log_id = str(uuid.UUID(bytes=rng.bytes(16), version=4))
+    t0 = BASE_TIMESTAMP_NS + int(log_index) * 10**12 + int(rng.integers(0, 10**9))
+    scene = build_scene(rng, config.scene, num_frames, config.sensor.rate_hz, config.sensor.max_range_m)
+    return SyntheticLog(config, int(seed), int(log_index), log_id, scene, t0)
+
+
+def simulate_sweeps(config: WorldConfig, seed: int, num_frames: int, log_index: int = 0) -> Iterator[Sweep]:
+    """Sweeps of log ``log_index`` of the world seeded by ``seed`` (see :func:`simulate_log`)."""
+    return make_log(config, seed, num_frames, log_index).sweeps()
+
+
+def simulate_log(
+    config: WorldConfig | None = None, seed: int = 0, num_frames: int = 20, log_index: int = 0
+) -> Iterator[Frame]:
+    """Frames of one synthetic log at the sensor rate (10 Hz by default), lazily.
+
+    Each :class:`~fsd.structures.Frame` has points (N, 4) float32 x/y/z/intensity in the ego frame,
+    city_T_ego,
+    boxes (M, 9) in the ego frame with velocity (m/s), AV2 category names, stable track ids, num_interior_pts
+    counted from the simulated points, and point_labels (N,) = index of the box whose actor a point hit (-1
+    for
+    ground, scenery, or actors beyond the labelled range). Deterministic for (config, seed, log_index,
+    num_frames).
+    """
+    sweeps = simulate_sweeps(config or WorldConfig(), seed, num_frames, log_index)
+    return (sweep.frame for sweep in sweeps)
