@@ -82,7 +82,10 @@ def _types(values: NDArray[Any]) -> NDArray[np.int64]:
         t = values.astype(np.int64)
     else:
         try:
-            t = np.array([TYPE_OF_CLASS[str(v)] for v in values], dtype=np.int64)
+            t = np.array(
+                [int(v) if isinstance(v, int | np.integer) else TYPE_OF_CLASS[str(v)] for v in values],
+                dtype=np.int64,
+            )
         except KeyError as e:
             raise ValueError(
                 f"Waymo submission: unknown type {e.args[0]!r}; use {sorted(TYPE_OF_CLASS)}"
