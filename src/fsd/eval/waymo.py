@@ -141,7 +141,7 @@ def mean_average_precision(
 
 
 @dataclass(frozen=True)
-class _Edges:
+class Edges:
     """Valid (IoU >= threshold) pred / GT pairs: indices (E,), quantized IoU (E,), heading accuracy (E,)."""
 
     pred: NDArray[np.int64]
@@ -157,7 +157,7 @@ def _valid_edges(
     pd_boxes: NDArray[np.float64],
     pd_type: NDArray[np.int64],
     pd_frame: NDArray[np.int64],
-) -> _Edges:
+) -> Edges:
     """Same-frame, same-type pairs whose 3D IoU reaches the type's threshold (boxes float32-rounded)."""
     pi_list, gi_list = [], []
     g_order = np.argsort(gt_frame, kind="stable")
@@ -198,51 +198,41 @@ def _valid_edges(
         np.int64
     )
     acc = heading_accuracy(pd_boxes[pred, 6], gt_boxes[gt, 6])
-    return _Edges(pred.astype(np.int64), gt.astype(np.int64), weight, acc)
+    return Edges(pred.astype(np.int64), gt.astype(np.int64), weight, acc)
 
 
-def _match_counts(
-    edges: _Edges,
+def matched_sums(
+    edges: Edges,
+    edge_values: NDArray[np.float64],
     pd_shard: NDArray[np.int64],
     n_active: NDArray[np.int64],
-    pd_nlz: NDArray[np.bool_],
-    gt_level: NDArray[np.int64],
     n_pd: int,
     n_gt: int,
     n_shards: int,
 ) -> NDArray[np.float64]:
-    """Per shard and cutoff: matches, sum of heading accuracy, matched non-NLZ predictions, matched L1 GTs.
+    """Sum of ``edge_values`` over the Hungarian-matched pairs, per shard and score cutoff.
 
-    Returns (4, n_shards, K) float64. Edges must already be restricted to pairs inside one shard.
+    edges: valid pairs (each inside one shard); edge_values: (C, E) what a pair adds when it is matched;
+    pd_shard: (n_pd,) shard of each prediction; n_active: (n_pd,) number of cutoffs the prediction passes.
+    Returns (C, n_shards, K) float64, K = len(SCORE_CUTOFFS).
     """
     k = len(SCORE_CUTOFFS)
-    diff = np.zeros((4, n_shards, k + 1))
+    n_val = edge_values.shape[0]
+    diff = np.zeros((n_val, n_shards, k + 1))
     if len(edges.pred) == 0:
         return diff[:, :, :k]
     graph = coo_matrix((np.ones(len(edges.pred)), (edges.pred, n_pd + edges.gt)), shape=(n_pd + n_gt,) * 2)
     _, label = connected_components(graph, directed=False)
     comp = label[edges.pred]
-    edges_per_comp = np.bincount(comp, minlength=label.max() + 1)
-    single = edges_per_comp[comp] == 1
+    single = np.bincount(comp, minlength=label.max() + 1)[comp] == 1
 
-    def add(shard: NDArray[np.int64], stop: NDArray[np.int64], values: NDArray[np.float64]) -> None:
-        """Add ``values`` (4, n) to cutoff indices [0, stop) of each shard (difference array)."""
-        size = n_shards * (k + 1)
-        for i in range(4):
-            diff[i] += np.bincount(shard * (k + 1), values[i], size).reshape(n_shards, k + 1)
-            diff[i] -= np.bincount(shard * (k + 1) + stop, values[i], size).reshape(n_shards, k + 1)
-
-    # One-edge components: matched at every cutoff the prediction passes.
-    p, g = edges.pred[single], edges.gt[single]
-    vals = np.stack(
-        [
-            np.ones(len(p)),
-            edges.accuracy[single].astype(np.float64),
-            (~pd_nlz[p]).astype(float),
-            (gt_level[g] <= 1).astype(float),
-        ]
-    )
-    add(pd_shard[p], n_active[p], vals)
+    # One-edge components: matched at every cutoff the prediction passes (difference arrays over cutoffs).
+    p = edges.pred[single]
+    shard, stop, size = pd_shard[p], n_active[p], n_shards * (k + 1)
+    for i in range(n_val):
+        v = edge_values[i, single]
+        diff[i] += np.bincount(shard * (k + 1), v, size).reshape(n_shards, k + 1)
+        diff[i] -= np.bincount(shard * (k + 1) + stop, v, size).reshape(n_shards, k + 1)
 
     # Larger components: one exact assignment per distinct set of active predictions.
     multi = np.flatnonzero(~single)
@@ -252,28 +242,32 @@ def _match_counts(
         preds, p_local = np.unique(edges.pred[idx], return_inverse=True)
         gts, g_local = np.unique(edges.gt[idx], return_inverse=True)
         w = np.zeros((len(preds), len(gts)), np.int64)
-        acc = np.zeros((len(preds), len(gts)), np.float64)
+        edge_of = np.full((len(preds), len(gts)), -1, np.int64)
         w[p_local, g_local] = edges.weight[idx]
-        acc[p_local, g_local] = edges.accuracy[idx]
-        shard = int(pd_shard[preds[0]])
+        edge_of[p_local, g_local] = idx
+        s_comp = int(pd_shard[preds[0]])
         act = n_active[preds]
         levels = sorted(set(act.tolist()), reverse=True)
         for j, d in enumerate(levels):
             lo = levels[j + 1] if j + 1 < len(levels) else 0
-            if d <= lo:
-                continue
             rows = np.flatnonzero(act >= d)
             sub = w[rows]
             r, c = linear_sum_assignment(sub, maximize=True)
             keep = sub[r, c] > 0
-            r, c = r[keep], c[keep]
-            mp, mg = preds[rows[r]], gts[c]
-            v = np.array(
-                [len(r), acc[rows[r], c].sum(), (~pd_nlz[mp]).sum(), (gt_level[mg] <= 1).sum()], float
-            )
-            diff[:, shard, lo] += v
-            diff[:, shard, d] -= v
+            v = edge_values[:, edge_of[rows[r[keep]], c[keep]]].sum(axis=1)
+            diff[:, s_comp, lo] += v
+            diff[:, s_comp, d] -= v
     return np.cumsum(diff, axis=2)[:, :, :k]
+
+
+def active_counts(
+    pd_shard: NDArray[np.int64], n_active: NDArray[np.int64], counted: NDArray[np.bool_], n_shards: int
+) -> NDArray[np.float64]:
+    """(n_shards, K) number of ``counted`` predictions of each shard passing each score cutoff."""
+    k = len(SCORE_CUTOFFS)
+    size, s = n_shards * (k + 1), pd_shard[counted]
+    act = np.bincount(s * (k + 1), None, size) - np.bincount(s * (k + 1) + n_active[counted], None, size)
+    return np.cumsum(act.reshape(n_shards, k + 1), axis=1)[:, :k]
 
 
 def _pr_curves(
@@ -328,20 +322,23 @@ def evaluate_waymo(gt: WaymoTable, pred: WaymoTable) -> dict[str, WaymoMetric]:
             [f"RANGE_TYPE_{WAYMO_TYPES[t]}_{r}" for t in types for r in RANGE_NAMES],
         ),
     }
-    k = len(SCORE_CUTOFFS)
     out: dict[str, WaymoMetric] = {}
     for g_shard, p_shard, names in generators.values():
         n_shards = len(names)
         inside = p_shard[edges.pred] == g_shard[edges.gt]
-        sub = _Edges(edges.pred[inside], edges.gt[inside], edges.weight[inside], edges.accuracy[inside])
-        matched = _match_counts(sub, p_shard, n_active, p_nlz, g_level, len(pred), len(g_box), n_shards)
-        # Active non-NLZ predictions per shard and cutoff (active for cutoff index < n_active).
-        size, s_nn = n_shards * (k + 1), p_shard[~p_nlz]
-        act = np.bincount(s_nn * (k + 1), None, size)
-        act -= np.bincount(s_nn * (k + 1) + n_active[~p_nlz], None, size)
-        active_non_nlz = np.cumsum(act.reshape(n_shards, k + 1), axis=1)[:, :k]
-        tp, sum_ha, matched_non_nlz, matched_l1 = matched
-        fp = active_non_nlz - matched_non_nlz
+        sub = Edges(edges.pred[inside], edges.gt[inside], edges.weight[inside], edges.accuracy[inside])
+        values = np.stack(
+            [
+                np.ones(len(sub.pred)),
+                sub.accuracy.astype(np.float64),
+                (~p_nlz[sub.pred]).astype(float),
+                (g_level[sub.gt] <= 1).astype(float),
+            ]
+        )
+        tp, sum_ha, matched_non_nlz, matched_l1 = matched_sums(
+            sub, values, p_shard, n_active, len(pred), len(g_box), n_shards
+        )
+        fp = active_counts(p_shard, n_active, ~p_nlz, n_shards) - matched_non_nlz
         for s, name in enumerate(names):
             for lv in LEVELS:
                 n_gt = float(((g_shard == s) & (g_level <= lv)).sum())
