@@ -43,7 +43,6 @@ NUM_RECALL_SAMPLES = 101
 MAX_RANGE_M = 150.0
 MAX_DETECTIONS_PER_CATEGORY = 100
 _EPS = float(np.finfo(np.float64).eps)
-_TP_NORMALIZATION = np.array([TP_THRESHOLD_M, 1.0, np.pi])
 
 
 @dataclass(frozen=True)
@@ -162,6 +161,110 @@ def _group_bounds(keys: Sequence[NDArray[np.generic]]) -> tuple[NDArray[np.int64
     return order.astype(np.int64), np.append(starts, n).astype(np.int64)
 
 
+@dataclass(frozen=True)
+class Av2Assignment:
+    """Per-object outcome of av2's filtering and assignment (shared by the summary and the breakdowns).
+
+    g_evaluated (M,) bool; p_evaluated (N,) bool; p_tp (N, T) bool TP at each threshold; p_gt (N,) int64 the
+    ground truth a detection is the (highest-ranked) candidate of, -1 otherwise; p_err (N, 3) ATE / ASE / AOE
+    of TPs at the middle threshold; ranked (N,) int64 the global score ranking av2 uses.
+    """
+
+    thresholds: tuple[float, ...]
+    tp_index: int
+    g_evaluated: NDArray[np.bool_]
+    p_evaluated: NDArray[np.bool_]
+    p_tp: NDArray[np.bool_]
+    p_gt: NDArray[np.int64]
+    p_err: NDArray[np.float64]
+    ranked: NDArray[np.int64]
+
+
+def assign_av2(
+    gt: Av2Table,
+    pred: Av2Table,
+    categories: Sequence[str] = AV2_COMPETITION_CATEGORIES,
+    max_range_m: float = MAX_RANGE_M,
+    max_detections_per_category: int = MAX_DETECTIONS_PER_CATEGORY,
+    dataset_dir: str | Path | None = None,
+    affinity_thresholds_m: Sequence[float] = AFFINITY_THRESHOLDS_M,
+) -> Av2Assignment:
+    """Filter (range, per-sweep cap, points, optional ROI) and assign detections as av2 does."""
+    if pred.score is None:
+        raise KeyError(f"{pred.source}: prediction table has no column 'score'")
+    if gt.num_interior_pts is None:
+        raise KeyError(f"{gt.source}: ground-truth table has no column 'num_interior_pts'")
+    if len(gt) == 0:
+        raise ValueError(f"{gt.source}: the ground-truth table is empty; nothing to evaluate")
+    if len(pred) == 0:
+        warnings.warn(f"{pred.source}: no predictions; every AP is 0", RuntimeWarning, stacklevel=3)
+    unknown = sorted(set(categories) - set(AV2_COMPETITION_CATEGORIES))
+    if unknown:
+        raise ValueError(f"categories: unknown AV2 competition categories {unknown}")
+    thresholds = tuple(float(t) for t in affinity_thresholds_m)
+    tp_index = len(thresholds) // 2  # av2 reads the TP errors at the middle threshold (2 m by default)
+    tp_threshold = thresholds[tp_index]
+
+    roi = RoiFilter(dataset_dir) if dataset_dir is not None else None
+    g_ok = (np.linalg.norm(gt.translation, axis=1) < max_range_m) & (gt.num_interior_pts > 0)
+    if roi is not None:
+        g_ok &= roi.mask(gt)
+    p_roi = roi.mask(pred) if roi is not None else np.ones(len(pred), bool)
+    p_in_range = np.linalg.norm(pred.translation, axis=1) < max_range_m
+
+    p_tp = np.zeros((len(pred), len(thresholds)), bool)
+    p_gt = np.full(len(pred), -1, np.int64)
+    p_err = np.tile([tp_threshold, 1.0, np.pi], (len(pred), 1))
+    p_eval = np.zeros(len(pred), bool)
+    p_yaw, g_yaw = yaw_from_quat(pred.quat_wxyz), yaw_from_quat(gt.quat_wxyz)
+
+    # Group both tables by (log_id, timestamp_ns, category) in av2's (stable, lexicographic) order.
+    g_order, g_starts = _group_bounds([gt.log_id, gt.timestamp_ns, gt.category])
+    g_groups = {
+        (str(gt.log_id[g_order[a]]), int(gt.timestamp_ns[g_order[a]]), str(gt.category[g_order[a]])): g_order[
+            a:b
+        ]
+        for a, b in zip(g_starts[:-1], g_starts[1:])
+    }
+    p_order, p_starts = _group_bounds([pred.log_id, pred.timestamp_ns, pred.category])
+    wanted = set(categories)
+    for a, b in zip(p_starts[:-1], p_starts[1:]):
+        rows = p_order[a:b]
+        key = (str(pred.log_id[rows[0]]), int(pred.timestamp_ns[rows[0]]), str(pred.category[rows[0]]))
+        if key[2] not in wanted:
+            continue
+        rows = rows[np.argsort(-pred.score[rows])]  # av2's (unstable) ranking, on the same array order
+        ok = p_in_range[rows] & p_roi[rows]
+        over = np.flatnonzero(np.cumsum(ok) > max_detections_per_category)
+        if len(over):
+            ok[over[0] :] = False
+        p_eval[rows] = ok
+        g_rows = g_groups.get(key, np.zeros(0, np.int64))
+        g_rows = g_rows[g_ok[g_rows]]
+        d_rows = rows[ok]
+        if len(d_rows) == 0 or len(g_rows) == 0:
+            continue
+        dist = cdist(pred.translation[d_rows], gt.translation[g_rows])
+        nearest = dist.argmin(axis=1)
+        nearest_dist = dist[np.arange(len(d_rows)), nearest]
+        assigned_gt, first_dt = np.unique(nearest, return_index=True)
+        p_gt[d_rows[first_dt]] = g_rows[assigned_gt]
+        for i, t in enumerate(thresholds):
+            hit = nearest_dist[first_dt] < t
+            p_tp[d_rows[first_dt[hit]], i] = True
+            if i == tp_index and hit.any():
+                dts, gts = d_rows[first_dt[hit]], g_rows[assigned_gt[hit]]
+                ate = np.linalg.norm(pred.translation[dts] - gt.translation[gts], axis=1)
+                inter = np.minimum(pred.dims[dts], gt.dims[gts]).prod(axis=1)
+                union = np.maximum(pred.dims[dts], gt.dims[gts]).prod(axis=1)
+                aoe = wrap_angles(p_yaw[dts] - g_yaw[gts])
+                p_err[dts] = np.stack([ate, 1.0 - inter / union, aoe], axis=1)
+
+    # Global ranking: av2 stable-sorts by score the table already sorted by (log_id, timestamp_ns, category).
+    ranked = p_order[np.argsort(-pred.score[p_order], kind="stable")] if len(pred) else p_order
+    return Av2Assignment(thresholds, tp_index, g_ok, p_eval, p_tp, p_gt, p_err, ranked)
+
+
 def evaluate_av2(
     gt: Av2Table,
     pred: Av2Table,
@@ -177,93 +280,25 @@ def evaluate_av2(
     gt, pred: validated tables (``num_interior_pts`` / ``score``). ``dataset_dir``: the split root holding
     ``<log_id>/map`` and ``<log_id>/city_SE3_egovehicle.feather``; when given, only objects in the ROI count.
     """
-    if pred.score is None:
-        raise KeyError(f"{pred.source}: prediction table has no column 'score'")
-    if gt.num_interior_pts is None:
-        raise KeyError(f"{gt.source}: ground-truth table has no column 'num_interior_pts'")
-    if len(gt) == 0:
-        raise ValueError(f"{gt.source}: the ground-truth table is empty; nothing to evaluate")
-    if len(pred) == 0:
-        warnings.warn(f"{pred.source}: no predictions; every AP is 0", RuntimeWarning, stacklevel=2)
-    unknown = sorted(set(categories) - set(AV2_COMPETITION_CATEGORIES))
-    if unknown:
-        raise ValueError(f"categories: unknown AV2 competition categories {unknown}")
-    thresholds = tuple(float(t) for t in affinity_thresholds_m)
-    tp_index = len(thresholds) // 2  # av2 reads the TP errors at the middle threshold (2 m by default)
-    tp_threshold = thresholds[tp_index]
-
-    roi = RoiFilter(dataset_dir) if dataset_dir is not None else None
-    g_ok = (np.linalg.norm(gt.translation, axis=1) < max_range_m) & (gt.num_interior_pts > 0)
-    if roi is not None:
-        g_ok &= roi.mask(gt)
-    p_roi = roi.mask(pred) if roi is not None else np.ones(len(pred), bool)
-    p_in_range = np.linalg.norm(pred.translation, axis=1) < max_range_m
-
-    n_t = len(thresholds)
-    p_tp = np.zeros((len(pred), n_t), bool)
-    p_err = np.tile(_TP_NORMALIZATION, (len(pred), 1))
-    p_eval = np.zeros(len(pred), bool)
-    p_yaw, g_yaw = yaw_from_quat(pred.quat_wxyz), yaw_from_quat(gt.quat_wxyz)
-
-    # Group both tables by (log_id, timestamp_ns, category) in av2's (stable, lexicographic) order.
-    g_order, g_starts = _group_bounds([gt.log_id, gt.timestamp_ns, gt.category])
-    g_groups = {
-        (str(gt.log_id[g_order[s]]), int(gt.timestamp_ns[g_order[s]]), str(gt.category[g_order[s]])): g_order[
-            s:e
-        ]
-        for s, e in zip(g_starts[:-1], g_starts[1:])
-    }
-    p_order, p_starts = _group_bounds([pred.log_id, pred.timestamp_ns, pred.category])
-    wanted = set(categories)
-    for s, e in zip(p_starts[:-1], p_starts[1:]):
-        rows = p_order[s:e]
-        key = (str(pred.log_id[rows[0]]), int(pred.timestamp_ns[rows[0]]), str(pred.category[rows[0]]))
-        if key[2] not in wanted:
-            continue
-        rows = rows[np.argsort(-pred.score[rows])]  # av2's (unstable) ranking, on the same array order
-        ok = p_in_range[rows] & p_roi[rows]
-        cum = np.cumsum(ok)
-        over = np.flatnonzero(cum > max_detections_per_category)
-        if len(over):
-            ok[over[0] :] = False
-        p_eval[rows] = ok
-        g_rows = g_groups.get(key, np.zeros(0, np.int64))
-        g_rows = g_rows[g_ok[g_rows]]
-        d_rows = rows[ok]
-        if len(d_rows) == 0 or len(g_rows) == 0:
-            continue
-        dist = cdist(pred.translation[d_rows], gt.translation[g_rows])
-        nearest = dist.argmin(axis=1)
-        nearest_dist = dist[np.arange(len(d_rows)), nearest]
-        assigned_gt, first_dt = np.unique(nearest, return_index=True)
-        for i, t in enumerate(thresholds):
-            hit = nearest_dist[first_dt] < t
-            p_tp[d_rows[first_dt[hit]], i] = True
-            if i == tp_index and hit.any():
-                dts, gts = d_rows[first_dt[hit]], g_rows[assigned_gt[hit]]
-                ate = np.linalg.norm(pred.translation[dts] - gt.translation[gts], axis=1)
-                inter = np.minimum(pred.dims[dts], gt.dims[gts]).prod(axis=1)
-                union = np.maximum(pred.dims[dts], gt.dims[gts]).prod(axis=1)
-                aoe = wrap_angles(p_yaw[dts] - g_yaw[gts])
-                p_err[dts] = np.stack([ate, 1.0 - inter / union, aoe], axis=1)
-
-    # Global ranking: av2 stable-sorts by score the table already sorted by (log_id, timestamp_ns, category).
-    ranked = p_order[np.argsort(-pred.score[p_order], kind="stable")] if len(pred) else p_order
+    asg = assign_av2(
+        gt, pred, categories, max_range_m, max_detections_per_category, dataset_dir, affinity_thresholds_m
+    )
+    tp_threshold = asg.thresholds[asg.tp_index]
     norm = np.array([tp_threshold, 1.0, np.pi])
     out: dict[str, Av2Metric] = {}
     for cat in categories:
-        num_gts = int((g_ok & (gt.category == cat)).sum())
+        num_gts = int((asg.g_evaluated & (gt.category == cat)).sum())
         if num_gts == 0:
             out[cat] = Av2Metric(0.0, tp_threshold, 1.0, float(np.pi), 0.0)
             continue
-        rows = ranked[(pred.category[ranked] == cat) & p_eval[ranked]]
+        rows = asg.ranked[(pred.category[asg.ranked] == cat) & asg.p_evaluated[asg.ranked]]
         aps = [
-            average_precision(p_tp[rows, i], num_gts, num_recall_samples) if len(rows) else 0.0
-            for i in range(n_t)
+            average_precision(asg.p_tp[rows, i], num_gts, num_recall_samples) if len(rows) else 0.0
+            for i in range(len(asg.thresholds))
         ]
         mean_ap = float(np.mean(aps))
-        is_tp = p_tp[rows, tp_index]
-        errors = p_err[rows[is_tp]].mean(axis=0) if is_tp.any() else norm.copy()
+        is_tp = asg.p_tp[rows, asg.tp_index]
+        errors = asg.p_err[rows[is_tp]].mean(axis=0) if is_tp.any() else norm.copy()
         cds = mean_ap * float(np.mean(1.0 - errors / norm))
         out[cat] = Av2Metric(mean_ap, float(errors[0]), float(errors[1]), float(errors[2]), cds)
     values = np.array([[m.ap, m.ate, m.ase, m.aoe, m.cds] for m in out.values()])
