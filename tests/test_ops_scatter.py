@@ -1,0 +1,110 @@
+"""Dynamic pooling over groups vs a per-group python loop, gradcheck, hypothesis properties, bad input."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fsd.ops.scatter import Groups, broadcast, scatter_amax, scatter_max, scatter_mean, scatter_sum
+
+
+def _loop_reference(values: torch.Tensor, ids: torch.Tensor, m: int) -> dict[str, torch.Tensor]:
+    c = values.shape[1]
+    out = {k: torch.zeros(m, c, dtype=values.dtype) for k in ("max", "mean", "sum")}
+    arg = torch.full((m, c), -1, dtype=torch.int64)
+    for g in range(m):
+        rows = torch.nonzero(ids == g).flatten()
+        if rows.numel() == 0:
+            continue
+        v = values[rows]
+        out["sum"][g] = v.sum(0)
+        out["mean"][g] = v.mean(0)
+        out["max"][g] = v.max(0).values
+        for ch in range(c):
+            # first row attaining the maximum
+            arg[g, ch] = rows[torch.nonzero(v[:, ch] == out["max"][g, ch])[0, 0]]
+    out["argmax"] = arg
+    return out
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    n=st.integers(0, 40),
+    m=st.integers(1, 8),
+    c=st.integers(1, 4),
+    seed=st.integers(0, 2**16),
+    ties=st.booleans(),
+)
+def test_matches_loop_reference(n: int, m: int, c: int, seed: int, ties: bool) -> None:
+    g = torch.Generator().manual_seed(seed)
+    ids = torch.randint(0, m, (n,), generator=g)
+    values = torch.randn(n, c, generator=g, dtype=torch.float64)
+    if ties:
+        values = values.round()  # many equal values: argmax must be the first row
+    groups = Groups.from_ids(ids, m)
+    ref = _loop_reference(values, ids, m)
+    pooled, arg = scatter_max(values, groups)
+    assert torch.equal(pooled, ref["max"])
+    assert torch.equal(arg, ref["argmax"])
+    assert torch.equal(scatter_amax(values, groups), ref["max"])
+    assert torch.allclose(scatter_sum(values, groups), ref["sum"])
+    assert torch.allclose(scatter_mean(values, groups), ref["mean"])
+    assert torch.equal(broadcast(pooled, groups), pooled[ids])
+    # the grouping itself
+    assert torch.equal(groups.counts, torch.bincount(ids, minlength=m))
+    assert torch.equal(ids[groups.order], torch.sort(ids, stable=True).values)
+    assert int(groups.offsets[-1]) == n
+
+
+def test_gradcheck_double() -> None:
+    torch.manual_seed(0)
+    ids = torch.tensor([0, 2, 2, 0, 1, 2, 4])  # group 3 empty
+    groups = Groups.from_ids(ids, 5)
+    x = torch.randn(7, 3, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda v: scatter_max(v, groups)[0], (x,))
+    assert torch.autograd.gradcheck(lambda v: scatter_amax(v, groups), (x,))
+    assert torch.autograd.gradcheck(lambda v: scatter_mean(v, groups), (x,))
+    assert torch.autograd.gradcheck(lambda v: scatter_sum(v, groups), (x,))
+    assert torch.autograd.gradcheck(lambda v: broadcast(scatter_max(v, groups)[0], groups), (x,))
+
+
+def test_max_gradient_goes_to_argmax_row() -> None:
+    ids = torch.tensor([0, 0, 1])
+    x = torch.tensor([[1.0, 5.0], [3.0, 2.0], [7.0, 7.0]], requires_grad=True)
+    pooled, arg = scatter_max(x, Groups.from_ids(ids, 3))
+    pooled.sum().backward()
+    assert torch.equal(arg, torch.tensor([[1, 0], [2, 2], [-1, -1]]))
+    assert torch.equal(x.grad, torch.tensor([[0.0, 1.0], [1.0, 0.0], [1.0, 1.0]]))
+
+
+def test_one_dimensional_values_and_single_element() -> None:
+    groups = Groups.from_ids(torch.tensor([0]))
+    v = torch.tensor([2.5])
+    assert scatter_max(v, groups)[0].tolist() == [2.5]
+    assert scatter_mean(v, groups).tolist() == [2.5]
+
+
+def test_empty() -> None:
+    groups = Groups.from_ids(torch.zeros(0, dtype=torch.int64), 3)
+    v = torch.zeros(0, 4)
+    pooled, arg = scatter_max(v, groups)
+    assert pooled.shape == (3, 4) and bool((pooled == 0).all()) and bool((arg == -1).all())
+    assert scatter_mean(v, groups).shape == (3, 4)
+    assert scatter_amax(v, groups).shape == (3, 4)
+    assert Groups.from_ids(torch.zeros(0, dtype=torch.int64)).num_groups == 0
+
+
+def test_bad_input() -> None:
+    with pytest.raises(ValueError, match="int64"):
+        Groups.from_ids(torch.tensor([0, 1], dtype=torch.int32))
+    with pytest.raises(ValueError, match="out of range"):
+        Groups.from_ids(torch.tensor([0, 3]), 3)
+    with pytest.raises(ValueError, match="negative"):
+        Groups.from_ids(torch.tensor([0, -1]))
+    groups = Groups.from_ids(torch.tensor([0, 1]))
+    with pytest.raises(ValueError, match="rows"):
+        scatter_max(torch.zeros(3, 2), groups)
+    with pytest.raises(ValueError, match="floating"):
+        scatter_sum(torch.zeros(2, 2, dtype=torch.int64), groups)
