@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import logging
+import sys
+import types
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +23,8 @@ from fsd.data.classes import (
     group_indices,
 )
 from fsd.data.kitti import read_kitti_calib, read_kitti_labels, read_kitti_velodyne
-from fsd.structures import Boxes3D, make_se3
+from fsd.data.loading import layouts
+from fsd.structures import Boxes3D, Sequence, make_se3
 
 AV2_SWEEPS = {315966265259836000: 99_229, 315966265360032000: 99_466}
 KITTI_COUNTS = [[376], [70, 9, 18], [1351, 67], [680], [77, 26], [70]]
@@ -354,6 +357,19 @@ def test_kitti_bad_input(tmp_path: Path) -> None:
     )
     with pytest.raises(FileNotFoundError, match="000001.bin"):
         read_kitti_velodyne(split / "velodyne" / "000001.bin")
+
+
+def test_waymo_hook_is_tried_first(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The Waymo reader plugs in through fsd.data.waymo.reader's is_waymo_root / open_waymo_sequences."""
+    fake = types.ModuleType("fsd.data.waymo.reader")
+    seq = Sequence("seg", np.array([5]), np.eye(4)[None], loader=lambda t: None)  # type: ignore[arg-type,return-value]
+    fake.is_waymo_root = lambda p: Path(p).name == "waymo_root"  # type: ignore[attr-defined]
+    fake.open_waymo_sequences = lambda p: [seq]  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "fsd.data.waymo.reader", fake)
+    (tmp_path / "waymo_root").mkdir()
+    assert [layout.name for layout in layouts()][0] == "waymo"
+    assert detect_layout(tmp_path / "waymo_root") == "waymo"
+    assert open_dataset(tmp_path / "waymo_root") == [seq]
 
 
 def test_unknown_layouts_are_errors(tmp_path: Path) -> None:
