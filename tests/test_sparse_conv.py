@@ -317,3 +317,19 @@ def test_spconv_backend_matches_torch_backend() -> None:
     a = ours(SparseTensor(xc.features, xc.coords, xc.spatial_shape, 2))
     b = theirs(SparseTensor(xc.features, xc.coords, xc.spatial_shape, 2))
     torch.testing.assert_close(b.dense(), a.dense(), rtol=1e-3, atol=1e-3)
+
+
+def test_binary_search_path_equals_table_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    import fsd.ops.sparse_conv as sc
+
+    x, _ = _random_sparse(2, 1, (5, 9, 7), 0.3, seed=8)
+    table = build_subm_map(x.coords, x.spatial_shape, (3, 3, 3))
+    monkeypatch.setattr(sc, "_TABLE_MIN_CELLS", 0)
+    monkeypatch.setattr(sc, "_TABLE_CELLS_PER_QUERY", 0)
+    search = build_subm_map(x.coords, x.spatial_shape, (3, 3, 3))
+    assert table.bounds == search.bounds
+    for k in range(27):
+        a, b = table.bounds[k], table.bounds[k + 1]
+        pt = sorted(zip(table.in_idx[a:b].tolist(), table.out_idx[a:b].tolist()))
+        ps = sorted(zip(search.in_idx[a:b].tolist(), search.out_idx[a:b].tolist()))
+        assert pt == ps

@@ -21,7 +21,6 @@ Weights are ``[out, kz, ky, kx, in]`` (spconv 2.x "KRSC" layout), so checkpoints
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -41,6 +40,12 @@ __all__ = [
 ]
 
 Triple = tuple[int, int, int]
+
+# Kernel maps use a dense key -> row table instead of binary search when the grid (batch x Z x Y x X) has at
+# most max(_TABLE_MIN_CELLS, _TABLE_CELLS_PER_QUERY x queries) cells: filling the table then costs about as
+# much as the lookups, and memory stays bounded (8 bytes a cell).
+_TABLE_MIN_CELLS = 1 << 21
+_TABLE_CELLS_PER_QUERY = 8
 
 
 def _triple(v: int | Sequence[int], name: str) -> Triple:
@@ -221,38 +226,43 @@ class KernelMap:
         )
 
 
-def _kernel_offsets(kernel_size: Triple, device: torch.device) -> Tensor:
-    grid = list(itertools.product(*(range(k) for k in kernel_size)))
-    return torch.tensor(grid, dtype=torch.long, device=device).reshape(-1, 3)
-
-
 def _bounds(k_idx: Tensor, num_offsets: int) -> list[int]:
     counts = torch.bincount(k_idx, minlength=num_offsets)
     return [0, *torch.cumsum(counts, 0).tolist()]
+
+
+def _axis_table(values: Tensor, deltas: Tensor, size: int) -> tuple[Tensor, Tensor]:
+    """values (V,) + deltas (D,) -> shifted (D, V) and its in-range mask [0, size)."""
+    shifted = values[None, :] + deltas[:, None]
+    return shifted, (shifted >= 0) & (shifted < size)
+
+
+def _combine(tz: Tensor, ty: Tensor, tx: Tensor) -> Tensor:
+    """(Dz, V), (Dy, V), (Dx, V) -> (Dz * Dy * Dx, V): all offset combinations, row-major like the weight."""
+    return (tz[:, None, None, :] & ty[None, :, None, :] & tx[None, None, :, :]).reshape(-1, tz.shape[1])
 
 
 def build_subm_map(coords: Tensor, spatial_shape: Triple, kernel_size: Triple) -> KernelMap:
     """Submanifold map: output sites = input sites, pairs ``(i, o)`` with ``c_i = c_o + k - kernel // 2``.
 
     coords (V, 4) int ``[b, z, y, x]``; kernel sizes must be odd. Neighbours are found by binary search of
-    packed keys in the sorted input keys.
+    packed keys in the sorted input keys. Only half of the offsets are searched: offset ``-d`` has the pairs
+    of ``d`` reversed, and the centre is the identity.
     """
     if any(k % 2 == 0 for k in kernel_size):
         raise ValueError(f"submanifold convolution needs odd kernel sizes, got {kernel_size}")
     device, v = coords.device, coords.shape[0]
     half: Triple = (kernel_size[0] // 2, kernel_size[1] // 2, kernel_size[2] // 2)
-    offs = _kernel_offsets(kernel_size, device)
-    centre = torch.tensor([k // 2 for k in kernel_size], device=device)
-    num_k = offs.shape[0]
-    ident = num_k // 2
-    if v == 0:
-        e = torch.zeros(0, dtype=torch.long, device=device)
+    num_k = kernel_size[0] * kernel_size[1] * kernel_size[2]
+    ident = num_k // 2  # the centre offset in row-major order; offset k mirrors offset num_k - 1 - k
+
+    def make(in_idx: Tensor, out_idx: Tensor, bounds: list[int]) -> KernelMap:
         return KernelMap(
-            e,
-            e,
-            [0] * (num_k + 1),
-            0,
-            0,
+            in_idx,
+            out_idx,
+            bounds,
+            v,
+            v,
             coords,
             coords,
             spatial_shape,
@@ -263,33 +273,41 @@ def build_subm_map(coords: Tensor, spatial_shape: Triple, kernel_size: Triple) -
             True,
             ident,
         )
+
+    if v == 0:
+        e = torch.zeros(0, dtype=torch.long, device=device)
+        return make(e, e, [0] * (num_k + 1))
     c = coords.long()
-    shape_t = torch.tensor(spatial_shape, device=device)
+    z, y, x = spatial_shape
     keys = _pack(c[:, 0], c[:, 1:], spatial_shape)
-    sorted_keys, perm = torch.sort(keys)
-    nb = c[None, :, 1:] + (offs - centre)[:, None, :]  # (K, V, 3)
-    inside = ((nb >= 0) & (nb < shape_t)).all(dim=-1)
-    nkeys = _pack(c[None, :, 0].expand(num_k, v), nb, spatial_shape)
-    pos = torch.searchsorted(sorted_keys, nkeys).clamp(max=v - 1)
-    found = inside & (sorted_keys[pos] == nkeys)
-    k_idx, o_idx = torch.nonzero(found, as_tuple=True)  # row-major: grouped by offset
-    in_idx = perm[pos[k_idx, o_idx]]
-    return KernelMap(
-        in_idx,
-        o_idx,
-        _bounds(k_idx, num_k),
-        v,
-        v,
-        coords,
-        coords,
-        spatial_shape,
-        spatial_shape,
-        kernel_size,
-        (1, 1, 1),
-        half,
-        True,
-        ident,
-    )
+    # Per-axis in-range masks of the shifted coordinates, combined into (K/2, V) without a (K, V, 3) tensor.
+    rng = [torch.arange(-h, h + 1, device=device) for h in half]
+    inside = _combine(*(_axis_table(c[:, 1 + a], rng[a], spatial_shape[a])[1] for a in range(3)))[:ident]
+    delta = ((rng[0][:, None, None] * y + rng[1][None, :, None]) * x + rng[2][None, None, :]).reshape(-1)
+    query = keys[None, :] + delta[:ident, None]  # (K/2, V) packed keys of the neighbours c_o + d
+    cells = (int(c[:, 0].max()) + 1) * z * y * x
+    if cells <= max(_TABLE_MIN_CELLS, _TABLE_CELLS_PER_QUERY * query.numel()):
+        # Small grid: a dense key -> row table is one memset plus one gather per query.
+        table = torch.full((cells,), -1, dtype=torch.long, device=device)
+        table[keys] = torch.arange(v, device=device)
+        row = table[query.clamp(0, cells - 1)]
+        found = inside & (row >= 0)
+    else:
+        # Large grid: binary search of the packed keys in the sorted input keys.
+        sorted_keys, perm = torch.sort(keys)
+        pos = torch.searchsorted(sorted_keys, query).clamp(max=v - 1)
+        found = inside & (sorted_keys[pos] == query)
+        row = perm[pos]
+    k_idx, site = torch.nonzero(found, as_tuple=True)  # row-major: grouped by offset
+    nb = row[k_idx, site]  # the neighbour c_o + d of site o
+    counts = torch.bincount(k_idx, minlength=ident)
+    centre = torch.arange(v, device=device)
+    # Offsets 0..ident-1 (neighbour is the input), the centre, then the mirrored offsets in ascending order
+    # (flipping the concatenation of groups reverses the group order).
+    in_idx = torch.cat([nb, centre, site.flip(0)])
+    out_idx = torch.cat([site, centre, nb.flip(0)])
+    all_counts = torch.cat([counts, torch.tensor([v], device=device), counts.flip(0)])
+    return make(in_idx, out_idx, [0, *torch.cumsum(all_counts, 0).tolist()])
 
 
 def build_strided_map(
@@ -307,8 +325,7 @@ def build_strided_map(
     """
     out_shape = conv_output_shape(spatial_shape, kernel_size, stride, padding)
     device, v = coords.device, coords.shape[0]
-    offs = _kernel_offsets(kernel_size, device)
-    num_k = offs.shape[0]
+    num_k = kernel_size[0] * kernel_size[1] * kernel_size[2]
     if v == 0:
         e = torch.zeros(0, dtype=torch.long, device=device)
         return KernelMap(
@@ -327,12 +344,20 @@ def build_strided_map(
             False,
         )
     c = coords.long()
-    s = torch.tensor(stride, device=device)
-    num = c[None, :, 1:] + torch.tensor(padding, device=device) - offs[:, None, :]  # (K, V, 3) = o * s
-    oc = torch.div(num, s, rounding_mode="floor")
-    valid = ((oc * s == num) & (oc >= 0) & (oc < torch.tensor(out_shape, device=device))).all(dim=-1)
+    # Per axis and kernel tap kd: input coordinate c maps to output (c + p - kd) / s when that is an integer
+    # inside the output grid.
+    out_axis, ok_axis = [], []
+    for a in range(3):
+        num, _ = _axis_table(c[:, 1 + a], padding[a] - torch.arange(kernel_size[a], device=device), 1 << 62)
+        oc = torch.div(num, stride[a], rounding_mode="floor")
+        out_axis.append(oc)
+        ok_axis.append((oc * stride[a] == num) & (oc >= 0) & (oc < out_shape[a]))
+    valid = _combine(*ok_axis)  # (K, V)
     k_idx, i_idx = torch.nonzero(valid, as_tuple=True)
-    okeys = _pack(c[i_idx, 0], oc[k_idx, i_idx], out_shape)
+    kz, rem = k_idx // (kernel_size[1] * kernel_size[2]), k_idx % (kernel_size[1] * kernel_size[2])
+    ky, kx = rem // kernel_size[2], rem % kernel_size[2]
+    zyx = torch.stack([out_axis[0][kz, i_idx], out_axis[1][ky, i_idx], out_axis[2][kx, i_idx]], dim=1)
+    okeys = _pack(c[i_idx, 0], zyx, out_shape)
     uniq, out_idx = torch.unique(okeys, sorted=True, return_inverse=True)
     out_coords = _unpack(uniq, out_shape).to(coords.dtype)
     return KernelMap(
