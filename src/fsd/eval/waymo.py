@@ -150,7 +150,7 @@ class Edges:
     accuracy: NDArray[np.float32]
 
 
-def _valid_edges(
+def valid_edges(
     gt_boxes: NDArray[np.float64],
     gt_type: NDArray[np.int64],
     gt_frame: NDArray[np.int64],
@@ -270,7 +270,7 @@ def active_counts(
     return np.cumsum(act.reshape(n_shards, k + 1), axis=1)[:, :k]
 
 
-def _pr_curves(
+def pr_curves(
     tp: NDArray[np.float64], sum_ha: NDArray[np.float64], fp: NDArray[np.float64], fn: NDArray[np.float64]
 ) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]:
     """(precision, precision_ha, recall) per cutoff as the op computes them (float32, p = 1 at recall 0)."""
@@ -285,29 +285,67 @@ def _pr_curves(
     return prec, prec_ha, rec
 
 
+@dataclass(frozen=True)
+class Prepared:
+    """Inputs as the op sees them: kept ground truths (0-point boxes dropped), float32-rounded boxes.
+
+    g_index (G,) rows of the original GT table; g_box (G, 7); g_type, g_frame, g_level (G,);
+    p_box (P, 7); p_type, p_frame (P,); p_nlz (P,) bool; n_active (P,) cutoffs passed; edges: valid pairs.
+    """
+
+    g_index: NDArray[np.int64]
+    g_box: NDArray[np.float64]
+    g_type: NDArray[np.int64]
+    g_frame: NDArray[np.int64]
+    g_level: NDArray[np.int64]
+    p_box: NDArray[np.float64]
+    p_type: NDArray[np.int64]
+    p_frame: NDArray[np.int64]
+    p_nlz: NDArray[np.bool_]
+    n_active: NDArray[np.int64]
+    edges: Edges
+
+
+def prepare(gt: WaymoTable, pred: WaymoTable) -> Prepared:
+    """Validate, apply the ground-truth rules, round boxes to float32 and find the valid pairs."""
+    if pred.score is None or pred.overlap_with_nlz is None:
+        raise KeyError(f"{pred.source}: prediction table has no column 'score'")
+    if len(gt) == 0:
+        raise ValueError(f"{gt.source}: the ground-truth table is empty; nothing to evaluate")
+    if len(pred) == 0:
+        warnings.warn(f"{pred.source}: no predictions; every AP is 0", RuntimeWarning, stacklevel=3)
+    kept, level = ground_truth_levels(gt)
+    if (~kept).any():
+        log.info("dropped %d ground truths with 0 points", int((~kept).sum()))
+    g_box = gt.boxes[kept].astype(np.float32).astype(np.float64)
+    p_box = pred.boxes.astype(np.float32).astype(np.float64)
+    g_type, g_frame = gt.type[kept], gt.frame_id[kept]
+    n_active = np.searchsorted(SCORE_CUTOFFS, pred.score.astype(np.float32), side="right").astype(np.int64)
+    edges = valid_edges(g_box, g_type, g_frame, p_box, pred.type, pred.frame_id)
+    return Prepared(
+        np.flatnonzero(kept),
+        g_box,
+        g_type,
+        g_frame,
+        level[kept],
+        p_box,
+        pred.type,
+        pred.frame_id,
+        pred.overlap_with_nlz,
+        n_active,
+        edges,
+    )
+
+
 def evaluate_waymo(gt: WaymoTable, pred: WaymoTable) -> dict[str, WaymoMetric]:
     """AP / APH of every OBJECT_TYPE and RANGE breakdown shard at LEVEL_1 and LEVEL_2 (32 entries).
 
     gt: ground-truth table (``difficulty`` / ``num_points`` optional); pred: prediction table (``score``).
     Raises ValueError for an empty ground truth; warns and returns zero AP for empty predictions.
     """
-    if pred.score is None:
-        raise KeyError(f"{pred.source}: prediction table has no column 'score'")
-    if len(gt) == 0:
-        raise ValueError(f"{gt.source}: the ground-truth table is empty; nothing to evaluate")
-    if len(pred) == 0:
-        warnings.warn(f"{pred.source}: no predictions; every AP is 0", RuntimeWarning, stacklevel=2)
-    kept, level = ground_truth_levels(gt)
-    if (~kept).any():
-        log.info("dropped %d ground truths with 0 points", int((~kept).sum()))
-    g_box = gt.boxes[kept].astype(np.float32).astype(np.float64)
-    g_type, g_frame, g_level = gt.type[kept], gt.frame_id[kept], level[kept]
-    p_box = pred.boxes.astype(np.float32).astype(np.float64)
-    p_type, p_frame = pred.type, pred.frame_id
-    assert pred.overlap_with_nlz is not None
-    p_nlz = pred.overlap_with_nlz
-    n_active = np.searchsorted(SCORE_CUTOFFS, pred.score.astype(np.float32), side="right").astype(np.int64)
-    edges = _valid_edges(g_box, g_type, g_frame, p_box, p_type, p_frame)
+    prep = prepare(gt, pred)
+    g_box, g_type, g_level, p_box, p_type = prep.g_box, prep.g_type, prep.g_level, prep.p_box, prep.p_type
+    p_nlz, n_active, edges = prep.p_nlz, prep.n_active, prep.edges
 
     def range_bin(boxes: NDArray[np.float64]) -> NDArray[np.int64]:
         dist = np.sqrt((boxes[:, :3] ** 2).sum(axis=1))
@@ -343,7 +381,7 @@ def evaluate_waymo(gt: WaymoTable, pred: WaymoTable) -> dict[str, WaymoMetric]:
             for lv in LEVELS:
                 n_gt = float(((g_shard == s) & (g_level <= lv)).sum())
                 fn = n_gt - (matched_l1[s] if lv == 1 else tp[s])
-                prec, prec_ha, rec = _pr_curves(tp[s], sum_ha[s], fp[s], fn)
+                prec, prec_ha, rec = pr_curves(tp[s], sum_ha[s], fp[s], fn)
                 out[f"{name}_LEVEL_{lv}"] = WaymoMetric(
                     mean_average_precision(prec, rec),
                     mean_average_precision(prec_ha, rec),
