@@ -250,6 +250,10 @@ def test_bad_input_errors() -> None:
         subm_conv3d(x, torch.zeros(2, 3, 3, 3, 5))
     with pytest.raises(ValueError, match="odd"):
         SubMConv3d(3, 2, 2)
+    with pytest.raises(ValueError, match="stride 1"):
+        SubMConv3d(3, 2, 3, stride=2)
+    spconv_style = SubMConv3d(3, 2, 3, padding=1, bias=False, indice_key="k")
+    assert spconv_style(x).features.shape == (2, 2)
     with pytest.raises(ValueError, match="no kernel map"):
         sparse_inverse_conv3d(x, torch.zeros(2, 3, 3, 3, 3), "missing")
     down = sparse_conv3d(x, torch.zeros(2, 3, 3, 3, 3), None, 2, 1, indice_key="d")

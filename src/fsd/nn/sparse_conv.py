@@ -95,11 +95,18 @@ class SubMConv3d(_SparseConvBase):
         in_channels: int,
         out_channels: int,
         kernel_size: int | Sequence[int] = 3,
+        stride: int | Sequence[int] = 1,
+        padding: int | Sequence[int] | None = None,
         bias: bool = True,
         indice_key: str | None = None,
         backend: str = "auto",
     ) -> None:
         super().__init__(in_channels, out_channels, kernel_size, bias, indice_key, backend)
+        # stride / padding exist only so spconv-style calls work: a submanifold conv has stride 1 and its
+        # padding is implied (k // 2), as in spconv, which also ignores it.
+        if _triple(stride, "stride") != (1, 1, 1):
+            raise ValueError(f"SubMConv3d has stride 1, got {stride}; use SparseConv3d to downsample")
+        del padding
         if any(k % 2 == 0 for k in self.kernel_size):
             raise ValueError(f"SubMConv3d needs odd kernel sizes, got {self.kernel_size}")
 
