@@ -44,14 +44,26 @@ def _quat_matrix(q: np.ndarray) -> np.ndarray:
     )
 
 
+def _x_window(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Points sorted by x, so that each box only looks at the slice of points within its reach in x."""
+    order = np.argsort(xyz[:, 0], kind="stable")
+    return order, xyz[order, 0]
+
+
+def _near(order: np.ndarray, xs: np.ndarray, cx: float, reach: float) -> np.ndarray:
+    lo = int(np.searchsorted(xs, cx - reach, side="left"))
+    hi = int(np.searchsorted(xs, cx + reach, side="right"))
+    return order[lo:hi]
+
+
 def _shapely_counts(xyz: np.ndarray, boxes: Boxes3D) -> list[int]:
     """Points in each box by a shapely BEV polygon test plus a z interval (boundary inclusive)."""
+    order, xs = _x_window(xyz)
     out = []
     for corners, (z, h) in zip(boxes.bev_corners(), boxes.tensor[:, [2, 5]]):
         poly = shapely.Polygon(corners)
-        in_z = np.abs(xyz[:, 2] - z) <= h / 2
-        near_xy = np.abs(xyz[:, :2] - corners.mean(0)).max(axis=1) <= np.abs(corners - corners.mean(0)).max()
-        sel = np.flatnonzero(in_z & near_xy)
+        cand = _near(order, xs, float(corners[:, 0].mean()), float(np.ptp(corners[:, 0])))
+        sel = cand[np.abs(xyz[cand, 2] - z) <= h / 2]
         out.append(int(shapely.intersects_xy(poly, xyz[sel, 0], xyz[sel, 1]).sum()))
     return out
 
@@ -131,7 +143,8 @@ def test_av2_real_log_counts_boxes_and_ego_motion(av2_log: Path) -> None:
     seq = open_av2_log(av2_log)
     assert seq.log_id == av2_log.name
     assert list(seq.timestamps_ns) == list(AV2_SWEEPS)
-    ann = feather.read_table(av2_log / "annotations.feather").to_pydict()
+    table = feather.read_table(av2_log / "annotations.feather")
+    ann = {k: table.column(k).to_numpy(zero_copy_only=False) for k in table.column_names}
     ann_ts = np.asarray(ann["timestamp_ns"])
     for frame in seq:
         assert frame.num_points == AV2_SWEEPS[frame.timestamp_ns]
@@ -146,12 +159,14 @@ def test_av2_real_log_counts_boxes_and_ego_motion(av2_log: Path) -> None:
         R = _quat_matrix(q)
         by_track = {tr: i for i, tr in enumerate(np.asarray(ann["track_uuid"])[rows])}
         xyz = frame.xyz.astype(np.float64)
+        order, xs = _x_window(xyz)
+        stored = np.asarray(ann["num_interior_pts"])[rows]
         for k, track in enumerate(frame.track_ids):
             i = by_track[track]
-            near = np.flatnonzero(((xyz - t[i]) ** 2).sum(axis=1) <= (half[i] ** 2).sum())  # bounding sphere
+            near = _near(order, xs, float(t[i, 0]), float(np.linalg.norm(half[i])))  # bounding sphere in x
             local = (xyz[near] - t[i]) @ R[i]
             ref = int((np.abs(local) <= half[i]).all(axis=1).sum())
-            assert ref == frame.num_interior_pts[k] == np.asarray(ann["num_interior_pts"])[rows][i]
+            assert ref == frame.num_interior_pts[k] == stored[i]
         # And the same counts from the read (internal-convention) boxes with an independent shapely test.
         assert _shapely_counts(xyz, frame.boxes) == list(frame.num_interior_pts)
     t0, t1 = seq.timestamps_ns
