@@ -32,7 +32,13 @@ from fsd.data.waymo.range_image import (
     row_inclinations,
 )
 from fsd.data.waymo.submission import decode_objects, encode_objects
-from fsd.data.waymo.writer import SimulatedFrame, simulate_segment, waymo_lidar_specs, write_segment
+from fsd.data.waymo.writer import (
+    SimulatedFrame,
+    Trajectory,
+    simulate_segment,
+    waymo_lidar_specs,
+    write_segment,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 SEGMENT = "1234567890_synthetic_000_020_000"
@@ -62,7 +68,9 @@ def small_segment(tmp_path_factory: pytest.TempPathFactory) -> Path:
         k: dataclasses.replace(v, width=v.width // 10, height=v.height if k == S.TOP else 20)
         for k, v in waymo_lidar_specs().items()
     }
-    frames, specs = simulate_segment(num_frames=3, seed=5, specs=specs)
+    # far from the world origin (as real logs are), where float32 arithmetic loses millimetres
+    far = Trajectory(origin=(4100.0, -2900.0, 95.0))
+    frames, specs = simulate_segment(num_frames=3, seed=5, specs=specs, trajectory=far)
     split = tmp_path_factory.mktemp("waymo_small") / "training"
     write_segment(split, "small_seg", frames, specs)
     return split
@@ -74,8 +82,7 @@ def _copy(split: Path, tmp_path: Path) -> Path:
     return dst
 
 
-# --- round trip
-# -----------------------------------------------------------------------------------------------
+# --- round trip ------------------------------------------------------------------------------------------
 def test_points_round_trip_every_lidar_and_return(segment: tuple[Path, list[SimulatedFrame]]) -> None:
     root, frames = segment
     seg = WaymoSegment(root / "validation", SEGMENT)
@@ -147,8 +154,7 @@ def test_discovery(segment: tuple[Path, list[SimulatedFrame]], tmp_path: Path) -
         open_waymo_sequences(tmp_path)
 
 
-# --- geometry against a scalar reference
-# --------------------------------------------------------------------------
+# --- geometry against a scalar reference -----------------------------------------------------------------
 def _reference_point(
     r: float,
     i: int,
@@ -243,38 +249,25 @@ def test_euler_round_trip_and_empty_image() -> None:
     assert pts.shape == (0, 3) and feats.shape == (0, 3) and rows.shape == (0,)
 
 
-# --- the official conversion
-# ----------------------------------------------------------------------------------
-def test_matches_official_convert_range_image_to_point_cloud(
-    segment: tuple[Path, list[SimulatedFrame]], tmp_path: Path
-) -> None:
-    python = _waymo_python()
-    if python is None:
-        pytest.skip("official Waymo environment absent (make waymo-env, or set FSD_WAYMO_PYTHON)")
-    root, frames = segment
-    out = tmp_path / "ref.npz"
+# --- the official conversion -----------------------------------------------------------------------------
+def _official_errors(python: str, split: Path, segment: str, out: Path) -> tuple[float, float]:
+    """(max |ours - official float32| over Frame points, max |ours float64 - official pipeline in
+    float64|)."""
     subprocess.run(
-        [
-            python,
-            str(REPO / "tools" / "waymo_convert_reference.py"),
-            str(root / "validation"),
-            SEGMENT,
-            str(out),
-        ],
+        [python, str(REPO / "tools" / "waymo_convert_reference.py"), str(split), segment, str(out)],
         check=True,
         capture_output=True,
         timeout=600,
     )
     ref = np.load(out)
-    seg = WaymoSegment(root / "validation", SEGMENT)
+    seg = WaymoSegment(split, segment)
     worst32 = worst64 = 0.0
-    for f in frames:
-        frame = seg.frame(f.timestamp_micros)
-        images = seg.range_images(f.timestamp_micros)
-        for laser, im in images.items():
+    for ts in seg.timestamps_micros.tolist():
+        frame = seg.frame(ts)
+        for laser, im in seg.range_images(ts).items():
             calib = seg.calibrations[laser]
             for ret in (1, 2):
-                key = f"{f.timestamp_micros}_{laser}_{ret}"
+                key = f"{ts}_{laser}_{ret}"
                 official = ref[f"f32_{key}"]
                 sel = (frame.channel("laser") == laser) & (frame.channel("return") == ret - 1)
                 assert official.shape == (sel.sum(), 6), key
@@ -286,15 +279,32 @@ def test_matches_official_convert_range_image_to_point_cloud(
                     calib.extrinsic,
                     calib.row_inclinations(im.returns[0].shape[0]),
                     im.pixel_pose,
-                    seg.pose(f.timestamp_micros),
+                    seg.pose(ts),
                 )
                 worst64 = max(worst64, float(np.abs(pts64 - ref[f"f64_{key}"]).max()))
-    assert worst32 < 1e-4, worst32  # official float32 arithmetic
-    assert worst64 < 1e-7, worst64  # same pipeline in float64: the geometry is identical
+    return worst32, worst64
 
 
-# --- submission
-# ---------------------------------------------------------------------------------------------------
+def test_matches_official_convert_range_image_to_point_cloud(
+    segment: tuple[Path, list[SimulatedFrame]], small_segment: Path, tmp_path: Path
+) -> None:
+    python = _waymo_python()
+    if python is None:
+        pytest.skip("official Waymo environment absent (make waymo-env, or set FSD_WAYMO_PYTHON)")
+    root, _ = segment
+    # Vehicle near the world origin: the official float32 function itself is accurate to ~1e-5 m.
+    worst32, worst64 = _official_errors(python, root / "validation", SEGMENT, tmp_path / "near.npz")
+    assert worst32 < 1e-4, worst32
+    assert worst64 < 1e-7, worst64  # the same official pipeline run in float64: identical geometry
+    # 5 km from the origin the official float32 arithmetic drifts by ~1 mm on the TOP lidar (per-pixel poses
+    # are
+    # applied in world coordinates); in float64 the two still agree.
+    far32, far64 = _official_errors(python, small_segment, "small_seg", tmp_path / "far.npz")
+    assert far64 < 1e-7, far64
+    assert far32 < 5e-3, far32
+
+
+# --- submission ------------------------------------------------------------------------------------------
 def _records(n: int = 5) -> dict[str, object]:
     rng = np.random.default_rng(1)
     return {
@@ -373,8 +383,7 @@ def test_submission_parses_with_official_metrics_pb2(tmp_path: Path) -> None:
             assert r[5 + k] == recs[c][i]
 
 
-# --- bad input
-# ----------------------------------------------------------------------------------------------------
+# --- bad input -------------------------------------------------------------------------------------------
 def test_missing_component(small_segment: Path, tmp_path: Path) -> None:
     split = _copy(small_segment, tmp_path)
     (split / "lidar_pose" / "small_seg.parquet").unlink()
