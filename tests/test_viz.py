@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 
 import matplotlib.image as mpimg
@@ -126,6 +127,19 @@ def test_fsd_info_json_and_table(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert "sweeps: 2 (scanned 1)" in text and "REGULAR_VEHICLE" in text and "log_x" in text
     assert main(["info", str(tmp_path / "nope")]) == 2
     assert "nope" in capsys.readouterr().err
+
+
+def test_fsd_info_logs_progress(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    import fsd.cli.info as info
+
+    _tiny_log(tmp_path)
+    monkeypatch.setattr(info, "PROGRESS_EVERY_S", 0.0)
+    with caplog.at_level(logging.INFO, logger="fsd.cli.info"):
+        summary = info.summarize(tmp_path).to_dict()
+    assert summary["sweeps_scanned"] == 2
+    assert "scanned 1/2 sweeps (log 1/1" in caplog.text and "scanned 2/2 sweeps" in caplog.text
 
 
 def test_fsd_info_real_data(av2_log: Path, kitti_root: Path, capsys: pytest.CaptureFixture[str]) -> None:
