@@ -417,3 +417,12 @@ def test_class_lists_and_groups() -> None:
     ]
     with pytest.raises(ValueError, match="'BUS' is in group 0 and group 1"):
         group_indices(names, [("BUS",), ("BUS", "DOG")])
+
+
+def test_av2_config_uses_the_competition_classes_in_group_order() -> None:
+    yaml = pytest.importorskip("yaml")
+    path = Path(__file__).resolve().parents[1] / "src" / "fsd" / "configs" / "av2.yaml"
+    if not path.exists():
+        pytest.skip(f"{path} is not in this checkout")
+    names = yaml.safe_load(path.read_text())["model"]["class_names"]
+    assert tuple(names) == AV2_COMPETITION_CLASSES
