@@ -1,0 +1,90 @@
+"""``fsd metrics waymo|av2``: evaluate prediction tables against ground-truth tables (stable CLI contract).
+
+    fsd metrics waymo --gt GT.parquet --pred PRED.parquet --out METRICS.json
+    fsd metrics av2 --gt GT.feather --pred PRED.feather --out METRICS.json [--max-range M] [--dataset-dir DIR]
+
+Columns: see :mod:`fsd.eval.io`. The Waymo JSON maps the official breakdown names to {"AP", "APH"}; the AV2
+JSON maps each category and ``AVERAGE_METRICS`` to {"AP", "ATE", "ASE", "AOE", "CDS"}. A table is printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from fsd.eval import av2 as av2_eval
+from fsd.eval import waymo as waymo_eval
+from fsd.eval.io import read_av2_table, read_waymo_table
+from fsd.eval.report import av2_report, waymo_report
+
+
+def _write_json(path: Path, payload: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(payload, indent=1) + "\n")
+
+
+def run_waymo(args: argparse.Namespace) -> int:
+    gt = read_waymo_table(args.gt, "gt")
+    pred = read_waymo_table(args.pred, "pred")
+    metrics = waymo_eval.evaluate_waymo(gt, pred)
+    _write_json(args.out, waymo_eval.metrics_to_json(metrics))
+    print(waymo_report(metrics, args.format))
+    print(f"\nwrote {args.out}")
+    return 0
+
+
+def run_av2(args: argparse.Namespace) -> int:
+    gt = read_av2_table(args.gt, "gt")
+    pred = read_av2_table(args.pred, "pred")
+    try:
+        metrics = av2_eval.evaluate_av2(
+            gt,
+            pred,
+            max_range_m=args.max_range,
+            dataset_dir=args.dataset_dir,
+            max_detections_per_category=args.max_detections,
+        )
+    except ImportError as e:  # ROI filtering needs the optional av2 package: one clear line, not a traceback
+        raise ValueError(str(e)) from e
+    _write_json(args.out, av2_eval.metrics_to_json(metrics))
+    print(av2_report(metrics, args.format))
+    print(f"\nwrote {args.out}")
+    return 0
+
+
+def add_parser(subparsers: Any) -> None:
+    parser = subparsers.add_parser(
+        "metrics",
+        help="Waymo AP/APH or AV2 AP/CDS of prediction tables",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="benchmark", required=True, metavar="{waymo,av2}")
+
+    def common(p: argparse.ArgumentParser, ext: str) -> None:
+        p.add_argument("--gt", type=Path, required=True, help=f"ground-truth table ({ext})")
+        p.add_argument("--pred", type=Path, required=True, help=f"prediction table ({ext})")
+        p.add_argument("--out", type=Path, required=True, help="metrics JSON to write")
+        p.add_argument("--format", choices=("text", "markdown"), default="text", help="printed table format")
+
+    w = sub.add_parser("waymo", help="Waymo Open Dataset AP/APH (LEVEL_1/LEVEL_2, OBJECT_TYPE and RANGE)")
+    common(w, ".parquet")
+    w.set_defaults(func=run_waymo)
+    a = sub.add_parser("av2", help="Argoverse 2 AP / ATE / ASE / AOE / CDS")
+    common(a, ".feather")
+    a.add_argument("--max-range", type=float, default=av2_eval.MAX_RANGE_M, help="evaluation range, metres")
+    a.add_argument(
+        "--dataset-dir",
+        type=Path,
+        default=None,
+        help="split root with <log_id>/map: only objects in the region of interest count (needs av2)",
+    )
+    a.add_argument(
+        "--max-detections",
+        type=int,
+        default=av2_eval.MAX_DETECTIONS_PER_CATEGORY,
+        help="detections kept per category per sweep",
+    )
+    a.set_defaults(func=run_av2)
