@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fsd.data.av2 import read_predictions
-from fsd.data.loading import open_log
+from fsd.data.loading import open_dataset, open_log
 from fsd.structures.frame import Frame, Sequence
 from fsd.viz.bev import draw_bev
 
@@ -45,8 +45,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _select_log(path: Path, log_id: str | None) -> Sequence:
-    from fsd.data.loading import open_dataset
-
     if log_id is not None:
         return open_log(path, log_id)
     logs = open_dataset(path)
