@@ -19,6 +19,7 @@ from fsd.structures import Boxes3D, Frame, make_se3
 CHANNELS = ("x", "y", "z", "intensity")
 # First timestamp of synthetic logs (ns); logs are spaced far apart so that timestamps never collide.
 BASE_TIMESTAMP_NS = 315_900_000_000_000_000
+INTENSITY_GAIN = 150.0
 
 
 @dataclass(frozen=True)
@@ -64,11 +65,11 @@ def ground_reflectivity(scene: Scene, xy: NDArray[np.float64]) -> NDArray[np.flo
     """(N,) reflectivity of the ground at city ``xy`` (N, 2): asphalt, painted lane lines, concrete, grass."""
     s, lat = scene.road.coordinates(xy)
     a = np.abs(lat)
-    refl = np.where(a < rd.KERB_L, 0.07, np.where(a < rd.SIDEWALK_OUTER_L, 0.16, 0.22))
+    refl = np.where(a < rd.KERB_L, 0.1, np.where(a < rd.SIDEWALK_OUTER_L, 0.2, 0.25))
     edge = np.abs(a - rd.ROAD_HALF_WIDTH) < 0.08
     centre = a < 0.12
     dashed = (np.abs(a - rd.LANE_WIDTH) < 0.07) & ((s % 12.0) < 4.0)
-    refl = np.where(edge | centre | dashed, 0.55, refl)
+    refl = np.where(edge | centre | dashed, 0.9, refl)
     if scene.junction_s is not None:
         # The cross street: asphalt through the frontage, no painted lines across it.
         cross = np.abs(s - scene.junction_s) < rd.JUNCTION_HALF_WIDTH
@@ -116,7 +117,8 @@ def simulate_sweep(
         xyz = xyz.astype(np.float16).astype(np.float64)
     prim = hits.prim[rows, cols]
 
-    # Intensity: reflectivity x (ambient + Lambertian) with log-normal speckle, in AV2's 0-255 scale.
+    # Intensity: reflectivity x (ambient + Lambertian) with log-normal speckle, in AV2's 0-255 scale; the gain
+    # puts the quartiles near a real AV2 sweep's (about 5 / 12 / 30).
     refl = np.empty(len(prim))
     on_ground = prim == GROUND
     refl[~on_ground] = prims.reflectivity[prim[~on_ground]]
@@ -126,7 +128,9 @@ def simulate_sweep(
     speckle = (
         np.exp(rng.normal(0.0, sensor.intensity_noise, len(prim))) if sensor.intensity_noise > 0 else 1.0
     )
-    intensity = np.clip(np.round(255 * refl * (0.25 + 0.75 * hits.cos_inc[rows, cols]) * speckle), 0, 255)
+    intensity = np.clip(
+        np.round(INTENSITY_GAIN * refl * (0.25 + 0.75 * hits.cos_inc[rows, cols]) * speckle), 0, 255
+    )
 
     # Ground truth: actors whose centre is within range, in the ego frame.
     ego_R = _rz(-eyaw)
