@@ -59,6 +59,8 @@ class TrainResult:
     step: int
     checkpoint: Path | None
     history: list[dict[str, float]] = field(default_factory=list)
+    stopped_early: bool = False
+    seconds: float = 0.0
 
 
 def seed_everything(seed: int) -> None:
@@ -175,6 +177,7 @@ def train(
     resume: bool = False,
     info: DistInfo | None = None,
     stop_after_step: int | None = None,
+    time_budget_s: float | None = None,
     progress_stream: IO[str] | None = sys.stderr,
 ) -> TrainResult:
     """Train ``model`` on ``dataset``; checkpoints go to ``out_dir/last.pt`` every ``train.ckpt_every`` steps
@@ -183,8 +186,10 @@ def train(
     resume:          continue from ``out_dir/last.pt`` (fresh start, with a warning, when there is none).
     info:            the process's place in a torchrun job (default: read from the environment).
     stop_after_step: return after this step as if killed (tests of resume; the run is not finished).
+    time_budget_s:   stop (with a checkpoint, ``stopped_early``) once this many seconds have passed.
     Raises :class:`NonFiniteLossError` on a NaN / inf loss; the last good checkpoint is left untouched.
     """
+    t_start = time.monotonic()
     tc = cfg.train
     out = Path(out_dir)
     info = info or init_distributed(tc.device)
@@ -290,6 +295,7 @@ def train(
                         raise NonFiniteLossError(
                             step, "gradient norm", {**values, "grad_norm": norm}, last_good
                         )
+                lr_used = float(opt.param_groups[0]["lr"])
                 scaler.step(opt)
                 scaler.update()
                 sched.step()
@@ -299,7 +305,7 @@ def train(
                 count += 1
                 if step % tc.log_every == 0 or step == total:
                     means = {k: v / count for k, v in sums.items()}
-                    lr = opt.param_groups[0]["lr"]
+                    lr = lr_used
                     progress.line(step, epoch, means, lr)
                     history.append({"step": float(step), **means, "lr": lr})
                     if tb is not None:
@@ -310,10 +316,17 @@ def train(
                 if step % tc.ckpt_every == 0 or step == total:
                     last_good = save(step)
                 if stop_after_step is not None and step >= stop_after_step:
-                    return TrainResult(step, last_good, history)
+                    return TrainResult(step, last_good, history, False, time.monotonic() - t_start)
+                over = time_budget_s is not None and time.monotonic() - t_start > time_budget_s
+                if step < total and any_true(over, info):
+                    log.warning(
+                        "time budget of %.0f s spent: stopping at step %d of %d", time_budget_s, step, total
+                    )
+                    last_good = save(step)
+                    return TrainResult(step, last_good, history, True, time.monotonic() - t_start)
                 if step >= total or step % steps_per_epoch == 0:
                     break
     finally:
         if tb is not None:
             tb.close()
-    return TrainResult(step, last_good, history)
+    return TrainResult(step, last_good, history, False, time.monotonic() - t_start)

@@ -1,0 +1,183 @@
+"""``fsd demo --out runs/demo``: synthesize logs, train the small FSD on CPU, evaluate on held-out logs.
+
+Writes ``OUT/report.md`` (the metric table with the real Vehicle LEVEL_1 3D AP at IoU 0.7, the timings, the
+settings) and BEV images of predictions against ground truth. Held-out logs come from another seed, so they
+are worlds the model never saw. Occlusion, clutter and range falloff of the synthetic world stay on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from fsd.structures import Detections, Frame
+
+log = logging.getLogger(__name__)
+
+TARGET_AP = 0.5
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "demo",
+        help="synthesize a dataset, train the small FSD on CPU, evaluate, write a report",
+        description="End to end on CPU in about 10 minutes: synthetic logs -> fsd train small -> fsd eval.",
+    )
+    p.add_argument("--out", default="runs/demo", help="output folder (data/, train/, eval/, report.md)")
+    p.add_argument("--train-logs", type=int, default=6, help="synthetic training logs")
+    p.add_argument("--val-logs", type=int, default=2, help="held-out synthetic logs for evaluation")
+    p.add_argument("--frames", type=int, default=10, help="sweeps per training log")
+    p.add_argument("--val-frames", type=int, default=5, help="sweeps per held-out log")
+    p.add_argument("--range", type=float, default=40.0, dest="max_range", help="sensor range, metres")
+    p.add_argument("--steps", type=int, default=None, help="training steps (default: the config's)")
+    p.add_argument("--budget-minutes", type=float, default=10.0, help="whole-demo wall-clock budget")
+    p.add_argument("--config", default="small", help="run config (default: the packaged small config)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--keep-data", action="store_true", help="reuse OUT/data when it already exists")
+    p.set_defaults(func=run)
+
+
+def _synthesize(args: argparse.Namespace, data: Path) -> dict[str, float]:
+    from fsd.data.synthetic import WorldConfig, write_dataset
+
+    world = WorldConfig.cpu_demo(args.max_range)
+    t0 = time.monotonic()
+    if not (args.keep_data and (data / "train").is_dir() and (data / "val").is_dir()):
+        write_dataset(
+            data, "train", args.train_logs, args.frames, seed=args.seed, config=world, progress=log.info
+        )
+        # Another seed: held-out worlds share nothing with the training ones.
+        write_dataset(
+            data,
+            "val",
+            args.val_logs,
+            args.val_frames,
+            seed=args.seed + 1000,
+            config=world,
+            progress=log.info,
+        )
+    return {"synthesize_s": time.monotonic() - t0}
+
+
+def _bev_images(out: Path, frames: list[Frame], dets: list[Detections], count: int, thr: float) -> list[Path]:
+    from fsd.viz.bev import draw_bev
+
+    paths = []
+    step = max(1, len(frames) // max(count, 1))
+    for k, i in enumerate(range(0, len(frames), step)[:count]):
+        f, d = frames[i], dets[i]
+        keep = (d.scores >= thr).numpy()
+        path = out / f"bev_{k}.png"
+        draw_bev(
+            path,
+            f.points,
+            gt_boxes=f.boxes.tensor,
+            gt_names=f.class_names,
+            pred_boxes=d.boxes.numpy()[keep],
+            pred_scores=d.scores.numpy()[keep],
+            pred_names=d.names()[keep] if len(d) else None,
+            title=f"{f.log_id[:8]} {f.timestamp_ns}: GT solid, predicted dashed (score >= {thr})",
+            figsize=(8.0, 8.0),
+            dpi=110,
+        )
+        paths.append(path)
+    return paths
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from fsd.config import to_dict
+    from fsd.engine.checkpoint import build_model
+    from fsd.engine.config import load_run_config
+    from fsd.engine.data import eval_dataset, open_split, train_dataset
+    from fsd.engine.distributed import DistInfo
+    from fsd.engine.evaluate import evaluate
+    from fsd.engine.train import seed_everything, train
+
+    t_start = time.monotonic()
+    budget_s = args.budget_minutes * 60.0
+    out = Path(args.out)
+    data = out / "data"
+    out.mkdir(parents=True, exist_ok=True)
+    timings = _synthesize(args, data)
+
+    overrides = [f"data.root={data}", f"train.seed={args.seed}", "train.device=cpu", *args.overrides]
+    if args.steps is not None:
+        overrides.append(f"train.max_steps={args.steps}")
+    cfg = load_run_config(args.config, overrides)
+    seed_everything(cfg.train.seed)
+    model = build_model(cfg.model)
+    t0 = time.monotonic()
+    dataset = train_dataset(cfg, open_split(data, "train"))
+    timings["database_s"] = time.monotonic() - t0
+    # Training gets what is left of the budget after an allowance for evaluation and the report.
+    val_sequences = open_split(data, "val")
+    n_val = sum(len(s) for s in val_sequences)
+    eval_allowance = 20.0 + 4.0 * n_val
+    train_budget = budget_s - (time.monotonic() - t_start) - eval_allowance
+    log.info("training for at most %.0f s (%d samples)", train_budget, len(dataset))
+    result = train(cfg, model, dataset, out / "train", info=DistInfo(), time_budget_s=max(train_budget, 30.0))
+    timings["train_s"] = result.seconds
+
+    t0 = time.monotonic()
+    ev = evaluate(
+        model,
+        eval_dataset(cfg, val_sequences),
+        cfg.model.point_channels,
+        out / "eval",
+        device=torch.device("cpu"),
+        max_range_m=cfg.eval.max_range,
+        title="Held-out synthetic logs",
+    )
+    timings["eval_s"] = time.monotonic() - t0
+    images = _bev_images(out, ev.frames, ev.detections, 3, 0.3)
+    timings["total_s"] = time.monotonic() - t_start
+
+    ap = ev.vehicle_l1_ap
+    first = result.history[0]["loss"] if result.history else float("nan")
+    last = result.history[-1]["loss"] if result.history else float("nan")
+    verdict = "n/a" if ap is None else ("meets" if ap >= TARGET_AP else "does NOT meet")
+    lines = [
+        "# fsd demo: small FSD trained on CPU on synthetic LiDAR logs",
+        "",
+        f"**Vehicle LEVEL_1 3D AP at IoU 0.7 on held-out logs: {'n/a' if ap is None else f'{ap:.4f}'}** "
+        f"({verdict} the target of {TARGET_AP}).",
+        "",
+        f"- data: {args.train_logs} training logs x {args.frames} sweeps, {args.val_logs} held-out logs x "
+        f"{args.val_frames} sweeps (seed {args.seed} / {args.seed + 1000}), 32-beam sensor, "
+        f"{args.max_range:.0f} m "
+        "range, occlusion / clutter / range falloff on",
+        f"- training: {result.step} steps of batch {cfg.train.batch_size}"
+        + (" (stopped early: time budget spent)" if result.stopped_early else "")
+        + f", loss {first:.3f} -> {last:.3f}, copy-paste "
+        + ("on" if dataset.database is not None else "off"),
+        "- timings (s): " + ", ".join(f"{k[:-2]} {v:.0f}" for k, v in timings.items()),
+        f"- machine: {torch.get_num_threads()} torch threads; config `{args.config}` with overrides "
+        f"`{' '.join(args.overrides) or '-'}`",
+        "",
+        ev.report_path.read_text().split("\n", 1)[1],  # the evaluation tables, without their title
+        "## BEV images (held-out sweeps; GT solid, predictions dashed)",
+        "",
+        *[f"![{p.stem}]({p.name})" for p in images],
+        "",
+    ]
+    report = out / "report.md"
+    report.write_text("\n".join(lines))
+    (out / "demo.json").write_text(
+        json.dumps(
+            {"vehicle_l1_ap": ap, "timings": timings, "steps": result.step, "config": to_dict(cfg)}, indent=2
+        )
+    )
+    print(
+        f"Vehicle LEVEL_1 3D AP (IoU 0.7) on held-out logs: {'n/a' if ap is None else f'{ap:.4f}'} "
+        f"(target {TARGET_AP}: {verdict}); total {timings['total_s']:.0f} s"
+    )
+    print(f"wrote {report}")
+    return 0
