@@ -246,7 +246,7 @@ def test_av2_reads_synthetic_logs_unchanged(tmp_path: Path) -> None:
 
 
 # ------------------------------------------------------------------------------------------ AV2, bad input
-def _one_sweep(tmp_path: Path, **columns: np.ndarray) -> Path:
+def _one_sweep(tmp_path: Path, **columns: np.ndarray | pa.Array) -> Path:
     path = tmp_path / "123.feather"
     feather.write_feather(pa.table(columns), path)
     return path
@@ -268,6 +268,11 @@ def test_av2_bad_input_names_file_and_field(tmp_path: Path, caplog: pytest.LogCa
         pts = read_sweep(path)
     assert pts.shape == (2, 4) and list(pts[:, 0]) == [0.0, 2.0] and list(pts[:, 3]) == [0.0, 2.0]
     assert "dropped 2 of 4 points" in caplog.text and "123.feather" in caplog.text
+    # Nulls count as missing coordinates too, whatever the column type.
+    x_null = pa.array([1.0, None, 3.0], pa.float16())
+    y_null = pa.array([1, 2, None], pa.int32())
+    path = _one_sweep(tmp_path, x=x_null, y=y_null, z=np.zeros(3), intensity=np.arange(3, dtype=np.uint8))
+    np.testing.assert_array_equal(read_sweep(path), [[1.0, 1.0, 0.0, 0.0]])
     empty = {k: np.zeros(0, np.float32) for k in ("x", "y", "z", "intensity")}
     path = _one_sweep(tmp_path, **empty)
     with pytest.raises(ValueError, match=r"123\.feather: the sweep has no points"):
