@@ -55,7 +55,7 @@ def av2_eval() -> Any:
 def _case(
     av2_log: Path, seed: int, sweeps: int, noise: float, drop: float, dup: float, fp: float, crowd: int = 0
 ) -> tuple[Any, Any]:
-    """(gt, pred) pandas frames built from the real annotations: perturbed, dropped, duplicated boxes + FPs."""
+    """(gt, pred) pandas frames from the real annotations: perturbed, dropped, duplicated boxes + FPs."""
     pd = pytest.importorskip("pandas")
     ann = feather.read_table(av2_log / "annotations.feather").to_pandas()
     ann["log_id"] = av2_log.name

@@ -1,4 +1,4 @@
-"""Waymo AP/APH: the shared fixture, the official op (when its env exists), a brute-force matching reference."""
+"""Waymo AP/APH: the shared fixture, the official op (when its env exists), a brute-force reference."""
 
 from __future__ import annotations
 
@@ -90,7 +90,7 @@ def test_official_op_agreement(tmp_path: Path) -> None:
 
 
 def _brute_force_counts(gt: WaymoTable, pred: WaymoTable) -> dict[str, np.ndarray]:
-    """Per OBJECT_TYPE shard: TP / FP / FN_L2 per cutoff by a dense Hungarian at every cutoff (slow reference)."""
+    """Per OBJECT_TYPE shard: TP / FP / FN_L2 per cutoff, dense Hungarian at every cutoff (slow reference)."""
     kept, level = ground_truth_levels(gt)
     out = {}
     assert pred.score is not None and pred.overlap_with_nlz is not None
@@ -123,7 +123,7 @@ def test_fast_matching_equals_dense_hungarian_per_cutoff() -> None:
     rows_g, rows_p = [], []
     for f in range(6):
         centers = rng.uniform(-6, 6, (12, 2))
-        for i, (x, y) in enumerate(centers):
+        for x, y in centers:
             t = int(rng.choice([1, 2]))
             size = (4.0, 1.9, 1.6) if t == 1 else (0.9, 0.8, 1.7)
             yaw = rng.uniform(-np.pi, np.pi)

@@ -4,13 +4,13 @@
 
 Writes ``DIR/case_<k>/{ground_truths,predictions}.parquet`` (the CLI contract's columns) and
 ``expected_metrics.json`` (breakdown name -> {"AP", "APH"}) computed by ``waymo_open_dataset``'s
-``detection_metrics`` op with the leaderboard config (OBJECT_TYPE and RANGE breakdowns at LEVEL_1 / LEVEL_2,
-Hungarian matching, 3D boxes, IoU 0.7 / 0.5 / 0.5 / 0.5, score cutoffs 0.00 .. 0.99 and 1.0). The ground-truth
-preparation of ``fsd.eval.waymo`` (0-point boxes dropped, <= 5 points is LEVEL_2 when no difficulty is stored) is
-applied before the op, as OpenPCDet-style evaluation scripts do. Scenes are random: clustered objects of all four
-types at 0-80 m, predictions perturbed / duplicated / flipped in heading, false positives, LEVEL_2-only objects,
-no-label-zone predictions. Only numpy, pyarrow and the Waymo package are used (no fsd import: it runs in the
-TensorFlow environment).
+``detection_metrics`` op with the leaderboard config (OBJECT_TYPE and RANGE breakdowns at LEVEL_1 and
+LEVEL_2, Hungarian matching, 3D boxes, IoU 0.7 / 0.5 / 0.5 / 0.5, score cutoffs 0.00 .. 0.99 and 1.0). The
+ground-truth preparation of ``fsd.eval.waymo`` (0-point boxes dropped, <= 5 points is LEVEL_2 when no
+difficulty is stored) is applied before the op, as OpenPCDet-style evaluation scripts do. Scenes are random:
+clustered objects of all four types at 0-80 m, predictions perturbed / duplicated / flipped in heading, false
+positives, LEVEL_2-only objects, no-label-zone predictions. Only numpy, pyarrow and the Waymo package are
+used (no fsd import: it runs in the TensorFlow environment).
 """
 
 from __future__ import annotations
