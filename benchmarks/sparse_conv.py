@@ -10,6 +10,7 @@ import argparse
 import statistics
 import time
 from collections.abc import Callable
+from functools import partial
 
 import torch
 import torch.nn.functional as F
@@ -38,6 +39,10 @@ def median_ms(fn: Callable[[], object], repeats: int, device: torch.device) -> f
             torch.cuda.synchronize()
         times.append(time.perf_counter() - t)
     return 1e3 * statistics.median(times)
+
+
+def _backward(fn: Callable[..., torch.Tensor], *args: object, **kwargs: object) -> None:
+    fn(*args, **kwargs).sum().backward()
 
 
 def random_sites(
@@ -69,23 +74,20 @@ def conv_rows(device: torch.device, repeats: int) -> list[list[object]]:
             wd = w.permute(0, 4, 1, 2, 3).contiguous()
             kmap = build_subm_map(coords, shape, (3, 3, 3))
             smap = build_strided_map(coords, shape, 1, (3, 3, 3), (2, 2, 2), (1, 1, 1))
-            t_dense = median_ms(lambda: F.conv3d(dense_in, wd, padding=1), repeats, device)
-            t_dense_s = median_ms(lambda: F.conv3d(dense_in, wd, stride=2, padding=1), repeats, device)
-            t_map = median_ms(lambda: build_subm_map(coords, shape, (3, 3, 3)), repeats, device)
-            t_gemm = median_ms(lambda: apply_kernel_map(feats, w, kmap), repeats, device)
-            t_subm = median_ms(lambda: subm_conv3d(x, w), repeats, device)
-            t_smap = median_ms(
-                lambda: build_strided_map(coords, shape, 1, (3, 3, 3), (2, 2, 2), (1, 1, 1)), repeats, device
-            )
-            t_strided = median_ms(lambda: sparse_conv3d(x, w, None, 2, 1), repeats, device)
+            t_dense = median_ms(partial(F.conv3d, dense_in, wd, padding=1), repeats, device)
+            t_dense_s = median_ms(partial(F.conv3d, dense_in, wd, stride=2, padding=1), repeats, device)
+            t_map = median_ms(partial(build_subm_map, coords, shape, (3, 3, 3)), repeats, device)
+            t_gemm = median_ms(partial(apply_kernel_map, feats, w, kmap), repeats, device)
+            t_subm = median_ms(partial(subm_conv3d, x, w), repeats, device)
+            strided = partial(build_strided_map, coords, shape, 1, (3, 3, 3), (2, 2, 2), (1, 1, 1))
+            t_smap = median_ms(strided, repeats, device)
+            t_strided = median_ms(partial(sparse_conv3d, x, w, None, 2, 1), repeats, device)
             fw = feats.clone().requires_grad_(True)
             ww = w.clone().requires_grad_(True)
-            t_bwd = median_ms(lambda: apply_kernel_map(fw, ww, kmap).sum().backward(), repeats, device)
+            t_bwd = median_ms(partial(_backward, apply_kernel_map, fw, ww, kmap), repeats, device)
             dense_g = dense_in.clone().requires_grad_(True)
             wdg = wd.clone().requires_grad_(True)
-            t_dense_bwd = median_ms(
-                lambda: F.conv3d(dense_g, wdg, padding=1).sum().backward(), repeats, device
-            )
+            t_dense_bwd = median_ms(partial(_backward, F.conv3d, dense_g, wdg, padding=1), repeats, device)
             occ = v / (shape[0] * shape[1] * shape[2])
             rows.append(
                 [
@@ -127,27 +129,21 @@ def iou_rows(repeats: int) -> list[list[object]]:
     dev = torch.device("cpu")
     for dtype in [torch.float32, torch.float64]:
         name = str(dtype).replace("torch.", "")
-        # Scene scale (75 m): few candidate pairs survive the circle pre-filter.
+        # Scene scale (150 m): few candidate pairs survive the circle pre-filter.
         a, b = random_boxes(500, 75.0, dtype, 0), random_boxes(500, 75.0, dtype, 1)
-        rows.append([f"bev_iou 500x500, 150 m scene, {name}", median_ms(lambda: bev_iou(a, b), repeats, dev)])
-        rows.append([f"iou_3d 500x500, 150 m scene, {name}", median_ms(lambda: iou_3d(a, b), repeats, dev)])
-        # Dense clutter: every pair overlaps its circle, worst case for the clipping kernel.
+        # Dense clutter: every pair passes the pre-filter, the worst case for the clipping kernel.
         c, d = random_boxes(300, 3.0, dtype, 2), random_boxes(300, 3.0, dtype, 3)
-        rows.append(
-            [f"bev_iou 300x300, all pairs candidates, {name}", median_ms(lambda: bev_iou(c, d), repeats, dev)]
-        )
         e, f = random_boxes(100_000, 3.0, dtype, 4), random_boxes(100_000, 3.0, dtype, 5)
-        rows.append(
-            [f"iou_3d_aligned 100k pairs, {name}", median_ms(lambda: iou_3d_aligned(e, f), repeats, dev)]
-        )
         boxes = random_boxes(2000, 40.0, dtype, 6)
         scores = torch.rand(2000, generator=torch.Generator().manual_seed(7), dtype=dtype)
-        rows.append(
-            [
-                f"nms_rotated 2000 boxes (80 m), thr 0.1, {name}",
-                median_ms(lambda: nms_rotated(boxes, scores, 0.1), repeats, dev),
-            ]
-        )
+        cases: list[tuple[str, Callable[[], object]]] = [
+            ("bev_iou 500x500, 150 m scene", partial(bev_iou, a, b)),
+            ("iou_3d 500x500, 150 m scene", partial(iou_3d, a, b)),
+            ("bev_iou 300x300, 6 m clutter (all pairs clipped)", partial(bev_iou, c, d)),
+            ("iou_3d_aligned 100k pairs", partial(iou_3d_aligned, e, f)),
+            ("nms_rotated 2000 boxes (80 m), thr 0.1", partial(nms_rotated, boxes, scores, 0.1)),
+        ]
+        rows += [[f"{label}, {name}", median_ms(fn, repeats, dev)] for label, fn in cases]
     return rows
 
 
@@ -182,7 +178,8 @@ def main() -> None:
     md = (
         f"Device {device}, torch threads {args.threads}, median of {args.repeats} runs (after a warm-up). "
         "3x3x3 kernels, C_in = C_out = C, float32, batch 1; 'total' includes building the kernel map "
-        "(a U-Net reuses one map per indice_key across layers, so per-layer cost is closer to the GEMM column). "
+        "(a U-Net reuses one map per indice_key across layers, so per-layer cost is closer to the GEMM "
+        "column). "
         "Dense conv3d runs on the whole grid.\n\n"
         + markdown_table(headers, conv)
         + "\n\nRotated IoU / NMS (`fsd.ops.iou3d`, CPU):\n\n"
