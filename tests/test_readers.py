@@ -229,6 +229,35 @@ def test_av2_tiny_log_round_trip(tmp_path: Path) -> None:
         open_log(tmp_path, "log_c")
 
 
+def test_av2_box_velocities_compensate_ego_motion(tmp_path: Path) -> None:
+    rng = np.random.default_rng(2)
+    stamps = [1_000_000_000, 1_100_000_000, 1_200_000_000]
+    sweeps = {ts: np.c_[rng.uniform(-5, 5, (10, 3)), np.zeros(10)] for ts in stamps}
+    v_city = np.array([3.0, -1.0, 0.0])
+    poses, boxes = {}, {}
+    for k, ts in enumerate(stamps):
+        yaw = 0.1 * k
+        R = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+        poses[ts] = make_se3(R, np.array([2.0 * k, 1.0 * k, 0.0]))
+        ego_T_city = np.linalg.inv(poses[ts])
+        moving = ego_T_city[:3, :3] @ (np.array([10.0, 5.0, 0.5]) + v_city * 0.1 * k) + ego_T_city[:3, 3]
+        static = ego_T_city[:3, :3] @ np.array([-4.0, 2.0, 0.5]) + ego_T_city[:3, 3]
+        boxes[ts] = np.array([[*moving, 4.0, 2.0, 1.5, 0.0], [*static, 0.5, 0.5, 1.0, 0.0]])
+    seq = open_av2_log(write_av2_log(tmp_path / "log", sweeps, boxes, poses), with_velocity=True)
+    for k, frame in enumerate(seq):
+        R = poses[stamps[k]][:3, :3]
+        assert frame.boxes.tensor.shape == (2, 9)
+        np.testing.assert_allclose(frame.boxes.velocity[0], (R.T @ v_city)[:2], atol=1e-6)
+        np.testing.assert_allclose(frame.boxes.velocity[1], [0.0, 0.0], atol=1e-6)
+
+
+def test_av2_real_static_objects_do_not_move(av2_log: Path) -> None:
+    frame = open_av2_log(av2_log, with_velocity=True)[0]
+    speed = np.hypot(*frame.boxes.velocity.T)
+    static = np.isin(frame.class_names, ["BOLLARD", "CONSTRUCTION_CONE"])
+    assert static.sum() >= 5 and speed[static].max() < 0.1  # the ego itself moves at ~0.6 m/s
+
+
 def test_av2_reads_synthetic_logs_unchanged(tmp_path: Path) -> None:
     synth = pytest.importorskip("fsd.data.synthetic", reason="the synthetic world is not in this checkout")
     config = synth.WorldConfig(sensor=synth.SensorConfig(beams=16, azimuth_resolution_deg=0.8))

@@ -262,6 +262,39 @@ def read_annotations(path: Path | str) -> AV2Annotations:
     return AV2Annotations(ts[order], boxes[order], categories[order], tracks[order], counts[order])
 
 
+def box_velocities(
+    ann: AV2Annotations, pose_ts: NDArray[np.int64], poses: NDArray[np.float64], pose_path: Path
+) -> NDArray[np.float64]:
+    """(M, 2) vx, vy in m/s of every annotation row, in the ego frame at the row's timestamp.
+
+    Each track's centre is moved to the city frame with the ego pose at its timestamp and differentiated:
+    central differences inside a track, one-sided at its ends, zero for a track seen once. AV2 does not store
+    velocity; this is the usual finite-difference estimate (10 Hz annotations).
+    """
+    m = len(ann)
+    if m == 0:
+        return np.zeros((0, 2))
+    stamps, inverse = np.unique(ann.timestamps_ns, return_inverse=True)
+    city_T_ego = poses_at(stamps, pose_ts, poses, pose_path)[inverse]  # (M, 4, 4)
+    centre = np.einsum("mij,mj->mi", city_T_ego[:, :3, :3], ann.boxes.center) + city_T_ego[:, :3, 3]
+    order = np.lexsort((ann.timestamps_ns, ann.track_ids))
+    tracks = ann.track_ids[order]
+    same_prev = np.r_[False, tracks[1:] == tracks[:-1]]
+    same_next = np.r_[tracks[:-1] == tracks[1:], False]
+    k = np.arange(m)
+    prev = order[np.where(same_prev, k - 1, k)]
+    nxt = order[np.where(same_next, k + 1, k)]
+    dt = (ann.timestamps_ns[nxt] - ann.timestamps_ns[prev]).astype(np.float64) * 1e-9
+    v_city = np.zeros((m, 3))
+    moving = dt > 0
+    v_city[moving] = (centre[nxt[moving]] - centre[prev[moving]]) / dt[moving, None]
+    v = np.zeros((m, 3))
+    v[order] = v_city
+    # Into the ego frame at each row's own timestamp: R^T v.
+    v_ego = np.einsum("mji,mj->mi", city_T_ego[:, :3, :3], v)
+    return v_ego[:, :2]
+
+
 # ------------------------------------------------------------------------------------------------------ logs
 def is_av2_log(path: Path | str) -> bool:
     """True when ``path`` is one AV2 log directory (it has ``sensors/lidar``)."""
@@ -310,13 +343,17 @@ class _LazyAnnotations:
 
 
 def open_av2_log(
-    log_dir: Path | str, channels: tuple[str, ...] = DEFAULT_CHANNELS, *, allow_empty: bool = False
+    log_dir: Path | str,
+    channels: tuple[str, ...] = DEFAULT_CHANNELS,
+    *,
+    allow_empty: bool = False,
+    with_velocity: bool = False,
 ) -> Sequence:
     """An AV2 log as a lazily loaded :class:`Sequence` of :class:`Frame`s.
 
     ``channels``: point columns to read, starting with x, y, z (add ``laser_number`` / ``offset_ns`` if
     needed); all become float32. Frames carry boxes, categories, track ids and ``num_interior_pts`` at their
-    timestamp.
+    timestamp. ``with_velocity``: boxes are (M, 9) with vx, vy from :func:`box_velocities`.
     """
     log_dir = Path(log_dir)
     if not log_dir.is_dir():
@@ -326,6 +363,7 @@ def open_av2_log(
     pose_ts, all_poses = read_poses(pose_path)
     poses = poses_at(stamps, pose_ts, all_poses, pose_path)
     annotations = _LazyAnnotations(log_dir / ANNOTATIONS_FILE)
+    velocities: list[NDArray[np.float64]] = []  # computed once, on first access
     log_id = log_dir.name
     channels = tuple(channels)
 
@@ -338,12 +376,17 @@ def open_av2_log(
         )
         ann = annotations.get()
         rows = ann.rows_at(timestamp_ns)
+        boxes = ann.boxes[rows]
+        if with_velocity:
+            if not velocities:
+                velocities.append(box_velocities(ann, pose_ts, all_poses, pose_path))
+            boxes = boxes.with_velocity(velocities[0][rows])
         return Frame(
             points=points,
             timestamp_ns=int(timestamp_ns),
             city_T_ego=poses[i],
             channels=channels,
-            boxes=ann.boxes[rows],
+            boxes=boxes,
             class_names=ann.categories[rows],
             track_ids=ann.track_ids[rows],
             num_interior_pts=ann.num_interior_pts[rows],
