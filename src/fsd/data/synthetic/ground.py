@@ -53,7 +53,7 @@ class HeightField:
         for (kx, ky), amp, ph in zip(self.wave, self.amplitude, self.phase, strict=True):
             arg = kx * x + ky * y + ph
             z = z + amp * np.sin(arg)
-            c = amp * np.cos(arg)
+            c = self.amplitude[:, None] * np.cos(arg)
             gx = gx + c * kx
             gy = gy + c * ky
         return z, gx, gy
@@ -66,8 +66,7 @@ class HeightField:
         Returns (t (...,) metres, inf where the ray misses within ``max_t`` or does not converge;
         cos (...,) |cos| of the incidence angle on the surface). Newton on f(t) = z(t) - ground(x(t), y(t)),
         started at the hit with the horizontal plane through the ground under the sensor; along a ray each
-        wave's
-        phase is affine in t, so an iteration costs one sin and one cos per wave and ray.
+        wave's phase is affine in t, so an iteration costs one sin and one cos per wave and ray.
         """
         shape = directions.shape[:-1]
         d = directions.reshape(-1, 3)
@@ -75,27 +74,37 @@ class HeightField:
         h0 = float(self.height(np.array(ox), np.array(oy)))
         t_out = np.full(len(d), np.inf)
         cos_out = np.zeros(len(d))
-        # Only rays that reach the plane through the local ground within 2x range can hit the gentle relief.
+        # Only rays that reach the plane through the local ground within 1.6x range can hit the gentle relief.
         with np.errstate(divide="ignore"):
             t_flat = np.where(d[:, 2] < -1e-6, (oz - h0) / -d[:, 2], np.inf)
-        idx = np.flatnonzero(t_flat < 2 * max_t)
+        idx = np.flatnonzero(t_flat < 1.6 * max_t)
         if len(idx) == 0:
             return t_out.reshape(shape), cos_out.reshape(shape)
-        dx, dy, dz = d[idx, 0], d[idx, 1], d[idx, 2]
-        t = t_flat[idx]
-        a0 = self.wave @ np.array([ox, oy]) + self.phase  # (K,) phase at the origin
-        a1 = self.wave[:, 0:1] * dx[None] + self.wave[:, 1:2] * dy[None]  # (K, R) phase rate along each ray
-        amp = self.amplitude[:, None]
-        base = oz - self.base
+        # float32 inside the iteration (phases reduced modulo 2 pi first): half the cost of float64 trig, and
+        # errors far below the 1 cm acceptance.
+        f32 = np.float32
+        dx, dy, dz = (d[idx, j].astype(f32) for j in range(3))
+        t = t_flat[idx].astype(f32)
+        a0 = ((self.wave @ np.array([ox, oy]) + self.phase) % (2 * np.pi)).astype(f32)[:, None]
+        a1 = self.wave[:, 0:1].astype(f32) * dx[None] + self.wave[:, 1:2].astype(f32) * dy[None]  # (K, R)
+        amp = self.amplitude.astype(f32)[:, None]
+        amp_a1 = amp * a1
+        base = f32(oz - self.base)
+        t_max = f32(2 * max_t)
+        step = np.zeros_like(t)
         for _ in range(iterations + 1):
-            arg = a0[:, None] + t[None] * a1
+            arg = a0 + t[None] * a1
             f = base + t * dz - (amp * np.sin(arg)).sum(0)
-            fp = dz - (amp * a1 * np.cos(arg)).sum(0)
-            step = np.where(fp < -1e-9, f / np.where(fp < -1e-9, fp, -1.0), 0.0)
-            t = np.clip(t - step, 0.0, 2 * max_t)
+            fp = dz - (amp_a1 * np.cos(arg)).sum(0)
+            step = np.where(fp < -1e-6, f / np.where(fp < -1e-6, fp, f32(-1.0)), f32(0.0))
+            t = np.clip(t - step, f32(0.0), t_max)
+            if np.abs(step).max() < 1e-4:  # converged everywhere (gentle relief: usually after 3-4 steps)
+                break
+        dx, dy, dz = d[idx, 0], d[idx, 1], d[idx, 2]
+        t = t.astype(np.float64)
         ok = (np.abs(step) < 0.01) & (t > 0) & (t <= max_t)
-        arg = a0[:, None] + t[None] * a1
-        c = amp * np.cos(arg)
+        arg = a0.astype(np.float64) + t[None] * a1.astype(np.float64)
+        c = self.amplitude[:, None] * np.cos(arg)
         gx = (c * self.wave[:, 0:1]).sum(0)
         gy = (c * self.wave[:, 1:2]).sum(0)
         cos = np.abs(dz - gx * dx - gy * dy) / np.sqrt(1 + gx * gx + gy * gy)

@@ -13,7 +13,8 @@ from __future__ import annotations
 import logging
 import uuid
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -76,6 +77,15 @@ class Scene:
     ego_yaw: NDArray[np.float64]
     junction_s: float | None
     s_range: tuple[float, float]
+
+    @cached_property
+    def actor_parts(self) -> Primitives:
+        """All actors' parts in their box frames, concatenated; ``owner`` = actor index."""
+        parts = [
+            replace(a.shape.parts, owner=np.full(len(a.shape.parts), i, dtype=np.int64))
+            for i, a in enumerate(self.actors)
+        ]
+        return Primitives.concat(parts)
 
 
 def _lane_motion(s0: float, lateral: float, direction: int, speed: float) -> Motion:

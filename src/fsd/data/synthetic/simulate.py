@@ -42,23 +42,23 @@ def _rz(yaw: float) -> NDArray[np.float64]:
 
 def actor_primitives(scene: Scene, k: int) -> Primitives:
     """City-frame primitives of every actor at frame ``k``; ``owner`` = actor index."""
-    parts = []
-    for i, actor in enumerate(scene.actors):
-        x, y = actor.xy[k]
-        yaw = float(actor.yaw[k])
-        zc = float(scene.ground.height(np.array(x), np.array(y))) + actor.shape.dims[2] / 2
-        p = actor.shape.parts
-        c, s = np.cos(yaw), np.sin(yaw)
-        centre = np.stack(
-            [
-                x + c * p.center[:, 0] - s * p.center[:, 1],
-                y + s * p.center[:, 0] + c * p.center[:, 1],
-                zc + p.center[:, 2],
-            ],
-            axis=1,
-        )
-        parts.append(Primitives(p.kind, centre, p.half, p.yaw + yaw, p.reflectivity, np.full(len(p), i)))
-    return Primitives.concat(parts)
+    parts = scene.actor_parts
+    if len(parts) == 0:
+        return parts
+    xy = np.stack([a.xy[k] for a in scene.actors])  # (K, 2)
+    yaw = np.array([a.yaw[k] for a in scene.actors])
+    zc = scene.ground.height(xy[:, 0], xy[:, 1]) + np.array([a.shape.dims[2] / 2 for a in scene.actors])
+    o = parts.owner
+    c, s = np.cos(yaw)[o], np.sin(yaw)[o]
+    centre = np.stack(
+        [
+            xy[o, 0] + c * parts.center[:, 0] - s * parts.center[:, 1],
+            xy[o, 1] + s * parts.center[:, 0] + c * parts.center[:, 1],
+            zc[o] + parts.center[:, 2],
+        ],
+        axis=1,
+    )
+    return Primitives(parts.kind, centre, parts.half, parts.yaw + yaw[o], parts.reflectivity, o)
 
 
 def ground_reflectivity(scene: Scene, xy: NDArray[np.float64]) -> NDArray[np.float64]:
