@@ -32,9 +32,9 @@ from fsd.data.waymo.range_image import (
     row_inclinations,
 )
 from fsd.data.waymo.submission import decode_objects, encode_objects
+from fsd.data.waymo.world import ArcTrajectory, world_from_synthetic
 from fsd.data.waymo.writer import (
     SimulatedFrame,
-    Trajectory,
     simulate_segment,
     waymo_lidar_specs,
     write_segment,
@@ -54,9 +54,13 @@ def _waymo_python() -> str | None:
 
 @pytest.fixture(scope="module")
 def segment(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[SimulatedFrame]]:
-    """A two-frame segment with the real image sizes (TOP 64 x 2650, others 200 x 600)."""
+    """Two frames of a street of the synthetic world (fsd.data.synthetic) seen by the five Waymo lidars with
+    the real image sizes (TOP 64 x 2650, others 200 x 600)."""
+    from fsd.data.synthetic import WorldConfig, make_log
+
     root = tmp_path_factory.mktemp("waymo")
-    frames, specs = simulate_segment(num_frames=2, seed=3)
+    world = world_from_synthetic(make_log(WorldConfig(), seed=3, num_frames=2))
+    frames, specs = simulate_segment(num_frames=2, seed=3, world=world)
     write_segment(root / "validation", SEGMENT, frames, specs)
     return root, frames
 
@@ -69,7 +73,7 @@ def small_segment(tmp_path_factory: pytest.TempPathFactory) -> Path:
         for k, v in waymo_lidar_specs().items()
     }
     # far from the world origin (as real logs are), where float32 arithmetic loses millimetres
-    far = Trajectory(origin=(4100.0, -2900.0, 95.0))
+    far = ArcTrajectory(origin=(4100.0, -2900.0, 95.0))
     frames, specs = simulate_segment(num_frames=3, seed=5, specs=specs, trajectory=far)
     split = tmp_path_factory.mktemp("waymo_small") / "training"
     write_segment(split, "small_seg", frames, specs)
