@@ -6,6 +6,12 @@ import os
 from pathlib import Path
 
 import pytest
+import torch
+
+# On an oversubscribed machine (load above the core count) intra-op threads spin against each other and every
+# small torch op gets ~10x slower; one thread per test process is then much faster.
+if os.getloadavg()[0] > (os.cpu_count() or 1):
+    torch.set_num_threads(1)
 
 SHARED = Path(os.environ.get("FSD_SHARED", Path(__file__).resolve().parents[1].parent / "shared"))
 AV2_LOG = SHARED / "data" / "av2" / "val" / "7fab2350-7eaf-3b7e-a39d-6937a4c1bede"
