@@ -103,7 +103,9 @@ def string_column(table: pa.Table, name: str, path: Path) -> NDArray[np.str_]:
         raise ValueError(f"{path}: column {name!r} has type {col.type}, expected a string")
     if col.null_count:
         raise ValueError(f"{path}: column {name!r} has {col.null_count} null values")
-    return np.asarray(col.to_pylist(), dtype=str)
+    if pa.types.is_dictionary(col.type):
+        col = col.cast(pa.string())
+    return np.asarray(col.to_numpy(zero_copy_only=False), dtype=str)
 
 
 def _require_finite(values: NDArray[np.floating], name: str, path: Path) -> None:
