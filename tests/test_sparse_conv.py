@@ -328,9 +328,14 @@ def test_binary_search_path_equals_table_path(monkeypatch: pytest.MonkeyPatch) -
 
     x, _ = _random_sparse(2, 1, (5, 9, 7), 0.3, seed=8)
     table = build_subm_map(x.coords, x.spatial_shape, (3, 3, 3))
+    strided_table = sc.build_strided_map(x.coords, x.spatial_shape, 2, (3, 3, 3), (2, 2, 2), (1, 1, 1))
     monkeypatch.setattr(sc, "_TABLE_MIN_CELLS", 0)
     monkeypatch.setattr(sc, "_TABLE_CELLS_PER_QUERY", 0)
     search = build_subm_map(x.coords, x.spatial_shape, (3, 3, 3))
+    strided_sort = sc.build_strided_map(x.coords, x.spatial_shape, 2, (3, 3, 3), (2, 2, 2), (1, 1, 1))
+    for name in ["in_idx", "out_idx", "out_coords"]:
+        assert torch.equal(getattr(strided_table, name), getattr(strided_sort, name))
+    assert strided_table.bounds == strided_sort.bounds
     assert table.bounds == search.bounds
     for k in range(27):
         a, b = table.bounds[k], table.bounds[k + 1]

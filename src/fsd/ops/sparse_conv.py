@@ -353,17 +353,30 @@ def build_strided_map(
         out_axis.append(oc)
         ok_axis.append((oc * stride[a] == num) & (oc >= 0) & (oc < out_shape[a]))
     valid = _combine(*ok_axis)  # (K, V)
-    k_idx, i_idx = torch.nonzero(valid, as_tuple=True)
-    kz, rem = k_idx // (kernel_size[1] * kernel_size[2]), k_idx % (kernel_size[1] * kernel_size[2])
-    ky, kx = rem // kernel_size[2], rem % kernel_size[2]
-    zyx = torch.stack([out_axis[0][kz, i_idx], out_axis[1][ky, i_idx], out_axis[2][kx, i_idx]], dim=1)
-    okeys = _pack(c[i_idx, 0], zyx, out_shape)
-    uniq, out_idx = torch.unique(okeys, sorted=True, return_inverse=True)
+    zo, yo, xo = out_shape
+    # Packed output key of every (offset, input) combination, by broadcasting the per-axis outputs.
+    base = c[:, 0] * zo
+    kzy = (base[None, :] + out_axis[0])[:, None, :] * yo + out_axis[1][None, :, :]  # (kz, ky, V)
+    okey_all = kzy[:, :, None, :] * xo + out_axis[2][None, None, :, :]  # (kz, ky, kx, V)
+    okeys = okey_all.reshape(num_k, v)[valid]
+    i_idx = torch.arange(v, device=device).expand(num_k, v)[valid]
+    counts = valid.sum(dim=1)
+    cells = (int(c[:, 0].max()) + 1) * zo * yo * xo
+    if cells <= max(_TABLE_MIN_CELLS, _TABLE_CELLS_PER_QUERY * okeys.numel()):
+        # Small output grid: unique via an occupancy table (no sort of the pairs).
+        occupied = torch.zeros(cells, dtype=torch.bool, device=device)
+        occupied[okeys] = True
+        uniq = torch.nonzero(occupied).squeeze(1)
+        lut = torch.empty(cells, dtype=torch.long, device=device)
+        lut[uniq] = torch.arange(uniq.numel(), device=device)
+        out_idx = lut[okeys]
+    else:
+        uniq, out_idx = torch.unique(okeys, sorted=True, return_inverse=True)
     out_coords = _unpack(uniq, out_shape).to(coords.dtype)
     return KernelMap(
         i_idx,
         out_idx,
-        _bounds(k_idx, num_k),
+        [0, *torch.cumsum(counts, 0).tolist()],
         v,
         int(uniq.numel()),
         coords,
