@@ -31,6 +31,7 @@ from fsd.data.waymo.range_image import (
     rotation_to_euler,
     row_inclinations,
 )
+from fsd.data.waymo.repack import repack_segment
 from fsd.data.waymo.submission import decode_objects, encode_objects
 from fsd.data.waymo.world import ArcTrajectory, world_from_synthetic
 from fsd.data.waymo.writer import (
@@ -472,3 +473,28 @@ def test_other_bad_input(small_segment: Path, tmp_path: Path) -> None:
         WaymoSegment(split, "small_seg")
     with pytest.raises(KeyError, match="no frame at timestamp 5"):
         WaymoSegment(small_segment, "small_seg").frame(5)
+
+
+def test_unsorted_single_row_group_and_repack(small_segment: Path, tmp_path: Path) -> None:
+    """Released files have a few large row groups with rows in no particular order; frames must not change,
+    and repacking into small groups keeps every frame identical."""
+    split = _copy(small_segment, tmp_path)
+    lidar = split / "lidar" / "small_seg.parquet"
+    table = pq.read_table(lidar)
+    perm = np.random.default_rng(0).permutation(table.num_rows)
+    pq.write_table(table.take(pa.array(perm)), lidar, row_group_size=None)
+    assert pq.ParquetFile(lidar).num_row_groups == 1
+    ref = WaymoSegment(small_segment, "small_seg")
+    shuffled = WaymoSegment(split, "small_seg")
+    out = repack_segment(split, "small_seg", tmp_path / "repacked" / "training", rows_per_group=2)
+    assert set(out) == set(S.COMPONENTS)
+    assert pq.ParquetFile(out["lidar"]).num_row_groups == (table.num_rows + 1) // 2
+    repacked = WaymoSegment(out["lidar"].parent.parent, "small_seg")
+    for ts in ref.timestamps_micros.tolist():
+        a = ref.frame(ts)
+        for other in (shuffled, repacked):
+            b = other.frame(ts)
+            np.testing.assert_array_equal(a.points, b.points)
+            np.testing.assert_array_equal(a.boxes.tensor, b.boxes.tensor)
+    with pytest.raises(ValueError, match="different output folder"):
+        repack_segment(split, "small_seg", split)

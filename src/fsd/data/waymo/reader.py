@@ -213,6 +213,15 @@ class WaymoSegment:
             )
         ts = keys.column(S.KEY_TIMESTAMP).to_numpy().astype(np.int64)
         ln = keys.column(S.KEY_LASER).to_numpy().astype(np.int64)
+        largest = max((f.metadata.row_group(g).num_rows for g in range(f.num_row_groups)), default=0)
+        if largest > 50:
+            log.info(
+                "%scomponent %r has row groups of up to %d rows: every frame read decodes a whole group; "
+                "fsd.data.waymo.repack.repack_segment rewrites it for fast frame access",
+                self._seg,
+                component,
+                largest,
+            )
         rows: dict[tuple[int, int], int] = {}
         for r, (t, laser) in enumerate(zip(ts.tolist(), ln.tolist(), strict=True)):
             if (t, laser) in rows:

@@ -263,11 +263,13 @@ def write_segment(
     frames: list[SimulatedFrame],
     specs: dict[int, LidarSpec],
     components: tuple[str, ...] = S.COMPONENTS,
+    lidar_rows_per_group: int | None = 5,
 ) -> dict[str, Path]:
     """Write ``frames`` as a v2 segment ``{split_dir}/{component}/{segment}.parquet``; returns component ->
     path.
 
-    The lidar component gets one row group per frame, as the reader must handle multi-group files.
+    The lidar component gets row groups of ``lidar_rows_per_group`` rows (5 = one frame); None writes one row
+    group, as the released files have few large ones.
     """
     split_dir = Path(split_dir)
     out: dict[str, Path] = {}
@@ -330,7 +332,7 @@ def write_segment(
                 S.RI2_SHAPE: s2,
             }
         ),
-        row_group_size=len(lasers),
+        row_group_size=lidar_rows_per_group,
     )
     put(
         S.LIDAR_POSE,
