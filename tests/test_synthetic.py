@@ -527,3 +527,19 @@ def test_cli_synth(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     logs = list((tmp_path / "val").iterdir())
     assert len(logs) == 1 and len(list((logs[0] / "sensors" / "lidar").glob("*.feather"))) == 2
     assert main(["synth", "--out", str(tmp_path), "--logs", "0"]) == 2
+
+
+def test_parallel_writing_gives_the_same_files(tmp_path: Path) -> None:
+    cfg = replace(LIGHT, sensor=replace(LIGHT.sensor, beams=8, azimuth_resolution_deg=1.0))
+    serial = write_dataset(tmp_path / "a", "train", 2, 2, seed=9, config=cfg, progress=None)
+    parallel = write_dataset(tmp_path / "b", "train", 2, 2, seed=9, config=cfg, progress=None, workers=2)
+    assert [p.name for p in serial] == [p.name for p in parallel]
+    for a, b in zip(serial, parallel):
+        files = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file())
+        assert files == sorted(p.relative_to(b) for p in b.rglob("*") if p.is_file())
+        for rel in files:
+            assert feather_or_text(a / rel) == feather_or_text(b / rel), rel
+
+
+def feather_or_text(path: Path) -> object:
+    return feather.read_table(path).to_pydict() if path.suffix == ".feather" else path.read_text()

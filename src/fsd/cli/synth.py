@@ -28,6 +28,7 @@ def add_parser(subparsers: Any) -> None:
         "--light", action="store_true", help="CPU-demo sensor: 32 beams at 0.3 deg (~35k points per sweep)"
     )
     p.add_argument("--large-vehicles-rich", action="store_true", help="about half the vehicles 8-18 m long")
+    p.add_argument("--workers", type=int, default=1, help="processes simulating logs in parallel (default 1)")
     p.add_argument("--quiet", action="store_true", help="no per-log progress lines")
     p.set_defaults(func=run)
 
@@ -48,7 +49,16 @@ def run(args: argparse.Namespace) -> int:
         config = WorldConfig.large_vehicles_rich(config)
     start = time.perf_counter()
     progress = None if args.quiet else print
-    dirs = write_dataset(args.out, args.split, args.logs, args.frames, args.seed, config, progress=progress)
+    dirs = write_dataset(
+        args.out,
+        args.split,
+        args.logs,
+        args.frames,
+        args.seed,
+        config,
+        progress=progress,
+        workers=args.workers,
+    )
     print(
         f"wrote {len(dirs)} logs x {args.frames} sweeps to {args.out / args.split} "
         f"in {time.perf_counter() - start:.1f} s"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -93,6 +94,20 @@ def write_synthetic_log(root: str | Path, split: str, synthetic_log: SyntheticLo
     return log_dir, sweeps, points
 
 
+def _write_one(
+    job: tuple[str, str, WorldConfig, int, int, int],
+) -> tuple[Path, str, int, int, dict[str, int], float]:
+    """Build, simulate and write one log (a top-level function so that worker processes can run it)."""
+    out_dir, split, config, seed, num_frames, log_index = job
+    start = time.perf_counter()
+    synthetic_log = make_log(config, seed, num_frames, log_index)
+    log_dir, sweeps, points = write_synthetic_log(out_dir, split, synthetic_log)
+    counts: dict[str, int] = {}
+    for actor in synthetic_log.scene.actors:
+        counts[actor.category] = counts.get(actor.category, 0) + 1
+    return log_dir, synthetic_log.log_id, sweeps, points, counts, time.perf_counter() - start
+
+
 def write_dataset(
     out_dir: str | Path,
     split: str = "train",
@@ -102,32 +117,43 @@ def write_dataset(
     config: WorldConfig | None = None,
     progress: Callable[[str], None] | None = print,
     first_log_index: int = 0,
+    workers: int = 1,
 ) -> list[Path]:
     """Write ``num_logs`` synthetic logs to ``{out_dir}/{split}/{log_id}`` in the AV2 layout; returns their
-    dirs.
+    dirs in log order.
 
     Log i uses the generator seeded by (seed, first_log_index + i), so a train split (seed 0) and a val split
-    (another seed) never share a world. ``progress`` gets one line per log (None for silence).
+    (another seed) never share a world, and the output does not depend on ``workers`` (processes that
+    simulate logs in parallel). ``progress`` gets one line per log (None for silence).
     """
     if num_logs < 0:
         raise ValueError(f"num_logs must be >= 0, got {num_logs}")
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
     config = config or WorldConfig()
+    jobs = [
+        (str(out_dir), split, config, int(seed), int(num_frames), first_log_index + i)
+        for i in range(num_logs)
+    ]
+    if workers == 1 or num_logs <= 1:
+        results: Iterator[tuple[Path, str, int, int, dict[str, int], float]] = map(_write_one, jobs)
+        pool = None
+    else:
+        pool = ProcessPoolExecutor(max_workers=min(workers, num_logs))
+        results = pool.map(_write_one, jobs)
     dirs = []
-    for i in range(num_logs):
-        start = time.perf_counter()
-        synthetic_log = make_log(config, seed, num_frames, first_log_index + i)
-        log_dir, sweeps, points = write_synthetic_log(out_dir, split, synthetic_log)
-        dirs.append(log_dir)
-        counts: dict[str, int] = {}
-        for actor in synthetic_log.scene.actors:
-            counts[actor.category] = counts.get(actor.category, 0) + 1
-        msg = (
-            f"[{i + 1}/{num_logs}] {split}/{synthetic_log.log_id}: {sweeps} sweeps, "
-            f"{points / max(sweeps, 1):.0f} points/sweep, {len(synthetic_log.scene.actors)} actors "
-            f"({', '.join(f'{k} {v}' for k, v in sorted(counts.items()))}) "
-            f"in {time.perf_counter() - start:.1f} s"
-        )
-        if progress is not None:
-            progress(msg)
-        log.debug(msg)
+    try:
+        for i, (log_dir, log_id, sweeps, points, counts, seconds) in enumerate(results):
+            dirs.append(log_dir)
+            msg = (
+                f"[{i + 1}/{num_logs}] {split}/{log_id}: {sweeps} sweeps, "
+                f"{points / max(sweeps, 1):.0f} points/sweep, {sum(counts.values())} actors "
+                f"({', '.join(f'{k} {v}' for k, v in sorted(counts.items()))}) in {seconds:.1f} s"
+            )
+            if progress is not None:
+                progress(msg)
+            log.debug(msg)
+    finally:
+        if pool is not None:
+            pool.shutdown()
     return dirs
