@@ -184,6 +184,26 @@ def valid_edges(
         gi_list.append(gi[b])
     pred = np.concatenate(pi_list) if pi_list else np.zeros(0, np.int64)
     gt = np.concatenate(gi_list) if gi_list else np.zeros(0, np.int64)
+    thresholds = np.array([0.0, *(IOU_THRESHOLDS[t] for t in sorted(IOU_THRESHOLDS))])
+    # Necessary condition for IoU >= thr: intersection >= thr (Va + Vb) / (1 + thr); the axis-aligned BEV
+    # bounding-box overlap times the z overlap bounds the intersection from above (margin for float32).
+    pb, gb = pd_boxes[pred], gt_boxes[gt]
+    thr = thresholds[gt_type[gt]] - 1e-6
+
+    def half_extent(b: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        c, s = np.abs(np.cos(b[:, 6])), np.abs(np.sin(b[:, 6]))
+        return 0.5 * (b[:, 3] * c + b[:, 4] * s), 0.5 * (b[:, 3] * s + b[:, 4] * c)
+
+    (phx, phy), (ghx, ghy) = half_extent(pb), half_extent(gb)
+    ox = np.minimum(pb[:, 0] + phx, gb[:, 0] + ghx) - np.maximum(pb[:, 0] - phx, gb[:, 0] - ghx)
+    oy = np.minimum(pb[:, 1] + phy, gb[:, 1] + ghy) - np.maximum(pb[:, 1] - phy, gb[:, 1] - ghy)
+    oz = np.minimum(pb[:, 2] + pb[:, 5] / 2, gb[:, 2] + gb[:, 5] / 2) - np.maximum(
+        pb[:, 2] - pb[:, 5] / 2, gb[:, 2] - gb[:, 5] / 2
+    )
+    upper = np.clip(ox, 0, None) * np.clip(oy, 0, None) * np.clip(oz, 0, None)
+    volumes = pb[:, 3:6].prod(axis=1) + gb[:, 3:6].prod(axis=1)
+    maybe = upper * (1 + 1e-9) >= thr * volumes / (1 + thr)
+    pred, gt = pred[maybe], gt[maybe]
     if len(pred):
         iou = iou_3d_aligned(torch.from_numpy(pd_boxes[pred]), torch.from_numpy(gt_boxes[gt])).numpy()
     else:
@@ -191,8 +211,7 @@ def valid_edges(
     dims = np.concatenate([pd_boxes[pred, 3:6], gt_boxes[gt, 3:6]], axis=1)
     iou = np.where(((dims <= _MIN_BOX_DIM) | (dims >= _MAX_BOX_DIM)).any(axis=1), 0.0, np.clip(iou, 0.0, 1.0))
     iou32 = iou.astype(np.float32)
-    thr = np.array([0.0, *(IOU_THRESHOLDS[t] for t in sorted(IOU_THRESHOLDS))], np.float32)[gt_type[gt]]
-    ok = iou32 >= thr
+    ok = iou32 >= thresholds.astype(np.float32)[gt_type[gt]]
     pred, gt, iou32 = pred[ok], gt[ok], iou32[ok]
     weight = np.floor(iou32.astype(np.float64) * np.float32(_MAX_IOU).astype(np.float32) + 0.5).astype(
         np.int64
@@ -224,18 +243,51 @@ def matched_sums(
     graph = coo_matrix((np.ones(len(edges.pred)), (edges.pred, n_pd + edges.gt)), shape=(n_pd + n_gt,) * 2)
     _, label = connected_components(graph, directed=False)
     comp = label[edges.pred]
-    single = np.bincount(comp, minlength=label.max() + 1)[comp] == 1
+    n_comp = int(label.max()) + 1
+    # Distinct predictions / ground truths per component (nodes are counted once each).
+    preds_per = np.bincount(label[np.unique(edges.pred)], minlength=n_comp)
+    gts_per = np.bincount(label[n_pd + np.unique(edges.gt)], minlength=n_comp)
+    size = n_shards * (k + 1)
 
-    # One-edge components: matched at every cutoff the prediction passes (difference arrays over cutoffs).
-    p = edges.pred[single]
-    shard, stop, size = pd_shard[p], n_active[p], n_shards * (k + 1)
-    for i in range(n_val):
-        v = edge_values[i, single]
-        diff[i] += np.bincount(shard * (k + 1), v, size).reshape(n_shards, k + 1)
-        diff[i] -= np.bincount(shard * (k + 1) + stop, v, size).reshape(n_shards, k + 1)
+    def add(edge_idx: NDArray[np.int64], lo: NDArray[np.int64], hi: NDArray[np.int64]) -> None:
+        """Edge ``edge_idx[i]`` is matched for the cutoff indices [lo[i], hi[i]) (difference arrays)."""
+        shard = pd_shard[edges.pred[edge_idx]] * (k + 1)
+        for c in range(n_val):
+            v = edge_values[c, edge_idx]
+            diff[c] += np.bincount(shard + lo, v, size).reshape(n_shards, k + 1)
+            diff[c] -= np.bincount(shard + hi, v, size).reshape(n_shards, k + 1)
 
-    # Larger components: one exact assignment per distinct set of active predictions.
-    multi = np.flatnonzero(~single)
+    # One prediction, one or more ground truths: it takes its best ground truth at every cutoff it passes.
+    star_p = np.flatnonzero(preds_per[comp] == 1)
+    if len(star_p):
+        o = star_p[np.lexsort((-edges.weight[star_p], comp[star_p]))]
+        first = np.r_[True, comp[o][1:] != comp[o][:-1]]
+        best = o[first]
+        add(best, np.zeros(len(best), np.int64), n_active[edges.pred[best]])
+    # One ground truth, several predictions: as the cutoff rises predictions drop out (lowest n_active
+    # first) and the ground truth goes to the best remaining one. Sort each component by n_active
+    # descending; position i is the active set for cutoffs [n_active of the next position, n_active[i]);
+    # its match is the running best weight (first one on ties).
+    star_g = np.flatnonzero((gts_per[comp] == 1) & (preds_per[comp] > 1))
+    if len(star_g):
+        o = star_g[np.lexsort((-n_active[edges.pred[star_g]], comp[star_g]))]
+        c_o = comp[o]
+        new_comp = np.r_[True, c_o[1:] != c_o[:-1]]
+        pos = np.arange(len(o)) - np.maximum.accumulate(np.where(new_comp, np.arange(len(o)), 0))
+        # Running argmax of the weight within each component, earliest position on ties.
+        key = (c_o.astype(np.int64) << 41) | (edges.weight[o].astype(np.int64) << 20) | ((1 << 20) - 1 - pos)
+        run = np.maximum.accumulate(key)
+        best_pos = (1 << 20) - 1 - (run & ((1 << 20) - 1))
+        start = np.flatnonzero(new_comp)
+        best = o[start[np.cumsum(new_comp) - 1] + best_pos]
+        hi = n_active[edges.pred[o]]
+        last = np.r_[c_o[1:] != c_o[:-1], True]
+        lo = np.where(last, 0, np.r_[hi[1:], 0])
+        add(best, lo, hi)
+
+    # General components (several predictions and several ground truths): one exact assignment per
+    # distinct set of active predictions.
+    multi = np.flatnonzero((preds_per[comp] > 1) & (gts_per[comp] > 1))
     order = multi[np.argsort(comp[multi], kind="stable")]
     bounds = np.flatnonzero(np.diff(comp[order])) + 1
     for idx in np.split(order, bounds) if len(order) else []:
@@ -249,13 +301,13 @@ def matched_sums(
         act = n_active[preds]
         levels = sorted(set(act.tolist()), reverse=True)
         for j, d in enumerate(levels):
-            lo = levels[j + 1] if j + 1 < len(levels) else 0
+            lo_level = levels[j + 1] if j + 1 < len(levels) else 0
             rows = np.flatnonzero(act >= d)
             sub = w[rows]
             r, c = linear_sum_assignment(sub, maximize=True)
             keep = sub[r, c] > 0
             v = edge_values[:, edge_of[rows[r[keep]], c[keep]]].sum(axis=1)
-            diff[:, s_comp, lo] += v
+            diff[:, s_comp, lo_level] += v
             diff[:, s_comp, d] -= v
     return np.cumsum(diff, axis=2)[:, :, :k]
 
