@@ -1,0 +1,119 @@
+"""FSD++ training samples from offline predictions (paper Sec. 4.5.1).
+
+A trained FSD writes predictions for a whole split (``fsd predict``, AV2 feather format); each training sample
+then rebuilds the super sparse input of its sweep from the raw previous sweeps and those offline predictions,
+so samples stay independent and can be shuffled. Missing previous sweeps (start of a log) are padded with the
+current one, as the release does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import pyarrow.feather as feather
+import torch
+
+from fsd.structures.boxes import Boxes3D
+from fsd.structures.frame import Frame, Sequence
+from fsd.temporal.skeleton import sample_skeleton_points
+from fsd.temporal.stream import TIME_CHANNEL, StreamConfig
+from fsd.temporal.super_sparse import TimedPoints, build_super_sparse_input
+
+_PRED_COLUMNS = (
+    "log_id",
+    "timestamp_ns",
+    "tx_m",
+    "ty_m",
+    "tz_m",
+    "length_m",
+    "width_m",
+    "height_m",
+    "qw",
+    "qx",
+    "qy",
+    "qz",
+    "score",
+)
+
+
+@dataclass(frozen=True)
+class OfflinePredictions:
+    """Boxes (K, 7) float32 and scores (K,) per (log_id, timestamp_ns) from an AV2 predictions file."""
+
+    by_sweep: dict[tuple[str, int], tuple[torch.Tensor, torch.Tensor]]
+
+    @staticmethod
+    def read(path: str | Path) -> OfflinePredictions:
+        table = feather.read_table(path)
+        missing = [c for c in _PRED_COLUMNS if c not in table.column_names]
+        if missing:
+            raise ValueError(f"{path}: predictions lack column(s) {missing}")
+        df = table.to_pandas()
+        boxes = Boxes3D.from_av2(
+            df[["tx_m", "ty_m", "tz_m"]].to_numpy(),
+            df[["length_m", "width_m", "height_m"]].to_numpy(),
+            df[["qw", "qx", "qy", "qz"]].to_numpy(),
+        ).tensor.astype(np.float32)
+        scores = df["score"].to_numpy(np.float32)
+        out: dict[tuple[str, int], tuple[torch.Tensor, torch.Tensor]] = {}
+        for key, idx in df.groupby(["log_id", "timestamp_ns"]).indices.items():
+            out[(str(key[0]), int(key[1]))] = (torch.from_numpy(boxes[idx]), torch.from_numpy(scores[idx]))
+        return OfflinePredictions(out)
+
+    def get(self, log_id: str, timestamp_ns: int) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.by_sweep.get((log_id, timestamp_ns), (torch.zeros(0, 7), torch.zeros(0)))
+
+
+def temporal_training_frame(
+    sequence: Sequence,
+    index: int,
+    predictions: OfflinePredictions,
+    config: StreamConfig,
+    generator: torch.Generator | None = None,
+) -> Frame:
+    """The sweep ``sequence[index]`` with its points replaced by the FSD++ super sparse input.
+
+    Channels become ``config.point_channels + ("time",)``; GT boxes and labels are those of the current sweep.
+    """
+
+    def load(i: int) -> tuple[Frame, torch.Tensor]:
+        f = sequence[max(i, 0)]
+        cols = [f.channels.index(c) for c in config.point_channels]
+        return f, torch.from_numpy(np.ascontiguousarray(f.points[:, cols]))
+
+    def timed(i: int) -> TimedPoints:
+        f, pts = load(i)
+        return TimedPoints(pts, f.city_T_ego, f.timestamp_ns)
+
+    def residual_of(i: int) -> TimedPoints:
+        bases = [timed(i - k) for k in range(1, config.base_frames + 1)]
+        cur = timed(i)
+        inp = build_super_sparse_input(cur, bases, [], [], config.cell_size, min_points=0)
+        return TimedPoints(inp.residual, cur.city_T_ego, cur.timestamp_ns)
+
+    current_frame, _ = load(index)
+    skeletons = []
+    for k in range(1, config.skeleton_frames + 1):
+        f, pts = load(index - k)
+        boxes, scores = predictions.get(f.log_id or sequence.log_id, f.timestamp_ns)
+        skel = sample_skeleton_points(
+            pts, boxes[scores >= config.skeleton_score_threshold], config.skeleton, generator
+        )
+        skeletons.append(TimedPoints(skel, f.city_T_ego, f.timestamp_ns))
+    past_residuals = [residual_of(index - a) for a in range(1, config.max_age)]
+    inp = build_super_sparse_input(
+        timed(index),
+        [timed(index - k) for k in range(1, config.base_frames + 1)],
+        past_residuals,
+        skeletons,
+        config.cell_size,
+        config.min_points,
+    )
+    return replace(
+        current_frame,
+        points=inp.points.numpy(),
+        channels=(*config.point_channels, TIME_CHANNEL),
+        point_labels=None,
+    )
