@@ -45,6 +45,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         return int(args.func(args) or 0)
+    except BrokenPipeError:
+        # `fsd info ... | head`: the reader went away; not an error of ours.
+        sys.stderr.close()
+        return 0
     except (FileNotFoundError, ValueError, KeyError) as e:
         # Bad input is reported in one line naming the file/field; the traceback is for --verbose.
         if args.verbose:
