@@ -172,9 +172,9 @@ def test_property_bev_iou_vs_shapely(
     np.testing.assert_allclose(got, got.T, atol=1e-12)
 
 
-def _ref_nms(boxes: np.ndarray, scores: np.ndarray, thr: float) -> list[int]:
+def _ref_nms(boxes: np.ndarray, scores: np.ndarray, thr: float, use_3d: bool = False) -> list[int]:
     order = sorted(range(len(scores)), key=lambda i: (-scores[i], i))
-    iou = _ref_iou(boxes, boxes, False)
+    iou = _ref_iou(boxes, boxes, use_3d)
     keep: list[int] = []
     for i in order:
         if all(iou[i, k] <= thr for k in keep):
@@ -191,6 +191,17 @@ def test_nms_matches_greedy_reference(thr: float) -> None:
     got = nms_rotated(torch.from_numpy(boxes).float(), torch.from_numpy(scores).float(), thr)
     assert got.dtype == torch.long
     assert got.tolist() == _ref_nms(boxes, scores.astype(np.float32).astype(np.float64), thr)
+
+
+def test_nms_3d_and_duplicates() -> None:
+    rng = np.random.default_rng(4)
+    boxes = _random_boxes(rng, 60, spread=4.0)
+    boxes = np.concatenate([boxes, boxes[:10]])  # exact duplicates are suppressed by their twin
+    scores = rng.uniform(0, 1, 70)
+    got = nms_rotated(torch.from_numpy(boxes), torch.from_numpy(scores), 0.3, use_3d=True)
+    assert got.tolist() == _ref_nms(boxes, scores, 0.3, use_3d=True)
+    with pytest.raises(ValueError, match="iou_threshold"):
+        nms_rotated(torch.from_numpy(boxes), torch.from_numpy(scores), -0.1)
 
 
 def test_batched_nms_is_class_wise() -> None:

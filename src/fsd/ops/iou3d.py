@@ -13,6 +13,9 @@ the origin. Use float64 inputs for evaluation (about 1e-12 relative error); floa
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -154,23 +157,33 @@ def _iou_pairwise(a: Tensor, b: Tensor, use_3d: bool) -> Tensor:
         )
     m, k = a.shape[0], b.shape[0]
     out = a.new_zeros(m, k)
+    for ii, jj in _candidate_pairs(a, b, use_3d, upper=False):
+        out[ii, jj] = _iou_aligned(a[ii], b[jj], use_3d)
+    return out
+
+
+def _candidate_pairs(a: Tensor, b: Tensor, use_3d: bool, upper: bool) -> Iterator[tuple[Tensor, Tensor]]:
+    """Chunks of index pairs (i, j) that can overlap: circumscribed circles (and, in 3D, z-ranges) overlap.
+
+    ``upper`` keeps only j > i (a and b the same boxes). Each chunk holds at most about _PAIR_CHUNK rows x K.
+    """
+    m, k = a.shape[0], b.shape[0]
     if m == 0 or k == 0:
-        return out
-    # Only pairs whose circumscribed circles overlap (and, in 3D, whose z-ranges overlap) can intersect.
+        return
     ra = 0.5 * torch.hypot(a[:, 3], a[:, 4])
     rb = 0.5 * torch.hypot(b[:, 3], b[:, 4])
-    rows = torch.arange(m, device=a.device)
-    for start in range(0, m, max(1, _PAIR_CHUNK // k)):
-        r = rows[start : start + max(1, _PAIR_CHUNK // k)]
-        dist = torch.cdist(a[r, 0:2], b[:, 0:2])
-        cand = dist <= (ra[r, None] + rb[None, :])
+    step = max(1, _PAIR_CHUNK // k)
+    cols = torch.arange(k, device=a.device)
+    for start in range(0, m, step):
+        r = torch.arange(start, min(m, start + step), device=a.device)
+        cand = torch.cdist(a[r, 0:2], b[:, 0:2]) <= (ra[r, None] + rb[None, :])
         if use_3d:
             cand &= (a[r, 2, None] - b[None, :, 2]).abs() <= (a[r, 5, None] + b[None, :, 5]) / 2
+        if upper:
+            cand &= cols[None, :] > r[:, None]
         ii, jj = torch.nonzero(cand, as_tuple=True)
-        if ii.numel() == 0:
-            continue
-        out[r[ii], jj] = _iou_aligned(a[r[ii]], b[jj], use_3d)
-    return out
+        if ii.numel():
+            yield r[ii], jj
 
 
 def bev_iou(a: Tensor, b: Tensor) -> Tensor:
@@ -194,19 +207,32 @@ def nms_rotated(boxes: Tensor, scores: Tensor, iou_threshold: float, use_3d: boo
         raise ValueError(f"scores must have shape ({boxes.shape[0]},), got {tuple(scores.shape)}")
     if boxes.shape[0] == 0:
         return torch.zeros(0, dtype=torch.long, device=boxes.device)
+    if not iou_threshold >= 0:
+        raise ValueError(f"iou_threshold must be >= 0, got {iou_threshold}")
     order = torch.sort(scores, descending=True, stable=True).indices
-    sorted_boxes = boxes[order]
-    iou = (iou_3d if use_3d else bev_iou)(sorted_boxes, sorted_boxes)
-    over = (iou > iou_threshold).cpu().numpy()
-    n = over.shape[0]
-    removed = over[0] & False
+    sb = boxes[order]
+    n = sb.shape[0]
+    # Sparse "i suppresses j" lists (j ranked below i): only candidate pairs are clipped, so memory stays
+    # O(overlapping pairs) instead of an N x N matrix.
+    src, dst = [], []
+    for ii, jj in _candidate_pairs(sb, sb, use_3d, upper=True):
+        over = _iou_aligned(sb[ii], sb[jj], use_3d) > iou_threshold
+        src.append(ii[over])
+        dst.append(jj[over])
+    if src:
+        s_all = torch.cat(src).cpu().numpy()
+        d_all = torch.cat(dst).cpu().numpy()
+    else:
+        s_all = d_all = np.zeros(0, dtype=np.int64)
+    # Chunks come in row order, so s_all is sorted: CSR by suppressing box.
+    indptr = np.searchsorted(s_all, np.arange(n + 1))
+    removed = np.zeros(n, dtype=bool)
     keep: list[int] = []
-    # Greedy pass on the (small) boolean matrix; each step is one vectorized OR.
     for i in range(n):
         if removed[i]:
             continue
         keep.append(i)
-        removed |= over[i]
+        removed[d_all[indptr[i] : indptr[i + 1]]] = True
     keep_t = torch.as_tensor(keep, dtype=torch.long, device=boxes.device)
     return order[keep_t]
 
