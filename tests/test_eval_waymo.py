@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 import torch
 from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from fsd.eval.io import WaymoTable, read_waymo_table, waymo_tables_from_frames
 from fsd.eval.waymo import (
@@ -21,6 +23,7 @@ from fsd.eval.waymo import (
     ground_truth_levels,
     heading_accuracy,
     mean_average_precision,
+    prepare,
 )
 from fsd.ops.iou3d import iou_3d
 from fsd.structures.batch import Detections
@@ -128,6 +131,8 @@ def test_fast_matching_equals_dense_hungarian_per_cutoff() -> None:
             size = (4.0, 1.9, 1.6) if t == 1 else (0.9, 0.8, 1.7)
             yaw = rng.uniform(-np.pi, np.pi)
             rows_g.append((f, x, y, 0.0, *size, yaw, t, 0, int(rng.integers(0, 30))))
+            if rng.random() < 0.25:  # a near-twin ground truth: predictions can match either (many-to-many)
+                rows_g.append((f, x + 0.08, y, 0.0, *size, yaw + 0.02, t, 0, int(rng.integers(0, 30))))
             for _ in range(int(rng.integers(0, 5))):
                 n = rng.normal(0, 0.15, 3)
                 rows_p.append(
@@ -157,6 +162,18 @@ def test_fast_matching_equals_dense_hungarian_per_cutoff() -> None:
         p[:, 8].astype(int),
         score=p[:, 9].astype(float),
         overlap_with_nlz=p[:, 10].astype(bool),
+    )
+    # All three kinds of matching components occur: 1 prediction, 1 ground truth, several of both.
+    e = prepare(gt, pred).edges
+    n_p = len(pred)
+    graph = coo_matrix((np.ones(len(e.pred)), (e.pred, n_p + e.gt)), shape=(n_p + len(gt),) * 2)
+    label = connected_components(graph, directed=False)[1]
+    n_pred = np.bincount(label[np.unique(e.pred)], minlength=label.max() + 1)[label[e.pred]]
+    n_gt = np.bincount(label[n_p + np.unique(e.gt)], minlength=label.max() + 1)[label[e.pred]]
+    assert ((n_pred == 1).any(), ((n_gt == 1) & (n_pred > 1)).any(), ((n_gt > 1) & (n_pred > 1)).any()) == (
+        True,
+        True,
+        True,
     )
     ours = evaluate_waymo(gt, pred)
     ref = _brute_force_counts(gt, pred)
