@@ -1,4 +1,5 @@
-"""Connected components vs scipy (cKDTree.query_pairs + csgraph.connected_components), compared as partitions."""
+"""Connected components vs scipy (cKDTree.query_pairs + csgraph.connected_components), compared as
+partitions."""
 
 from __future__ import annotations
 
@@ -41,7 +42,9 @@ def check(p: np.ndarray, radius: float, **ids: np.ndarray) -> None:
         for v in ids.values():
             group = group * 1000 + v
     ref = scipy_reference(p, radius, group)
-    got = connected_components(torch.from_numpy(p), radius, **{k: torch.from_numpy(v) for k, v in ids.items()})
+    got = connected_components(
+        torch.from_numpy(p), radius, **{k: torch.from_numpy(v) for k, v in ids.items()}
+    )
     assert got.dtype == torch.int64
     assert np.array_equal(got.numpy(), ref)  # already first-appearance order
     assert np.array_equal(canonical(got.numpy()), ref)

@@ -31,7 +31,9 @@ def numpy_mask(p: np.ndarray, boxes: np.ndarray, margin: float = 0.0) -> np.ndar
 
 
 @settings(max_examples=30, deadline=None)
-@given(n=st.integers(0, 200), m=st.integers(0, 6), seed=st.integers(0, 2**16), margin=st.sampled_from([0.0, 0.3]))
+@given(
+    n=st.integers(0, 200), m=st.integers(0, 6), seed=st.integers(0, 2**16), margin=st.sampled_from([0.0, 0.3])
+)
 def test_matches_numpy(n: int, m: int, seed: int, margin: float) -> None:
     rng = np.random.default_rng(seed)
     p = rng.uniform(-5, 5, (n, 3))
@@ -55,8 +57,10 @@ def test_overlapping_boxes_give_every_pair_and_chunking(monkeypatch: pytest.Monk
     assert points_in_boxes_first(p, boxes).tolist() == [0, 0, -1]
     rng = np.random.default_rng(0)
     q = rng.uniform(-2, 2, (50, 3))
-    assert np.array_equal(points_in_boxes_mask(torch.from_numpy(q), boxes.double()).numpy(),
-                          numpy_mask(q, boxes.double().numpy()))
+    assert np.array_equal(
+        points_in_boxes_mask(torch.from_numpy(q), boxes.double()).numpy(),
+        numpy_mask(q, boxes.double().numpy()),
+    )
 
 
 def test_rotation_direction() -> None:

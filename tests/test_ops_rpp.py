@@ -1,4 +1,5 @@
-"""Residual point probing vs a set difference on packed keys (np.isin) and vs a KD-tree on cell coordinates."""
+"""Residual point probing vs a set difference on packed keys (np.isin) and vs a KD-tree on cell
+coordinates."""
 
 from __future__ import annotations
 
@@ -25,7 +26,9 @@ RANGE = (-10.0, -10.0, -2.0, 10.0, 10.0, 4.0)
 
 def set_difference(cur: torch.Tensor, base: list[torch.Tensor], outside: str = "drop") -> np.ndarray:
     key, ok = cell_keys(cur, CELL, RANGE)
-    base_keys = np.concatenate([cell_keys(b, CELL, RANGE)[0].numpy() for b in base] or [np.zeros(0, np.int64)])
+    base_keys = np.concatenate(
+        [cell_keys(b, CELL, RANGE)[0].numpy() for b in base] or [np.zeros(0, np.int64)]
+    )
     base_keys = base_keys[base_keys >= 0]
     keep = ~np.isin(key.numpy(), base_keys)
     return np.where(ok.numpy(), keep, outside == "keep")
@@ -40,7 +43,9 @@ def set_difference(cur: torch.Tensor, base: list[torch.Tensor], outside: str = "
     outside=st.sampled_from(["drop", "keep"]),
     load=st.sampled_from([0.3, 0.5, 0.9]),
 )
-def test_equals_set_difference(n: int, frames: int, seed: int, method: str, outside: str, load: float) -> None:
+def test_equals_set_difference(
+    n: int, frames: int, seed: int, method: str, outside: str, load: float
+) -> None:
     rng = np.random.default_rng(seed)
     world = rng.uniform(-11, 11, (400, 3)) * np.array([1, 1, 0.3])
     cur = torch.from_numpy(world[rng.integers(0, 400, n)] + rng.normal(0, 0.1, (n, 3))).float()
@@ -64,6 +69,7 @@ def test_realistic_frames_match_reference_and_kdtree() -> None:
     ref = set_difference(cur, base)
     assert np.array_equal(keep.numpy(), ref)
     assert 0 < ref.sum() < len(ref)
+
     # KD-tree on integer cell coordinates (what a ball query on quantized points does): identical output.
     def cells(p: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
         key, ok = cell_keys(p, CELL, RANGE)

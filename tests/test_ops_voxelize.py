@@ -14,7 +14,9 @@ SIZE = (0.5, 0.5, 1.0)
 RANGE = (-4.0, -4.0, -2.0, 4.0, 4.0, 2.0)
 
 
-def _numpy_reference(p: np.ndarray, b: np.ndarray, policy: str) -> dict[int, tuple[tuple[int, ...], list[int]]]:
+def _numpy_reference(
+    p: np.ndarray, b: np.ndarray, policy: str
+) -> dict[int, tuple[tuple[int, ...], list[int]]]:
     lo, size = np.array(RANGE[:3]), np.array(SIZE)
     shape = np.round((np.array(RANGE[3:]) - lo) / size).astype(int)
     vox: dict[tuple[int, ...], list[int]] = {}

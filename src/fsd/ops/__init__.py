@@ -1,5 +1,5 @@
-"""Pure functions on tensors (CPU and CUDA): pooling over groups, voxelization, connected components, points in
-boxes, residual point probing (and, from their own modules, IoU / NMS and sparse convolution)."""
+"""Pure functions on tensors (CPU and CUDA): pooling over groups, voxelization, connected components, points
+in boxes, residual point probing (and, from their own modules, IoU / NMS and sparse convolution)."""
 
 from fsd.ops.ccl import connected_components
 from fsd.ops.points_in_boxes import points_in_boxes_first, points_in_boxes_mask, points_in_boxes_pairs

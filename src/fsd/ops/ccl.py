@@ -1,15 +1,16 @@
 """Connected components of points under a distance threshold, in BEV (xy) or 3D, in pure torch.
 
-Two points are connected when ``||p_i - p_j|| <= radius`` (``scipy.spatial.cKDTree.query_pairs``'s rule, squared
-distances in float64); components never span two batch samples or two classes. Memory is linear in the number of
-points and neighbour pairs (no N x N matrix):
+Two points are connected when ``||p_i - p_j|| <= radius`` (``scipy.spatial.cKDTree.query_pairs``'s rule,
+squared distances in float64); components never span two batch samples or two classes. Memory is linear in
+the number of points and neighbour cell pairs (no N x N matrix):
 
-1. hash points into cells of side ``radius`` (key packs sample, class and cell), sort by key;
-2. for the cell itself and half of its neighbour cells (4 + 1 in 2D, 13 + 1 in 3D), enumerate candidate pairs
-   and keep those within ``radius``;
-3. label propagation with hooking and pointer jumping: every node points to a node of its component with a lower
-   index, edges whose ends already agree are dropped each round, and the fixed point labels each component by its
-   lowest point index, so labels ``0..K-1`` come out in order of first appearance.
+1. hash points into sub-cells of side ``radius / sqrt(D)`` (the key packs sample, class and cell) and sort;
+   points sharing a sub-cell are always within the radius, so sub-cells are the graph's nodes;
+2. neighbouring sub-cells (half of the 5^D stencil) are linked outright when the bounding boxes of their
+   points lie entirely within the radius, dropped when the boxes are farther apart than it, and otherwise
+   decided point by point, closest cell pairs first, skipping pairs already connected;
+3. label propagation with hooking and pointer jumping; labels ``0..K-1`` come out in order of each
+   component's first point (scipy's order too).
 """
 
 from __future__ import annotations
@@ -47,10 +48,11 @@ def _check_ids(ids: Tensor | None, n: int, name: str, dev: torch.device) -> Tens
 def _segment_pairs(first: Tensor, start: Tensor, length: Tensor) -> tuple[Tensor, Tensor]:
     """Expand (first[i], start[i] + k) for k < length[i]: (P,), (P,) int64."""
     total = int(length.sum())
-    rows = torch.repeat_interleave(torch.arange(first.numel(), device=first.device), length, output_size=total)
-    seg_start = torch.cumsum(length, 0) - length
-    within = torch.arange(total, device=first.device) - seg_start[rows]
-    return first[rows], start[rows] + within
+    rows = torch.repeat_interleave(
+        torch.arange(first.numel(), device=first.device), length, output_size=total
+    )
+    shift = start - (torch.cumsum(length, 0) - length)
+    return _take(first, rows), _take(shift, rows) + torch.arange(total, device=first.device)
 
 
 def radius_pairs(points: Tensor, radius: float, group: Tensor | None = None) -> tuple[Tensor, Tensor]:
@@ -78,8 +80,8 @@ def radius_pairs(points: Tensor, radius: float, group: Tensor | None = None) -> 
         same = inv[order][1:] == inv[order][:-1]
         a, b = order[:-1][same], order[1:][same]
         return torch.minimum(a, b), torch.maximum(a, b)
-    # Cells slightly larger than the radius, so that float rounding in p / cell can never put two points within
-    # the radius more than one cell apart.
+    # Cells slightly larger than the radius, so that float rounding in p / cell can never put two points
+    # within the radius more than one cell apart.
     cell = torch.floor(p / (radius * (1.0 + 1e-9))).to(torch.int64)
     cell = cell - cell.min(0).values + 1  # >= 1 so that neighbours (-1) stay >= 0 without wrapping
     span = cell.max(0).values + 2
@@ -167,21 +169,28 @@ def _first_appearance(labels: Tensor, num_labels: int) -> Tensor:
     return rank[labels]
 
 
-def _components_by_cells(p: Tensor, radius: float, group: Tensor) -> tuple[Tensor, int]:
-    """Component of each point via sub-cells of side radius / sqrt(D): ((N,) int64 root cell, number of cells).
+def _take(x: Tensor, idx: Tensor) -> Tensor:
+    # index_select is several times faster than advanced indexing (x[idx]) on CPU.
+    return torch.index_select(x, 0, idx)
 
-    Points sharing a sub-cell are always within the radius, so sub-cells are the graph's nodes. A pair of nearby
-    sub-cells is linked outright when the bounding boxes of their points are entirely within the radius, skipped
-    when they are farther apart than it, and otherwise decided point by point, but only when the two sub-cells are
-    not already known to be connected.
+
+def _components_by_cells(p: Tensor, radius: float, group: Tensor) -> tuple[Tensor, int]:
+    """Component of each point via sub-cells of side radius / sqrt(D).
+
+    Returns ((N,) int64 root cell of each point, number of cells).
+
+    Points sharing a sub-cell are always within the radius, so sub-cells are the graph's nodes. A pair of
+    nearby sub-cells is linked outright when the bounding boxes of their points are entirely within the
+    radius, skipped when they are farther apart than it, and otherwise decided point by point, but only when
+    the two sub-cells are not already known to be connected.
     """
     n, dim = p.shape
     dev = p.device
     r2 = radius * radius
     side = radius / dim**0.5 * (1.0 - 1e-7)  # margin: in-cell distances stay < radius despite rounding
-    cell = torch.floor(p / side).to(torch.int64)
+    cell = torch.floor(p * (1.0 / side)).to(torch.int64)
     cell = cell - cell.min(0).values + 2  # >= 2 so that neighbours (-2) stay >= 0 without wrapping
-    span = cell.max(0).values + 3
+    span = (cell.max(0).values + 3).tolist()
     limit = int(group.max() + 1)
     for d in range(dim):
         limit *= int(span[d])
@@ -190,79 +199,96 @@ def _components_by_cells(p: Tensor, radius: float, group: Tensor) -> tuple[Tenso
             f"connected_components: the cell grid is too large to hash ({limit} cells); the points span "
             f"{(p.max(0).values - p.min(0).values).tolist()} m at radius {radius}"
         )
-    key = group.clone()
-    for d in range(dim):
-        key = key * int(span[d]) + cell[:, d]
-    order = torch.argsort(key)
-    skey = key[order]
-    ps = p[order]
+    strides = [1] * dim
+    for d in range(dim - 2, -1, -1):
+        strides[d] = strides[d + 1] * int(span[d + 1])
+    key = cell @ torch.tensor(strides, dtype=torch.int64, device=dev)
+    if limit > strides[0] * span[0]:
+        key = key + group * (strides[0] * span[0])
+    skey, order = torch.sort(key)
+    ps = _take(p, order)
     ukey, cell_of, counts = torch.unique_consecutive(skey, return_inverse=True, return_counts=True)
     nc = ukey.numel()
     starts = torch.cumsum(counts, 0) - counts
     idx = cell_of[:, None].expand(n, dim)
-    bmin = ps.new_empty(nc, dim).scatter_reduce_(0, idx, ps, "amin", include_self=False)
-    bmax = ps.new_empty(nc, dim).scatter_reduce_(0, idx, ps, "amax", include_self=False)
-    strides = [1] * dim
-    for d in range(dim - 2, -1, -1):
-        strides[d] = strides[d + 1] * int(span[d + 1])
-    sure_a: list[Tensor] = []
-    sure_b: list[Tensor] = []
-    maybe_a: list[Tensor] = []
-    maybe_b: list[Tensor] = []
-    maybe_d: list[Tensor] = []
+    # Per-cell bounding boxes of the actual points, as 2*dim rows (min x, min y, .., max x, ..) of length nc.
+    box = torch.cat(
+        [
+            ps.new_empty(nc, dim).scatter_reduce_(0, idx, ps, "amin", include_self=False),
+            ps.new_empty(nc, dim).scatter_reduce_(0, idx, ps, "amax", include_self=False),
+        ],
+        1,
+    ).T.contiguous()
     cells = torch.arange(nc, device=dev)
-    for off in itertools.product(range(-2, 3), repeat=dim):
-        if not off > (0,) * dim:
-            continue
-        gap2 = sum((max(abs(o) - 1, 0) * side) ** 2 for o in off)
-        if gap2 > r2:
-            continue
-        target = ukey + sum(o * s for o, s in zip(off, strides))
-        hit = torch.searchsorted(ukey, target).clamp(max=nc - 1)
-        found = ukey[hit] == target
-        a, b = cells[found], hit[found]
-        far = torch.maximum(bmax[a] - bmin[b], bmax[b] - bmin[a])
-        near = torch.clamp(torch.maximum(bmin[b] - bmax[a], bmin[a] - bmax[b]), min=0)
-        far2 = (far * far).sum(1)
-        near2 = (near * near).sum(1)
-        sure = far2 <= r2
-        maybe = ~sure & (near2 <= r2)
-        sure_a.append(a[sure])
-        sure_b.append(b[sure])
-        maybe_a.append(a[maybe])
-        maybe_b.append(b[maybe])
-        maybe_d.append(near2[maybe])
-    ea, eb = torch.cat(sure_a), torch.cat(sure_b)
-    labels = _propagate(cells.clone(), ea, eb)
+    # Candidate neighbour cell pairs: half of the 5^D neighbourhood, one row (all last-axis offsets -2..2) at
+    # a time. Cells of one row are consecutive in the sorted keys, so one binary search per row offset finds
+    # all five candidates.
+    cand_a: list[Tensor] = []
+    cand_b: list[Tensor] = []
+    for t in (1, 2):
+        # Same row: the next one or two cells in sorted order, when within +2 along the last axis.
+        close = ukey[t:] - ukey[: nc - t] <= 2
+        cand_a.append(cells[: nc - t][close])
+        cand_b.append(cells[t:][close])
+    bases = [
+        sum(o * s for o, s in zip(off, strides))
+        for off in itertools.product(range(-2, 3), repeat=dim - 1)
+        if off > (0,) * (dim - 1)
+    ]
+    if bases:
+        shifts = torch.tensor(bases, dtype=torch.int64, device=dev)
+        first = torch.searchsorted(ukey, (ukey[None, :] + (shifts[:, None] - 2)).flatten())
+        src = cells.repeat(len(bases))
+        top = (ukey[None, :] + (shifts[:, None] + 2)).flatten()
+        for t in range(5):
+            pos = (first + t).clamp_(max=nc - 1)
+            ok = (first + t < nc) & (_take(ukey, pos) <= top)
+            cand_a.append(src[ok])
+            cand_b.append(pos[ok])
+    a, b = torch.cat(cand_a), torch.cat(cand_b)
+    # Bounding-box tests: all pairs within the radius (link), none possibly within (drop), or undecided.
+    ba, bb = box.index_select(1, a), box.index_select(1, b)
+    far2 = torch.zeros(a.shape, dtype=p.dtype, device=dev)
+    near2 = torch.zeros(a.shape, dtype=p.dtype, device=dev)
+    for d in range(dim):
+        far = torch.maximum(ba[dim + d] - bb[d], bb[dim + d] - ba[d])
+        near = torch.maximum(bb[d] - ba[dim + d], ba[d] - bb[dim + d]).clamp_(min=0)
+        far2 += far * far
+        near2 += near * near
+    sure = far2 <= r2
+    maybe = (near2 <= r2) & ~sure
+    labels = _propagate(cells, a[sure], b[sure])
     # Closest cell pairs first: they are the likeliest links, and each batch's links let later batches skip
     # cell pairs already connected. Batches grow geometrically, so there are O(log) of them.
-    by_gap = torch.argsort(torch.cat(maybe_d))
-    ma, mb = torch.cat(maybe_a)[by_gap], torch.cat(maybe_b)[by_gap]
+    by_gap = torch.argsort(near2[maybe])
+    ma, mb = _take(a[maybe], by_gap), _take(b[maybe], by_gap)
     bounds = [0]
     while bounds[-1] < ma.numel():
         bounds.append(min(ma.numel(), max(_FIRST_BATCH, 2 * bounds[-1])))
     for lo, hi in zip(bounds[:-1], bounds[1:]):
         a, b = ma[lo:hi], mb[lo:hi]
-        open_ = labels[a] != labels[b]
+        open_ = _take(labels, a) != _take(labels, b)
         a, b = a[open_], b[open_]
         if a.numel() == 0:
             continue
         # Every point of cell a against every point of cell b (pairs expanded in bounded batches).
-        na = counts[a]
+        na = _take(counts, a)
         rows_a = torch.repeat_interleave(torch.arange(a.numel(), device=dev), na)
-        pa = starts[a][rows_a] + (torch.arange(rows_a.numel(), device=dev) - (torch.cumsum(na, 0) - na)[rows_a])
-        pb_start, pb_len = starts[b][rows_a], counts[b][rows_a]
-        i, j = _close_pairs(ps, pa, pb_start, pb_len, r2)
-        linked = torch.unique(cell_of[i] * nc + cell_of[j])
-        la, lb = linked // nc, linked % nc
-        labels = _propagate(labels, la, lb)
+        seg = torch.cumsum(na, 0) - na
+        pa = _take(_take(starts, a) - seg, rows_a) + torch.arange(rows_a.numel(), device=dev)
+        b_rows = _take(b, rows_a)
+        i, j = _close_pairs(ps, pa, _take(starts, b_rows), _take(counts, b_rows), r2)
+        labels = _propagate(labels, _take(cell_of, i), _take(cell_of, j))
     point_label = torch.empty(n, dtype=torch.int64, device=dev)
-    point_label[order] = labels[cell_of]
+    point_label.index_copy_(0, order, _take(labels, cell_of))
     return point_label, nc
 
 
-def _close_pairs(ps: Tensor, first: Tensor, start: Tensor, length: Tensor, r2: float) -> tuple[Tensor, Tensor]:
-    """Pairs (first[k], start[k] + t), t < length[k], whose squared distance is <= r2 (sorted-point indices)."""
+def _close_pairs(
+    ps: Tensor, first: Tensor, start: Tensor, length: Tensor, r2: float
+) -> tuple[Tensor, Tensor]:
+    """Pairs (first[k], start[k] + t), t < length[k], whose squared distance is <= r2 (sorted-point
+    indices)."""
     out_i: list[Tensor] = []
     out_j: list[Tensor] = []
     keep = length > 0
@@ -278,7 +304,7 @@ def _close_pairs(ps: Tensor, first: Tensor, start: Tensor, length: Tensor, r2: f
         # Rows [lo, hi) expand to at most _PAIR_CHUNK candidates (at least one row).
         hi = max(int(torch.searchsorted(csum, done + _PAIR_CHUNK, right=True)), lo + 1)
         a, b = _segment_pairs(first[lo:hi], start[lo:hi], length[lo:hi])
-        diff = ps[a] - ps[b]
+        diff = _take(ps, a) - _take(ps, b)
         d2 = diff[:, 0] * diff[:, 0]
         for d in range(1, dim):
             d2 = d2 + diff[:, d] * diff[:, d]
@@ -293,23 +319,24 @@ def _close_pairs(ps: Tensor, first: Tensor, start: Tensor, length: Tensor, r2: f
 def _propagate(labels: Tensor, i: Tensor, j: Tensor) -> Tensor:
     """Merge the components of ``labels`` along the edges (i, j).
 
-    ``labels`` (N,) int64 is a forest of rooted trees, fully compressed (every node points at its root, a root at
-    itself) with ``labels[k] <= k``. Each round hooks the larger root of every disagreeing edge onto the smaller
-    one, then pointer-jumps until compressed again. Only roots are ever re-pointed, so trees only merge and an edge
-    whose ends agree keeps agreeing: it is dropped. Returns labels pointing at each component's lowest node.
+    ``labels`` (N,) int64 is a forest of rooted trees, fully compressed (every node points at its root, a root
+    at itself) with ``labels[k] <= k``. Each round hooks the larger root of every disagreeing edge onto the
+    smaller one, then pointer-jumps until compressed again. Only roots are ever re-pointed, so trees only
+    merge and an edge whose ends agree keeps agreeing: it is dropped. Returns labels pointing at each
+    component's lowest node.
     """
     src, dst = i, j
     while src.numel():
-        ls, ld = labels[src], labels[dst]
+        ls, ld = _take(labels, src), _take(labels, dst)
         new = labels.clone()
         new.scatter_reduce_(0, torch.maximum(ls, ld), torch.minimum(ls, ld), "amin")
         while True:
-            jumped = new[new]
+            jumped = _take(new, new)
             if torch.equal(jumped, new):
                 break
             new = jumped
         labels = new
-        differ = labels[src] != labels[dst]
+        differ = _take(labels, src) != _take(labels, dst)
         src, dst = src[differ], dst[differ]
     return labels
 
@@ -333,7 +360,8 @@ def connected_components(
     """
     if not isinstance(points, Tensor) or not points.is_floating_point():
         raise ValueError(
-            f"connected_components: points must be a float tensor, got {getattr(points, 'dtype', type(points))}"
+            "connected_components: points must be a float tensor, got "
+            f"{getattr(points, 'dtype', type(points))}"
         )
     if points.dim() != 2 or points.shape[1] not in (2, 3):
         raise ValueError(f"connected_components: points must be (N, 2) or (N, 3), got {tuple(points.shape)}")

@@ -1,8 +1,8 @@
 """Which points lie inside which rotated 3D boxes (internal convention: x, y, z gravity centre, l, w, h, yaw).
 
 A point is inside when, in the box frame (rotated by -yaw about the centre), ``|x| <= l/2 + margin``,
-``|y| <= w/2 + margin`` and ``|z| <= h/2 + margin`` (boundaries count as inside). Work is chunked over points so
-the (chunk, M) temporaries stay bounded; overlapping boxes give every (point, box) pair.
+``|y| <= w/2 + margin`` and ``|z| <= h/2 + margin`` (boundaries count as inside). Work is chunked over points
+so the (chunk, M) temporaries stay bounded; overlapping boxes give every (point, box) pair.
 """
 
 from __future__ import annotations
@@ -24,7 +24,9 @@ def _check(xyz: Tensor, boxes: Tensor, op: str) -> tuple[Tensor, Tensor]:
     if xyz.dim() != 2 or xyz.shape[1] < 3:
         raise ValueError(f"{op}: points must be (N, >=3), got shape {tuple(xyz.shape)}")
     if boxes.dim() != 2 or boxes.shape[1] < 7:
-        raise ValueError(f"{op}: boxes must be (M, >=7) (x, y, z, l, w, h, yaw, ...), got {tuple(boxes.shape)}")
+        raise ValueError(
+            f"{op}: boxes must be (M, >=7) (x, y, z, l, w, h, yaw, ...), got {tuple(boxes.shape)}"
+        )
     if xyz.numel() and not bool(torch.isfinite(xyz[:, :3]).all()):
         bad = int(torch.nonzero(~torch.isfinite(xyz[:, :3]).all(1))[0, 0])
         raise ValueError(f"{op}: points has a non-finite coordinate at row {bad}")

@@ -1,15 +1,16 @@
 """Residual point probing (FSD++): current-frame points whose cell no base frame occupies.
 
 Cells are quantized over ``point_range`` with ``cell_size``; a cell's key is ``x * (ny * nz) + y * nz + z``
-(the release's packing). Base keys go into a hash table with open addressing and double hashing, sized from the
-actual number of base keys and a load factor (the release sizes it from a fixed 100,000 regardless of input).
-Build and probe are vectorised: every pending key tries one slot per round, claims of empty slots are resolved by a
-scatter (one writer wins, the others retry), so the number of rounds is the longest probe sequence. For small
-bounded grids a bit-packed occupancy (one bit per cell) is an alternative (``method="bitset"``).
+(the release's packing). Base keys go into a hash table with open addressing and double hashing, sized from
+the actual number of base keys and a load factor (the release sizes it from a fixed 100,000 regardless of
+input). Build and probe are vectorised: every pending key tries one slot per round, claims of empty slots are
+resolved by a scatter (one writer wins, the others retry), so the number of rounds is the longest probe
+sequence. For small bounded grids a bit-packed occupancy (one bit per cell) is an alternative
+(``method="bitset"``).
 
-Out-of-range policy: only points inside ``[min, max)`` on every axis have a cell. Base points outside are ignored;
-current points outside are dropped (``outside="drop"``, mask False) or kept as residual (``outside="keep"``: no base
-frame can occupy a cell that does not exist).
+Out-of-range policy: only points inside ``[min, max)`` on every axis have a cell. Base points outside are
+ignored; current points outside are dropped (``outside="drop"``, mask False) or kept as residual
+(``outside="keep"``: no base frame can occupy a cell that does not exist).
 """
 
 from __future__ import annotations
@@ -61,17 +62,14 @@ class ProbeInfo:
     max_probes: int
 
 
-def _mix(k: Tensor, mult: int) -> Tensor:
-    # xor-shift-multiply; int64 multiplication wraps, which is what a hash wants.
-    k = k ^ (k >> 31)
-    k = k * mult
-    return k ^ (k >> 29)
+def _hash1(keys: Tensor, mask: int) -> Tensor:
+    """Home slot: the high bits of a 64-bit multiplicative (Fibonacci-style) hash, in ``[0, mask]``."""
+    return ((keys * _M1) >> (64 - max(mask.bit_length(), 1))) & mask
 
 
-def _hashes(keys: Tensor, mask: int) -> tuple[Tensor, Tensor]:
-    h1 = _mix(keys, _M1) & mask
-    h2 = (_mix(keys, _M2) & mask) | 1  # odd step: visits every slot of a power-of-two table
-    return h1, h2
+def _hash2(keys: Tensor, mask: int) -> Tensor:
+    """Probe step: a second multiplicative hash, odd, so it visits every slot of a power-of-two table."""
+    return (((keys * _M2) >> (64 - max(mask.bit_length(), 1))) & mask) | 1
 
 
 def build_hash_table(keys: Tensor, load_factor: float = 0.5) -> HashTable:
@@ -80,7 +78,9 @@ def build_hash_table(keys: Tensor, load_factor: float = 0.5) -> HashTable:
     Slots: the next power of two >= K / load_factor (K counts duplicates, an upper bound on distinct keys).
     """
     if keys.dtype != torch.int64 or keys.dim() != 1:
-        raise ValueError(f"build_hash_table: keys must be a 1-D int64 tensor, got {keys.dtype} {tuple(keys.shape)}")
+        raise ValueError(
+            f"build_hash_table: keys must be a 1-D int64 tensor, got {keys.dtype} {tuple(keys.shape)}"
+        )
     if not 0.0 < load_factor < 1.0:
         raise ValueError(f"build_hash_table: load_factor must be in (0, 1), got {load_factor}")
     if keys.numel() and int(keys.min()) < 0:
@@ -92,18 +92,24 @@ def build_hash_table(keys: Tensor, load_factor: float = 0.5) -> HashTable:
     dtype = torch.int32 if small else torch.int64
     slots = torch.full((size,), _EMPTY, dtype=dtype, device=keys.device)
     pend = keys.to(dtype)
-    h1, h2 = _hashes(keys, mask)
-    slot = h1
+    slot = _hash1(keys, mask)
+    step = keys  # replaced by the probe step after the first round (most keys never need it)
     rounds = 0
     while pend.numel():
+        if rounds == 0:
+            slots.index_copy_(0, slot, pend)  # every slot is free in the first round
+        else:
+            cur = torch.index_select(slots, 0, slot)
+            # Claim free slots. Claimants of an occupied slot all write back what is there (a no-op); of a
+            # free slot, one write survives and the others see a different key below and retry.
+            slots.index_copy_(0, slot, torch.where(cur == _EMPTY, pend, cur))
         rounds += 1
-        free = torch.index_select(slots, 0, slot) == _EMPTY
-        # Claim free slots; with several claimants of one slot one write survives and the rest retry.
-        slots.index_copy_(0, slot[free], pend[free])
         # Done: stored now, or already stored by an earlier round or by a duplicate key.
-        keep = torch.index_select(slots, 0, slot) != pend
-        pend, h2, slot = pend[keep], h2[keep], slot[keep]
-        slot = (slot + h2) & mask
+        keep = torch.nonzero(torch.index_select(slots, 0, slot) != pend).squeeze(1)
+        pend, step, slot = pend.index_select(0, keep), step.index_select(0, keep), slot.index_select(0, keep)
+        if rounds == 1:
+            step = _hash2(step, mask)
+        slot = (slot + step) & mask
     num = int((slots != _EMPTY).sum())
     return HashTable(slots=slots, num_keys=num, max_probes=rounds)
 
@@ -121,21 +127,27 @@ def hash_contains(table: HashTable, queries: Tensor) -> Tensor:
     else:
         idx = torch.arange(queries.numel(), device=queries.device)
         q = queries
-    h1, h2 = _hashes(q, mask)
+    slot = _hash1(q, mask)
+    step = q  # the probe step is computed after the first round, for the queries still going
     q = q.to(slots.dtype)
-    slot = h1
+    rounds = 0
     while q.numel():
         cur = torch.index_select(slots, 0, slot)
         hit = cur == q
         found.index_fill_(0, idx[hit], True)
         # Stop at a hit or at an empty slot (the key would have been placed there).
-        go = ~hit & (cur != _EMPTY)
-        q, idx, h2, slot = q[go], idx[go], h2[go], slot[go]
-        slot = (slot + h2) & mask
+        go = torch.nonzero(~hit & (cur != _EMPTY)).squeeze(1)
+        q, idx, step, slot = (t.index_select(0, go) for t in (q, idx, step, slot))
+        rounds += 1
+        if rounds == 1:
+            step = _hash2(step, mask)
+        slot = (slot + step) & mask
     return found
 
 
-def _grid(cell_size: Sequence[float] | Tensor, point_range: Sequence[float] | Tensor) -> tuple[list[float], list[float], list[int]]:
+def _grid(
+    cell_size: Sequence[float] | Tensor, point_range: Sequence[float] | Tensor
+) -> tuple[list[float], list[float], list[int]]:
     size = [float(v) for v in (cell_size.tolist() if isinstance(cell_size, Tensor) else cell_size)]
     rng = [float(v) for v in (point_range.tolist() if isinstance(point_range, Tensor) else point_range)]
     if len(size) != 3 or min(size) <= 0 or not all(map(_finite, size)):
@@ -153,21 +165,27 @@ def _finite(v: float) -> bool:
 def cell_keys(
     xyz: Tensor, cell_size: Sequence[float] | Tensor, point_range: Sequence[float] | Tensor
 ) -> tuple[Tensor, Tensor]:
-    """Packed cell keys ``x * (ny * nz) + y * nz + z``: ((N,) int64 keys, (N,) bool in range); out of range -> -1."""
+    """Packed cell keys ``x * (ny * nz) + y * nz + z``.
+
+    Returns ((N,) int64 keys, -1 out of range; (N,) bool in range).
+    """
     size, rng, (nx, ny, nz) = _grid(cell_size, point_range)
     if not isinstance(xyz, Tensor) or not xyz.is_floating_point() or xyz.dim() != 2 or xyz.shape[1] < 3:
         raise ValueError(
-            f"residual_points: points must be a float (N, >=3) tensor, got {getattr(xyz, 'dtype', type(xyz))} "
+            "residual_points: points must be a float (N, >=3) tensor, got "
+            f"{getattr(xyz, 'dtype', type(xyz))} "
             f"{tuple(getattr(xyz, 'shape', ()))}"
         )
     p = xyz[:, :3]
+    # Float work in float32 when every packed key is exact there (< 2**24), else float64.
+    fdtype = torch.float32 if nx * ny * nz < 2**24 and p.dtype != torch.float64 else torch.float64
     lo = torch.tensor(rng[:3], dtype=p.dtype, device=p.device)
     inv = torch.tensor([1.0 / v for v in size], dtype=p.dtype, device=p.device)
-    g = torch.floor((p - lo) * inv).to(torch.float64)
-    # Cell indices are small integers, exact in float64: pack with one matmul, check the range per axis.
-    hi = torch.tensor([nx, ny, nz], dtype=torch.float64, device=p.device)
-    ok = ((g >= 0) & (g < hi)).all(1)
-    key_f = g @ torch.tensor([float(ny * nz), float(nz), 1.0], dtype=torch.float64, device=p.device)
+    t = ((p - lo) * inv).to(fdtype)
+    # floor(t) is in [0, n) exactly when t is in [0, n) (n integer): the range test needs no floor.
+    hi = torch.tensor([nx, ny, nz], dtype=fdtype, device=p.device)
+    ok = ((t >= 0) & (t < hi)).all(1)
+    key_f = torch.floor(t) @ torch.tensor([float(ny * nz), float(nz), 1.0], dtype=fdtype, device=p.device)
     if key_f.numel() and not bool(torch.isfinite(key_f.sum())):
         bad = int(torch.nonzero(~torch.isfinite(p).all(1))[0, 0])
         raise ValueError(f"residual_points: points has a non-finite coordinate at row {bad}")
@@ -213,35 +231,46 @@ def residual_points_with_info(
     method: Method = "hash",
     outside: Literal["drop", "keep"] = "drop",
 ) -> tuple[Tensor, ProbeInfo]:
-    """:func:`residual_points` plus a :class:`ProbeInfo` (method, memory in bytes, keys, slots, probe rounds)."""
+    """:func:`residual_points` plus a :class:`ProbeInfo` (method, memory bytes, keys, slots, probe rounds)."""
     if method not in ("hash", "bitset"):
         raise ValueError(f"residual_points: method must be 'hash' or 'bitset', got {method!r}")
     if outside not in ("drop", "keep"):
         raise ValueError(f"residual_points: outside must be 'drop' or 'keep', got {outside!r}")
     cur_key, cur_ok = cell_keys(current, cell_size, point_range)
-    base_keys = []
+    frames = []
     for k, frame in enumerate(base):
-        if isinstance(frame, Tensor) and frame.device != current.device:
+        if not isinstance(frame, Tensor) or frame.dim() != 2 or frame.shape[1] < 3:
+            raise ValueError(f"residual_points: base[{k}] must be a (N, >=3) tensor, got {type(frame)}")
+        if frame.device != current.device:
             raise ValueError(f"residual_points: base[{k}] on {frame.device}, current on {current.device}")
-        key, ok = cell_keys(frame, cell_size, point_range)
-        base_keys.append(key[ok])
-    keys = torch.cat(base_keys) if base_keys else torch.zeros(0, dtype=torch.int64, device=current.device)
+        frames.append(frame[:, :3])
+    keys = torch.zeros(0, dtype=torch.int64, device=current.device)
+    if frames:
+        # One pass over all base points (fewer, larger ops than one per frame).
+        all_keys, all_ok = cell_keys(
+            torch.cat(frames) if len(frames) > 1 else frames[0], cell_size, point_range
+        )
+        keys = all_keys.index_select(0, torch.nonzero(all_ok).squeeze(1))
+    cur_in = torch.nonzero(cur_ok).squeeze(1)
+    cur_key = cur_key.index_select(0, cur_in)
     if method == "hash":
         table = build_hash_table(keys, load_factor)
-        occupied = hash_contains(table, cur_key[cur_ok])
-        info = ProbeInfo("hash", table.memory_bytes, table.num_keys, int(table.slots.numel()), table.max_probes)
+        occupied = hash_contains(table, cur_key)
+        info = ProbeInfo(
+            "hash", table.memory_bytes, table.num_keys, int(table.slots.numel()), table.max_probes
+        )
     else:
         _, _, (nx, ny, nz) = _grid(cell_size, point_range)
         words = bitset_build(keys, nx * ny * nz)
-        occupied = bitset_contains(words, cur_key[cur_ok])
+        occupied = bitset_contains(words, cur_key)
         info = ProbeInfo("bitset", int(words.numel() * 8), int(torch.unique(keys).numel()), nx * ny * nz, 1)
-    keep = torch.full(cur_key.shape, outside == "keep", dtype=torch.bool, device=current.device)
-    keep[cur_ok] = ~occupied
+    keep = torch.full(cur_ok.shape, outside == "keep", dtype=torch.bool, device=current.device)
+    keep.index_copy_(0, cur_in, ~occupied)
     return keep, info
 
 
 def bitset_build(keys: Tensor, num_cells: int) -> Tensor:
-    """One bit per cell in ``ceil(num_cells / 64)`` int64 words; bit ``k & 63`` of word ``k >> 6`` marks key k."""
+    """One bit per cell in ``ceil(num_cells / 64)`` int64 words; bit ``k & 63`` of word ``k >> 6``: key k."""
     words = torch.zeros((num_cells + 63) // 64, dtype=torch.int64, device=keys.device)
     uniq = torch.unique(keys)  # distinct bits: adding them is OR (no carries)
     words.index_add_(0, uniq >> 6, torch.ones_like(uniq) << (uniq & 63))

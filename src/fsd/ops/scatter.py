@@ -2,9 +2,9 @@
 
 A :class:`Groups` is computed once per grouping (sorted order, offsets, counts) and reused by every SIR layer.
 Reductions go through ``Tensor.scatter_reduce_`` / ``index_add_`` with an *expanded* index: on CPU that hits
-PyTorch's sorted-segment fast path (it radix-sorts the index and reduces contiguous row segments vectorised over
-the channels), which measured faster than ``torch.segment_reduce`` on pre-sorted rows (see docs/ops.md and
-``benchmarks/ops.py``). Broadcasting back is plain indexing: ``pooled[groups.ids]``.
+PyTorch's sorted-segment fast path (it radix-sorts the index and reduces contiguous row segments vectorised
+over the channels), which measured faster than ``torch.segment_reduce`` on pre-sorted rows (see docs/ops.md
+and ``benchmarks/ops.py``). Broadcasting back is plain indexing: ``pooled[groups.ids]``.
 """
 
 from __future__ import annotations
@@ -35,9 +35,11 @@ class Groups:
 
     @staticmethod
     def from_ids(ids: Tensor, num_groups: int | None = None) -> Groups:
-        """Group rows by ``ids`` ((N,) int64, values in ``[0, num_groups)``; default ``num_groups = max + 1``)."""
+        """Group rows by ``ids`` ((N,) int64 in ``[0, num_groups)``; default ``num_groups = max + 1``)."""
         if not isinstance(ids, Tensor) or ids.dtype != torch.int64:
-            raise ValueError(f"Groups.from_ids: ids must be an int64 tensor, got {getattr(ids, 'dtype', type(ids))}")
+            raise ValueError(
+                f"Groups.from_ids: ids must be an int64 tensor, got {getattr(ids, 'dtype', type(ids))}"
+            )
         if ids.dim() != 1:
             raise ValueError(f"Groups.from_ids: ids must be 1-D (N,), got shape {tuple(ids.shape)}")
         n = ids.numel()
@@ -75,7 +77,9 @@ class Groups:
 
 def _check(values: Tensor, groups: Groups, op: str) -> Tensor:
     if not isinstance(values, Tensor) or not values.is_floating_point():
-        raise ValueError(f"{op}: values must be a floating-point tensor, got {getattr(values, 'dtype', type(values))}")
+        raise ValueError(
+            f"{op}: values must be a floating-point tensor, got {getattr(values, 'dtype', type(values))}"
+        )
     if values.dim() not in (1, 2):
         raise ValueError(f"{op}: values must be (N,) or (N, C), got shape {tuple(values.shape)}")
     if values.shape[0] != groups.num_rows:
@@ -107,30 +111,35 @@ def scatter_mean(values: Tensor, groups: Groups) -> Tensor:
 def scatter_amax(values: Tensor, groups: Groups) -> Tensor:
     """Per-group maximum without the argmax (the fast path SIR layers use): (N, C) -> (M, C).
 
-    Empty groups give 0. Gradient (PyTorch's ``scatter_reduce`` rule): the upstream gradient is shared evenly by
-    the rows that attain the maximum (one row in the generic, tie-free case).
+    Empty groups give 0. Gradient (PyTorch's ``scatter_reduce`` rule): the upstream gradient is shared evenly
+    by the rows that attain the maximum (one row in the generic, tie-free case).
     """
     _check(values, groups, "scatter_amax")
     out = values.new_zeros((groups.num_groups, *values.shape[1:]))
     if values.numel() == 0:
         return out + values.sum() * 0  # keeps the autograd graph for empty inputs
-    return out.scatter_reduce(0, _index(values, groups), values, "amax", include_self=False)
+    # In place on a fresh tensor (autograd records it); the out-of-place form would copy ``out`` first.
+    return out.scatter_reduce_(0, _index(values, groups), values, "amax", include_self=False)
 
 
 def _argmax_of(values: Tensor, pooled: Tensor, groups: Groups) -> Tensor:
     """(M, C) int64 row index of the first maximum per group and channel, -1 for empty groups."""
     n = values.shape[0]
-    hit = values == pooled[groups.ids]
-    rows = torch.arange(n, device=values.device).view(-1, *([1] * (values.dim() - 1)))
-    cand = torch.where(hit, rows, n)
-    arg = torch.full(pooled.shape, n, dtype=torch.int64, device=values.device)
-    arg.scatter_reduce_(0, _index(values, groups), cand, "amin", include_self=True)
-    return torch.where(arg == n, -1, arg)
+    hit = values == torch.index_select(pooled, 0, groups.ids)
+    # Row indices as floats (exact below 2**24 in float32, 2**53 in float64): the floating-point min-scatter
+    # takes PyTorch's fast sorted-segment path, the int64 one does not (about 10x slower).
+    fdtype = torch.float32 if n < 2**24 else torch.float64
+    rows = torch.arange(n, device=values.device, dtype=fdtype).view(-1, *([1] * (values.dim() - 1)))
+    cand = torch.where(hit, rows, float(n))
+    arg = torch.full(pooled.shape, float(n), dtype=fdtype, device=values.device)
+    arg.scatter_reduce_(0, _index(values, groups), cand, "amin", include_self=False)
+    arg_i = arg.to(torch.int64)
+    return torch.where(arg_i == n, -1, arg_i)
 
 
 class _ScatterMax(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, values: Tensor, groups: Groups) -> tuple[Tensor, Tensor]:  # type: ignore[override]
+    def forward(ctx, values: Tensor, groups: Groups) -> tuple[Tensor, Tensor]:
         with torch.no_grad():
             pooled = values.new_zeros((groups.num_groups, *values.shape[1:]))
             if values.numel():
@@ -142,11 +151,11 @@ class _ScatterMax(torch.autograd.Function):
         return pooled, argmax
 
     @staticmethod
-    def backward(ctx, grad_pooled: Tensor, _grad_arg: Tensor) -> tuple[Tensor, None]:  # type: ignore[override]
+    def backward(ctx, grad_pooled: Tensor, _grad_arg: Tensor) -> tuple[Tensor, None]:
         (argmax,) = ctx.saved_tensors
         grad = grad_pooled.new_zeros((ctx.n, *grad_pooled.shape[1:]))
         valid = argmax >= 0
-        # The whole upstream gradient goes to the argmax row (torch_scatter's rule); empty groups send nothing.
+        # The whole upstream gradient goes to the argmax row (torch_scatter's rule); empty groups send none.
         grad.scatter_add_(0, argmax.clamp(min=0), torch.where(valid, grad_pooled, 0))
         return grad, None
 

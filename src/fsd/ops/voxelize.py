@@ -1,7 +1,8 @@
-"""Dynamic voxelization: every point keeps its voxel index (no per-voxel point cap, no dropped points by capacity).
+"""Dynamic voxelization: every point keeps its voxel index (no per-voxel point cap, nothing dropped for
+capacity).
 
-Used for the sparse encoder's input, for the 0.1 m "pre-voxelization" that averages every point field per voxel
-before grouping, and for the voting voxelization of voted centres (``Voxels.counts`` gives votes per voxel).
+Used for the sparse encoder's input, for the 0.1 m "pre-voxelization" that averages every point field per
+voxel before grouping, and for the voting voxelization of voted centres (``Voxels.counts``: votes per voxel).
 """
 
 from __future__ import annotations
@@ -79,14 +80,16 @@ def voxelize(
         voxel_size: (sx, sy, sz) metres, > 0.
         point_range: (xmin, ymin, zmin, xmax, ymax, zmax) metres; the grid is
             ``round((max - min) / size)`` voxels per axis.
-        policy: "drop": points outside ``[min, max)`` get no voxel (``point2voxel = -1``); "clamp": their voxel
-            index is clamped to the border voxel (what the official release does).
+        policy: "drop": points outside ``[min, max)`` get no voxel (``point2voxel = -1``); "clamp": their
+            voxel index is clamped to the border voxel (what the official release does).
         batch_size: B (default ``batch_idx.max() + 1``).
 
     Voxel index per axis is ``floor((p - min) / size)`` computed in the points' dtype.
     """
     if not isinstance(points, Tensor) or not points.is_floating_point():
-        raise ValueError(f"voxelize: points must be a float tensor, got {getattr(points, 'dtype', type(points))}")
+        raise ValueError(
+            f"voxelize: points must be a float tensor, got {getattr(points, 'dtype', type(points))}"
+        )
     if points.dim() != 2 or points.shape[1] < 3:
         raise ValueError(f"voxelize: points must be (N, >=3), got shape {tuple(points.shape)}")
     if policy not in ("drop", "clamp"):
@@ -158,5 +161,7 @@ def voxelize(
 def voxel_mean(values: Tensor, voxels: Voxels) -> Tensor:
     """Average per-point fields per voxel ("pre-voxelization"): values (N, C) for all N points -> (V, C)."""
     if values.shape[0] != voxels.kept.shape[0]:
-        raise ValueError(f"voxel_mean: values has {values.shape[0]} rows, voxels has {voxels.kept.shape[0]} points")
+        raise ValueError(
+            f"voxel_mean: values has {values.shape[0]} rows, voxels has {voxels.kept.shape[0]} points"
+        )
     return scatter_mean(values[voxels.kept], voxels.groups())

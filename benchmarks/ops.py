@@ -1,0 +1,291 @@
+"""Benchmarks of the sparse ops (dynamic pooling, connected components, residual point probing).
+
+Writes three sections of docs/benchmarks.md: "dynamic pooling", "connected components", "residual point
+probing".
+Medians of repeated runs, milliseconds. ``--quick`` runs a reduced grid; ``--threads`` sets torch's intra-op
+threads (default 1: the benchmark machine is shared, and single-threaded numbers are the stable ones).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _report import markdown_table, write_section  # noqa: E402
+from fsd.ops.ccl import connected_components  # noqa: E402
+from fsd.ops.rpp import cell_keys, residual_points_with_info  # noqa: E402
+from fsd.ops.scatter import Groups, scatter_amax, scatter_max  # noqa: E402
+
+try:  # optional: never installed by this project
+    import torch_scatter  # type: ignore[import-not-found]
+except ImportError:
+    torch_scatter = None
+
+
+def median_ms(fn: Callable[[], object], repeat: int, warmup: int = 1) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times) * 1e3
+
+
+# --------------------------------------------------------------------------------------------- dynamic
+# pooling
+def _pool_case(x: torch.Tensor, ids: torch.Tensor, repeat: int) -> tuple[list[float | None], float]:
+    """Medians (ms): read once, scatter_amax, scatter_max, torch.scatter_reduce, torch_scatter; Groups
+    build."""
+    n, c = x.shape
+    groups = Groups.from_ids(ids, 100)
+    idx = ids[:, None].expand(n, c)
+    times: list[float | None] = [
+        median_ms(lambda: x.amax(0), repeat),
+        median_ms(lambda: scatter_amax(x, groups), repeat),
+        median_ms(lambda: scatter_max(x, groups), repeat),
+        median_ms(lambda: torch.zeros(100, c).scatter_reduce_(0, idx, x, "amax", include_self=False), repeat),
+        None,
+    ]
+    if torch_scatter is not None:
+        times[4] = median_ms(lambda: torch_scatter.scatter_max(x, ids, 0, dim_size=100), repeat)
+    return times, median_ms(lambda: Groups.from_ids(ids, 100), repeat)
+
+
+def pooling(quick: bool) -> str:
+    dims = [64, 256] if quick else [64, 256, 1024]
+    ranges = [(1, 10), (10, 100), (100, 1000)] + ([] if quick else [(1000, 10000)])
+    max_elems = 1 << 27 if quick else 1 << 28  # skip inputs over 0.5 / 1 GiB (shared machine)
+    rows = []
+    t_groups = float("nan")
+    gen = torch.Generator().manual_seed(0)
+    for c in dims:
+        for lo, hi in ranges:
+            for layout in ("balanced", "imbalanced"):
+                counts = torch.randint(lo, hi, (100,), generator=gen)
+                if layout == "imbalanced":
+                    counts[:10] *= 10  # one tenth of the groups ten times larger
+                n = int(counts.sum())
+                label = f"[{lo}, {hi})"
+                if n * c > max_elems:
+                    rows.append([c, label, layout, n, "skipped (memory)", "", "", "", "", "", ""])
+                    continue
+                ids = torch.repeat_interleave(torch.arange(100), counts)[torch.randperm(n, generator=gen)]
+                x = torch.randn(n, c, generator=gen)
+                times, t_groups = _pool_case(x, ids, 5 if n * c > 1 << 24 else 15)
+                t_read, t_ours, t_arg, t_sr, t_ts = times
+                ts = "n/a" if t_ts is None else f"{t_ts:.3g}"
+                rows.append(
+                    [c, label, layout, n, t_read, t_ours, t_arg, t_sr, ts, t_ours / t_read, t_ours / t_sr]
+                )
+                print("pooling", rows[-1], flush=True)
+    table = markdown_table(
+        [
+            "C",
+            "group size",
+            "layout",
+            "N",
+            "read once (x.amax(0)) ms",
+            "ours scatter_amax ms",
+            "ours scatter_max (+argmax) ms",
+            "torch.scatter_reduce ms",
+            "torch_scatter ms",
+            "ours / read once",
+            "ours / scatter_reduce",
+        ],
+        rows,
+    )
+    note = (
+        "100 groups per case, float32 features, rows in random order (ids shuffled). `scatter_amax` is the "
+        "pooling SIR uses (value + gradient); `scatter_max` also returns the argmax (a second pass). "
+        "torch_scatter is not installed here (column n/a). `Groups.from_ids` (sort + counts, done once per "
+        "grouping and shared by all pooling layers) is not included; it costs "
+        f"{t_groups:.3g} ms for the last row."
+    )
+    return note + "\n\n" + table
+
+
+# ------------------------------------------------------------------------------------- connected components
+def voted_centres(n: int, rng: np.random.Generator) -> np.ndarray:
+    """BEV votes: objects of ~40 votes spread 0.15 m around their centre, plus 20 % scattered votes."""
+    n_obj = int(n * 0.8)
+    side = 100.0 * (n / 100_000) ** 0.5  # keep the object density of 100k votes over 100 m x 100 m
+    centres = rng.uniform(-side / 2, side / 2, (max(1, n_obj // 40), 2))
+    votes = centres[rng.integers(0, len(centres), n_obj)] + rng.normal(0, 0.15, (n_obj, 2))
+    noise = rng.uniform(-side / 2, side / 2, (n - n_obj, 2))
+    return np.concatenate([votes, noise])
+
+
+def scipy_ccl(p: np.ndarray, radius: float) -> np.ndarray:
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components as scc
+    from scipy.spatial import cKDTree
+
+    n = len(p)
+    pairs = cKDTree(p).query_pairs(radius, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    return scc(graph, directed=False)[1]
+
+
+def av2_points() -> np.ndarray | None:
+    import os
+
+    shared = Path(os.environ.get("FSD_SHARED", Path(__file__).resolve().parents[2] / "shared"))
+    sweeps = sorted(
+        (shared / "data/av2/val/7fab2350-7eaf-3b7e-a39d-6937a4c1bede/sensors/lidar").glob("*.feather")
+    )
+    if not sweeps:
+        return None
+    import pyarrow.feather as feather
+
+    t = feather.read_table(sweeps[0], columns=["x", "y", "z"])
+    return np.stack([t[c].to_numpy().astype(np.float64) for c in "xyz"], 1)
+
+
+def ccl(quick: bool) -> str:
+    rng = np.random.default_rng(0)
+    cases: list[tuple[str, np.ndarray, float]] = []
+    for n in [10_000, 100_000] + ([] if quick else [1_000_000]):
+        for radius in (0.6, 0.2):
+            cases.append((f"voted centres BEV, {n // 1000}k", voted_centres(n, rng), radius))
+    real = av2_points()
+    if real is not None:
+        cases.append((f"AV2 sweep 3D, {len(real) // 1000}k", real, 0.3))
+        cases.append((f"AV2 sweep BEV, {len(real) // 1000}k", real[:, :2], 0.1))
+    rows = []
+    for name, p, radius in cases:
+        repeat = 1 if len(p) >= 1_000_000 else 3
+        pt = torch.from_numpy(p)
+        ref = scipy_ccl(p, radius)
+        ours = connected_components(pt, radius).numpy()
+        same = bool(np.array_equal(ref, ours))  # scipy's labels are also in order of first appearance
+        t_scipy = median_ms(lambda: scipy_ccl(p, radius), repeat, warmup=0)  # noqa: B023
+        t_ours = median_ms(lambda: connected_components(pt, radius), repeat, warmup=0)  # noqa: B023
+        rows.append([name, radius, int(ref.max()) + 1, t_scipy, t_ours, t_scipy / t_ours, same])
+        print("ccl", rows[-1], flush=True)
+    table = markdown_table(
+        ["points", "radius m", "components", "scipy ms", "ours ms", "speed-up", "identical partition"], rows
+    )
+    note = (
+        "scipy = `cKDTree.query_pairs(r, output_type='ndarray')` + `csgraph.connected_components` (its "
+        "fastest form). Ours: sub-cells of side r/sqrt(D), bounding-box tests between neighbouring "
+        "sub-cells, "
+        "point checks "
+        "only for undecided pairs of not-yet-connected sub-cells, hooking + pointer jumping."
+    )
+    return note + "\n\n" + table
+
+
+# ------------------------------------------------------------------------------------ residual point probing
+CELL = (0.25, 0.25, 0.4)
+RANGE = (-75.2, -75.2, -2.0, 75.2, 75.2, 4.0)
+
+
+def synthetic_frames(
+    n: int, frames: int, rng: np.random.Generator
+) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """A static world (ground + structures) seen by frames moving 1 m/frame, plus moving objects."""
+    ground = np.c_[rng.uniform(-75, 75, (3 * n // 4, 2)), rng.normal(-1.6, 0.05, 3 * n // 4)]
+    walls = np.c_[rng.uniform(-75, 75, (n // 4, 2)), rng.uniform(-1.6, 3.5, n // 4)]
+    world = np.concatenate([ground, walls])
+
+    def frame(k: int) -> torch.Tensor:
+        p = world[rng.integers(0, len(world), n)] + rng.normal(0, 0.03, (n, 3))
+        movers = rng.uniform(-40, 40, (50, 2)) + np.array([2.0 * k, 0.0])  # 50 objects, 2 m/frame
+        m = n // 20
+        p[:m, :2] = movers[rng.integers(0, 50, m)] + rng.normal(0, 0.8, (m, 2))
+        p[:m, 2] = rng.uniform(-1.5, 0.5, m)
+        return torch.from_numpy(p).float()
+
+    return frame(0), [frame(-k) for k in range(1, frames + 1)]
+
+
+def kdtree_probe(cur: torch.Tensor, base: list[torch.Tensor]) -> np.ndarray:
+    """KD-tree ball query on integer cell coordinates (base built once, current points queried)."""
+    from scipy.spatial import cKDTree
+
+    def cells(p: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+        lo = np.array(RANGE[:3], dtype=np.float32)
+        inv = np.array([1.0 / v for v in CELL], dtype=np.float32)
+        g = np.floor((p.numpy() - lo) * inv)
+        shape = np.round((np.array(RANGE[3:]) - np.array(RANGE[:3])) / np.array(CELL))
+        return g, ((g >= 0) & (g < shape)).all(1)
+
+    bc = [g[ok] for g, ok in map(cells, base)]
+    cc, ok = cells(cur)
+    dist, _ = cKDTree(np.concatenate(bc)).query(cc, k=1, distance_upper_bound=0.5)
+    return ok & ~(dist < 0.5)
+
+
+def dense_probe(cur: torch.Tensor, base: list[torch.Tensor]) -> torch.Tensor:
+    """Dense bool occupancy grid over the whole range."""
+    nx, ny, nz = (round((RANGE[i + 3] - RANGE[i]) / CELL[i]) for i in range(3))
+    grid = torch.zeros(nx * ny * nz, dtype=torch.bool)
+    for b in base:
+        k, ok = cell_keys(b, CELL, RANGE)
+        grid[k[ok]] = True
+    k, ok = cell_keys(cur, CELL, RANGE)
+    return ok & ~grid[k.clamp(min=0)]
+
+
+def rpp(quick: bool) -> str:
+    rng = np.random.default_rng(0)
+    n = 50_000 if quick else 200_000
+    cur, base = synthetic_frames(n, 5, rng)
+    ours, info = residual_points_with_info(cur, base, CELL, RANGE)
+    bits, binfo = residual_points_with_info(cur, base, CELL, RANGE, method="bitset")
+    kd = kdtree_probe(cur, base)
+    dense = dense_probe(cur, base)
+    same = bool(np.array_equal(ours.numpy(), kd) and torch.equal(ours, dense) and torch.equal(ours, bits))
+    repeat = 5
+    t_hash = median_ms(lambda: residual_points_with_info(cur, base, CELL, RANGE), repeat)
+    t_bits = median_ms(lambda: residual_points_with_info(cur, base, CELL, RANGE, method="bitset"), repeat)
+    t_kd = median_ms(lambda: kdtree_probe(cur, base), 3)
+    t_dense = median_ms(lambda: dense_probe(cur, base), repeat)
+    grid_bytes = int(np.prod([round((RANGE[i + 3] - RANGE[i]) / CELL[i]) for i in range(3)]))
+    rows = [
+        ["ours: hash table (load factor 0.5)", t_hash, t_kd / t_hash, info.memory_bytes / 2**20, same],
+        ["ours: bit-packed occupancy", t_bits, t_kd / t_bits, binfo.memory_bytes / 2**20, same],
+        ["dense bool occupancy grid", t_dense, t_kd / t_dense, grid_bytes / 2**20, same],
+        ["KD-tree (cKDTree on base cells, query current)", t_kd, 1.0, float("nan"), same],
+    ]
+    print("rpp", rows, info, flush=True)
+    table = markdown_table(["method", "ms", "speed-up vs KD-tree", "table MiB", "identical output"], rows)
+    note = (
+        f"Current frame {n // 1000}k points, 5 base frames x {n // 1000}k points (float32, already in the "
+        "current "
+        f"frame), cell {CELL} m over range {RANGE}. Hash table: {info.num_base_keys} distinct keys in "
+        f"{info.num_slots} slots (sized from the {sum(len(b) for b in base)} in-range base keys / 0.5), "
+        f"longest probe {info.max_probes}. Every time includes quantising all points."
+    )
+    return note + "\n\n" + table
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="reduced grid (minutes -> seconds)")
+    ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
+    ap.add_argument("--only", choices=["pooling", "ccl", "rpp"], action="append", help="run only these")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    only = set(args.only or ["pooling", "ccl", "rpp"])
+    suffix = f"\n\ntorch threads: {args.threads}{' (quick grid)' if args.quick else ''}."
+    if "pooling" in only:
+        write_section("dynamic pooling", pooling(args.quick) + suffix)
+    if "ccl" in only:
+        write_section("connected components", ccl(args.quick) + suffix)
+    if "rpp" in only:
+        write_section("residual point probing", rpp(args.quick) + suffix)
+
+
+if __name__ == "__main__":
+    main()
