@@ -376,7 +376,13 @@ def world_from_synthetic(log: object, recentre: bool = True) -> World:
     hf = scene.ground
 
     def ground(x: NDArray[np.float64], y: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
-        z, gx, gy = hf.height_and_gradient(np.asarray(x) + shift[0], np.asarray(y) + shift[1])
+        # only the height field's public height(); the slope (central differences) just steers Newton
+        xs = np.asarray(x, dtype=np.float64) + shift[0]
+        ys = np.asarray(y, dtype=np.float64) + shift[1]
+        e = 0.05
+        z = np.asarray(hf.height(xs, ys), dtype=np.float64)
+        gx = (np.asarray(hf.height(xs + e, ys)) - np.asarray(hf.height(xs - e, ys))) / (2 * e)
+        gy = (np.asarray(hf.height(xs, ys + e)) - np.asarray(hf.height(xs, ys - e))) / (2 * e)
         return z, gx, gy
 
     static = scene.static
