@@ -13,7 +13,6 @@ from torch import nn
 
 from fsd.models.box_coding import decode_group
 from fsd.models.config import FSDConfig
-from fsd.models.encoders.sparse_unet import SparseUNet
 from fsd.models.encoders.sst import SSTEncoder
 from fsd.models.encoders.voxel_feature import DynamicVFE, grid_shape, make_grid
 from fsd.models.group_correction import GroupCorrection, sample_rois
@@ -93,12 +92,15 @@ class FSD(nn.Module):
         enc = cfg.encoder
         self.spatial_shape = grid_shape(enc.voxel_size, cfg.point_range)
         self.vfe = DynamicVFE(c_in, enc.vfe.channels)
-        self.encoder: SparseUNet | SSTEncoder
+        self.encoder: nn.Module
         if enc.kind == "unet":
+            # Imported here so that the SST variant works without the sparse-conv package.
+            from fsd.models.encoders.sparse_unet import SparseUNet
+
             self.encoder = SparseUNet(self.vfe.out_channels, enc.unet, self.spatial_shape)
         else:
             self.encoder = SSTEncoder(self.vfe.out_channels, enc.sst, self.spatial_shape[0])
-        self.point_feat_channels = self.encoder.out_channels + 3
+        self.point_feat_channels = int(self.encoder.out_channels) + 3
         self.seg_head = SegVoteHead(self.point_feat_channels, k, cfg.seg)
         # Pre-voxelized point fields: [xyz / scale, other channels, seg logits, votes, point features].
         self.field_channels = c_in + 4 * k + self.point_feat_channels
@@ -193,10 +195,10 @@ class FSD(nn.Module):
         if training and grid.coords.shape[0] < 2:
             return self._empty_losses()
         vfeat = self.vfe(pts, grid)
-        if isinstance(self.encoder, SparseUNet):
-            vfeat = self.encoder(vfeat, grid.coords, bsz)
-        else:
+        if isinstance(self.encoder, SSTEncoder):
             vfeat = self.encoder(vfeat, grid.coords)
+        else:
+            vfeat = self.encoder(vfeat, grid.coords, bsz)
         p2v = grid.point2voxel
         pfeat = torch.cat([vfeat[p2v], xyz - grid.centres[p2v]], dim=1)
         timer.mark("voxelize+encoder")

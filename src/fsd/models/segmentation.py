@@ -29,7 +29,7 @@ def mlp(channels: list[int], norm: str = "ln", act: str = "relu", last_plain: bo
         if norm == "ln":
             layers.append(nn.LayerNorm(channels[i + 1], eps=1e-3))
         else:
-            layers.append(nn.BatchNorm1d(channels[i + 1], eps=1e-3, momentum=0.01))
+            layers.append(nn.BatchNorm1d(channels[i + 1], eps=1e-3, momentum=0.1))
         layers.append(nn.GELU() if act == "gelu" else nn.ReLU(inplace=True))
     return nn.Sequential(*layers)
 

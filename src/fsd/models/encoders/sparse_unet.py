@@ -15,11 +15,11 @@ from fsd.nn import SparseConv3d, SparseInverseConv3d, SparseTensor, SubMConv3d
 class _NormAct(nn.Module):
     def __init__(self, c: int) -> None:
         super().__init__()
-        self.norm = nn.BatchNorm1d(c, eps=1e-3, momentum=0.01)
+        self.norm = nn.BatchNorm1d(c, eps=1e-3, momentum=0.1)
         self.act = nn.ReLU(inplace=True)
 
     def forward(self, x: SparseTensor) -> SparseTensor:
-        return x.replace_feature(self.act(self.norm(x.features)))
+        return x.replace_features(self.act(self.norm(x.features)))
 
 
 class _Conv(nn.Module):
@@ -73,10 +73,10 @@ class SparseUNet(nn.Module):
         for i in range(len(skips) - 1, -1, -1):
             lat = self.lateral[i](skips[i])
             cat = torch.cat([x.features, lat.features], dim=1)
-            merged = self.merge[i](x.replace_feature(cat))
+            merged = self.merge[i](x.replace_features(cat))
             c = merged.features.shape[1]
             reduced = cat.view(cat.shape[0], c, 2).sum(dim=2)
-            x = merged.replace_feature(merged.features + reduced)
+            x = merged.replace_features(merged.features + reduced)
             if i > 0:
                 x = self.up[i - 1](x)
         return self.out(x).features

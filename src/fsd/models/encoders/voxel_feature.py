@@ -66,7 +66,7 @@ class DynamicVFE(nn.Module):
         layers = []
         c_in = in_channels + 6
         for i, c in enumerate(channels):
-            layers.append(nn.Sequential(nn.Linear(c_in, c, bias=False), nn.BatchNorm1d(c, eps=1e-3, momentum=0.01),
+            layers.append(nn.Sequential(nn.Linear(c_in, c, bias=False), nn.BatchNorm1d(c, eps=1e-3, momentum=0.1),
                                         nn.ReLU(inplace=True)))
             c_in = 2 * c if i < len(channels) - 1 else c
         self.layers = nn.ModuleList(layers)

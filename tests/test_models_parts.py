@@ -1,0 +1,282 @@
+"""FSD model parts against slow references: box codes, VFE, seg/vote targets and loss masking, foreground
+selection, CCL grouping, SIR (Eq. 1-2 with per-group loops), stage-1 assignment, group-correction geometry and
+RoI point sets, SST windows, sparse U-Net shapes and gradients."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from fsd.data.transforms import points_in_boxes as np_points_in_boxes
+from fsd.models.box_coding import decode_group, decode_residual, encode_group, encode_residual
+from fsd.models.config import GroupingConfig, SIRConfig, SSTConfig, UNetConfig
+from fsd.models.encoders.sst import SSTEncoder, window_partition
+from fsd.models.encoders.voxel_feature import DynamicVFE, make_grid
+from fsd.models.group_correction import points_in_rois, roi_geometry
+from fsd.models.grouping import make_groups, pre_voxelize, score_buffer, select_foreground
+from fsd.models.heads import assign_groups_to_gt
+from fsd.models.losses import paper_iou_label, release_iou_label
+from fsd.models.segmentation import BACKGROUND, IGNORE, SegVoteHead, decode_votes, encode_votes, point_targets
+from fsd.models.config import SegVoteConfig
+from fsd.models.sir import SIRBlock
+from fsd.ops.scatter import Groups
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    yield
+    torch.set_num_threads(old)
+
+
+def random_boxes(n: int, gen: torch.Generator) -> torch.Tensor:
+    c = torch.rand(n, 3, generator=gen) * 40 - 20
+    d = torch.rand(n, 3, generator=gen) * 4 + 0.5
+    yaw = torch.rand(n, 1, generator=gen) * 2 * math.pi - math.pi
+    return torch.cat([c, d, yaw], 1).double()
+
+
+def test_box_codes_round_trip():
+    g = torch.Generator().manual_seed(1)
+    boxes = random_boxes(50, g)
+    centres = boxes[:, :3] + torch.randn(50, 3, generator=g, dtype=torch.float64)
+    codes = encode_group(boxes, centres)
+    assert codes.shape == (50, 8)
+    torch.testing.assert_close(codes[:, :3], boxes[:, :3] - centres)
+    torch.testing.assert_close(decode_group(codes, centres), boxes)
+    rois = random_boxes(50, g)
+    res = encode_residual(boxes, rois)
+    torch.testing.assert_close(decode_residual(res, rois), boxes)
+    # The residual of a RoI to itself is the identity code.
+    ident = encode_residual(rois, rois)
+    torch.testing.assert_close(ident, torch.tensor([0.0] * 7 + [1.0], dtype=torch.float64).expand(50, 8))
+    # Canonical frame: a target 1 m ahead along the RoI heading is +x local.
+    ahead = rois.clone()
+    ahead[:, 0] += rois[:, 6].cos()
+    ahead[:, 1] += rois[:, 6].sin()
+    torch.testing.assert_close(encode_residual(ahead, rois)[:, :3],
+                               torch.tensor([1.0, 0, 0], dtype=torch.float64).expand(50, 3))
+
+
+def test_vfe_matches_reference():
+    g = torch.Generator().manual_seed(2)
+    pts = torch.cat([torch.rand(300, 3, generator=g) * 4, torch.rand(300, 1, generator=g)], 1)
+    b = (torch.rand(300, generator=g) < 0.5).long()
+    rng = (0.0, 0.0, 0.0, 4.0, 4.0, 4.0)
+    grid = make_grid(pts[:, :3], b, 2, (1.0, 1.0, 1.0), rng)
+    vfe = DynamicVFE(4, (8, 16)).eval()
+    out = vfe(pts, grid)
+    assert out.shape == (grid.coords.shape[0], 16)
+    # Reference: loop over voxels.
+    key = [tuple(x) for x in grid.coords.tolist()]
+    for v in range(0, len(key), 7):
+        m = grid.point2voxel == v
+        p = pts[m]
+        centre = (grid.coords[v, [3, 2, 1]].float() + 0.5)
+        f = torch.cat([p, p[:, :3] - p[:, :3].mean(0), p[:, :3] - centre], 1)
+        h1 = vfe.layers[0](f)
+        f2 = torch.cat([h1, h1.max(0).values.expand_as(h1)], 1)
+        h2 = vfe.layers[1](f2)
+        torch.testing.assert_close(out[v], h2.max(0).values, atol=1e-5, rtol=1e-5)
+
+
+def test_point_targets_and_vote_loss_masking():
+    g = torch.Generator().manual_seed(3)
+    boxes = torch.tensor([[0.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.3], [6.0, 0.0, 0.0, 1.0, 1.0, 1.8, 0.0],
+                          [0.0, 6.0, 0.0, 2.0, 2.0, 2.0, 0.0]])
+    labels = torch.tensor([0, 1, -1])
+    xyz = torch.rand(500, 3, generator=g) * torch.tensor([12.0, 12.0, 2.0]) - torch.tensor([3.0, 3.0, 1.0])
+    b = torch.zeros(500, dtype=torch.long)
+    lab, off = point_targets(xyz, b, [boxes], [labels])
+    inside = np_points_in_boxes(xyz.numpy(), boxes.numpy())
+    expect = np.full(500, BACKGROUND)
+    for j in range(3):
+        expect[inside[:, j] & (expect == BACKGROUND)] = labels[j].item() if labels[j] >= 0 else IGNORE
+    np.testing.assert_array_equal(lab.numpy(), expect)
+    fg = lab >= 0
+    torch.testing.assert_close(off[fg], boxes[lab[fg], :3] - xyz[fg])
+    # sign*sqrt encoding round trip
+    d = torch.randn(100, 3) * 5
+    torch.testing.assert_close(decode_votes(encode_votes(d, True), True), d)
+    # the vote loss only reaches foreground points and only their class's channels
+    head = SegVoteHead(8, 3, SegVoteConfig(hidden=(16,)))
+    logits = torch.zeros(500, 3, requires_grad=True)
+    votes = torch.zeros(500, 9, requires_grad=True)
+    loss = head.loss(logits, votes, lab, off)
+    assert set(loss) == {"loss_seg", "loss_vote"}
+    loss["loss_vote"].backward()
+    grad = votes.grad.abs() > 0
+    assert not grad[~fg].any()
+    for i in fg.nonzero().flatten().tolist():
+        c = int(lab[i])
+        assert not grad[i, [k for k in range(9) if k // 3 != c]].any()
+    # ignored points get no segmentation gradient
+    logits.grad = None
+    head.loss(logits, votes, lab, off)["loss_seg"].backward()
+    assert (logits.grad[lab == IGNORE] == 0).all() and (logits.grad[lab == BACKGROUND] != 0).all()
+
+
+def test_pre_voxelize_averages_fields():
+    xyz = torch.tensor([[0.01, 0.01, 0.01], [0.05, 0.05, 0.05], [0.5, 0.5, 0.5]])
+    fields = torch.tensor([[1.0], [3.0], [10.0]])
+    pre = pre_voxelize(xyz, torch.zeros(3, dtype=torch.long), fields, 0.1, (0.0, 0.0, 0.0, 1.0, 1.0, 1.0))
+    assert pre.xyz.shape == (2, 3)
+    order = torch.argsort(pre.fields[:, 0])
+    torch.testing.assert_close(pre.fields[order, 0], torch.tensor([2.0, 10.0]))
+    torch.testing.assert_close(pre.xyz[order[0]], torch.tensor([0.03, 0.03, 0.03]))
+    assert pre.source[0] == pre.source[1] != pre.source[2]
+
+
+def test_foreground_selection_warmup_threshold_and_buffer():
+    cfg = GroupingConfig(score_thresholds=(0.5, 0.5), warmup_iters=10, warmup_topk=(2, 1), buffer_start=0.2,
+                         buffer_decay_iters=10, vote_voxel_sizes=(0.1, 0.1), connect_dists=(0.5, 0.5))
+    scores = torch.tensor([[0.9, 0.1], [0.8, 0.6], [0.1, 0.65], [0.05, 0.01], [0.02, 0.03]])
+    b = torch.tensor([0, 0, 0, 1, 1])
+    pi, ci = select_foreground(scores, b, 2, cfg, step=0, training=True)
+    got = set(zip(pi.tolist(), ci.tolist()))
+    # top-2 class 0 and top-1 class 1 per sample
+    assert got == {(0, 0), (1, 0), (2, 1), (3, 0), (4, 0), (4, 1)}
+    assert score_buffer(cfg, 15) == pytest.approx(0.1) and score_buffer(cfg, 25) == 0.0
+    pi, ci = select_foreground(scores, b, 2, cfg, step=15, training=True)  # threshold 0.6
+    got = set(zip(pi.tolist(), ci.tolist()))
+    # sample 1 keeps its single best (point, class) pair
+    assert got == {(0, 0), (1, 0), (2, 1), (3, 0)}
+    pi, ci = select_foreground(scores, b, 2, cfg, step=15, training=False)  # threshold 0.5, no minimum
+    assert set(zip(pi.tolist(), ci.tolist())) == {(0, 0), (1, 0), (1, 1), (2, 1)}
+
+
+def test_grouping_ccl_per_class_and_sample():
+    cfg = GroupingConfig(score_thresholds=(0.5, 0.5), warmup_topk=(1, 1), vote_voxel_sizes=(0.3, 0.05),
+                         connect_dists=(0.6, 0.1), min_votes=2)
+    # class 0: two clusters 0.5 m apart (one group at 0.6 m), plus a lone vote (dropped: < 2 votes)
+    c0 = torch.tensor([[0.0, 0.0], [0.05, 0.02], [0.5, 0.0], [0.52, 0.03], [10.0, 10.0]])
+    # class 1: the same two clusters but 0.1 m distance -> two groups
+    c1 = torch.tensor([[0.0, 0.0], [0.01, 0.01], [0.5, 0.0], [0.51, 0.01]])
+    centres = torch.cat([torch.cat([c0, torch.zeros(5, 1)], 1), torch.cat([c1, torch.zeros(4, 1)], 1)])
+    cls = torch.tensor([0] * 5 + [1] * 4)
+    point_idx = torch.arange(9)
+    g = make_groups(point_idx, cls, centres, torch.zeros(9, dtype=torch.long), 2, cfg)
+    assert g.num_groups == 3
+    assert 4 not in g.point_idx.tolist()
+    assert sorted(g.group_class.tolist()) == [0, 1, 1]
+    # same centres in two samples never merge
+    g2 = make_groups(torch.arange(4), torch.zeros(4, dtype=torch.long), centres[:4],
+                     torch.tensor([0, 0, 1, 1]), 2, cfg)
+    assert g2.num_groups == 2 and sorted(g2.group_batch.tolist()) == [0, 1]
+    # group centre is the mean voted centre of its members
+    for m in range(g.num_groups):
+        mem = g.group_ids == m
+        torch.testing.assert_close(g.group_centre[m], g.centres[mem].mean(0))
+
+
+def test_sir_block_matches_equations():
+    torch.manual_seed(4)
+    s, c, h = 40, 6, 8
+    feats = torch.randn(s, c, requires_grad=True)
+    xyz = torch.randn(s, 3)
+    ids = torch.randint(0, 5, (s,))
+    votes = torch.randn(s, 3)
+    groups = Groups.from_ids(ids, 5)
+    block = SIRBlock(c, 3, h, rel_mlp=False, eps=1e-3)
+    centre = torch.stack([votes[ids == m].mean(0) if (ids == m).any() else torch.zeros(3) for m in range(5)])
+    rel = xyz - centre[ids]
+    out, pooled = block(feats, rel, ids, groups)
+    assert out.shape == (s, h) and pooled.shape == (5, 2 * h)
+    # Eq. 1 / Eq. 2 with an explicit loop over groups
+    f1 = block.lin1(torch.cat([feats, rel], 1))
+    for m in range(5):
+        mem = ids == m
+        if not mem.any():
+            torch.testing.assert_close(pooled[m], torch.zeros(2 * h))
+            continue
+        g1 = f1[mem].max(0).values
+        f2 = block.lin2(torch.cat([f1[mem], g1.expand(int(mem.sum()), h)], 1))
+        torch.testing.assert_close(out[mem], f2)
+        torch.testing.assert_close(pooled[m], torch.cat([g1, f2.max(0).values]))
+    out.sum().backward()
+    assert feats.grad is not None and feats.grad.abs().sum() > 0
+    assert all(p.grad is not None for p in block.parameters())
+
+
+def test_stage1_assignment_centre_inside_box_same_class():
+    boxes = torch.tensor([[0.0, 0.0, 0.0, 4.0, 2.0, 2.0, 0.0], [10.0, 0.0, 0.0, 1.0, 1.0, 2.0, 0.0]])
+    labels = torch.tensor([0, 1])
+    centres = torch.tensor([[0.5, 0.5, 0.0], [0.5, 0.5, 0.0], [10.1, 0.0, 0.0], [5.0, 5.0, 0.0]])
+    gclass = torch.tensor([0, 1, 1, 0])
+    pos, target = assign_groups_to_gt(centres, gclass, torch.zeros(4, dtype=torch.long), [boxes], [labels])
+    assert pos.tolist() == [True, False, True, False]
+    torch.testing.assert_close(target[0], boxes[0])
+    torch.testing.assert_close(target[2], boxes[1])
+
+
+def test_roi_geometry_and_points_in_rois_copies():
+    rois = torch.tensor([[0.0, 0.0, 0.0, 4.0, 2.0, 2.0, math.pi / 2], [1.0, 0.0, 0.0, 4.0, 2.0, 2.0, 0.0]])
+    xyz = torch.tensor([[0.5, 1.5, 0.5]])
+    geo = roi_geometry(xyz, rois[:1])
+    # heading +y: the point 1.5 m along +y is 1.5 m ahead, 0.5 m to the right (local y = -0.5)
+    torch.testing.assert_close(geo[0, :3], torch.tensor([1.5, -0.5, 0.5]))
+    torch.testing.assert_close(geo[0, 3:9], torch.tensor([0.5, 1.5, 0.5, 3.5, 0.5, 1.5]))
+    assert geo[0, 9] == 0 and geo[0, 12] == pytest.approx(1.5)
+    outside = roi_geometry(torch.tensor([[0.0, 2.1, 0.0]]), rois[:1])
+    assert outside[0, 9] == 1.0
+    pts = torch.tensor([[0.5, 0.0, 0.0], [2.5, 0.0, 0.0], [-5.0, 0.0, 0.0]])
+    pi, ri = points_in_rois(pts, torch.zeros(3, dtype=torch.long), rois, torch.zeros(2, dtype=torch.long), 10, False)
+    assert sorted(zip(pi.tolist(), ri.tolist())) == [(0, 0), (0, 1), (1, 1)]
+    many = torch.rand(200, 3) - 0.5
+    pi, ri = points_in_rois(many, torch.zeros(200, dtype=torch.long), rois, torch.zeros(2, dtype=torch.long), 16,
+                            True)
+    assert torch.bincount(ri, minlength=2).tolist() == [16, 16]
+
+
+def test_soft_iou_labels():
+    iou = torch.tensor([0.0, 0.25, 0.5, 0.75, 1.0])
+    torch.testing.assert_close(paper_iou_label(iou), torch.tensor([0.0, 0.0, 0.5, 1.0, 1.0]))
+    pos, neg = torch.full((5,), 0.8), torch.full((5,), 0.2)
+    torch.testing.assert_close(release_iou_label(iou, pos, neg), torch.tensor([0.0, 0.05 / 0.6, 0.5, 0.55 / 0.6, 1.0]))
+
+
+def test_sst_windows_and_locality():
+    coords = torch.tensor([[0, 0, 0, 0], [0, 0, 1, 11], [0, 0, 0, 12], [1, 0, 0, 0]])
+    win, local = window_partition(coords, (12, 12), shift=False)
+    assert win[0] == win[1] != win[2] and win[0] != win[3]
+    assert local[1].tolist() == [11, 1]
+    win_s, _ = window_partition(coords, (12, 12), shift=True)
+    assert win_s[1] == win_s[2]
+    # attention never crosses windows: with one layer, changing a voxel in another window changes nothing
+    enc = SSTEncoder(4, SSTConfig(d_model=16, num_heads=2, num_layers=1, ffn_channels=16, out_channels=8), 1).eval()
+    feats = torch.randn(4, 4, requires_grad=True)
+    out = enc(feats, coords)
+    assert out.shape == (4, 8)
+    feats2 = feats.detach().clone()
+    feats2[2] += 5.0
+    out2 = enc(feats2, coords)
+    torch.testing.assert_close(out[[0, 1, 3]], out2[[0, 1, 3]])
+    out.sum().backward()
+    assert feats.grad is not None and feats.grad.abs().sum() > 0
+
+
+def test_sparse_unet_shapes_and_gradients():
+    pytest.importorskip("fsd.nn")
+    from fsd.models.encoders.sparse_unet import SparseUNet
+
+    g = torch.Generator().manual_seed(5)
+    coords = torch.unique(torch.cat([torch.randint(0, 2, (150, 1), generator=g),
+                                     torch.randint(0, 8, (150, 3), generator=g)], 1), dim=0)
+    net = SparseUNet(4, UNetConfig(stage_channels=(4, 8, 8), stage_blocks=(1, 1, 1), out_channels=6), (8, 8, 8))
+    feats = torch.randn(coords.shape[0], 4, requires_grad=True)
+    out = net(feats, coords, 2)
+    assert out.shape == (coords.shape[0], 6) and torch.isfinite(out).all()
+    out.sum().backward()
+    assert feats.grad is not None and all(p.grad is not None for p in net.parameters())
+    # voxels of one sample do not see the other sample
+    net.eval()
+    a = net(feats.detach(), coords, 2)
+    f2 = feats.detach().clone()
+    f2[coords[:, 0] == 1] += 3.0
+    b = net(f2, coords, 2)
+    torch.testing.assert_close(a[coords[:, 0] == 0], b[coords[:, 0] == 0])
