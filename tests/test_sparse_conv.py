@@ -342,3 +342,82 @@ def test_binary_search_path_equals_table_path(monkeypatch: pytest.MonkeyPatch) -
         pt = sorted(zip(table.in_idx[a:b].tolist(), table.out_idx[a:b].tolist()))
         ps = sorted(zip(search.in_idx[a:b].tolist(), search.out_idx[a:b].tolist()))
         assert pt == ps
+
+
+def test_spconv_glue_with_a_stand_in_module(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The backend's mapping onto spconv (module kinds, arguments, indice_dict round trip), with a stand-in
+    ``spconv.pytorch`` that computes with the torch backend; the real equality test needs CUDA + spconv."""
+    import sys
+    import types
+
+    import fsd.ops.kernels.spconv_backend as sb
+
+    created: list[tuple[str, tuple[object, ...], dict[str, object]]] = []
+
+    class FakeTensor:
+        def __init__(
+            self, features: torch.Tensor, indices: torch.Tensor, shape: list[int], batch: int
+        ) -> None:
+            assert indices.dtype == torch.int32  # spconv wants int32 indices
+            self.features, self.indices, self.spatial_shape, self.batch_size = features, indices, shape, batch
+            self.indice_dict: dict[str, object] = {}
+
+    def make(kind: str) -> type:
+        class FakeConv(nn.Module):
+            def __init__(self, *args: object, **kwargs: object) -> None:
+                super().__init__()
+                created.append((kind, args, kwargs))
+                self.kwargs = kwargs
+                self.weight = nn.Parameter(torch.zeros(1))
+
+            def _conv_forward(
+                self, training: bool, st: FakeTensor, weight: torch.Tensor, bias: torch.Tensor | None
+            ) -> FakeTensor:
+                x = SparseTensor(
+                    st.features,
+                    st.indices,
+                    st.spatial_shape,
+                    st.batch_size,
+                    {k: v[1] for k, v in st.indice_dict.items()},
+                )
+                key = self.kwargs.get("indice_key")
+                if kind == "subm":
+                    y = subm_conv3d(x, weight, bias, key)  # type: ignore[arg-type]
+                elif kind == "conv":
+                    y = sparse_conv3d(x, weight, bias, self.kwargs["stride"], self.kwargs["padding"], key)  # type: ignore[arg-type]
+                else:
+                    y = sparse_inverse_conv3d(x, weight, key, bias)  # type: ignore[arg-type]
+                out = FakeTensor(y.features, y.coords.int(), list(y.spatial_shape), y.batch_size)
+                out.indice_dict = {k: ("spconv", v) for k, v in y.indice_dict.items()}
+                return out
+
+        return FakeConv
+
+    fake = types.ModuleType("spconv.pytorch")
+    fake.SparseConvTensor = FakeTensor  # type: ignore[attr-defined]
+    fake.SubMConv3d = make("subm")  # type: ignore[attr-defined]
+    fake.SparseConv3d = make("conv")  # type: ignore[attr-defined]
+    fake.SparseInverseConv3d = make("inverse")  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "spconv", types.ModuleType("spconv"))
+    monkeypatch.setitem(sys.modules, "spconv.pytorch", fake)
+    sb._spconv_module.cache_clear()
+
+    x, _ = _random_sparse(1, 2, (6, 6, 6), 0.3, seed=9)
+    x = SparseTensor(x.features.detach(), x.coords, x.spatial_shape, 1)
+    w1, w2, w3 = (
+        torch.randn(3, 3, 3, 3, 2, dtype=DT),
+        torch.randn(4, 3, 3, 3, 3, dtype=DT),
+        torch.randn(2, 3, 3, 3, 4, dtype=DT),
+    )
+    a = sb.spconv_conv3d("subm", x, w1, None, indice_key="s")
+    b = sb.spconv_conv3d("conv", a, w2, None, (2, 2, 2), (1, 1, 1), indice_key="d")
+    c = sb.spconv_conv3d("inverse", b, w3, None, indice_key="d")
+    assert [k for k, _, _ in created] == ["subm", "conv", "inverse"]
+    assert created[1][1] == (3, 4, (3, 3, 3)) and created[1][2]["stride"] == (2, 2, 2)
+    assert set(x.indice_dict) == {"s", "d"}  # spconv's maps are kept in our shared dict
+    ref = sparse_inverse_conv3d(sparse_conv3d(subm_conv3d(x, w1), w2, None, 2, 1, "d2"), w3, "d2")
+    torch.testing.assert_close(c.features, ref.features)
+    with pytest.raises(ValueError, match="torch backend"):
+        subm_conv3d(x, w1, indice_key="t")
+        sb.spconv_conv3d("subm", x, w1, None, indice_key="t")
+    sb._spconv_module.cache_clear()
