@@ -101,10 +101,15 @@ def _compare(av2_eval: Any, gt: Any, pred: Any, **kw: Any) -> float:
     _, _, ref = av2_eval.evaluate(pred.copy(), gt.copy(), DetectionCfg(**cfg_kw), n_jobs=1)
     ours = evaluate_av2(Av2Table.from_arrow(gt, "gt"), Av2Table.from_arrow(pred, "pred"), **kw)
     assert set(ours) == set(ref.index)
-    worst = 0.0
+    worst = worst_rounded = 0.0
     for cat, row in ref.iterrows():
         for k in METRICS:
-            worst = max(worst, abs(ours[str(cat)].to_json()[k] - float(row[k])))
+            value = ours[str(cat)].to_json()[k]
+            worst = max(worst, abs(value - float(row[k])))
+            worst_rounded = max(worst_rounded, abs(round(value, 3) - float(row[k])))
+    # av2 rounds its summary to 3 decimals: rounded the same way, every value is identical (measured: all
+    # 7 x 135 values of these cases).
+    assert worst_rounded < 1e-9
     return worst
 
 
