@@ -41,10 +41,10 @@ __all__ = [
 
 Triple = tuple[int, int, int]
 
-# Kernel maps use a dense key -> row table instead of binary search when the grid (batch x Z x Y x X) has at
-# most max(_TABLE_MIN_CELLS, _TABLE_CELLS_PER_QUERY x queries) cells: filling the table then costs about as
-# much as the lookups, and memory stays bounded (8 bytes a cell).
-_TABLE_MIN_CELLS = 1 << 21
+# Kernel maps use a dense key -> row table (int32) instead of binary search / sorting when the grid
+# (batch x Z x Y x X) has at most max(_TABLE_MIN_CELLS, _TABLE_CELLS_PER_QUERY x queries) cells: filling the
+# table then costs less than the searches it replaces, and its memory stays proportional to the queries.
+_TABLE_MIN_CELLS = 1 << 16
 _TABLE_CELLS_PER_QUERY = 8
 
 
@@ -288,9 +288,9 @@ def build_subm_map(coords: Tensor, spatial_shape: Triple, kernel_size: Triple) -
     cells = (int(c[:, 0].max()) + 1) * z * y * x
     if cells <= max(_TABLE_MIN_CELLS, _TABLE_CELLS_PER_QUERY * query.numel()):
         # Small grid: a dense key -> row table is one memset plus one gather per query.
-        table = torch.full((cells,), -1, dtype=torch.long, device=device)
-        table[keys] = torch.arange(v, device=device)
-        row = table[query.clamp(0, cells - 1)]
+        table = torch.full((cells,), -1, dtype=torch.int32, device=device)
+        table[keys] = torch.arange(v, dtype=torch.int32, device=device)
+        row = table[query.clamp(0, cells - 1)].long()
         found = inside & (row >= 0)
     else:
         # Large grid: binary search of the packed keys in the sorted input keys.
@@ -367,9 +367,9 @@ def build_strided_map(
         occupied = torch.zeros(cells, dtype=torch.bool, device=device)
         occupied[okeys] = True
         uniq = torch.nonzero(occupied).squeeze(1)
-        lut = torch.empty(cells, dtype=torch.long, device=device)
-        lut[uniq] = torch.arange(uniq.numel(), device=device)
-        out_idx = lut[okeys]
+        lut = torch.empty(cells, dtype=torch.int32, device=device)
+        lut[uniq] = torch.arange(uniq.numel(), dtype=torch.int32, device=device)
+        out_idx = lut[okeys].long()
     else:
         uniq, out_idx = torch.unique(okeys, sorted=True, return_inverse=True)
     out_coords = _unpack(uniq, out_shape).to(coords.dtype)
