@@ -4,7 +4,6 @@ av2)."""
 
 from __future__ import annotations
 
-import importlib.util
 from dataclasses import replace
 from pathlib import Path
 
@@ -372,6 +371,20 @@ def test_large_vehicles_rich_config() -> None:
     assert min(lengths) >= 8.0 and max(lengths) <= 18.0
 
 
+def test_hdl64_beam_layout() -> None:
+    """Explicit elevations: the two-block layout is used as given and laser_number 0 is the top beam."""
+    sensor = replace(SensorConfig.hdl64(), azimuth_resolution_deg=1.0)
+    assert sensor.fov_up_deg == 2.0 and sensor.fov_down_deg == pytest.approx(-24.33)
+    car = vehicle_shape(np.random.default_rng(0))
+    sweep = _sweep(
+        _scene([(car, 10.0, 0.0, 0.0)]), replace(sensor, range_noise_m=0.0, quantize_float16=False)
+    )
+    rel = sweep.frame.xyz.astype(np.float64) - np.array([0.0, 0.0, sensor.mount_height_m])
+    elev = np.degrees(np.arctan2(rel[:, 2], np.hypot(rel[:, 0], rel[:, 1])))
+    expect = np.array(sensor.elevations())[::-1][sweep.laser_number]
+    np.testing.assert_allclose(elev, expect, atol=1e-6)
+
+
 def test_pedestrian_parts_fit_in_box() -> None:
     for seed in range(5):
         for shape in (
@@ -392,6 +405,8 @@ def test_bad_config_errors() -> None:
         SensorConfig(fov_up_deg=-30)
     with pytest.raises(ValueError, match="large_vehicle_fraction"):
         SceneConfig(large_vehicle_fraction=1.5)
+    with pytest.raises(ValueError, match="elevations_deg"):
+        SensorConfig(beams=4, elevations_deg=(1.0, 0.0, -1.0))
     with pytest.raises(ValueError, match="num_frames"):
         simulate_log(LIGHT, 0, 0)
 
@@ -468,10 +483,10 @@ def test_rotation_to_quat_round_trip() -> None:
     np.testing.assert_allclose(rotation_to_quat(quat_to_rotation(q)), q, atol=1e-12)
 
 
-@pytest.mark.skipif(
-    importlib.util.find_spec("av2") is None, reason="the official av2 package is not installed"
-)
 def test_official_av2_loader_opens_written_log(written: tuple[Path, list]) -> None:
+    pytest.importorskip(
+        "av2.datasets.sensor.av2_sensor_dataloader", reason="the official av2 package is absent"
+    )
     from av2.datasets.sensor.av2_sensor_dataloader import AV2SensorDataLoader
     from av2.map.map_api import ArgoverseStaticMap
     from av2.structures.sweep import Sweep

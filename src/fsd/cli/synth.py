@@ -27,6 +27,7 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument(
         "--light", action="store_true", help="CPU-demo sensor: 32 beams at 0.3 deg (~35k points per sweep)"
     )
+    p.add_argument("--hdl64", action="store_true", help="HDL-64E two-block beam elevations (64 beams)")
     p.add_argument("--large-vehicles-rich", action="store_true", help="about half the vehicles 8-18 m long")
     p.add_argument("--workers", type=int, default=1, help="processes simulating logs in parallel (default 1)")
     p.add_argument("--quiet", action="store_true", help="no per-log progress lines")
@@ -34,13 +35,19 @@ def add_parser(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fsd.data.synthetic import WorldConfig, write_dataset
+    from fsd.data.synthetic import SensorConfig, WorldConfig, write_dataset
 
     if args.logs < 1 or args.frames < 1:
         raise ValueError(f"--logs and --frames must be >= 1, got {args.logs} and {args.frames}")
     config = WorldConfig.cpu_demo(args.max_range) if args.light else WorldConfig()
-    sensor = replace(config.sensor, max_range_m=args.max_range)
+    sensor = (
+        SensorConfig.hdl64(args.max_range)
+        if args.hdl64
+        else replace(config.sensor, max_range_m=args.max_range)
+    )
     if args.beams is not None:
+        if args.hdl64:
+            raise ValueError("--beams cannot be combined with --hdl64 (its 64 elevations are fixed)")
         sensor = replace(sensor, beams=args.beams)
     if args.azimuth_res is not None:
         sensor = replace(sensor, azimuth_resolution_deg=args.azimuth_res)

@@ -19,6 +19,8 @@ class SensorConfig:
     far_dropout:        extra loss probability at max range, growing with (range / max_range) ** 2.
     intensity_noise:    std of the log-normal multiplicative noise on intensity.
     rate_hz:            rotation rate: sweeps per second (the log's frame rate).
+    elevations_deg:     explicit laser elevations in degrees (any order), overriding the uniform spread; its
+                        length must equal ``beams`` and its extremes are the fov (see :meth:`hdl64`).
     quantize_float16:   round x, y, z to float16 as AV2 stores them, so a written and re-read log equals the
     frames.
     """
@@ -37,8 +39,20 @@ class SensorConfig:
     intensity_noise: float = 0.2
     rate_hz: float = 10.0
     quantize_float16: bool = True
+    elevations_deg: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
+        if self.elevations_deg is not None:
+            if len(self.elevations_deg) != self.beams:
+                raise ValueError(
+                    f"SensorConfig.elevations_deg has {len(self.elevations_deg)} entries "
+                    f"but beams={self.beams}"
+                )
+            if len(set(self.elevations_deg)) != len(self.elevations_deg):
+                raise ValueError("SensorConfig.elevations_deg has repeated elevations")
+            object.__setattr__(self, "elevations_deg", tuple(float(e) for e in sorted(self.elevations_deg)))
+            object.__setattr__(self, "fov_down_deg", self.elevations_deg[0])
+            object.__setattr__(self, "fov_up_deg", self.elevations_deg[-1])
         if self.beams < 1:
             raise ValueError(f"SensorConfig.beams must be >= 1, got {self.beams}")
         if not self.fov_down_deg < self.fov_up_deg:
@@ -64,6 +78,24 @@ class SensorConfig:
             raise ValueError("SensorConfig noise levels must be >= 0")
         if self.rate_hz <= 0:
             raise ValueError(f"SensorConfig.rate_hz must be > 0, got {self.rate_hz}")
+
+    @staticmethod
+    def hdl64(max_range_m: float = 75.0) -> SensorConfig:
+        """HDL-64E-like two-block layout: 32 lasers from +2 to -8.33 deg at 1/3 deg, 32 from -8.83 to
+        -24.33 deg at 1/2 deg (denser near the horizon: more points on distant objects than the uniform
+        default)."""
+        upper = [2.0 - i / 3 for i in range(32)]
+        lower = [-8.83 - 0.5 * i for i in range(32)]
+        return SensorConfig(beams=64, elevations_deg=tuple(upper + lower), max_range_m=max_range_m)
+
+    def elevations(self) -> tuple[float, ...]:
+        """Laser elevations in degrees, ascending."""
+        if self.elevations_deg is not None:
+            return self.elevations_deg
+        if self.beams == 1:
+            return (self.fov_up_deg,)
+        step = (self.fov_up_deg - self.fov_down_deg) / (self.beams - 1)
+        return tuple(self.fov_down_deg + i * step for i in range(self.beams))
 
     @property
     def columns(self) -> int:

@@ -129,14 +129,18 @@ class RayGrid:
         beams: int, fov_up_deg: float, fov_down_deg: float, columns: int, azimuth_offset: float = 0.0
     ) -> RayGrid:
         """Uniform elevations fov_down..fov_up; ``columns`` azimuths shifted by ``azimuth_offset`` steps."""
-        elev = (
-            np.deg2rad(np.linspace(fov_down_deg, fov_up_deg, beams))
-            if beams > 1
-            else np.deg2rad([fov_up_deg])
-        )
+        elev = np.linspace(fov_down_deg, fov_up_deg, beams) if beams > 1 else np.array([fov_up_deg])
+        return RayGrid.from_elevations(elev, columns, azimuth_offset)
+
+    @staticmethod
+    def from_elevations(
+        elevations_deg: NDArray[np.floating] | tuple[float, ...], columns: int, azimuth_offset: float = 0.0
+    ) -> RayGrid:
+        """Laser elevations (degrees, any order); ``columns`` azimuths shifted by ``azimuth_offset`` steps."""
+        elev = np.sort(np.deg2rad(np.asarray(elevations_deg, dtype=np.float64)))
         step = 2 * np.pi / columns
         az = -np.pi + (np.arange(columns) + azimuth_offset) * step
-        return RayGrid(np.asarray(elev, dtype=np.float64), np.asarray(az, dtype=np.float64))
+        return RayGrid(elev, np.asarray(az, dtype=np.float64))
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -317,9 +321,9 @@ def _ellipsoid_hits(
         t = (-qb - np.sqrt(disc)) / (2 * qa)
     ok = (disc >= 0) & (t > 0)
     t = np.where(ok, t, np.inf)
-    px, py, pz = ox + t * dx, oy + t * dy, oz + t * dz
-    nx, ny, nz = px / (a * a), py / (a * a), pz / (cz * cz)
     with np.errstate(invalid="ignore"):
+        px, py, pz = ox + t * dx, oy + t * dy, oz + t * dz
+        nx, ny, nz = px / (a * a), py / (a * a), pz / (cz * cz)
         cos = np.abs(nx * dx + ny * dy + nz * dz) / np.sqrt(nx * nx + ny * ny + nz * nz)
     return t, np.nan_to_num(cos)
 

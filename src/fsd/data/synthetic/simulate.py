@@ -93,9 +93,7 @@ def simulate_sweep(
     sensor_ego = np.array([sensor.mount_x_m, 0.0, sensor.mount_height_m])
     sensor_city = city_T_ego[:3, :3] @ sensor_ego + city_T_ego[:3, 3]
 
-    grid = RayGrid.make(
-        sensor.beams, sensor.fov_up_deg, sensor.fov_down_deg, sensor.columns, float(rng.uniform())
-    )
+    grid = RayGrid.from_elevations(sensor.elevations(), sensor.columns, float(rng.uniform()))
     dirs = grid.directions()  # (B, A, 3) sensor frame == ego axes
     dirs_city = dirs @ _rz(eyaw).T
     t_ground, cos_ground = scene.ground.intersect(sensor_city, dirs_city, sensor.max_range_m * 1.05)
