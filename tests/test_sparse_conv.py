@@ -224,7 +224,7 @@ def test_empty_inputs_give_empty_outputs() -> None:
     up = sparse_inverse_conv3d(down, torch.randn(3, 3, 3, 3, 5), "d")
     assert up.features.shape == (0, 3)
     assert e.dense().shape == (1, 3, 4, 4, 4)
-    net = SparseSequential(SubMConv3d(3, 4), nn.BatchNorm1d(4).eval(), nn.ReLU())
+    net = SparseSequential(SubMConv3d(3, 4), nn.BatchNorm1d(4), nn.ReLU())  # training-mode BN
     assert net(e).features.shape == (0, 4)
 
 

@@ -194,6 +194,8 @@ class SparseSequential(nn.Sequential):
         for module in self:
             if isinstance(module, (SparseModule, SparseSequential)):
                 x = module(x)
+            elif x.features.shape[0] == 0 and isinstance(module, nn.modules.batchnorm._NormBase):
+                continue  # batch norm refuses 0 rows in training; an empty input stays empty
             else:
                 x = x.replace_features(module(x.features))
         return x
