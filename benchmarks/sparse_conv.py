@@ -7,6 +7,7 @@ so numbers are comparable on a shared machine; pass --threads N to change that.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 from collections.abc import Callable
@@ -155,8 +156,10 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     device = torch.device(args.device)
+    load_before = os.getloadavg()[0]
     conv = conv_rows(device, args.repeats)
     iou = iou_rows(args.repeats)
+    load_after = os.getloadavg()[0]
     headers = [
         "grid",
         "occupancy",
@@ -180,7 +183,9 @@ def main() -> None:
         "3x3x3 kernels, C_in = C_out = C, float32, batch 1; 'total' includes building the kernel map "
         "(a U-Net reuses one map per indice_key across layers, so per-layer cost is closer to the GEMM "
         "column). "
-        "Dense conv3d runs on the whole grid.\n\n"
+        "Dense conv3d runs on the whole grid. The machine is shared: 1-minute load average "
+        f"{load_before:.1f} before and {load_after:.1f} after the run, so absolute times are inflated and "
+        "noisy; compare ratios within a row.\n\n"
         + markdown_table(headers, conv)
         + "\n\nRotated IoU / NMS (`fsd.ops.iou3d`, CPU):\n\n"
         + markdown_table(["operation", "median ms"], iou)
