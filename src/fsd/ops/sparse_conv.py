@@ -245,9 +245,9 @@ def _combine(tz: Tensor, ty: Tensor, tx: Tensor) -> Tensor:
 def build_subm_map(coords: Tensor, spatial_shape: Triple, kernel_size: Triple) -> KernelMap:
     """Submanifold map: output sites = input sites, pairs ``(i, o)`` with ``c_i = c_o + k - kernel // 2``.
 
-    coords (V, 4) int ``[b, z, y, x]``; kernel sizes must be odd. Neighbours are found by binary search of
-    packed keys in the sorted input keys. Only half of the offsets are searched: offset ``-d`` has the pairs
-    of ``d`` reversed, and the centre is the identity.
+    coords (V, 4) int ``[b, z, y, x]``; kernel sizes must be odd. Neighbours are found by packed key, in a
+    dense key -> row table on small grids, else by binary search in the sorted input keys. Only half of the
+    offsets are searched: offset ``-d`` has the pairs of ``d`` reversed, and the centre is the identity.
     """
     if any(k % 2 == 0 for k in kernel_size):
         raise ValueError(f"submanifold convolution needs odd kernel sizes, got {kernel_size}")
