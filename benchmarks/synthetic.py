@@ -65,9 +65,11 @@ def main() -> None:
     configs = [
         ("default (HDL-64-like)", WorldConfig()),
         ("cpu demo (--light)", WorldConfig.cpu_demo()),
+        ("HDL-64E layout", WorldConfig(sensor=SensorConfig.hdl64())),
         ("long range 200 m", replace(WorldConfig(), sensor=SensorConfig(max_range_m=200.0))),
         ("large-vehicle rich", WorldConfig.large_vehicles_rich()),
     ]
+    load = os.getloadavg()[0]
     rows = [measure(name, cfg, args.sweeps) for name, cfg in configs]
     headers = [
         "world",
@@ -85,7 +87,8 @@ def main() -> None:
         f"`fsd.data.synthetic` ray casting (one core, numpy; median of {args.sweeps} sweeps of one log, "
         "seed 0, after one warm-up sweep). A sweep includes ground and scene ray casting, the sensor model, "
         "GT boxes in the ego frame and points-in-box counts. Scene build (layout + overlap-free "
-        "trajectories) is once per log.\n\n" + markdown_table(headers, rows)
+        f"trajectories) is once per log. 1-min load average at start: {load:.1f} (wall times inflate on a "
+        "busy machine; CPU times less so).\n\n" + markdown_table(headers, rows)
     )
     if args.no_write:
         print(text)
