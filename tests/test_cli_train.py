@@ -124,6 +124,14 @@ def test_predict_writes_the_metrics_cli_formats(trained: Path, tiny_data: Path, 
 
     assert tuple(feather.read_table(fe).column_names) == AV2_PRED_COLUMNS
     read_av2_table(fe, "pred")
+    from fsd.data.waymo.submission import decode_objects
+
+    sub = tmp_path / "submission.bin"
+    assert (
+        main(["predict", "small", "--ckpt", str(trained), "--data", str(tiny_data), "--out", str(sub)]) == 0
+    )
+    objects = decode_objects(sub.read_bytes())
+    assert len(objects["score"]) == len(pred)
     assert (
         main(
             [

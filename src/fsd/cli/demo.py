@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -40,6 +41,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--keep-data", action="store_true", help="reuse OUT/data when it already exists")
+    p.add_argument(
+        "--threads", type=int, default=0, help="torch threads (default: all, 1 when the machine is busy)"
+    )
+    p.add_argument("--workers", type=int, default=2, help="processes simulating the synthetic logs")
     p.set_defaults(func=run)
 
 
@@ -49,19 +54,10 @@ def _synthesize(args: argparse.Namespace, data: Path) -> dict[str, float]:
     world = WorldConfig.cpu_demo(args.max_range)
     t0 = time.monotonic()
     if not (args.keep_data and (data / "train").is_dir() and (data / "val").is_dir()):
-        write_dataset(
-            data, "train", args.train_logs, args.frames, seed=args.seed, config=world, progress=log.info
-        )
+        kw = {"config": world, "progress": log.info, "workers": args.workers}
+        write_dataset(data, "train", args.train_logs, args.frames, seed=args.seed, **kw)
         # Another seed: held-out worlds share nothing with the training ones.
-        write_dataset(
-            data,
-            "val",
-            args.val_logs,
-            args.val_frames,
-            seed=args.seed + 1000,
-            config=world,
-            progress=log.info,
-        )
+        write_dataset(data, "val", args.val_logs, args.val_frames, seed=args.seed + 1000, **kw)
     return {"synthesize_s": time.monotonic() - t0}
 
 
@@ -103,6 +99,11 @@ def run(args: argparse.Namespace) -> int:
 
     t_start = time.monotonic()
     budget_s = args.budget_minutes * 60.0
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    elif os.getloadavg()[0] > (os.cpu_count() or 1):
+        # Oversubscribed: intra-op threads spin against each other and small ops get ~10x slower.
+        torch.set_num_threads(1)
     out = Path(args.out)
     data = out / "data"
     out.mkdir(parents=True, exist_ok=True)

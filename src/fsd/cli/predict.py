@@ -1,4 +1,4 @@
-"""``fsd predict CONFIG --ckpt CKPT --data DIR --out FILE [--format waymo|av2] [--gt FILE]``."""
+"""``fsd predict CONFIG --ckpt CKPT --data DIR --out FILE [--format F] [--gt FILE]`` (parquet/feather/bin)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--ckpt", required=True, help="checkpoint written by fsd train")
     p.add_argument("--data", required=True, help="a dataset root, split or log")
     p.add_argument("--out", required=True, help="prediction file (.parquet or .feather)")
-    p.add_argument("--format", choices=("waymo", "av2"), help="file format (default: from --out's extension)")
+    p.add_argument(
+        "--format",
+        choices=("waymo", "av2", "waymo-submission"),
+        help="file format (default from --out: .parquet waymo, .feather av2, .bin Waymo submission)",
+    )
     p.add_argument("--split", help="split under --data (default eval.split when that folder exists)")
     p.add_argument("--gt", help="also write the matching ground-truth table here")
     p.add_argument("--device", default="auto")

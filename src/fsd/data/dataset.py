@@ -102,6 +102,7 @@ def keep_mapped_boxes(frame: Frame, class_map: ClassMap) -> Frame:
 class DetectionDataset(torch.utils.data.Dataset[Frame]):
     """Every ``frame_stride``-th sweep of the given sequences, processed for training or evaluation.
 
+    ``cache=True`` keeps every raw frame in memory after its first read.
     Training order per sample: copy-paste (if a database is given and it is not the last epoch), global
     augmentation, range crop, unmapped boxes dropped. Evaluation: range crop and unmapped boxes dropped only.
     """
@@ -116,6 +117,7 @@ class DetectionDataset(torch.utils.data.Dataset[Frame]):
         copy_paste: CopyPasteConfig | None = None,
         seed: int = 0,
         frame_stride: int = 1,
+        cache: bool = False,
     ) -> None:
         if frame_stride < 1:
             raise ValueError(f"frame_stride must be >= 1, got {frame_stride}")
@@ -130,6 +132,8 @@ class DetectionDataset(torch.utils.data.Dataset[Frame]):
             (s, f) for s, seq in enumerate(self.sequences) for f in range(0, len(seq), frame_stride)
         ]
         self.epoch = 0
+        # Raw frames kept in memory after the first read (small datasets: the demo, tests).
+        self._cache: dict[int, Frame] | None = {} if cache else None
         self.paste_enabled = database is not None and copy_paste is not None and copy_paste.enabled
 
     def set_epoch(self, epoch: int, last_epoch: bool = False) -> None:
@@ -142,12 +146,22 @@ class DetectionDataset(torch.utils.data.Dataset[Frame]):
             and not last_epoch
         )
 
+    def share_cache(self, other: DetectionDataset) -> None:
+        """Use ``other``'s cache of raw frames (same sequences and stride)."""
+        if self._cache is not None and other._cache is not None and other.index == self.index:
+            self._cache = other._cache
+
     def __len__(self) -> int:
         return len(self.index)
 
     def raw_frame(self, i: int) -> Frame:
+        if self._cache is not None and i in self._cache:
+            return self._cache[i]
         s, f = self.index[i]
-        return self.sequences[s][f]
+        frame = self.sequences[s][f]
+        if self._cache is not None:
+            self._cache[i] = frame
+        return frame
 
     def __getitem__(self, i: int) -> Frame:
         frame = self.raw_frame(i)
