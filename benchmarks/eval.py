@@ -18,7 +18,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _report import markdown_table, write_section  # noqa: E402
-
 from fsd.eval.av2 import evaluate_av2  # noqa: E402
 from fsd.eval.io import Av2Table, WaymoTable  # noqa: E402
 from fsd.eval.waymo import evaluate_waymo, prepare  # noqa: E402
@@ -81,8 +80,15 @@ def main() -> int:
     parser.add_argument("--gt", type=int, default=100)
     parser.add_argument("--pred", type=int, default=300)
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads (IoU op)")
     parser.add_argument("--no-write", action="store_true", help="print only, do not touch docs/benchmarks.md")
     args = parser.parse_args()
+    import os
+
+    import torch
+
+    # One thread by default: on the shared 2-core machine two threads oversubscribe and are 2-5x slower.
+    torch.set_num_threads(args.threads)
     s = scene(args.frames, args.gt, args.pred)
     n = len(s["g_f"])
     w_gt = WaymoTable(s["g_f"], s["g_box"], s["g_t"], difficulty=np.zeros(n, int), num_points=np.full(n, 20))
@@ -125,10 +131,12 @@ def main() -> int:
             f"REGULAR_VEHICLE AP {a.ap:.3f}",
         ],
     ]
-    table = markdown_table(["evaluator", "seconds (best of %d)" % args.repeat, "check"], rows)
+    table = markdown_table(["evaluator", f"seconds (best of {args.repeat})", "check"], rows)
+    load = os.getloadavg()[0]
     text = (
         f"{args.frames} frames x {args.gt} ground truths x {args.pred} predictions "
-        f"({n} GT, {len(s['p_f'])} predictions), single process.\n\n{table}"
+        f"({n} GT, {len(s['p_f'])} predictions), single process, torch.set_num_threads({args.threads}), "
+        f"1-min load average {load:.1f} during the run (the machine is shared).\n\n{table}"
     )
     print(text)
     if not args.no_write:
