@@ -13,6 +13,8 @@ from fsd.config import load_config
 from fsd.data.copy_paste import CopyPasteConfig
 from fsd.data.transforms import AugmentConfig
 from fsd.models.config import FSDConfig
+from fsd.models.dense.config import DenseConfig
+from fsd.temporal.config import TemporalConfig
 
 
 @dataclass(frozen=True)
@@ -25,6 +27,7 @@ class DataConfig:
     class_map:     extra dataset-class -> model-class names (see :class:`fsd.data.dataset.ClassMap`).
     frame_stride:  use every k-th sweep of each log for training.
     num_workers:   DataLoader worker processes (0 = load in the training process).
+    cache:         keep raw sweeps in memory after their first read (small datasets).
     """
 
     root: str = ""
@@ -34,6 +37,7 @@ class DataConfig:
     class_map: dict[str, str] = field(default_factory=dict)
     frame_stride: int = 1
     num_workers: int = 0
+    cache: bool = False
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     copy_paste: CopyPasteConfig = field(
         default_factory=lambda: CopyPasteConfig(sample_counts={"Vehicle": 5, "Pedestrian": 5, "Cyclist": 3})
@@ -93,10 +97,16 @@ class EvalConfig:
 
 @dataclass(frozen=True)
 class RunConfig:
+    """``architecture`` picks the detector (``fsd.models.build.build_model``): ``fsd`` uses ``model``;
+    ``centerpoint`` / ``sst_center`` use ``dense`` (class list and channels still come from ``model``)."""
+
+    architecture: Literal["fsd", "centerpoint", "sst_center"] = "fsd"
     data: DataConfig = field(default_factory=DataConfig)
     model: FSDConfig = field(default_factory=FSDConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    dense: DenseConfig = field(default_factory=DenseConfig)
+    temporal: TemporalConfig = field(default_factory=TemporalConfig)
 
 
 def load_run_config(path: str | Path | None, overrides: list[str] | None = None) -> RunConfig:

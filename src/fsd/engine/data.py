@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from fsd.data.copy_paste import GTDatabase
@@ -35,10 +36,38 @@ def class_map(cfg: RunConfig) -> ClassMap:
     return ClassMap(cfg.model.class_names, cfg.data.class_map)
 
 
+def model_input_sequences(cfg: RunConfig, sequences: list[Sequence]) -> list[Sequence]:
+    """The sequences as the model sees them: raw sweeps, FSD++ super sparse inputs (built with the offline
+    predictions of ``temporal.offline_predictions``) or N-frame concatenations (``temporal.input``)."""
+    t = cfg.temporal
+    if t.input == "single":
+        return sequences
+    from fsd.temporal import training
+
+    raw_channels = tuple(c for c in cfg.model.point_channels if c != "time")
+    if t.input == "concat":
+        return [training.concat_sequence(s, t.concat_frames, raw_channels) for s in sequences]
+    if not t.offline_predictions:
+        raise ValueError("temporal.input=fsdpp needs temporal.offline_predictions (fsd predict of an FSD)")
+    predictions = training.OfflinePredictions.read(t.offline_predictions)
+    stream = replace(t.stream, point_channels=raw_channels)
+    return [training.temporal_sequence(s, predictions, stream) for s in sequences]
+
+
 def train_dataset(cfg: RunConfig, sequences: list[Sequence]) -> DetectionDataset:
-    """Augmented training samples; the copy-paste database is built here from these same sweeps."""
+    """Augmented training samples; the copy-paste database is built here from these same sweeps.
+
+    Multi-sweep inputs (FSD++, concat) train without copy-paste: pasted single-sweep objects would lack the
+    time channel and the temporal context.
+    """
     cmap = class_map(cfg)
-    base = DetectionDataset(sequences, cmap, cfg.data.point_range, frame_stride=cfg.data.frame_stride)
+    if cfg.temporal.input != "single":
+        sequences = model_input_sequences(cfg, sequences)
+        cfg = replace(cfg, data=replace(cfg.data, copy_paste=replace(cfg.data.copy_paste, enabled=False)))
+    # With data.cache the raw sweeps read for the database stay in memory for training.
+    base = DetectionDataset(
+        sequences, cmap, cfg.data.point_range, frame_stride=cfg.data.frame_stride, cache=cfg.data.cache
+    )
     cp = cfg.data.copy_paste
     database = None
     if cp.enabled and any(n > 0 for n in cp.sample_counts.values()):
@@ -52,7 +81,7 @@ def train_dataset(cfg: RunConfig, sequences: list[Sequence]) -> DetectionDataset
             time.monotonic() - t0,
             database.counts(),
         )
-    return DetectionDataset(
+    ds = DetectionDataset(
         sequences,
         cmap,
         cfg.data.point_range,
@@ -61,11 +90,17 @@ def train_dataset(cfg: RunConfig, sequences: list[Sequence]) -> DetectionDataset
         copy_paste=cp if database is not None else None,
         seed=cfg.train.seed,
         frame_stride=cfg.data.frame_stride,
+        cache=cfg.data.cache,
     )
+    ds.share_cache(base)
+    return ds
 
 
 def eval_dataset(cfg: RunConfig, sequences: list[Sequence]) -> DetectionDataset:
     """Un-augmented samples (range crop and class mapping only)."""
     return DetectionDataset(
-        sequences, class_map(cfg), cfg.data.point_range, frame_stride=cfg.eval.frame_stride
+        model_input_sequences(cfg, sequences),
+        class_map(cfg),
+        cfg.data.point_range,
+        frame_stride=cfg.eval.frame_stride,
     )

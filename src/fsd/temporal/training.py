@@ -19,7 +19,7 @@ from fsd.structures.boxes import Boxes3D
 from fsd.structures.frame import Frame, Sequence
 from fsd.temporal.skeleton import sample_skeleton_points
 from fsd.temporal.stream import TIME_CHANNEL, StreamConfig
-from fsd.temporal.super_sparse import TimedPoints, build_super_sparse_input
+from fsd.temporal.super_sparse import TimedPoints, build_super_sparse_input, concat_frames
 
 _PRED_COLUMNS = (
     "log_id",
@@ -117,3 +117,36 @@ def temporal_training_frame(
         channels=(*config.point_channels, TIME_CHANNEL),
         point_labels=None,
     )
+
+
+def temporal_sequence(sequence: Sequence, predictions: OfflinePredictions, config: StreamConfig) -> Sequence:
+    """``sequence`` whose sweeps load as FSD++ training inputs (see :func:`temporal_training_frame`)."""
+
+    def load(timestamp_ns: int) -> Frame:
+        gen = torch.Generator().manual_seed(int(timestamp_ns) % (2**31))
+        return temporal_training_frame(sequence, sequence.index_of(timestamp_ns), predictions, config, gen)
+
+    return Sequence(sequence.log_id, sequence.timestamps_ns, sequence.poses, load)
+
+
+def concat_sequence(sequence: Sequence, num_frames: int, channels: tuple[str, ...]) -> Sequence:
+    """``sequence`` whose sweeps load as the last ``num_frames`` sweeps concatenated (FSD_Nf baseline) with
+    the time channel; near the start of a log fewer sweeps exist and fewer are concatenated."""
+    if num_frames < 1:
+        raise ValueError(f"concat_frames must be >= 1, got {num_frames}")
+
+    def timed(i: int) -> tuple[Frame, TimedPoints]:
+        f = sequence[max(i, 0)]
+        cols = [f.channels.index(c) for c in channels]
+        return f, TimedPoints(
+            torch.from_numpy(np.ascontiguousarray(f.points[:, cols])), f.city_T_ego, f.timestamp_ns
+        )
+
+    def load(timestamp_ns: int) -> Frame:
+        i = sequence.index_of(timestamp_ns)
+        frame, current = timed(i)
+        previous = [timed(i - k)[1] for k in range(1, num_frames) if i - k >= 0]
+        points = concat_frames(current, previous)
+        return replace(frame, points=points.numpy(), channels=(*channels, TIME_CHANNEL), point_labels=None)
+
+    return Sequence(sequence.log_id, sequence.timestamps_ns, sequence.poses, load)

@@ -1,0 +1,150 @@
+"""FSD++ end to end: training reads offline predictions, FSD_Nf concat trains, `fsd stream` runs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.feather as feather
+import pytest
+
+from fsd.cli import main
+from fsd.data.loading import open_dataset
+from fsd.structures.se3 import yaw_to_quat
+from fsd.temporal.stream import StreamConfig
+from fsd.temporal.training import OfflinePredictions, temporal_training_frame
+
+
+@pytest.fixture(scope="module")
+def tiny_logs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from fsd.data.synthetic import SceneConfig, SensorConfig, WorldConfig, write_dataset
+
+    root = tmp_path_factory.mktemp("synthetic_temporal")
+    world = WorldConfig(
+        sensor=SensorConfig(beams=16, azimuth_resolution_deg=1.0, max_range_m=30.0),
+        scene=SceneConfig(num_vehicles=8, num_pedestrians=3, num_cyclists=2),
+    )
+    write_dataset(root, "train", num_logs=1, num_frames=4, seed=3, config=world, progress=None)
+    write_dataset(root, "val", num_logs=1, num_frames=4, seed=9, config=world, progress=None)
+    return root
+
+
+def _offline_predictions_from_gt(root: Path, out: Path) -> Path:
+    """A stand-in for `fsd predict` of a trained FSD: the GT boxes, jittered, as AV2 predictions."""
+    rng = np.random.default_rng(0)
+    rows: dict[str, list] = {
+        k: []
+        for k in (
+            "log_id",
+            "timestamp_ns",
+            "category",
+            "tx_m",
+            "ty_m",
+            "tz_m",
+            "length_m",
+            "width_m",
+            "height_m",
+            "qw",
+            "qx",
+            "qy",
+            "qz",
+            "score",
+        )
+    }
+    for seq in open_dataset(root / "train"):
+        for frame in seq:
+            b = frame.boxes.tensor
+            q = yaw_to_quat(b[:, 6])
+            for i in range(len(b)):
+                for k, v in zip(("tx_m", "ty_m", "tz_m", "length_m", "width_m", "height_m"), b[i, :6]):
+                    rows[k].append(float(v) + rng.normal(0, 0.05))
+                for k, v in zip(("qw", "qx", "qy", "qz"), q[i]):
+                    rows[k].append(float(v))
+                rows["log_id"].append(seq.log_id)
+                rows["timestamp_ns"].append(frame.timestamp_ns)
+                rows["category"].append(str(frame.class_names[i]))
+                rows["score"].append(0.9)
+    feather.write_feather(pa.table(rows), str(out))
+    return out
+
+
+def test_training_frame_from_offline_predictions(tiny_logs: Path, tmp_path: Path) -> None:
+    preds = OfflinePredictions.read(_offline_predictions_from_gt(tiny_logs, tmp_path / "p.feather"))
+    seq = open_dataset(tiny_logs / "train")[0]
+    cfg = StreamConfig(base_frames=2, skeleton_frames=2, max_age=2)
+    frame = temporal_training_frame(seq, 3, preds, cfg)
+    raw = seq[3]
+    assert frame.channels == ("x", "y", "z", "intensity", "time")
+    # Residual + skeleton points of 2 previous sweeps: fewer than concatenating those 3 sweeps (this tiny
+    # 16-beam world has ~30 % residual points; the default 64-beam sensor ~9 % at s = 0.25 m).
+    assert 0 < frame.num_points < 0.6 * 3 * raw.num_points
+    times = {round(float(t), 3) for t in np.unique(frame.points[:, 4])}
+    assert times <= {0.0, -0.1, -0.2} and 0.0 in times
+    assert len(frame.boxes) == len(raw.boxes)  # labels are those of the current sweep
+    first = temporal_training_frame(seq, 0, preds, cfg)  # start of a log: previous sweeps padded with itself
+    assert first.num_points > 0
+
+
+def _train(args: list[str]) -> None:
+    assert main(["train", "small", *args, "--set", "train.max_steps=2", "--set", "train.log_every=1"]) == 0
+
+
+def test_fsdpp_and_concat_train_and_stream(tiny_logs: Path, tmp_path: Path) -> None:
+    preds = _offline_predictions_from_gt(tiny_logs, tmp_path / "offline.feather")
+    temporal = [
+        "--set",
+        "model.point_channels=[x, y, z, intensity, time]",
+        "--set",
+        "temporal.stream.base_frames=2",
+        "--set",
+        "temporal.stream.skeleton_frames=2",
+    ]
+    _train(["--data", str(tiny_logs), "--out", str(tmp_path / "fsd")])
+    _train(
+        [
+            "--data",
+            str(tiny_logs),
+            "--out",
+            str(tmp_path / "fsdpp"),
+            *temporal,
+            "--set",
+            "temporal.input=fsdpp",
+            "--set",
+            f"temporal.offline_predictions={preds}",
+        ]
+    )
+    _train(
+        [
+            "--data",
+            str(tiny_logs),
+            "--out",
+            str(tmp_path / "concat"),
+            *temporal,
+            "--set",
+            "temporal.input=concat",
+            "--set",
+            "temporal.concat_frames=3",
+        ]
+    )
+    out = tmp_path / "stream" / "pred.feather"
+    rc = main(
+        [
+            "stream",
+            "small",
+            "--ckpt",
+            str(tmp_path / "fsdpp" / "last.pt"),
+            str(tiny_logs / "val"),
+            "--seed-ckpt",
+            str(tmp_path / "fsd" / "last.pt"),
+            "--out",
+            str(out),
+            *temporal,
+        ]
+    )
+    assert rc == 0 and out.exists()
+    stats = [json.loads(line) for line in out.with_suffix(".stats.jsonl").read_text().splitlines()]
+    assert len(stats) == 4 and stats[0]["seed"] and not any(s["seed"] for s in stats[1:])
+    # RPP removed part of each later sweep (this 16-beam toy world keeps ~50 %; real 64-beam data far less).
+    assert all(0 < s["residual_ratio"] < 0.9 for s in stats[1:])
