@@ -81,7 +81,8 @@ def pooling(quick: bool) -> str:
                     continue
                 ids = torch.repeat_interleave(torch.arange(100), counts)[torch.randperm(n, generator=gen)]
                 x = torch.randn(n, c, generator=gen)
-                times, t_groups = _pool_case(x, ids, 5 if n * c > 1 << 24 else 15)
+                repeat = 5 if n * c > 1 << 24 else (15 if n * c > 1 << 18 else 51)
+                times, t_groups = _pool_case(x, ids, repeat)
                 t_read, t_ours, t_arg, t_sr, t_ts = times
                 ts = "n/a" if t_ts is None else f"{t_ts:.3g}"
                 rows.append(

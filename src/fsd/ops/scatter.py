@@ -9,7 +9,7 @@ and ``benchmarks/ops.py``). Broadcasting back is plain indexing: ``pooled[groups
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 from torch import Tensor
@@ -32,6 +32,8 @@ class Groups:
     order: Tensor
     offsets: Tensor
     counts: Tensor
+    # Expanded (N, C) views of ``ids`` by channel count, built on first use (views: no memory).
+    _expanded: dict[int, Tensor] = field(default_factory=dict, repr=False, compare=False)
 
     @staticmethod
     def from_ids(ids: Tensor, num_groups: int | None = None) -> Groups:
@@ -75,23 +77,26 @@ class Groups:
         return pooled[self.ids]
 
 
-def _check(values: Tensor, groups: Groups, op: str) -> Tensor:
-    if not isinstance(values, Tensor) or not values.is_floating_point():
+def _check(values: Tensor, groups: Groups, op: str) -> None:
+    # Kept cheap: this runs in every pooling layer, and the small-group cases are overhead-bound.
+    if not isinstance(values, Tensor) or not values.is_floating_point() or values.dim() not in (1, 2):
         raise ValueError(
-            f"{op}: values must be a floating-point tensor, got {getattr(values, 'dtype', type(values))}"
+            f"{op}: values must be a floating-point (N,) or (N, C) tensor, got "
+            f"{getattr(values, 'dtype', type(values))} {tuple(getattr(values, 'shape', ()))}"
         )
-    if values.dim() not in (1, 2):
-        raise ValueError(f"{op}: values must be (N,) or (N, C), got shape {tuple(values.shape)}")
-    if values.shape[0] != groups.num_rows:
+    if values.shape[0] != groups.ids.shape[0]:
         raise ValueError(f"{op}: values has {values.shape[0]} rows but groups has {groups.num_rows} ids")
-    if values.device != groups.ids.device:
-        raise ValueError(f"{op}: values on {values.device}, groups on {groups.ids.device}")
-    return values
 
 
 def _index(values: Tensor, groups: Groups) -> Tensor:
     # An expanded (stride-0) index is what selects PyTorch's sorted-segment CPU kernel.
-    return groups.ids.view(-1, *([1] * (values.dim() - 1))).expand_as(values)
+    if values.dim() == 1:
+        return groups.ids
+    c = values.shape[1]
+    idx = groups._expanded.get(c)
+    if idx is None:
+        idx = groups._expanded[c] = groups.ids.unsqueeze(1).expand(-1, c)
+    return idx
 
 
 def scatter_sum(values: Tensor, groups: Groups) -> Tensor:
@@ -115,8 +120,8 @@ def scatter_amax(values: Tensor, groups: Groups) -> Tensor:
     by the rows that attain the maximum (one row in the generic, tie-free case).
     """
     _check(values, groups, "scatter_amax")
-    out = values.new_zeros((groups.num_groups, *values.shape[1:]))
-    if values.numel() == 0:
+    out = values.new_zeros((groups.num_groups,) + values.shape[1:])
+    if values.shape[0] == 0:
         return out + values.sum() * 0  # keeps the autograd graph for empty inputs
     # In place on a fresh tensor (autograd records it); the out-of-place form would copy ``out`` first.
     return out.scatter_reduce_(0, _index(values, groups), values, "amax", include_self=False)
