@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from _engine_helpers import CLASSES, TinyDetector, make_dataset, make_frame, make_sequences
 
+from _engine_helpers import CLASSES, TinyDetector, make_dataset, make_frame, make_sequences
 from fsd.data.dataset import ClassMap, DetectionDataset, collate
 from fsd.engine.checkpoint import load_checkpoint, save_checkpoint
 from fsd.engine.config import RunConfig, TrainConfig, load_run_config
@@ -186,3 +186,27 @@ def test_packaged_configs_load() -> None:
     assert len(load_run_config("av2").model.class_names) == 26
     with pytest.raises(ValueError, match="nonsense"):
         load_run_config("small", ["train.nonsense=1"])
+
+
+def test_fsd_model_survives_empty_and_fully_cropped_batches() -> None:
+    from fsd.engine.checkpoint import build_model
+
+    cfg = load_run_config("small")
+    torch.manual_seed(0)
+    model = build_model(cfg.model)
+    rng = np.random.default_rng(0)
+    far = make_frame(rng, "far", 2)
+    far = replace(far, points=far.points + np.array([500, 0, 0, 0], np.float32))
+    empty = Frame(points=np.zeros((0, 4), np.float32), timestamp_ns=1, channels=("x", "y", "z", "intensity"))
+    ds = DetectionDataset(
+        [Sequence("s", np.array([1, 2]), np.tile(np.eye(4), (2, 1, 1)), {1: empty, 2: far}.__getitem__)],
+        ClassMap(CLASSES),
+        cfg.data.point_range,
+    )
+    batch = collate([ds[0], ds[1]], ClassMap(CLASSES), cfg.model.point_channels)
+    model.train()
+    losses = model(batch, 0)
+    assert float(losses["loss"]) == 0.0
+    losses["loss"].backward()
+    dets = model.predict(batch)
+    assert [len(d) for d in dets] == [0, 0]
