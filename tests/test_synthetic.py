@@ -474,6 +474,28 @@ def test_written_schema_matches_real_av2(written: tuple[Path, list], av2_log: Pa
         )
 
 
+def test_write_log_bad_input(tmp_path: Path) -> None:
+    from fsd.data.av2_writer import write_log
+    from fsd.structures import Frame
+
+    pts = np.zeros((3, 4), np.float32)
+    with pytest.raises(ValueError, match="log_id"):
+        write_log(tmp_path, "x", [Frame(pts, 1, channels=("x", "y", "z", "intensity"))])
+    with pytest.raises(ValueError, match="two logs"):
+        write_log(tmp_path, "x", [Frame(pts[:, :3], 1, log_id="a"), Frame(pts[:, :3], 2, log_id="b")])
+    with pytest.raises(ValueError, match="increase"):
+        write_log(tmp_path, "x", [Frame(pts[:, :3], 2, log_id="a"), Frame(pts[:, :3], 1, log_id="a")])
+    nan = pts[:, :3].copy()
+    nan[1, 2] = np.nan
+    with pytest.raises(ValueError, match="non-finite x/y/z"):
+        write_log(tmp_path, "x", [Frame(nan, 1, log_id="c")])
+    with pytest.raises(ValueError, match="no frames"):
+        write_log(tmp_path, "x", [])
+    # An empty sweep is written as an empty table with the AV2 schema.
+    log_dir = write_log(tmp_path, "ok", [Frame(np.zeros((0, 3), np.float32), 5, log_id="d")])
+    assert feather.read_table(log_dir / "sensors" / "lidar" / "5.feather").schema.equals(LIDAR_SCHEMA)
+
+
 def test_rotation_to_quat_round_trip() -> None:
     from fsd.structures.se3 import quat_to_rotation
 

@@ -141,6 +141,11 @@ def write_sweep(
     offsets = np.zeros(n, np.int32) if offset_ns is None else np.asarray(offset_ns)
     if len(lasers) != n or len(offsets) != n:
         raise ValueError(f"{path}: laser_number/offset_ns must have one entry per point ({n})")
+    bad = ~np.isfinite(frame.xyz).all(axis=1)
+    if bad.any():
+        raise ValueError(
+            f"{path}: {int(bad.sum())} points with non-finite x/y/z (first at row {np.argmax(bad)})"
+        )
     xyz = frame.xyz.astype(np.float16)
     cols = [
         pa.array(xyz[:, 0]),
