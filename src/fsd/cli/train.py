@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     info = init_distributed(cfg.train.device)
     try:
         seed_everything(cfg.train.seed)
-        model = build_model(cfg.model)
+        model = build_model(cfg)
         sequences = open_split(cfg.data.root, cfg.data.train_split)
         dataset = train_dataset(cfg, sequences)
         log.info("training on %d samples from %d logs; run folder %s", len(dataset), len(sequences), out)

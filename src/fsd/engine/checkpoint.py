@@ -90,10 +90,16 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     return data
 
 
-def build_model(config: FSDConfig) -> nn.Module:
-    """The FSD detector of a model config."""
+def build_model(config: FSDConfig | RunConfig) -> nn.Module:
+    """The FSD detector of a model config, or the detector of a run config (``architecture`` picks FSD or a
+    dense baseline, see :func:`fsd.models.build.build_model`)."""
+    from fsd.models.config import FSDConfig
     from fsd.models.fsd import FSD
 
+    if not isinstance(config, FSDConfig):
+        from fsd.models.build import build_model as build_run_model
+
+        return build_run_model(config)
     return FSD(config)
 
 
@@ -108,7 +114,7 @@ def model_from_checkpoint(
     if "config" not in state:
         raise ValueError(f"checkpoint {path}: no 'config' entry; it was not written by fsd train")
     cfg = from_dict(RunConfig, state["config"])
-    model = build_model(cfg.model)
+    model = build_model(cfg)
     try:
         model.load_state_dict(state["model"])
     except RuntimeError as e:
