@@ -14,7 +14,6 @@ from fsd.data.copy_paste import CopyPasteConfig
 from fsd.data.transforms import AugmentConfig
 from fsd.models.config import FSDConfig
 from fsd.models.dense.config import DenseConfig
-from fsd.models.dense.config import DenseConfig
 from fsd.temporal.config import TemporalConfig
 
 
@@ -102,15 +101,10 @@ class RunConfig:
     ``centerpoint`` / ``sst_center`` use ``dense`` (class list and channels still come from ``model``)."""
 
     architecture: Literal["fsd", "centerpoint", "sst_center"] = "fsd"
-    """``architecture`` picks the detector (``fsd.models.build.build_model``): ``fsd`` uses ``model``;
-    ``centerpoint`` / ``sst_center`` use ``dense`` (class list and channels still come from ``model``)."""
-
-    architecture: Literal["fsd", "centerpoint", "sst_center"] = "fsd"
     data: DataConfig = field(default_factory=DataConfig)
     model: FSDConfig = field(default_factory=FSDConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
-    dense: DenseConfig = field(default_factory=DenseConfig)
     dense: DenseConfig = field(default_factory=DenseConfig)
     temporal: TemporalConfig = field(default_factory=TemporalConfig)
 
