@@ -32,6 +32,8 @@ SIZES: dict[str, tuple[tuple[float, float], tuple[float, float], tuple[float, fl
     PEDESTRIAN: ((0.45, 0.9), (0.55, 0.75), (1.5, 1.95)),
     BICYCLIST: ((1.7, 1.9), (0.6, 0.8), (1.6, 1.9)),
     BICYCLE: ((1.6, 1.8), (0.55, 0.65), (1.0, 1.1)),
+    "BOLLARD": ((0.2, 0.35), (0.2, 0.35), (0.8, 1.1)),
+    "CONSTRUCTION_CONE": ((0.35, 0.45), (0.35, 0.45), (0.7, 0.8)),
 }
 
 
@@ -178,6 +180,32 @@ def pedestrian_shape(rng: np.random.Generator) -> ActorShape:
     return ActorShape(PEDESTRIAN, dims, _parts(rows))
 
 
+def bollard_shape(rng: np.random.Generator) -> ActorShape:
+    """A BOLLARD: one post (vertical cylinder) with a bright band's worth of reflectivity."""
+    (l0, l1), _, (h0, h1) = SIZES["BOLLARD"]
+    side = rng.uniform(l0, l1)
+    dims = np.array([side, side, rng.uniform(h0, h1)])
+    length, _, height = _inner(*dims)
+    rows = [(CYLINDER, 0.0, 0.0, 0.0, length / 2, length / 2, height / 2, float(rng.uniform(0.3, 0.8)))]
+    return ActorShape("BOLLARD", dims, _parts(rows))
+
+
+def cone_shape(rng: np.random.Generator) -> ActorShape:
+    """A CONSTRUCTION_CONE: square base plate, tapering body (two stacked cylinders), retro-reflective."""
+    (l0, l1), _, (h0, h1) = SIZES["CONSTRUCTION_CONE"]
+    side = rng.uniform(l0, l1)
+    dims = np.array([side, side, rng.uniform(h0, h1)])
+    length, _, height = _inner(*dims)
+    b = -height / 2
+    body = height - 0.04
+    rows = [
+        (BOX, 0.0, 0.0, b + 0.02, length / 2, length / 2, 0.02, 0.5),
+        (CYLINDER, 0.0, 0.0, b + 0.04 + body / 4, 0.13, 0.13, body / 4, 0.9),
+        (CYLINDER, 0.0, 0.0, b + 0.04 + 3 * body / 4, 0.07, 0.07, body / 4, 0.7),
+    ]
+    return ActorShape("CONSTRUCTION_CONE", dims, _parts(rows))
+
+
 def bicycle_shape(rng: np.random.Generator, with_rider: bool) -> ActorShape:
     """A bicycle (thin frame + handlebar) and, for BICYCLIST, a rider on top."""
     cat = BICYCLIST if with_rider else BICYCLE
@@ -222,6 +250,8 @@ __all__ = [
     "SIZES",
     "ActorShape",
     "bicycle_shape",
+    "bollard_shape",
+    "cone_shape",
     "pedestrian_shape",
     "static_cylinder",
     "vehicle_shape",

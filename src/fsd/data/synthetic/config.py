@@ -118,6 +118,8 @@ class SceneConfig:
     junction).
     turning_fraction:      share of moving vehicles that come out of the cross street and turn onto the road.
     num_pedestrians / num_cyclists / num_parked_bicycles: vulnerable road users (sidewalks, kerb lanes).
+    num_bollards / num_cone_groups: small static objects (BOLLARD on the kerb near the junction,
+                           CONSTRUCTION_CONE lines of 2-5 in the parking lane).
     clutter_density:       multiplier on trees, bushes, bins and poles (0 = bare street).
     building_density:      probability that a frontage slot holds a building rather than a gap or a wall.
     relief_m:              amplitude scale of the gentle ground height field, metres.
@@ -132,6 +134,8 @@ class SceneConfig:
     num_pedestrians: int = 14
     num_cyclists: int = 4
     num_parked_bicycles: int = 2
+    num_bollards: int = 4
+    num_cone_groups: int = 1
     clutter_density: float = 1.0
     building_density: float = 0.75
     relief_m: float = 0.3
@@ -139,7 +143,14 @@ class SceneConfig:
     junction: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("num_vehicles", "num_pedestrians", "num_cyclists", "num_parked_bicycles"):
+        for name in (
+            "num_vehicles",
+            "num_pedestrians",
+            "num_cyclists",
+            "num_parked_bicycles",
+            "num_bollards",
+            "num_cone_groups",
+        ):
             if getattr(self, name) < 0:
                 raise ValueError(f"SceneConfig.{name} must be >= 0, got {getattr(self, name)}")
         for name in ("large_vehicle_fraction", "parked_fraction", "turning_fraction", "building_density"):

@@ -26,6 +26,8 @@ from fsd.data.synthetic.actors import (
     REGULAR_VEHICLE,
     ActorShape,
     bicycle_shape,
+    bollard_shape,
+    cone_shape,
     pedestrian_shape,
     vehicle_shape,
 )
@@ -446,6 +448,36 @@ def build_scene(
             return _static_motion(s0, lat, float(rng.uniform(-np.pi, np.pi)))
 
         try_place(shape, pedestrian, 0.1)
+
+    for _ in range(config.num_bollards):
+        shape = bollard_shape(rng)
+
+        def bollard() -> Motion:
+            # On the kerb line, mostly around the junction's corners where bollards guard the sidewalk.
+            side = int(rng.choice([-1, 1]))
+            centre = junction_s if junction_s is not None and rng.uniform() < 0.7 else rng.uniform(s_lo, s_hi)
+            s0 = float(centre) + float(rng.choice([-1, 1])) * float(rng.uniform(rd.JUNCTION_HALF_WIDTH, 16.0))
+            return _static_motion(s0, side * (rd.KERB_L + 0.2), 0.0)
+
+        try_place(shape, bollard, 0.05)
+
+    for _ in range(config.num_cone_groups):
+        # A short work zone: 2-5 cones in a line along the parking lane; the whole line must fit.
+        cones = [cone_shape(rng) for _ in range(int(rng.integers(2, 6)))]
+        for _attempt in range(15):
+            side = int(rng.choice([-1, 1]))
+            s0, lat = float(rng.uniform(s_lo, s_hi)), side * float(rng.uniform(7.4, 8.6))
+            tracks = []
+            for j, shape in enumerate(cones):
+                xy, yaw, vel = _city_track(road, _static_motion(s0 + 2.5 * j, lat, 0.0), times)
+                tracks.append((shape, xy, yaw, _footprint(xy, yaw, shape.dims, 0.05)))
+            if all(occ.free(fp) for _, _, _, fp in tracks):
+                for shape, xy, yaw, fp in tracks:
+                    occ.dynamic.append(fp)
+                    actors.append(Actor(shape, xy, yaw, np.zeros_like(xy), _uuid(rng)))
+                break
+        else:
+            dropped += len(cones)
 
     if dropped:
         log.debug("scene: %d actors could not be placed without overlap and were dropped", dropped)
