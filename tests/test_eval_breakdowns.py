@@ -184,8 +184,21 @@ def _av2_scene(rng: np.random.Generator) -> tuple[Av2Table, Av2Table]:
                 )
         xs = [r[3] for r in g if r[1] == s and r[2] == "REGULAR_VEHICLE"]
         for x in rng.choice(xs, 10):  # stray FPs 8 m aside: never TPs; their nearest GT is in their own bin
-            p.append(("log", s, "REGULAR_VEHICLE", x + rng.normal(0, 0.3), 8.0, 0.0, 4.0, 2.0, 1.5, 0.0,
-                      rng.random()))
+            p.append(
+                (
+                    "log",
+                    s,
+                    "REGULAR_VEHICLE",
+                    x + rng.normal(0, 0.3),
+                    8.0,
+                    0.0,
+                    4.0,
+                    2.0,
+                    1.5,
+                    0.0,
+                    rng.random(),
+                )
+            )
 
     def table(rows: list[tuple], extra: str) -> Av2Table:
         a = np.array(rows, dtype=object)
@@ -233,3 +246,30 @@ def test_av2_range_bins() -> None:
         ref_bin = evaluate_av2(sub(gt, gk), sub(pred, pk), categories=cats, max_range_m=200.0)
         for c in cats:
             assert bins[f"[{lo}, {hi})"][c] == pytest.approx(ref_bin[c].ap, abs=1e-12), (lo, c)
+
+
+def test_vehicle_length_breakdown_from_frames() -> None:
+    import torch
+
+    from fsd.eval.breakdowns import vehicle_length_breakdown
+    from fsd.structures.batch import Detections
+    from fsd.structures.boxes import Boxes3D
+    from fsd.structures.frame import Frame
+
+    boxes = np.array(
+        [[10, 0, 0, 4.5, 2, 1.6, 0.2], [30, 5, 0, 10.0, 2.5, 3.0, 1.0], [50, 0, 0, 0.9, 0.8, 1.7, 0]]
+    )
+    frame = Frame(
+        points=np.zeros((0, 3), np.float32),
+        timestamp_ns=0,
+        boxes=Boxes3D(boxes),
+        class_names=np.array(["VEHICLE", "VEHICLE", "PEDESTRIAN"]),
+        num_interior_pts=np.full(3, 20),
+    )
+    det = Detections(
+        torch.from_numpy(boxes[:2]).float(), torch.tensor([0.9, 0.8]), torch.tensor([0, 0]), ("VEHICLE",)
+    )
+    out = vehicle_length_breakdown([frame], [det])
+    assert out["VEHICLE_LENGTH_[4, 8)_LEVEL_2"]["AP"] == pytest.approx(1.0, abs=1e-5)
+    assert out["VEHICLE_LENGTH_[8, 12)_LEVEL_1"]["APH"] == pytest.approx(1.0, abs=1e-5)
+    assert out["VEHICLE_LENGTH_[0, 4)_LEVEL_2"]["AP"] == 0.0

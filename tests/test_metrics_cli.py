@@ -168,3 +168,26 @@ def test_av2_cli_bad_dataset_dir(av2_log: Path, tmp_path: Path, capsys: pytest.C
     )
     err = capsys.readouterr().err
     assert rc == 2 and ("nowhere" in err or "av2 package" in err)
+
+
+def test_markdown_report(waymo_fixture: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert (
+        main(
+            [
+                "metrics",
+                "waymo",
+                "--gt",
+                str(waymo_fixture / "ground_truths.parquet"),
+                "--pred",
+                str(waymo_fixture / "predictions.parquet"),
+                "--out",
+                str(tmp_path / "m.json"),
+                "--format",
+                "markdown",
+            ]
+        )
+        == 0
+    )
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "| type | AP L1 | APH L1 | AP L2 | APH L2 |" and lines[1] == "|---|---|---|---|---|"
+    assert any(line.startswith("| VEHICLE | 0.2097 | 0.1635 | 0.2068 | 0.1612 |") for line in lines)

@@ -18,7 +18,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,7 +26,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fsd.eval.av2 import assign_av2, average_precision
-from fsd.eval.io import AV2_COMPETITION_CATEGORIES, WAYMO_TYPES, Av2Table, WaymoTable
+from fsd.eval.io import (
+    AV2_COMPETITION_CATEGORIES,
+    WAYMO_TYPES,
+    Av2Table,
+    WaymoTable,
+    waymo_tables_from_frames,
+)
 from fsd.eval.waymo import (
     SCORE_CUTOFFS,
     WaymoMetric,
@@ -36,6 +42,8 @@ from fsd.eval.waymo import (
     pr_curves,
     prepare,
 )
+from fsd.structures.batch import Detections
+from fsd.structures.frame import Frame
 
 LENGTH_BINS_M: tuple[tuple[float, float], ...] = ((0.0, 4.0), (4.0, 8.0), (8.0, 12.0), (12.0, float("inf")))
 AV2_RANGE_BINS_M: tuple[tuple[float, float], ...] = (
@@ -97,6 +105,22 @@ def vehicle_length_ap(
                 mean_average_precision(prec, rec), mean_average_precision(prec_ha, rec), prec, rec, prec_ha
             )
     return out
+
+
+def vehicle_length_breakdown(
+    frames: Sequence[Frame],
+    detections: Sequence[Detections],
+    bins: Sequence[tuple[float, float]] = LENGTH_BINS_M,
+    class_to_type: Mapping[str, int] | None = None,
+) -> dict[str, dict[str, float]]:
+    """:func:`vehicle_length_ap` of frames (GT) and their detections as JSON: name -> {"AP", "APH"}.
+
+    Empty when there is no ground truth. Class names map to Waymo types as in ``waymo_tables_from_frames``.
+    """
+    gt, pred = waymo_tables_from_frames(frames, detections, class_to_type)
+    if len(gt) == 0:
+        return {}
+    return {name: m.to_json() for name, m in vehicle_length_ap(gt, pred, bins).items()}
 
 
 @dataclass(frozen=True)
