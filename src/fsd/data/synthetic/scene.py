@@ -408,7 +408,11 @@ def build_scene(
             direction = 1 if lane < 0 else -1
 
             def driving(lane: float = lane, direction: int = direction) -> Motion:
-                return _lane_motion(float(rng.uniform(s_lo, s_hi)), lane, direction, lane_speed[lane])
+                # Drivers keep their own line within the lane (a few dm off its centre).
+                offset = float(np.clip(rng.normal(0, 0.15), -0.35, 0.35))
+                return _lane_motion(
+                    float(rng.uniform(s_lo, s_hi)), lane + offset, direction, lane_speed[lane]
+                )
 
             try_place(shape, driving, 0.4)
 
