@@ -289,6 +289,8 @@ class DenseDetector(nn.Module):
     def predict(self, batch: PointBatch) -> list[Detections]:
         """One Detections per sample (the model is switched to eval mode)."""
         self.eval()
+        if self._prepare(batch)[0].shape[0] == 0:
+            return [Detections.empty(self.config.class_names, batch.device) for _ in range(batch.batch_size)]
         hm_logits, reg_map = self.forward_maps(batch)
         return self.decode(torch.sigmoid(hm_logits.float()), reg_map.float(), batch.batch_size)
 
