@@ -7,6 +7,7 @@ universal_pathlib, opencv-python-headless and numba (what its evaluator imports)
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +23,7 @@ METRICS = ("AP", "ATE", "ASE", "AOE", "CDS")
 
 
 @pytest.fixture(scope="module")
-def av2_eval() -> Any:
+def av2_eval() -> Iterator[Any]:
     """av2's evaluate with its process pool replaced by an in-process starmap (same code path, no spawn)."""
     eval_mod = pytest.importorskip("av2.evaluation.detection.eval", reason="av2 (optional) is not installed")
 
@@ -48,8 +49,9 @@ def av2_eval() -> Any:
         def get_context(_: str) -> _Context:
             return _Context()
 
-    eval_mod.mp = _Mp
-    return eval_mod
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(eval_mod, "mp", _Mp)
+        yield eval_mod
 
 
 def _case(
