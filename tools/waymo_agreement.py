@@ -1,6 +1,7 @@
 """Generate Waymo metric agreement cases with the official metric op (run it with the Waymo env's python).
 
     .venv-waymo/bin/python tools/waymo_agreement.py --out DIR --cases 6 --seed 0
+    .venv-waymo/bin/python tools/waymo_agreement.py --out DIR --gt GT.parquet --pred PRED.parquet
 
 Writes ``DIR/case_<k>/{ground_truths,predictions}.parquet`` (the CLI contract's columns) and
 ``expected_metrics.json`` (breakdown name -> {"AP", "APH"}) computed by ``waymo_open_dataset``'s
@@ -180,9 +181,21 @@ def main() -> int:
     parser.add_argument("--cases", type=int, default=6)
     parser.add_argument("--frames", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--gt", type=Path, help="no random cases: the official metrics of this GT table")
+    parser.add_argument("--pred", type=Path, help="and this prediction table, to OUT/expected_metrics.json")
     args = parser.parse_args()
     import pyarrow as pa
     import pyarrow.parquet as pq
+
+    if args.gt is not None or args.pred is not None:
+        if args.gt is None or args.pred is None:
+            parser.error("--gt and --pred go together")
+        gt = pq.read_table(args.gt).to_pydict()
+        pd = pq.read_table(args.pred).to_pydict()
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "expected_metrics.json").write_text(json.dumps(official_metrics(gt, pd), indent=1))
+        print(f"official metrics of {args.gt} / {args.pred} -> {args.out / 'expected_metrics.json'}")
+        return 0
 
     kinds = ("plain", "l2", "nlz", "mixed")
     for c in range(args.cases):
