@@ -12,30 +12,13 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-import pyarrow.feather as feather
 import torch
 
-from fsd.structures.boxes import Boxes3D
+from fsd.data.av2 import read_predictions
 from fsd.structures.frame import Frame, Sequence
 from fsd.temporal.skeleton import sample_skeleton_points
 from fsd.temporal.stream import TIME_CHANNEL, StreamConfig
 from fsd.temporal.super_sparse import TimedPoints, build_super_sparse_input, concat_frames
-
-_PRED_COLUMNS = (
-    "log_id",
-    "timestamp_ns",
-    "tx_m",
-    "ty_m",
-    "tz_m",
-    "length_m",
-    "width_m",
-    "height_m",
-    "qw",
-    "qx",
-    "qy",
-    "qz",
-    "score",
-)
 
 
 @dataclass(frozen=True)
@@ -46,20 +29,18 @@ class OfflinePredictions:
 
     @staticmethod
     def read(path: str | Path) -> OfflinePredictions:
-        table = feather.read_table(path)
-        missing = [c for c in _PRED_COLUMNS if c not in table.column_names]
-        if missing:
-            raise ValueError(f"{path}: predictions lack column(s) {missing}")
-        df = table.to_pandas()
-        boxes = Boxes3D.from_av2(
-            df[["tx_m", "ty_m", "tz_m"]].to_numpy(),
-            df[["length_m", "width_m", "height_m"]].to_numpy(),
-            df[["qw", "qx", "qy", "qz"]].to_numpy(),
-        ).tensor.astype(np.float32)
-        scores = df["score"].to_numpy(np.float32)
+        preds = read_predictions(path)
+        boxes = torch.from_numpy(preds.boxes.tensor[:, :7].astype(np.float32))
+        scores = torch.from_numpy(preds.scores.astype(np.float32))
         out: dict[tuple[str, int], tuple[torch.Tensor, torch.Tensor]] = {}
-        for key, idx in df.groupby(["log_id", "timestamp_ns"]).indices.items():
-            out[(str(key[0]), int(key[1]))] = (torch.from_numpy(boxes[idx]), torch.from_numpy(scores[idx]))
+        keys = np.char.add(np.char.add(preds.log_ids.astype(str), "/"), preds.timestamps_ns.astype(str))
+        uniq, inverse = np.unique(keys, return_inverse=True)
+        order = np.argsort(inverse, kind="stable")
+        groups = np.split(order, np.cumsum(np.bincount(inverse, minlength=len(uniq)))[:-1])
+        for key, members in zip(uniq, groups):
+            idx = torch.from_numpy(members)
+            log_id, ts = str(key).rsplit("/", 1)
+            out[(log_id, int(ts))] = (boxes[idx], scores[idx])
         return OfflinePredictions(out)
 
     def get(self, log_id: str, timestamp_ns: int) -> tuple[torch.Tensor, torch.Tensor]:
