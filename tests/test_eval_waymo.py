@@ -298,3 +298,27 @@ def test_bad_input_names_the_column() -> None:
 
 if __name__ == "__main__":
     sys.exit(pytest.main([__file__, "-q"]))
+
+
+def test_row_order_does_not_matter(waymo_fixture: Path) -> None:
+    gt = read_waymo_table(waymo_fixture / "ground_truths.parquet", "gt")
+    pred = read_waymo_table(waymo_fixture / "predictions.parquet", "pred")
+    rng = np.random.default_rng(0)
+    g, p = rng.permutation(len(gt)), rng.permutation(len(pred))
+    assert pred.score is not None and pred.overlap_with_nlz is not None
+    shuffled_gt = WaymoTable(
+        gt.frame_id[g],
+        gt.boxes[g],
+        gt.type[g],
+        difficulty=gt.difficulty[g],  # type: ignore[index]
+        num_points=gt.num_points[g],
+    )  # type: ignore[index]
+    shuffled_pred = WaymoTable(
+        pred.frame_id[p],
+        pred.boxes[p],
+        pred.type[p],
+        score=pred.score[p],
+        overlap_with_nlz=pred.overlap_with_nlz[p],
+    )
+    a, b = evaluate_waymo(gt, pred), evaluate_waymo(shuffled_gt, shuffled_pred)
+    assert max(max(abs(a[k].ap - b[k].ap), abs(a[k].aph - b[k].aph)) for k in a) < 1e-6
