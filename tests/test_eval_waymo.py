@@ -306,13 +306,14 @@ def test_row_order_does_not_matter(waymo_fixture: Path) -> None:
     rng = np.random.default_rng(0)
     g, p = rng.permutation(len(gt)), rng.permutation(len(pred))
     assert pred.score is not None and pred.overlap_with_nlz is not None
+    assert gt.difficulty is not None and gt.num_points is not None
     shuffled_gt = WaymoTable(
         gt.frame_id[g],
         gt.boxes[g],
         gt.type[g],
-        difficulty=gt.difficulty[g],  # type: ignore[index]
+        difficulty=gt.difficulty[g],
         num_points=gt.num_points[g],
-    )  # type: ignore[index]
+    )
     shuffled_pred = WaymoTable(
         pred.frame_id[p],
         pred.boxes[p],
