@@ -398,6 +398,25 @@ def test_pedestrian_parts_fit_in_box() -> None:
             assert (reach[:, 2] <= shape.dims[2] / 2 + 1e-9).all()
 
 
+def test_empty_world_gives_ground_only() -> None:
+    """No actors, no scenery: a valid sweep of ground returns with empty (0, 9) boxes."""
+    empty = SceneConfig(
+        num_vehicles=0,
+        num_pedestrians=0,
+        num_cyclists=0,
+        num_parked_bicycles=0,
+        num_bollards=0,
+        num_cone_groups=0,
+        clutter_density=0,
+        building_density=0,
+        junction=False,
+    )
+    cfg = WorldConfig(sensor=SensorConfig(beams=8, azimuth_resolution_deg=2.0), scene=empty)
+    frame = next(iter(simulate_log(cfg, 0, 1)))
+    assert frame.num_points > 500 and frame.boxes.tensor.shape == (0, 9)
+    assert (frame.point_labels == -1).all() and frame.num_interior_pts.shape == (0,)
+
+
 def test_bad_config_errors() -> None:
     with pytest.raises(ValueError, match="beams"):
         SensorConfig(beams=0)

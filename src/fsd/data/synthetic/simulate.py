@@ -153,8 +153,9 @@ def simulate_sweep(
         tracks.append(actor.track_id)
     box_arr = np.asarray(boxes, dtype=np.float64).reshape(-1, 9)
 
-    owner = np.where(on_ground, -1, prims.owner[np.where(on_ground, 0, prim)])
-    point_labels = np.where(owner >= 0, label_of_actor[np.maximum(owner, 0)], -1)
+    # Lookups with a trailing -1 so that ground hits (and empty tables) map to -1 without special cases.
+    owner = np.append(prims.owner, -1)[np.where(on_ground, -1, prim)]
+    point_labels = np.append(label_of_actor, -1)[owner]
     counts = _count_interior(grid, xyz, rows, cols, box_arr, sensor_ego)
 
     # Firing time within the revolution and laser index (0 = top beam), as AV2 stores them.
