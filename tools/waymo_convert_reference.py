@@ -1,20 +1,17 @@
-"""Convert a v2 segment's range images with the official Waymo package, for comparison with fsd.data.waymo.
+"""Convert a v2 segment's range images with the official Waymo package, to compare with fsd.data.waymo.
 
 Run with the official environment's python (``make waymo-env``), not the project's:
 
     .venv-waymo/bin/python tools/waymo_convert_reference.py SPLIT_DIR SEGMENT OUT.npz
 
-It reads the components with pandas, builds the official v2 dataclasses with ``Component.from_dict`` and calls
-``waymo_open_dataset.v2.perception.utils.lidar_utils.convert_range_image_to_point_cloud`` (float32, as
-shipped) with
-the TOP lidar's per-pixel pose and the frame's vehicle pose. It also runs the same official pipeline
-(``range_image_utils.extract_point_cloud_from_range_image``) with ``dtype=tf.float64`` so that differences
-due to
-float32 arithmetic can be told apart from differences in geometry.
+It reads the components with pandas, builds the official v2 dataclasses with ``Component.from_dict`` and
+calls ``waymo_open_dataset.v2.perception.utils.lidar_utils.convert_range_image_to_point_cloud`` (float32, as
+shipped) with the TOP lidar's per-pixel pose and the frame's vehicle pose. It also runs the same official
+pipeline (``range_image_utils.extract_point_cloud_from_range_image``) with ``dtype=tf.float64``, so that
+differences due to float32 arithmetic can be told apart from differences in geometry.
 
 OUT.npz holds, per ``{timestamp}_{laser}_{return}``: ``f32_*`` (N, 6) float32 range, intensity, elongation,
-x, y, z
-from the official function and ``f64_*`` (N, 3) float64 x, y, z from the float64 run.
+x, y, z from the official function, and ``f64_*`` (N, 3) float64 x, y, z from the float64 run.
 """
 
 from __future__ import annotations

@@ -2,24 +2,18 @@
 
 Conventions (those of the v2 release and its ``convert_range_image_to_point_cloud``):
 
-- A range image is (H, W, 4) float32: range (m), intensity, elongation, no-label-zone flag (1 inside, -1
-outside).
-  A pixel is a return when its range is > 0.
-- Row ``i`` looks along inclination ``incl[H - 1 - i]`` where ``incl`` is the calibration's ascending list
-(the TOP
-  lidar lists all 64 beams) or, when none are listed, ``H`` uniform bin centres between ``min`` and ``max``:
-  row 0 is
-  the highest beam.
-- Column ``j`` looks along azimuth ``((W - j - 0.5) / W * 2 - 1) * pi`` in the vehicle frame, i.e. ``+pi`` at
-the
-  left edge down to ``-pi`` at the right; in the sensor frame the extrinsic's yaw ``atan2(R[1,0], R[0,0])`` is
-  subtracted.
-- A pixel's point in the sensor frame is ``r * (cos az cos inc, sin az cos inc, sin inc)``; the extrinsic
-maps it to
-  the vehicle frame. The TOP lidar also has a per-pixel pose (roll, pitch, yaw, x, y, z) = world_from_vehicle
-  at
-  the instant the pixel was captured (rolling shutter); such points are mapped to the world with it and back
-  into the vehicle frame of the frame's ``world_from_vehicle``.
+- A range image is (H, W, 4) float32: range (m), intensity, elongation, no-label-zone flag (1 inside,
+  -1 outside). A pixel is a return when its range is > 0.
+- Row ``i`` looks along inclination ``incl[H - 1 - i]``, where ``incl`` is the calibration's ascending list
+  (the TOP lidar lists all 64 beams) or, when none are listed, ``H`` uniform bin centres between ``min`` and
+  ``max``: row 0 is the highest beam.
+- Column ``j`` looks along azimuth ``((W - j - 0.5) / W * 2 - 1) * pi`` in the vehicle frame (``+pi`` at the
+  left edge down to ``-pi`` at the right); in the sensor frame the extrinsic's yaw ``atan2(R[1,0], R[0,0])``
+  is subtracted.
+- A pixel's point in the sensor frame is ``r * (cos az cos inc, sin az cos inc, sin inc)``; the extrinsic maps
+  it to the vehicle frame. The TOP lidar also has a per-pixel pose (roll, pitch, yaw, x, y, z) =
+  world_from_vehicle at the instant the pixel was captured (rolling shutter); such points are mapped to the
+  world with it and back into the vehicle frame of the frame's ``world_from_vehicle``.
 
 Everything here is float64 numpy and only touches valid pixels; the official code runs in float32.
 """
@@ -88,8 +82,8 @@ def euler_to_rotation(
 
 
 def rotation_to_euler(rotation: NDArray[np.floating]) -> NDArray[np.float64]:
-    """(..., 3) roll, pitch, yaw of (..., 3, 3) rotations (inverse of :func:`euler_to_rotation`, |pitch| <
-    pi/2)."""
+    """(..., 3) roll, pitch, yaw of (..., 3, 3) rotations (inverse of :func:`euler_to_rotation`
+    for |pitch| < pi/2)."""
     R = np.asarray(rotation, dtype=np.float64)
     roll = np.arctan2(R[..., 2, 1], R[..., 2, 2])
     pitch = np.arcsin(np.clip(-R[..., 2, 0], -1.0, 1.0))
@@ -113,9 +107,8 @@ def sensor_directions(
 
 
 def rotate_euler(points: NDArray[np.float64], rpy: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(N, 3) ``Rz(yaw) @ Ry(pitch) @ Rx(roll) @ p`` per point, for (N, 3) roll / pitch / yaw, without
-    building
-    (N, 3, 3) matrices."""
+    """(N, 3) ``Rz(yaw) @ Ry(pitch) @ Rx(roll) @ p`` per point for (N, 3) roll / pitch / yaw, without
+    building (N, 3, 3) matrices."""
     x, y, z = points[:, 0], points[:, 1], points[:, 2]
     cr, sr = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
     y, z = cr * y - sr * z, sr * y + cr * z
@@ -141,8 +134,8 @@ def pixels_to_vehicle(
     extrinsic:          (4, 4) vehicle_from_sensor.
     inclination:        (H,) per-row inclination from :func:`row_inclinations`.
     azimuth:            (W,) per-column sensor azimuth from :func:`column_azimuths`.
-    pixel_pose:         optional (N, 6) roll, pitch, yaw, x, y, z of world_from_vehicle at each pixel's
-    capture.
+    pixel_pose:         optional (N, 6) roll, pitch, yaw, x, y, z: world_from_vehicle at each pixel's
+                        capture.
     world_from_vehicle: (4, 4) the frame's pose, required with ``pixel_pose``.
     """
     ext = np.asarray(extrinsic, dtype=np.float64)
@@ -173,9 +166,9 @@ def range_image_to_points(
     range_image: (H, W, 4) float32 range / intensity / elongation / no-label-zone flag.
     pixel_pose:  optional (H, W, 6) per-pixel world_from_vehicle (roll, pitch, yaw, x, y, z); needs
                  ``world_from_vehicle`` (4, 4).
-    Returns (points (N, 3) float64 m, features (N, 3) float32 intensity / elongation / flag, rows (N,), cols
-    (N,)).
-    The order equals the official ``convert_range_image_to_point_cloud`` (``tf.where`` on ``range > 0``).
+    Returns (points (N, 3) float64 m, features (N, 3) float32 intensity / elongation / flag, rows (N,),
+    cols (N,)). The order equals the official ``convert_range_image_to_point_cloud`` (``tf.where`` on
+    ``range > 0``).
     """
     ri = np.asarray(range_image)
     h, w = ri.shape[:2]

@@ -1,10 +1,8 @@
 """Reader of Waymo Open Dataset v2 parquet segments into :class:`Frame` / :class:`Sequence`.
 
 A segment is the set of files ``{split_dir}/{component}/{segment}.parquet``. Small components (calibration,
-vehicle
-pose, boxes, stats) are read once when the segment is opened; the lidar and per-pixel pose components are
-indexed
-by their key columns and read one frame at a time.
+vehicle pose, boxes, stats) are read once when the segment is opened; the lidar and per-pixel pose
+components are indexed by their key columns and read one frame at a time.
 """
 
 from __future__ import annotations

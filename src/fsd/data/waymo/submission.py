@@ -7,8 +7,8 @@ encoded with the protobuf wire format directly:
     Object  { Label object = 1; float score = 2; bool overlap_with_nlz = 3; string context_name = 4;
               int64 frame_timestamp_micros = 5; }
     Label   { Box box = 1; Type type = 3; string id = 4; }
-    Box     { double center_x = 1, center_y = 2, center_z = 3, width = 4, length = 5, height = 6, heading =
-    7; }
+    Box     { double center_x = 1, center_y = 2, center_z = 3, width = 4, length = 5, height = 6,
+              heading = 7; }
 
 ``tests/test_waymo_reader.py`` parses the output with the official ``metrics_pb2`` where that environment
 exists.

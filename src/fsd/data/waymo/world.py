@@ -1,10 +1,10 @@
 """The worlds the Waymo writer ray-casts: solids over a ground surface, an ego trajectory, labelled objects.
 
-Two sources: :func:`random_box_world` (boxes and buildings over a flat ground, analytic ego arc) and
-:func:`world_from_synthetic` (a street of the built-in synthetic world, ``fsd.data.synthetic``: its actors'
-parts,
-static scenery, height-field ground and ego track). Rays have arbitrary origins and directions (five lidars, a
-rolling shutter), so casting is done here rather than with the synthetic package's single-origin ray grid.
+Two sources: :func:`random_box_world` (boxes and buildings on flat ground, an analytic ego arc) and
+:func:`world_from_synthetic` (a street of the built-in synthetic world ``fsd.data.synthetic``: its actors'
+parts, static scenery, height-field ground and ego track). Rays have arbitrary origins and directions (five
+lidars, a rolling shutter), so casting is done here rather than with the synthetic package's single-origin
+ray grid.
 """
 
 from __future__ import annotations
@@ -29,11 +29,10 @@ GroundFn = Callable[[NDArray[np.float64], NDArray[np.float64]], tuple[NDArray[np
 class Solids:
     """P solids in the world frame.
 
-    kind:   (P,) int64 BOX (half = half length / width / height, rotated by ``yaw`` about z), CYLINDER
-    (vertical,
-            half = (radius, radius, half height)) or ELLIPSOID (z-aligned spheroid, half = (r, r, half
-            height)).
-    center: (P, 3), half: (P, 3) metres; yaw: (P,) radians; reflectivity: (P,) intensity scale;
+    kind:   (P,) int64: BOX (half = half length / width / height, rotated by ``yaw`` about z), CYLINDER
+            (vertical; half = (radius, radius, half height)) or ELLIPSOID (z-aligned spheroid; half =
+            (r, r, half height)).
+    center: (P, 3), half: (P, 3) metres; yaw: (P,) radians; reflectivity: (P,) intensity scale.
     owner:  (P,) int64 index of the labelled object the solid belongs to, -1 for scenery.
     """
 
@@ -81,9 +80,9 @@ class World:
 
 @dataclass(frozen=True)
 class ArcTrajectory:
-    """Ego on an arc: ``speed`` m/s, ``yaw_rate`` rad/s from ``origin`` (world x, y, z) heading ``yaw0``,
-    with a
-    little pitch / roll / bounce so that per-pixel poses differ in every degree of freedom."""
+    """Ego on an arc: ``speed`` m/s and ``yaw_rate`` rad/s from ``origin`` (world x, y, z) heading
+    ``yaw0``, with a little pitch / roll / bounce so that per-pixel poses differ in every degree of
+    freedom."""
 
     origin: tuple[float, float, float] = (35.0, -20.0, 0.3)
     yaw0: float = 0.4
@@ -286,9 +285,9 @@ def cast_rays(
 def random_box_world(
     trajectory: ArcTrajectory, num_frames: int, seed: int = 0, num_objects: int = 40
 ) -> World:
-    """Boxes (vehicles, pedestrians, cyclists, signs; 60 % moving at constant velocity) scattered around the
-    ego
-    path, two rows of buildings along it, flat ground 0.3 m below the ego origin, and a no-label zone."""
+    """Boxes (vehicles, pedestrians, cyclists, signs; 60 % moving at constant velocity) scattered
+    around the ego path, two rows of buildings along it, flat ground 0.3 m below the ego origin, and a
+    no-label zone."""
     rng = np.random.default_rng(seed)
     times = 0.1 * np.arange(num_frames, dtype=np.float64)
     centre = trajectory.world_from_vehicle(np.linspace(0, max(times[-1], 0.1), 8))[:, :3, 3]
@@ -360,12 +359,11 @@ SYNTHETIC_TYPES = {
 
 
 def world_from_synthetic(log: object, recentre: bool = True) -> World:
-    """A :class:`World` from a ``fsd.data.synthetic.SyntheticLog`` (``make_log(config, seed, num_frames)``).
+    """A :class:`World` from a ``fsd.data.synthetic.SyntheticLog`` (``make_log(config, seed, n)``).
 
     Actors keep their parts (boxes, cylinders, spheroids) and GT boxes; categories map to Waymo types by
-    :data:`SYNTHETIC_TYPES` (others become unlabelled scenery). ``recentre`` shifts the world so the ego
-    starts at
-    the origin (the synthetic streets lie up to 2 km out; a rigid shift changes no geometry).
+    :data:`SYNTHETIC_TYPES` (others become unlabelled scenery). ``recentre`` shifts the world so that the ego
+    starts at the origin (the synthetic streets lie up to 2 km out; a rigid shift changes no geometry).
     """
     from fsd.data.synthetic.simulate import actor_primitives
 

@@ -50,10 +50,8 @@ def _extrinsic(x: float, y: float, z: float, roll: float, pitch: float, yaw: flo
 
 
 def top_inclinations() -> NDArray[np.float64]:
-    """(64,) ascending TOP beam inclinations (rad): +2.4 deg to -17.6 deg, denser near the horizon as on the
-    real
-    sensor (spacing grows with depression), with a small deterministic jitter so no formula reproduces
-    them."""
+    """(64,) ascending TOP beam inclinations (rad), +2.4 to -17.6 deg: denser near the horizon as on
+    the real sensor, with a small deterministic jitter so that no formula reproduces them."""
     u = np.linspace(0.0, 1.0, 64)
     deg = 2.4 - 20.0 * (0.55 * u + 0.45 * u**2)
     deg = deg + 0.013 * np.sin(np.arange(64) * 2.3)
