@@ -358,6 +358,11 @@ def test_scene_actors_never_overlap_and_move_plausibly() -> None:
         fd = np.diff(a.xy, axis=0) * 10.0  # 10 Hz
         mid = (a.velocity[1:] + a.velocity[:-1]) / 2
         assert np.abs(fd - mid).max() < 0.5
+        moving = np.linalg.norm(a.velocity, axis=1) > 0.5
+        heading = np.arctan2(a.velocity[moving, 1], a.velocity[moving, 0])
+        assert (
+            np.abs(np.angle(np.exp(1j * (heading - a.yaw[moving])))).max(initial=0.0) < 0.05
+        )  # drives forward
 
 
 def test_large_vehicles_rich_config() -> None:
