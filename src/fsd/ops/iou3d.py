@@ -102,8 +102,17 @@ def bev_intersection_aligned(a: Tensor, b: Tensor) -> Tensor:
     b = _check_boxes(b, "b")
     if a.shape[0] != b.shape[0]:
         raise ValueError(f"aligned IoU needs equal box counts, got {a.shape[0]} and {b.shape[0]}")
-    if a.shape[0] == 0:
-        return a.new_zeros(0)
+    out = a.new_zeros(a.shape[0])
+    # Only pairs whose circumscribed circles overlap can intersect; clip those, in bounded chunks.
+    reach = 0.5 * (torch.hypot(a[:, 3], a[:, 4]) + torch.hypot(b[:, 3], b[:, 4]))
+    cand = torch.nonzero(torch.linalg.vector_norm(a[:, 0:2] - b[:, 0:2], dim=1) <= reach).squeeze(1)
+    for idx in cand.split(_PAIR_CHUNK) if cand.numel() else ():
+        out[idx] = _clipped_area(a[idx], b[idx])
+    return out
+
+
+def _clipped_area(a: Tensor, b: Tensor) -> Tensor:
+    """Intersection area (P,) of the BEV rectangles of a[i] and b[i] (P, 7) by Sutherland-Hodgman."""
     origin = a[:, 0:2]  # relative coordinates keep float32 exact enough far from the ego
     ca = _corners(a[:, 0:2] - origin, a[:, 3], a[:, 4], a[:, 6])
     cb = _corners(b[:, 0:2] - origin, b[:, 3], b[:, 4], b[:, 6])
