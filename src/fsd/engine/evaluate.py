@@ -251,9 +251,22 @@ def render_report(metrics: dict[str, Any], title: str, notes: list[str]) -> str:
     lines += ["", "## Vehicle-length breakdown", ""]
     vl = metrics.get("vehicle_length")
     if vl:
-        lines.append("```json")
-        lines.append(json.dumps(vl, indent=2))
-        lines.append("```")
+        lines += [
+            "Waymo-style vehicle AP by GT box length (IoU 0.7):",
+            "",
+            "| length (m) | L1 AP | L1 APH | L2 AP | L2 APH |",
+            "|---|---|---|---|---|",
+        ]
+        prefix = "VEHICLE_LENGTH_"
+        bins = [
+            k[len(prefix) : -len("_LEVEL_1")] for k in vl if k.startswith(prefix) and k.endswith("_LEVEL_1")
+        ]
+        for b in bins:
+            m1, m2 = vl.get(f"{prefix}{b}_LEVEL_1", {}), vl.get(f"{prefix}{b}_LEVEL_2", {})
+            lines.append(
+                f"| {b} | {_fmt(m1.get('AP'))} | {_fmt(m1.get('APH'))} | {_fmt(m2.get('AP'))} | "
+                f"{_fmt(m2.get('APH'))} |"
+            )
     else:
         lines.append("not available (fsd.eval.breakdowns has no vehicle_length_breakdown in this checkout)")
     return "\n".join(lines) + "\n"
