@@ -1,9 +1,9 @@
 """Benchmarks of the sparse ops (dynamic pooling, connected components, residual point probing).
 
-Writes three sections of docs/benchmarks.md: "dynamic pooling", "connected components", "residual point
-probing".
-Medians of repeated runs, milliseconds. ``--quick`` runs a reduced grid; ``--threads`` sets torch's intra-op
-threads (default 1: the benchmark machine is shared, and single-threaded numbers are the stable ones).
+Writes three sections of docs/benchmarks.md: "dynamic pooling", "connected components" and "residual point
+probing". Medians (and minima) of repeated, interleaved runs, milliseconds. ``--quick`` runs a reduced grid;
+``--threads`` sets torch's intra-op threads (default 1: the machine is shared, single-threaded numbers are the
+stable ones).
 """
 
 from __future__ import annotations
@@ -30,35 +30,43 @@ except ImportError:
     torch_scatter = None
 
 
-def median_ms(fn: Callable[[], object], repeat: int, warmup: int = 1) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
+def timings_ms(
+    fns: dict[str, Callable[[], object]], repeat: int, warmup: int = 1
+) -> dict[str, tuple[float, float]]:
+    """(median, min) milliseconds per function, the functions interleaved round by round.
+
+    Interleaving gives every method the same share of the shared machine's load; the minimum is what a run
+    without preemption costs (single-threaded runs of a few ms are often preempted for a whole time slice).
+    """
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    times: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times) * 1e3
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[k].append((time.perf_counter() - t0) * 1e3)
+    return {k: (statistics.median(v), min(v)) for k, v in times.items()}
 
 
 # --------------------------------------------------------------------------------------------- dynamic
 # pooling
-def _pool_case(x: torch.Tensor, ids: torch.Tensor, repeat: int) -> tuple[list[float | None], float]:
-    """Medians (ms): read once, scatter_amax, scatter_max, torch.scatter_reduce, torch_scatter; Groups
-    build."""
+def _pool_case(x: torch.Tensor, ids: torch.Tensor, repeat: int) -> dict[str, tuple[float, float]]:
+    """(median, min) ms: read once, scatter_amax, scatter_max, torch.scatter_reduce, torch_scatter, Groups."""
     n, c = x.shape
     groups = Groups.from_ids(ids, 100)
     idx = ids[:, None].expand(n, c)
-    times: list[float | None] = [
-        median_ms(lambda: x.amax(0), repeat),
-        median_ms(lambda: scatter_amax(x, groups), repeat),
-        median_ms(lambda: scatter_max(x, groups), repeat),
-        median_ms(lambda: torch.zeros(100, c).scatter_reduce_(0, idx, x, "amax", include_self=False), repeat),
-        None,
-    ]
+    fns: dict[str, Callable[[], object]] = {
+        "read": lambda: x.amax(0),
+        "ours": lambda: scatter_amax(x, groups),
+        "arg": lambda: scatter_max(x, groups),
+        "sr": lambda: torch.zeros(100, c).scatter_reduce_(0, idx, x, "amax", include_self=False),
+        "groups": lambda: Groups.from_ids(ids, 100),
+    }
     if torch_scatter is not None:
-        times[4] = median_ms(lambda: torch_scatter.scatter_max(x, ids, 0, dim_size=100), repeat)
-    return times, median_ms(lambda: Groups.from_ids(ids, 100), repeat)
+        fns["ts"] = lambda: torch_scatter.scatter_max(x, ids, 0, dim_size=100)
+    return timings_ms(fns, repeat)
 
 
 def pooling(quick: bool) -> str:
@@ -77,16 +85,20 @@ def pooling(quick: bool) -> str:
                 n = int(counts.sum())
                 label = f"[{lo}, {hi})"
                 if n * c > max_elems:
-                    rows.append([c, label, layout, n, "skipped (memory)", "", "", "", "", "", ""])
+                    rows.append([c, label, layout, n, "skipped (memory)", "", "", "", "", "", "", "", ""])
                     continue
                 ids = torch.repeat_interleave(torch.arange(100), counts)[torch.randperm(n, generator=gen)]
                 x = torch.randn(n, c, generator=gen)
                 repeat = 5 if n * c > 1 << 24 else (15 if n * c > 1 << 18 else 51)
-                times, t_groups = _pool_case(x, ids, repeat)
-                t_read, t_ours, t_arg, t_sr, t_ts = times
-                ts = "n/a" if t_ts is None else f"{t_ts:.3g}"
+                tm = _pool_case(x, ids, repeat)
+                t_groups = tm["groups"][0]
+                ts = f"{tm['ts'][0]:.3g}" if "ts" in tm else "n/a"
+                med = {k: v[0] for k, v in tm.items()}
+                best = {k: v[1] for k, v in tm.items()}
                 rows.append(
-                    [c, label, layout, n, t_read, t_ours, t_arg, t_sr, ts, t_ours / t_read, t_ours / t_sr]
+                    [c, label, layout, n, med["read"], med["ours"], med["arg"], med["sr"], ts]
+                    + [med["ours"] / med["read"], best["ours"] / best["read"]]
+                    + [med["ours"] / med["sr"], best["ours"] / best["sr"]]
                 )
                 print("pooling", rows[-1], flush=True)
     table = markdown_table(
@@ -100,8 +112,10 @@ def pooling(quick: bool) -> str:
             "ours scatter_max (+argmax) ms",
             "torch.scatter_reduce ms",
             "torch_scatter ms",
-            "ours / read once",
-            "ours / scatter_reduce",
+            "ours / read once (median)",
+            "(min)",
+            "ours / scatter_reduce (median)",
+            "(min)",
         ],
         rows,
     )
@@ -169,12 +183,28 @@ def ccl(quick: bool) -> str:
         ref = scipy_ccl(p, radius)
         ours = connected_components(pt, radius).numpy()
         same = bool(np.array_equal(ref, ours))  # scipy's labels are also in order of first appearance
-        t_scipy = median_ms(lambda: scipy_ccl(p, radius), repeat, warmup=0)  # noqa: B023
-        t_ours = median_ms(lambda: connected_components(pt, radius), repeat, warmup=0)  # noqa: B023
-        rows.append([name, radius, int(ref.max()) + 1, t_scipy, t_ours, t_scipy / t_ours, same])
+        tm = timings_ms(
+            {"scipy": lambda: scipy_ccl(p, radius), "ours": lambda: connected_components(pt, radius)},  # noqa: B023
+            repeat,
+            warmup=0,
+        )
+        (t_scipy, b_scipy), (t_ours, b_ours) = tm["scipy"], tm["ours"]
+        rows.append(
+            [name, radius, int(ref.max()) + 1, t_scipy, t_ours, t_scipy / t_ours, b_scipy / b_ours, same]
+        )
         print("ccl", rows[-1], flush=True)
     table = markdown_table(
-        ["points", "radius m", "components", "scipy ms", "ours ms", "speed-up", "identical partition"], rows
+        [
+            "points",
+            "radius m",
+            "components",
+            "scipy ms",
+            "ours ms",
+            "speed-up (median)",
+            "(min)",
+            "identical partition",
+        ],
+        rows,
     )
     note = (
         "scipy = `cKDTree.query_pairs(r, output_type='ndarray')` + `csgraph.connected_components` (its "
@@ -247,20 +277,42 @@ def rpp(quick: bool) -> str:
     kd = kdtree_probe(cur, base)
     dense = dense_probe(cur, base)
     same = bool(np.array_equal(ours.numpy(), kd) and torch.equal(ours, dense) and torch.equal(ours, bits))
-    repeat = 5
-    t_hash = median_ms(lambda: residual_points_with_info(cur, base, CELL, RANGE), repeat)
-    t_bits = median_ms(lambda: residual_points_with_info(cur, base, CELL, RANGE, method="bitset"), repeat)
-    t_kd = median_ms(lambda: kdtree_probe(cur, base), 3)
-    t_dense = median_ms(lambda: dense_probe(cur, base), repeat)
+    tm = timings_ms(
+        {
+            "hash": lambda: residual_points_with_info(cur, base, CELL, RANGE),
+            "bits": lambda: residual_points_with_info(cur, base, CELL, RANGE, method="bitset"),
+            "dense": lambda: dense_probe(cur, base),
+            "kd": lambda: kdtree_probe(cur, base),
+        },
+        5,
+    )
+    t_hash, t_bits, t_dense, t_kd = (tm[k][0] for k in ("hash", "bits", "dense", "kd"))
+    b_hash, b_bits, b_dense, b_kd = (tm[k][1] for k in ("hash", "bits", "dense", "kd"))
     grid_bytes = int(np.prod([round((RANGE[i + 3] - RANGE[i]) / CELL[i]) for i in range(3)]))
+    mib = info.memory_bytes / 2**20
     rows = [
-        ["ours: hash table (load factor 0.5)", t_hash, t_kd / t_hash, info.memory_bytes / 2**20, same],
-        ["ours: bit-packed occupancy", t_bits, t_kd / t_bits, binfo.memory_bytes / 2**20, same],
-        ["dense bool occupancy grid", t_dense, t_kd / t_dense, grid_bytes / 2**20, same],
-        ["KD-tree (cKDTree on base cells, query current)", t_kd, 1.0, float("nan"), same],
+        ["ours: hash table (load factor 0.5)", t_hash, t_kd / t_hash, b_kd / b_hash, mib, same],
+        [
+            "ours: bit-packed occupancy",
+            t_bits,
+            t_kd / t_bits,
+            b_kd / b_bits,
+            binfo.memory_bytes / 2**20,
+            same,
+        ],
+        ["dense bool occupancy grid", t_dense, t_kd / t_dense, b_kd / b_dense, grid_bytes / 2**20, same],
+        ["KD-tree (cKDTree on base cells, query current)", t_kd, 1.0, 1.0, float("nan"), same],
     ]
     print("rpp", rows, info, flush=True)
-    table = markdown_table(["method", "ms", "speed-up vs KD-tree", "table MiB", "identical output"], rows)
+    headers = [
+        "method",
+        "ms (median)",
+        "speed-up vs KD-tree (median)",
+        "(min)",
+        "table MiB",
+        "identical output",
+    ]
+    table = markdown_table(headers, rows)
     note = (
         f"Current frame {n // 1000}k points, 5 base frames x {n // 1000}k points (float32, already in the "
         "current "
@@ -279,7 +331,11 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     only = set(args.only or ["pooling", "ccl", "rpp"])
-    suffix = f"\n\ntorch threads: {args.threads}{' (quick grid)' if args.quick else ''}."
+    suffix = (
+        f"\n\ntorch threads: {args.threads}{' (quick grid)' if args.quick else ''}. Times are medians of "
+        "runs interleaved across methods; the (min) ratios use each method's fastest run. The machine is "
+        "shared (2 cores, several jobs): medians of runs of a few ms include preemption, minima do not."
+    )
     if "pooling" in only:
         write_section("dynamic pooling", pooling(args.quick) + suffix)
     if "ccl" in only:

@@ -162,11 +162,14 @@ def _first_appearance(labels: Tensor, num_labels: int) -> Tensor:
     """Relabel (N,) ids in ``[0, num_labels)`` to 0..K-1 in order of each id's lowest point index."""
     n = labels.numel()
     dev = labels.device
+    pos = torch.arange(n, device=dev)
     first = torch.full((num_labels,), n, dtype=torch.int64, device=dev)
-    first.scatter_reduce_(0, labels, torch.arange(n, device=dev), "amin")
-    rank = torch.empty_like(first)
-    rank[torch.argsort(first)] = torch.arange(num_labels, device=dev)
-    return rank[labels]
+    first.scatter_reduce_(0, labels, pos, "amin")
+    # No sort: a point opens a component when it is its label's first point; the running count of openers
+    # at a label's first point is that label's rank.
+    first_of_point = torch.index_select(first, 0, labels)
+    opened = torch.cumsum(first_of_point == pos, 0)
+    return torch.index_select(opened, 0, first_of_point) - 1
 
 
 def _take(x: Tensor, idx: Tensor) -> Tensor:
@@ -188,9 +191,12 @@ def _components_by_cells(p: Tensor, radius: float, group: Tensor) -> tuple[Tenso
     dev = p.device
     r2 = radius * radius
     side = radius / dim**0.5 * (1.0 - 1e-7)  # margin: in-cell distances stay < radius despite rounding
-    cell = torch.floor(p * (1.0 / side)).to(torch.int64)
-    cell = cell - cell.min(0).values + 2  # >= 2 so that neighbours (-2) stay >= 0 without wrapping
-    span = (cell.max(0).values + 3).tolist()
+    inv = 1.0 / side
+    # floor(p * inv) is monotone in p, so the cell range comes from the point range (one pass).
+    p_lo, p_hi = torch.aminmax(p, dim=0)
+    c_lo = torch.floor(p_lo * inv).to(torch.int64)
+    cell = torch.floor(p * inv).to(torch.int64) - (c_lo - 2)  # >= 2: neighbours (-2) stay >= 0, no wrapping
+    span = (torch.floor(p_hi * inv).to(torch.int64) - c_lo + 5).tolist()
     limit = int(group.max() + 1)
     for d in range(dim):
         limit *= int(span[d])
@@ -211,14 +217,10 @@ def _components_by_cells(p: Tensor, radius: float, group: Tensor) -> tuple[Tenso
     nc = ukey.numel()
     starts = torch.cumsum(counts, 0) - counts
     idx = cell_of[:, None].expand(n, dim)
-    # Per-cell bounding boxes of the actual points, as 2*dim rows (min x, min y, .., max x, ..) of length nc.
-    box = torch.cat(
-        [
-            ps.new_empty(nc, dim).scatter_reduce_(0, idx, ps, "amin", include_self=False),
-            ps.new_empty(nc, dim).scatter_reduce_(0, idx, ps, "amax", include_self=False),
-        ],
-        1,
-    ).T.contiguous()
+    # Per-cell bounding boxes of the actual points: 2*dim contiguous (nc,) tensors (min x, .., max x, ..).
+    lo_box = ps.new_empty(nc, dim).scatter_reduce_(0, idx, ps, "amin", include_self=False).T
+    hi_box = ps.new_empty(nc, dim).scatter_reduce_(0, idx, ps, "amax", include_self=False).T
+    box = [lo_box[d].contiguous() for d in range(dim)] + [hi_box[d].contiguous() for d in range(dim)]
     cells = torch.arange(nc, device=dev)
     # Candidate neighbour cell pairs: half of the 5^D neighbourhood, one row (all last-axis offsets -2..2) at
     # a time. Cells of one row are consecutive in the sorted keys, so one binary search per row offset finds
@@ -240,14 +242,16 @@ def _components_by_cells(p: Tensor, radius: float, group: Tensor) -> tuple[Tenso
         first = torch.searchsorted(ukey, (ukey[None, :] + (shifts[:, None] - 2)).flatten())
         src = cells.repeat(len(bases))
         top = (ukey[None, :] + (shifts[:, None] + 2)).flatten()
-        for t in range(5):
-            pos = (first + t).clamp_(max=nc - 1)
-            ok = (first + t < nc) & (_take(ukey, pos) <= top)
-            cand_a.append(src[ok])
-            cand_b.append(pos[ok])
+        # All five candidates at once, (5, K), and one nonzero for the valid ones.
+        pos = first[None, :] + torch.arange(5, device=dev)[:, None]
+        ok = (pos < nc) & (_take(ukey, pos.clamp(max=nc - 1).flatten()).view(5, -1) <= top[None, :])
+        hit = torch.nonzero(ok.flatten()).squeeze(1)
+        cand_a.append(_take(src, hit % src.numel()))
+        cand_b.append(_take(pos.flatten(), hit))
     a, b = torch.cat(cand_a), torch.cat(cand_b)
     # Bounding-box tests: all pairs within the radius (link), none possibly within (drop), or undecided.
-    ba, bb = box.index_select(1, a), box.index_select(1, b)
+    ba = [_take(v, a) for v in box]
+    bb = [_take(v, b) for v in box]
     far2 = torch.zeros(a.shape, dtype=p.dtype, device=dev)
     near2 = torch.zeros(a.shape, dtype=p.dtype, device=dev)
     for d in range(dim):
@@ -255,20 +259,20 @@ def _components_by_cells(p: Tensor, radius: float, group: Tensor) -> tuple[Tenso
         near = torch.maximum(bb[d] - ba[dim + d], ba[d] - bb[dim + d]).clamp_(min=0)
         far2 += far * far
         near2 += near * near
-    sure = far2 <= r2
-    maybe = (near2 <= r2) & ~sure
-    labels = _propagate(cells, a[sure], b[sure])
+    sure = torch.nonzero(far2 <= r2).squeeze(1)
+    maybe = torch.nonzero((near2 <= r2) & (far2 > r2)).squeeze(1)
+    labels = _propagate(cells, _take(a, sure), _take(b, sure))
     # Closest cell pairs first: they are the likeliest links, and each batch's links let later batches skip
     # cell pairs already connected. Batches grow geometrically, so there are O(log) of them.
-    by_gap = torch.argsort(near2[maybe])
-    ma, mb = _take(a[maybe], by_gap), _take(b[maybe], by_gap)
+    maybe = _take(maybe, torch.argsort(_take(near2, maybe)))
+    ma, mb = _take(a, maybe), _take(b, maybe)
     bounds = [0]
     while bounds[-1] < ma.numel():
         bounds.append(min(ma.numel(), max(_FIRST_BATCH, 2 * bounds[-1])))
     for lo, hi in zip(bounds[:-1], bounds[1:]):
         a, b = ma[lo:hi], mb[lo:hi]
-        open_ = _take(labels, a) != _take(labels, b)
-        a, b = a[open_], b[open_]
+        open_ = torch.nonzero(_take(labels, a) != _take(labels, b)).squeeze(1)
+        a, b = _take(a, open_), _take(b, open_)
         if a.numel() == 0:
             continue
         # Every point of cell a against every point of cell b (pairs expanded in bounded batches).
@@ -308,9 +312,9 @@ def _close_pairs(
         d2 = diff[:, 0] * diff[:, 0]
         for d in range(1, dim):
             d2 = d2 + diff[:, d] * diff[:, d]
-        close = d2 <= r2
-        out_i.append(a[close])
-        out_j.append(b[close])
+        close = torch.nonzero(d2 <= r2).squeeze(1)
+        out_i.append(_take(a, close))
+        out_j.append(_take(b, close))
         done = int(csum[hi - 1])
         lo = hi
     return torch.cat(out_i), torch.cat(out_j)
@@ -336,8 +340,8 @@ def _propagate(labels: Tensor, i: Tensor, j: Tensor) -> Tensor:
                 break
             new = jumped
         labels = new
-        differ = _take(labels, src) != _take(labels, dst)
-        src, dst = src[differ], dst[differ]
+        differ = torch.nonzero(_take(labels, src) != _take(labels, dst)).squeeze(1)
+        src, dst = _take(src, differ), _take(dst, differ)
     return labels
 
 
