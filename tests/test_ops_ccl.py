@@ -94,7 +94,7 @@ def test_never_across_batch_or_class() -> None:
     assert got.tolist() == [0, 1, 0, 1]
 
 
-@pytest.mark.parametrize(("dim", "radius"), [(2, 0.05), (3, 0.2)])
+@pytest.mark.parametrize(("dim", "radius"), [(2, 0.05), (2, 0.15), (3, 0.2), (3, 0.4)])
 def test_real_av2_sweep(av2_log: Path, dim: int, radius: float) -> None:
     sweep = sorted((av2_log / "sensors" / "lidar").glob("*.feather"))[0]
     table = feather.read_table(sweep, columns=["x", "y", "z"])

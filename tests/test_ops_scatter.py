@@ -56,6 +56,7 @@ def test_matches_loop_reference(n: int, m: int, c: int, seed: int, ties: bool) -
     assert torch.equal(groups.counts, torch.bincount(ids, minlength=m))
     assert torch.equal(ids[groups.order], torch.sort(ids, stable=True).values)
     assert int(groups.offsets[-1]) == n
+    assert torch.equal(groups.order[groups.inverse], torch.arange(n))
 
 
 def test_gradcheck_double() -> None:

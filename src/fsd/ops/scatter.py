@@ -67,6 +67,13 @@ class Groups:
         return self.num_groups
 
     @property
+    def inverse(self) -> Tensor:
+        """(N,) int64 position of each row in the sorted order (``order[inverse] == arange(N)``)."""
+        inv = torch.empty_like(self.order)
+        inv[self.order] = torch.arange(self.order.numel(), device=self.order.device)
+        return inv
+
+    @property
     def num_rows(self) -> int:
         return int(self.ids.numel())
 
