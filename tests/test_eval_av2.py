@@ -236,3 +236,58 @@ def test_bad_input_names_the_column() -> None:
         evaluate_av2(
             Av2Table.from_arrow(_table([], "num_interior_pts").cast(gt.to_arrow().schema), "gt"), pred
         )
+
+
+def test_roi_raster_matches_av2(av2_log: Path) -> None:
+    """Our ROI raster (no av2) against av2's on the real log map, at random city points."""
+    map_api = pytest.importorskip("av2.map.map_api", reason="av2 (optional) is not installed")
+    from fsd.eval.av2 import RoiRaster
+
+    ours = RoiRaster.from_map_dir(av2_log / "map")
+    avm = map_api.ArgoverseStaticMap.from_map_dir(av2_log / "map", build_raster=True)
+    assert np.array_equal(ours.drivable, avm.raster_drivable_area_layer.array)
+    rng = np.random.default_rng(0)
+    (x0, y0), (h, w) = ours.origin, ours.drivable.shape
+    pts = np.column_stack(
+        [rng.uniform(x0 - 10, x0 + w / 10 + 10, 100_000), rng.uniform(y0 - 10, y0 + h / 10 + 10, 100_000)]
+    )
+    inside = ours.contains(pts)
+    assert 0.05 < inside.mean() < 0.95
+    assert np.array_equal(inside, avm.get_raster_layer_points_boolean(pts, map_api.RasterLayerType.ROI))
+
+
+def test_roi_raster_dilation_without_av2(tmp_path: Path) -> None:
+    """A 20 m drivable square: the ROI reaches 5 m beyond it (pixel distance <= 50 at 10 px / m), but not
+    beyond the raster, which av2 sizes to the drivable areas' bounds + 1 m (two more squares widen it)."""
+    import json
+
+    from fsd.eval.av2 import RoiRaster
+
+    def square(x: float, y: float, size: float) -> list[dict[str, float]]:
+        return [
+            {"x": a, "y": b, "z": 0.0}
+            for a, b in ((x, y), (x + size, y), (x + size, y + size), (x, y + size))
+        ]
+
+    areas = {
+        "1": {"id": 1, "area_boundary": square(100.0, 200.0, 20.0)},
+        "2": {"id": 2, "area_boundary": square(80.0, 180.0, 2.0)},
+        "3": {"id": 3, "area_boundary": square(140.0, 240.0, 2.0)},
+    }
+    (tmp_path / "log_map_archive_x____PIT_city_1.json").write_text(json.dumps({"drivable_areas": areas}))
+    r = RoiRaster.from_map_dir(tmp_path)
+    pts = np.array(
+        [
+            [110.0, 210.0],
+            [124.95, 210.0],
+            [125.2, 210.0],
+            [110.0, 195.05],
+            [110.0, 194.8],
+            [123.4, 223.4],
+            [124.0, 224.0],
+            [0.0, 0.0],
+        ]
+    )
+    # (123.4, 223.4) is 4.8 m from the corner (120, 220): inside; (124, 224) is 5.66 m: outside.
+    assert r.contains(pts).tolist() == [True, True, False, True, False, True, False, False]
+    assert r.contains(np.array([[143.5, 241.0]])).tolist() == [False]  # within 5 m but off the raster

@@ -167,7 +167,7 @@ def test_av2_cli_bad_dataset_dir(av2_log: Path, tmp_path: Path, capsys: pytest.C
         ]
     )
     err = capsys.readouterr().err
-    assert rc == 2 and ("nowhere" in err or "av2 package" in err)
+    assert rc == 2 and "nowhere" in err
 
 
 def test_markdown_report(waymo_fixture: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

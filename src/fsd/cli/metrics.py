@@ -38,16 +38,13 @@ def run_waymo(args: argparse.Namespace) -> int:
 def run_av2(args: argparse.Namespace) -> int:
     gt = read_av2_table(args.gt, "gt")
     pred = read_av2_table(args.pred, "pred")
-    try:
-        metrics = av2_eval.evaluate_av2(
-            gt,
-            pred,
-            max_range_m=args.max_range,
-            dataset_dir=args.dataset_dir,
-            max_detections_per_category=args.max_detections,
-        )
-    except ImportError as e:  # ROI filtering needs the optional av2 package: one clear line, not a traceback
-        raise ValueError(str(e)) from e
+    metrics = av2_eval.evaluate_av2(
+        gt,
+        pred,
+        max_range_m=args.max_range,
+        dataset_dir=args.dataset_dir,
+        max_detections_per_category=args.max_detections,
+    )
     _write_json(args.out, av2_eval.metrics_to_json(metrics))
     print(av2_report(metrics, args.format))
     print(f"\nwrote {args.out}")
@@ -79,7 +76,7 @@ def add_parser(subparsers: Any) -> None:
         "--dataset-dir",
         type=Path,
         default=None,
-        help="split root with <log_id>/map: only objects in the region of interest count (needs av2)",
+        help="split root with <log_id>/map: only objects in the region of interest count",
     )
     a.add_argument(
         "--max-detections",

@@ -19,19 +19,24 @@ Rules (sources in ``docs/metrics.md``), per sweep and category:
 - a category without evaluated ground truth gets AP 0, ATE 2, ASE 1, AOE pi, CDS 0; ``AVERAGE_METRICS`` is the
   plain mean over the evaluated category list (26 competition categories by default).
 
-Region-of-interest filtering (``dataset_dir``) needs the ``av2`` package: the ROI raster is rasterised from
-the log's vector map and dilated by av2 itself (PIL / OpenCV), which this module does not re-implement.
+Region-of-interest filtering (``dataset_dir``) rebuilds av2's ROI raster from the log's vector map without
+av2: drivable-area polygons filled at 10 px / m with PIL (as av2 does), dilated by 5 m exactly (see
+``RoiRaster``); it is pixel-identical to av2's raster on the shared log.
 """
 
 from __future__ import annotations
 
+import json
+import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pyarrow.feather as feather
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation
 
@@ -95,38 +100,106 @@ def _cuboid_vertices(
     return np.einsum("nij,nkj->nki", rot, local) + translation[:, None, :]
 
 
-class RoiFilter:
-    """Region-of-interest test from each log's map (needs ``av2``: see the module docstring).
+RASTER_SCALE = 1 / 0.1  # av2's ONLINE_RASTER_RESOLUTION_SCALE: 10 pixels per metre
+ROI_DILATION_PX = 5.0 * RASTER_SCALE  # av2's ROI_ISOCONTOUR_GRID: drivable area dilated by 5 m
 
-    ``mask(table)`` -> (N,) bool: True when any cuboid vertex lies in the ROI raster (av2's rule).
+
+@dataclass(frozen=True)
+class RoiRaster:
+    """av2's ROI raster of one log map, queried exactly without building the dilated image.
+
+    drivable: (H, W) uint8 drivable-area mask at 10 px / m (PIL polygon fill + outline, as av2 rasterises it);
+    origin: (x_min, y_min) city metres of pixel (0, 0); boundary: cKDTree of drivable pixels with a
+    non-drivable 4-neighbour. A pixel is in the ROI when its Euclidean pixel distance to the drivable area is
+    <= 50 (av2 dilates with OpenCV's exact distance transform); the nearest drivable pixel of an outside pixel
+    is always a boundary pixel, so the tree answers exactly.
+    """
+
+    drivable: NDArray[np.uint8]
+    origin: tuple[int, int]
+    boundary: cKDTree
+
+    @staticmethod
+    def from_map_dir(map_dir: Path) -> RoiRaster:
+        files = sorted(map_dir.glob("log_map_archive_*.json"))
+        if not files:
+            raise FileNotFoundError(f"{map_dir}: no log_map_archive_*.json vector map")
+        areas = json.loads(files[0].read_text()).get("drivable_areas")
+        if not areas:
+            raise ValueError(f"{files[0]}: no 'drivable_areas' in the vector map")
+        polys = [np.array([[v["x"], v["y"]] for v in a["area_boundary"]], float) for a in areas.values()]
+        pts = np.concatenate(polys)
+        x_min, y_min = math.floor(pts[:, 0].min()), math.floor(pts[:, 1].min())
+        x_max, y_max = math.ceil(pts[:, 0].max()), math.ceil(pts[:, 1].max())
+        h, w = int((y_max - y_min + 1) * RASTER_SCALE), int((x_max - x_min + 1) * RASTER_SCALE)
+        from PIL import Image, ImageDraw  # matplotlib's dependency; only needed for ROI filtering
+
+        img = Image.new("L", size=(w, h), color=0)
+        draw = ImageDraw.Draw(img)
+        for p in polys:
+            q = np.round((p - np.array([x_min, y_min])) * RASTER_SCALE).astype(np.int32)
+            draw.polygon([(int(x), int(y)) for x, y in q], outline=1, fill=1)
+        da = np.asarray(img, dtype=np.uint8)
+        pad = np.pad(da, 1, constant_values=1)  # outside the image is not "non-drivable" for a neighbour test
+        interior = pad[:-2, 1:-1] & pad[2:, 1:-1] & pad[1:-1, :-2] & pad[1:-1, 2:]
+        by, bx = np.nonzero(da & (1 - interior))
+        return RoiRaster(da, (x_min, y_min), cKDTree(np.column_stack([bx, by]).astype(float)))
+
+    def contains(self, xy_city: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """(N,) bool for (N, 2) city coordinates (metres): av2's ``get_raster_layer_points_boolean(ROI)``."""
+        pix = ((xy_city - np.array(self.origin, float)) * RASTER_SCALE).astype(np.int64)
+        h, w = self.drivable.shape
+        valid = (pix[:, 0] >= 0) & (pix[:, 0] < w) & (pix[:, 1] >= 0) & (pix[:, 1] < h)
+        out = np.zeros(len(pix), bool)
+        vi = np.flatnonzero(valid)
+        on_da = self.drivable[pix[vi, 1], pix[vi, 0]] == 1
+        out[vi[on_da]] = True
+        rest = vi[~on_da]
+        if len(rest) and self.boundary.n:
+            d, _ = self.boundary.query(
+                pix[rest].astype(float), k=1, distance_upper_bound=ROI_DILATION_PX + 0.5
+            )
+            out[rest] = np.asarray(d) <= ROI_DILATION_PX + 1e-9  # squared distances are integers
+        return out
+
+
+def read_city_poses(log_dir: Path) -> dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]]:
+    """timestamp_ns -> (rotation (3, 3), translation (3,)) of city_SE3_egovehicle.feather."""
+    path = log_dir / "city_SE3_egovehicle.feather"
+    if not path.exists():
+        raise FileNotFoundError(f"no ego poses: {path}")
+    t = feather.read_table(path)
+    cols = {
+        c: t.column(c).to_numpy() for c in ("timestamp_ns", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m")
+    }
+    rot = Rotation.from_quat(np.column_stack([cols["qx"], cols["qy"], cols["qz"], cols["qw"]])).as_matrix()
+    trans = np.column_stack([cols["tx_m"], cols["ty_m"], cols["tz_m"]])
+    return {int(ts): (rot[i], trans[i]) for i, ts in enumerate(cols["timestamp_ns"])}
+
+
+class RoiFilter:
+    """Region-of-interest test from each log's map, as av2's ``compute_objects_in_roi_mask``.
+
+    ``mask(table)`` -> (N,) bool: True when any cuboid vertex lies in the ROI raster. Needs
+    ``<dataset_dir>/<log_id>/map/log_map_archive_*.json`` and ``city_SE3_egovehicle.feather``; not av2.
     """
 
     def __init__(self, dataset_dir: str | Path) -> None:
-        try:
-            from av2.map.map_api import ArgoverseStaticMap, RasterLayerType
-            from av2.utils.io import read_city_SE3_ego
-        except ImportError as e:  # pragma: no cover - depends on the optional package
-            raise ImportError(
-                "ROI filtering (--dataset-dir) needs the av2 package (pip install --no-deps av2==0.3.6 "
-                "plus its evaluator imports: see docs/metrics.md)"
-            ) from e
         self._root = Path(dataset_dir)
         if not self._root.is_dir():
             raise FileNotFoundError(f"dataset directory not found: {self._root}")
-        self._avm_cls, self._layer, self._read_poses = (
-            ArgoverseStaticMap,
-            RasterLayerType.ROI,
-            read_city_SE3_ego,
-        )
-        self._cache: dict[str, tuple[object, dict[int, object]]] = {}
+        self._cache: dict[
+            str, tuple[RoiRaster, dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]]]
+        ] = {}
 
-    def _log(self, log_id: str) -> tuple[object, dict[int, object]]:
+    def _log(
+        self, log_id: str
+    ) -> tuple[RoiRaster, dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]]]:
         if log_id not in self._cache:
             log_dir = self._root / log_id
             if not (log_dir / "map").is_dir():
                 raise FileNotFoundError(f"log {log_id}: no map folder under {log_dir}")
-            avm = self._avm_cls.from_map_dir(log_dir / "map", build_raster=True)
-            self._cache[log_id] = (avm, self._read_poses(log_dir))
+            self._cache[log_id] = (RoiRaster.from_map_dir(log_dir / "map"), read_city_poses(log_dir))
         return self._cache[log_id]
 
     def mask(self, table: Av2Table) -> NDArray[np.bool_]:
@@ -135,14 +208,13 @@ class RoiFilter:
         for key in np.unique(keys):
             rows = np.flatnonzero(keys == key)
             log_id, ts = str(key).rsplit(":", 1)
-            avm, poses = self._log(log_id)
+            raster, poses = self._log(log_id)
             if int(ts) not in poses:
                 raise KeyError(f"log {log_id}: no ego pose at timestamp_ns {ts}")
-            pose = poses[int(ts)]
+            rot, trans = poses[int(ts)]
             verts = _cuboid_vertices(table.translation[rows], table.dims[rows], table.quat_wxyz[rows])
-            city = verts.reshape(-1, 3) @ np.asarray(pose.rotation).T + np.asarray(pose.translation)  # type: ignore[attr-defined]
-            inside = avm.get_raster_layer_points_boolean(city[:, :2], self._layer)  # type: ignore[attr-defined]
-            out[rows] = np.asarray(inside, bool).reshape(-1, 8).any(axis=1)
+            city = verts.reshape(-1, 3) @ rot.T + trans
+            out[rows] = raster.contains(city[:, :2]).reshape(-1, 8).any(axis=1)
         return out
 
 
