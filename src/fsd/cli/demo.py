@@ -12,10 +12,13 @@ import json
 import logging
 import os
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from fsd.data.dataset import DetectionDataset
+    from fsd.engine.config import RunConfig
     from fsd.structures import Detections, Frame
 
 log = logging.getLogger(__name__)
@@ -30,12 +33,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         description="End to end on CPU in about 10 minutes: synthetic logs -> fsd train small -> fsd eval.",
     )
     p.add_argument("--out", default="runs/demo", help="output folder (data/, train/, eval/, report.md)")
-    p.add_argument("--train-logs", type=int, default=6, help="synthetic training logs")
-    p.add_argument("--val-logs", type=int, default=2, help="held-out synthetic logs for evaluation")
-    p.add_argument("--frames", type=int, default=10, help="sweeps per training log")
-    p.add_argument("--val-frames", type=int, default=5, help="sweeps per held-out log")
+    p.add_argument("--train-logs", type=int, default=16, help="synthetic training logs")
+    p.add_argument("--val-logs", type=int, default=4, help="held-out synthetic logs for evaluation")
+    p.add_argument("--frames", type=int, default=5, help="sweeps per training log")
+    p.add_argument("--val-frames", type=int, default=3, help="sweeps per held-out log")
     p.add_argument("--range", type=float, default=40.0, dest="max_range", help="sensor range, metres")
-    p.add_argument("--steps", type=int, default=None, help="training steps (default: the config's)")
+    p.add_argument("--steps", type=int, default=None, help="training steps (default: fit the budget)")
     p.add_argument("--budget-minutes", type=float, default=10.0, help="whole-demo wall-clock budget")
     p.add_argument("--config", default="small", help="run config (default: the packaged small config)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
@@ -59,6 +62,34 @@ def _synthesize(args: argparse.Namespace, data: Path) -> dict[str, float]:
         # Another seed: held-out worlds share nothing with the training ones.
         write_dataset(data, "val", args.val_logs, args.val_frames, seed=args.seed + 1000, **kw)
     return {"synthesize_s": time.monotonic() - t0}
+
+
+def _seconds_per_step(cfg: RunConfig, dataset: DetectionDataset, steps: int = 3) -> float:
+    """Median wall time of a training step (data, forward, backward, update) of a throwaway model."""
+    import torch
+
+    from fsd.data.dataset import collate
+    from fsd.engine.checkpoint import build_model
+    from fsd.engine.train import build_optimizer
+
+    state = torch.get_rng_state()
+    model = build_model(cfg.model)
+    model.train()
+    opt = build_optimizer(model, cfg.train)
+    bs = cfg.train.batch_size
+    times = []
+    for k in range(steps + 1):
+        t0 = time.monotonic()
+        idx = [(k * bs + j) % len(dataset) for j in range(bs)]
+        batch = collate([dataset[i] for i in idx], dataset.class_map, cfg.model.point_channels)
+        loss = model(batch, k)["loss"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if k:  # the first step pays one-off costs
+            times.append(time.monotonic() - t0)
+    torch.set_rng_state(state)  # the real run starts from the same RNG state as without calibration
+    return float(sorted(times)[len(times) // 2])
 
 
 def _bev_images(out: Path, frames: list[Frame], dets: list[Detections], count: int, thr: float) -> list[Path]:
@@ -123,6 +154,17 @@ def run(args: argparse.Namespace) -> int:
     n_val = sum(len(s) for s in val_sequences)
     eval_allowance = 20.0 + 4.0 * n_val
     train_budget = budget_s - (time.monotonic() - t_start) - eval_allowance
+    calibrated = None
+    if args.steps is None:
+        # Fill the budget on whatever machine this is: time a few steps, then fix max_steps (the run itself
+        # stays deterministic given its step count; the time budget below is only a safety net).
+        t0 = time.monotonic()
+        sec_per_step = _seconds_per_step(cfg, dataset)
+        timings["calibrate_s"] = time.monotonic() - t0
+        train_budget -= timings["calibrate_s"]
+        calibrated = max(10, int(0.9 * train_budget / sec_per_step))
+        cfg = replace(cfg, train=replace(cfg.train, max_steps=calibrated))
+        log.info("calibration: %.2f s per step -> %d steps", sec_per_step, calibrated)
     log.info("training for at most %.0f s (%d samples)", train_budget, len(dataset))
     result = train(cfg, model, dataset, out / "train", info=DistInfo(), time_budget_s=max(train_budget, 30.0))
     timings["train_s"] = result.seconds
@@ -156,6 +198,7 @@ def run(args: argparse.Namespace) -> int:
         f"{args.max_range:.0f} m "
         "range, occlusion / clutter / range falloff on",
         f"- training: {result.step} steps of batch {cfg.train.batch_size}"
+        + (f" (step count calibrated to the budget: {calibrated})" if calibrated else "")
         + (" (stopped early: time budget spent)" if result.stopped_early else "")
         + f", loss {first:.3f} -> {last:.3f}, copy-paste "
         + ("on" if dataset.database is not None else "off"),
