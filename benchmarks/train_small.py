@@ -38,7 +38,9 @@ def make_frames(cache: Path, logs: range, frames_per_log: int, stride: int) -> l
         if f.exists():
             out.append(pickle.loads(f.read_bytes()))
             continue
-        frames = list(simulate_log(WorldConfig.cpu_demo(), seed=1234, num_frames=frames_per_log * stride, log_index=i))
+        frames = list(
+            simulate_log(WorldConfig.cpu_demo(), seed=1234, num_frames=frames_per_log * stride, log_index=i)
+        )
         frames = frames[::stride]
         f.write_bytes(pickle.dumps(frames))
         out.append(frames)
@@ -93,10 +95,11 @@ def evaluate(model: FSD, frames: list[Frame], cfg: FSDConfig, cmap: ClassMap) ->
     for i in range(len(ds)):
         fr = ds[i]
         batch = collate([fr], cmap, cfg.point_channels)
-        det = model.predict(batch)[0]
-        assert isinstance(det, object)
-        m = det.labels == vid  # type: ignore[union-attr]
-        preds.append((det.boxes[m].double().numpy(), det.scores[m].double().numpy()))  # type: ignore[union-attr]
+        out = model.predict(batch)
+        assert isinstance(out, list)
+        det = out[0]
+        m = det.labels == vid
+        preds.append((det.boxes[m].double().numpy(), det.scores[m].double().numpy()))
         lab = cmap.indices(fr.class_names)
         gm = lab == vid
         gts.append((fr.boxes.tensor[gm, :7], fr.num_interior_pts[gm]))
@@ -123,7 +126,9 @@ def main() -> None:
     ap.add_argument("--encoder", choices=["unet", "sst"], default=None)
     ap.add_argument("--variant", choices=["plain", "agg", "nogc", "fsd"], default=None)
     ap.add_argument("--voxel", type=float, nargs=3, default=None)
-    ap.add_argument("--set", nargs="*", default=[], help="dotted model overrides, e.g. grouping.warmup_iters=50")
+    ap.add_argument(
+        "--set", nargs="*", default=[], help="dotted model overrides, e.g. grouping.warmup_iters=50"
+    )
     ap.add_argument("--cache", type=Path, default=Path("/tmp/fsd_train_small_cache"))
     ap.add_argument("--out", type=Path, default=None, help="write the result JSON here")
     args = ap.parse_args()
@@ -153,8 +158,11 @@ def main() -> None:
     model.train()
     decay = [p for n, p in model.named_parameters() if p.ndim > 1]
     no_decay = [p for n, p in model.named_parameters() if p.ndim <= 1]
-    opt = torch.optim.AdamW([{"params": decay, "weight_decay": 0.01}, {"params": no_decay, "weight_decay": 0.0}],
-                            lr=args.lr, betas=(0.9, 0.99))
+    opt = torch.optim.AdamW(
+        [{"params": decay, "weight_decay": 0.01}, {"params": no_decay, "weight_decay": 0.0}],
+        lr=args.lr,
+        betas=(0.9, 0.99),
+    )
     budget = args.minutes * 60
     # Step time is unknown up front: schedule on elapsed time (one-cycle over the wall budget).
     start = time.time()
@@ -180,11 +188,14 @@ def main() -> None:
         losses["loss"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
         opt.step()
-        hist.append(float(losses["loss"]))
+        hist.append(float(losses["loss"].detach()))
         if step % 20 == 0:
             parts = " ".join(f"{k[5:]}={float(v):.3f}" for k, v in losses.items() if k != "loss")
-            print(f"step {step} t={time.time() - start:.0f}s lr={lr:.2e} loss={np.mean(hist[-20:]):.3f} {parts}",
-                  flush=True)
+            print(
+                f"step {step} t={time.time() - start:.0f}s lr={lr:.2e} "
+                f"loss={np.mean(hist[-20:]):.3f} {parts}",
+                flush=True,
+            )
         step += 1
     train_s = time.time() - start
     model.eval()
@@ -192,8 +203,12 @@ def main() -> None:
     res.update({"steps": step, "train_s": train_s, "frames_per_s": step * args.batch / train_s})
     print(json.dumps(res), flush=True)
     if args.out:
-        args.out.write_text(json.dumps({"result": res, "args": vars(args) | {"cache": str(args.cache),
-                                                                               "out": str(args.out)}}, indent=1))
+        args.out.write_text(
+            json.dumps(
+                {"result": res, "args": vars(args) | {"cache": str(args.cache), "out": str(args.out)}},
+                indent=1,
+            )
+        )
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ import torch
 
 from fsd.data.transforms import points_in_boxes as np_points_in_boxes
 from fsd.models.box_coding import decode_group, decode_residual, encode_group, encode_residual
-from fsd.models.config import GroupingConfig, SIRConfig, SSTConfig, UNetConfig
+from fsd.models.config import GroupingConfig, SegVoteConfig, SSTConfig, UNetConfig
 from fsd.models.encoders.sst import SSTEncoder, window_partition
 from fsd.models.encoders.voxel_feature import DynamicVFE, make_grid
 from fsd.models.group_correction import points_in_rois, roi_geometry
@@ -20,7 +20,6 @@ from fsd.models.grouping import make_groups, pre_voxelize, score_buffer, select_
 from fsd.models.heads import assign_groups_to_gt
 from fsd.models.losses import paper_iou_label, release_iou_label
 from fsd.models.segmentation import BACKGROUND, IGNORE, SegVoteHead, decode_votes, encode_votes, point_targets
-from fsd.models.config import SegVoteConfig
 from fsd.models.sir import SIRBlock
 from fsd.ops.scatter import Groups
 
@@ -59,8 +58,9 @@ def test_box_codes_round_trip():
     ahead = rois.clone()
     ahead[:, 0] += rois[:, 6].cos()
     ahead[:, 1] += rois[:, 6].sin()
-    torch.testing.assert_close(encode_residual(ahead, rois)[:, :3],
-                               torch.tensor([1.0, 0, 0], dtype=torch.float64).expand(50, 3))
+    torch.testing.assert_close(
+        encode_residual(ahead, rois)[:, :3], torch.tensor([1.0, 0, 0], dtype=torch.float64).expand(50, 3)
+    )
 
 
 def test_vfe_matches_reference():
@@ -77,7 +77,7 @@ def test_vfe_matches_reference():
     for v in range(0, len(key), 7):
         m = grid.point2voxel == v
         p = pts[m]
-        centre = (grid.coords[v, [3, 2, 1]].float() + 0.5)
+        centre = grid.coords[v, [3, 2, 1]].float() + 0.5
         f = torch.cat([p, p[:, :3] - p[:, :3].mean(0), p[:, :3] - centre], 1)
         h1 = vfe.layers[0](f)
         f2 = torch.cat([h1, h1.max(0).values.expand_as(h1)], 1)
@@ -87,8 +87,13 @@ def test_vfe_matches_reference():
 
 def test_point_targets_and_vote_loss_masking():
     g = torch.Generator().manual_seed(3)
-    boxes = torch.tensor([[0.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.3], [6.0, 0.0, 0.0, 1.0, 1.0, 1.8, 0.0],
-                          [0.0, 6.0, 0.0, 2.0, 2.0, 2.0, 0.0]])
+    boxes = torch.tensor(
+        [
+            [0.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.3],
+            [6.0, 0.0, 0.0, 1.0, 1.0, 1.8, 0.0],
+            [0.0, 6.0, 0.0, 2.0, 2.0, 2.0, 0.0],
+        ]
+    )
     labels = torch.tensor([0, 1, -1])
     xyz = torch.rand(500, 3, generator=g) * torch.tensor([12.0, 12.0, 2.0]) - torch.tensor([3.0, 3.0, 1.0])
     b = torch.zeros(500, dtype=torch.long)
@@ -133,8 +138,15 @@ def test_pre_voxelize_averages_fields():
 
 
 def test_foreground_selection_warmup_threshold_and_buffer():
-    cfg = GroupingConfig(score_thresholds=(0.5, 0.5), warmup_iters=10, warmup_topk=(2, 1), buffer_start=0.2,
-                         buffer_decay_iters=10, vote_voxel_sizes=(0.1, 0.1), connect_dists=(0.5, 0.5))
+    cfg = GroupingConfig(
+        score_thresholds=(0.5, 0.5),
+        warmup_iters=10,
+        warmup_topk=(2, 1),
+        buffer_start=0.2,
+        buffer_decay_iters=10,
+        vote_voxel_sizes=(0.1, 0.1),
+        connect_dists=(0.5, 0.5),
+    )
     scores = torch.tensor([[0.9, 0.1], [0.8, 0.6], [0.1, 0.65], [0.05, 0.01], [0.02, 0.03]])
     b = torch.tensor([0, 0, 0, 1, 1])
     pi, ci = select_foreground(scores, b, 2, cfg, step=0, training=True)
@@ -151,8 +163,13 @@ def test_foreground_selection_warmup_threshold_and_buffer():
 
 
 def test_grouping_ccl_per_class_and_sample():
-    cfg = GroupingConfig(score_thresholds=(0.5, 0.5), warmup_topk=(1, 1), vote_voxel_sizes=(0.3, 0.05),
-                         connect_dists=(0.6, 0.1), min_votes=2)
+    cfg = GroupingConfig(
+        score_thresholds=(0.5, 0.5),
+        warmup_topk=(1, 1),
+        vote_voxel_sizes=(0.3, 0.05),
+        connect_dists=(0.6, 0.1),
+        min_votes=2,
+    )
     # class 0: two clusters 0.5 m apart (one group at 0.6 m), plus a lone vote (dropped: < 2 votes)
     c0 = torch.tensor([[0.0, 0.0], [0.05, 0.02], [0.5, 0.0], [0.52, 0.03], [10.0, 10.0]])
     # class 1: the same two clusters but 0.1 m distance -> two groups
@@ -165,8 +182,9 @@ def test_grouping_ccl_per_class_and_sample():
     assert 4 not in g.point_idx.tolist()
     assert sorted(g.group_class.tolist()) == [0, 1, 1]
     # same centres in two samples never merge
-    g2 = make_groups(torch.arange(4), torch.zeros(4, dtype=torch.long), centres[:4],
-                     torch.tensor([0, 0, 1, 1]), 2, cfg)
+    g2 = make_groups(
+        torch.arange(4), torch.zeros(4, dtype=torch.long), centres[:4], torch.tensor([0, 0, 1, 1]), 2, cfg
+    )
     assert g2.num_groups == 2 and sorted(g2.group_batch.tolist()) == [0, 1]
     # group centre is the mean voted centre of its members
     for m in range(g.num_groups):
@@ -225,11 +243,14 @@ def test_roi_geometry_and_points_in_rois_copies():
     outside = roi_geometry(torch.tensor([[0.0, 2.1, 0.0]]), rois[:1])
     assert outside[0, 9] == 1.0
     pts = torch.tensor([[0.5, 0.0, 0.0], [2.5, 0.0, 0.0], [-5.0, 0.0, 0.0]])
-    pi, ri = points_in_rois(pts, torch.zeros(3, dtype=torch.long), rois, torch.zeros(2, dtype=torch.long), 10, False)
+    pi, ri = points_in_rois(
+        pts, torch.zeros(3, dtype=torch.long), rois, torch.zeros(2, dtype=torch.long), 10, False
+    )
     assert sorted(zip(pi.tolist(), ri.tolist())) == [(0, 0), (0, 1), (1, 1)]
     many = torch.rand(200, 3) - 0.5
-    pi, ri = points_in_rois(many, torch.zeros(200, dtype=torch.long), rois, torch.zeros(2, dtype=torch.long), 16,
-                            True)
+    pi, ri = points_in_rois(
+        many, torch.zeros(200, dtype=torch.long), rois, torch.zeros(2, dtype=torch.long), 16, True
+    )
     assert torch.bincount(ri, minlength=2).tolist() == [16, 16]
 
 
@@ -237,7 +258,9 @@ def test_soft_iou_labels():
     iou = torch.tensor([0.0, 0.25, 0.5, 0.75, 1.0])
     torch.testing.assert_close(paper_iou_label(iou), torch.tensor([0.0, 0.0, 0.5, 1.0, 1.0]))
     pos, neg = torch.full((5,), 0.8), torch.full((5,), 0.2)
-    torch.testing.assert_close(release_iou_label(iou, pos, neg), torch.tensor([0.0, 0.05 / 0.6, 0.5, 0.55 / 0.6, 1.0]))
+    torch.testing.assert_close(
+        release_iou_label(iou, pos, neg), torch.tensor([0.0, 0.05 / 0.6, 0.5, 0.55 / 0.6, 1.0])
+    )
 
 
 def test_sst_windows_and_locality():
@@ -248,7 +271,9 @@ def test_sst_windows_and_locality():
     win_s, _ = window_partition(coords, (12, 12), shift=True)
     assert win_s[1] == win_s[2]
     # attention never crosses windows: with one layer, changing a voxel in another window changes nothing
-    enc = SSTEncoder(4, SSTConfig(d_model=16, num_heads=2, num_layers=1, ffn_channels=16, out_channels=8), 1).eval()
+    enc = SSTEncoder(
+        4, SSTConfig(d_model=16, num_heads=2, num_layers=1, ffn_channels=16, out_channels=8), 1
+    ).eval()
     feats = torch.randn(4, 4, requires_grad=True)
     out = enc(feats, coords)
     assert out.shape == (4, 8)
@@ -265,9 +290,15 @@ def test_sparse_unet_shapes_and_gradients():
     from fsd.models.encoders.sparse_unet import SparseUNet
 
     g = torch.Generator().manual_seed(5)
-    coords = torch.unique(torch.cat([torch.randint(0, 2, (150, 1), generator=g),
-                                     torch.randint(0, 8, (150, 3), generator=g)], 1), dim=0)
-    net = SparseUNet(4, UNetConfig(stage_channels=(4, 8, 8), stage_blocks=(1, 1, 1), out_channels=6), (8, 8, 8))
+    coords = torch.unique(
+        torch.cat(
+            [torch.randint(0, 2, (150, 1), generator=g), torch.randint(0, 8, (150, 3), generator=g)], 1
+        ),
+        dim=0,
+    )
+    net = SparseUNet(
+        4, UNetConfig(stage_channels=(4, 8, 8), stage_blocks=(1, 1, 1), out_channels=6), (8, 8, 8)
+    )
     feats = torch.randn(coords.shape[0], 4, requires_grad=True)
     out = net(feats, coords, 2)
     assert out.shape == (coords.shape[0], 6) and torch.isfinite(out).all()

@@ -1,6 +1,7 @@
 """Box codes. Boxes are (x, y, z, l, w, h, yaw), gravity centre, yaw CCW from +x (metres, radians).
 
-Group code (stage 1), relative to a group centre c: [x - cx, y - cy, z - cz, log l, log w, log h, sin yaw, cos yaw].
+Group code (stage 1), relative to a group centre c: [x - cx, y - cy, z - cz, log l, log w, log h, sin yaw,
+cos yaw].
 Residual code (stage 2), in the canonical frame of a RoI r: [R(-yaw_r)(x - x_r), log(l/l_r), log(w/w_r),
 log(h/h_r), sin(yaw - yaw_r), cos(yaw - yaw_r)].
 """
@@ -16,9 +17,7 @@ _MIN_SIZE = 1e-3
 def encode_group(boxes: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
     """boxes (M, 7), centres (M, 3) -> codes (M, 8)."""
     dims = boxes[:, 3:6].clamp(min=_MIN_SIZE)
-    return torch.cat(
-        [boxes[:, :3] - centres, dims.log(), boxes[:, 6:7].sin(), boxes[:, 6:7].cos()], dim=1
-    )
+    return torch.cat([boxes[:, :3] - centres, dims.log(), boxes[:, 6:7].sin(), boxes[:, 6:7].cos()], dim=1)
 
 
 def decode_group(codes: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:

@@ -1,6 +1,7 @@
 """Typed, frozen configs of the FSD model.
 
-Defaults are the authors' Waymo settings (see ``/work/shared/reference/authors_settings.md``); :func:`small_config`
+Defaults are the authors' Waymo settings (see ``/work/shared/reference/authors_settings.md``);
+:func:`small_config`
 is a CPU preset for tests and the demo. Per-class tuples follow ``FSDConfig.class_names`` order.
 """
 
@@ -15,15 +16,18 @@ Variant = Literal["plain", "agg", "nogc", "fsd"]
 
 @dataclass(frozen=True)
 class VFEConfig:
-    """Dynamic voxel feature encoder: per point [raw channels, offset to voxel mean, offset to voxel centre]."""
+    """Dynamic voxel feature encoder: per point [raw channels, offset to voxel mean, offset to voxel
+    centre]."""
 
     channels: tuple[int, ...] = (64, 64)
 
 
 @dataclass(frozen=True)
 class UNetConfig:
-    """Part-A2-style sparse U-Net. ``stage_channels[i]`` / ``stage_blocks[i]``: width and number of submanifold
-    convs of stage i; every stage after the first opens with a stride-2 sparse conv (that conv counts as a block)."""
+    """Part-A2-style sparse U-Net. ``stage_channels[i]`` / ``stage_blocks[i]``: width and number of
+    submanifold
+    convs of stage i; every stage after the first opens with a stride-2 sparse conv (that conv counts as a
+    block)."""
 
     stage_channels: tuple[int, ...] = (64, 64, 64, 128, 256)
     stage_blocks: tuple[int, ...] = (1, 3, 3, 3, 3)
@@ -81,7 +85,8 @@ class GroupingConfig:
 
 @dataclass(frozen=True)
 class SIRConfig:
-    """Sparse instance recognition: ``num_blocks`` blocks of Eq. 1-2, each with two LinNormAct of ``hidden``."""
+    """Sparse instance recognition: ``num_blocks`` blocks of Eq. 1-2, each with two LinNormAct of
+    ``hidden``."""
 
     num_blocks: int = 3
     hidden: int = 128
@@ -133,7 +138,8 @@ class GroupCorrectionConfig:
 class FSDConfig:
     """The whole detector. ``variant`` switches the paper's ablations:
 
-    plain: predict from each foreground voxel; agg: pool groups without SIR; nogc: no group correction; fsd: full.
+    plain: predict from each foreground voxel; agg: pool groups without SIR; nogc: no group correction; fsd:
+    full.
     """
 
     class_names: tuple[str, ...] = ("Vehicle", "Pedestrian", "Cyclist")
@@ -173,7 +179,9 @@ class FSDConfig:
             raise ValueError(f"FSDConfig.point_range {r} must be (xmin, ymin, zmin, xmax, ymax, zmax)")
         u = self.encoder.unet
         if len(u.stage_channels) != len(u.stage_blocks) or not u.stage_channels:
-            raise ValueError("FSDConfig.encoder.unet: stage_channels and stage_blocks must have the same length")
+            raise ValueError(
+                "FSDConfig.encoder.unet: stage_channels and stage_blocks must have the same length"
+            )
 
 
 def waymo_config() -> FSDConfig:
@@ -182,7 +190,8 @@ def waymo_config() -> FSDConfig:
 
 
 def small_config(**overrides: object) -> FSDConfig:
-    """CPU preset for tests and the demo: Vehicle/Pedestrian/Cyclist, x/y/z/intensity, a 3-stage 16/32/64 U-Net,
+    """CPU preset for tests and the demo: Vehicle/Pedestrian/Cyclist, x/y/z/intensity, a 3-stage 16/32/64
+    U-Net,
     SIR hidden 64, short warm-up. Keyword overrides replace top-level fields."""
     cfg = FSDConfig(
         class_names=("Vehicle", "Pedestrian", "Cyclist"),
@@ -195,7 +204,9 @@ def small_config(**overrides: object) -> FSDConfig:
             voxel_size=(0.3, 0.3, 0.3),
             vfe=VFEConfig(channels=(16, 32)),
             unet=UNetConfig(stage_channels=(16, 32, 64), stage_blocks=(1, 2, 2), out_channels=32),
-            sst=SSTConfig(d_model=32, num_heads=4, num_layers=2, ffn_channels=64, window=(12, 12), out_channels=32),
+            sst=SSTConfig(
+                d_model=32, num_heads=4, num_layers=2, ffn_channels=64, window=(12, 12), out_channels=32
+            ),
         ),
         seg=SegVoteConfig(hidden=(64,)),
         grouping=GroupingConfig(

@@ -34,7 +34,8 @@ class Intermediate:
 
     xyz (N, 3) / batch_idx (N,): the points kept by the range crop; seg_scores (N, K) probabilities;
     votes (N, 3K) metric offsets; grouping: the groups (indices into the pre-voxelized points ``pre_xyz``);
-    proposals: stage-1 boxes (R, 7) after NMS with ``proposal_scores`` / ``proposal_labels`` / ``proposal_batch``;
+    proposals: stage-1 boxes (R, 7) after NMS with ``proposal_scores`` / ``proposal_labels`` /
+    ``proposal_batch``;
     timings: seconds per stage.
     """
 
@@ -117,16 +118,20 @@ class FSD(nn.Module):
         if cfg.variant == "fsd":
             assert self.sir is not None
             self.gc = GroupCorrection(self.sir.point_channels + self.point_feat_channels, cfg.gc)
+        self._coord_scale: torch.Tensor
         self.register_buffer("_coord_scale", torch.tensor(cfg.sir.coord_scale), persistent=False)
 
     # ------------------------------------------------------------------ input
     def _prepare(self, batch: PointBatch) -> tuple[torch.Tensor, torch.Tensor]:
-        """Select the configured channels, crop to the point range, apply tanh. -> points (N, C), batch_idx (N,)."""
+        """Select the configured channels, crop to the point range, apply tanh. -> points (N, C), batch_idx
+        (N,)."""
         cfg = self.config
         cols = []
         for name in cfg.point_channels:
             if name not in batch.channels:
-                raise KeyError(f"PointBatch.channels {batch.channels} lacks channel {name!r} the model expects")
+                raise KeyError(
+                    f"PointBatch.channels {batch.channels} lacks channel {name!r} the model expects"
+                )
             cols.append(batch.channels.index(name))
         pts = batch.points[:, cols].to(torch.float32)
         r = torch.tensor(cfg.point_range, dtype=pts.dtype, device=pts.device)
@@ -141,7 +146,9 @@ class FSD(nn.Module):
 
     def _zero(self) -> torch.Tensor:
         # Touch every parameter so that each loss term has a gradient path (and DDP sees all parameters used).
-        return sum((p.view(-1)[0] * 0.0 for p in self.parameters()), torch.zeros((), device=self._coord_scale.device))
+        return sum(
+            (p.view(-1)[0] * 0.0 for p in self.parameters()), torch.zeros((), device=self._coord_scale.device)
+        )
 
     def _empty_losses(self) -> dict[str, torch.Tensor]:
         zero = self._zero()
@@ -151,10 +158,12 @@ class FSD(nn.Module):
         return out
 
     # ------------------------------------------------------------------ forward
-    def forward(self, batch: PointBatch, step: int = 0) -> dict[str, torch.Tensor]:  # type: ignore[override]
+    def forward(self, batch: PointBatch, step: int = 0) -> dict[str, torch.Tensor]:
         """Training losses; ``step`` drives the foreground-selection warm-up and buffer decay."""
         if not self.training:
-            raise RuntimeError("FSD.forward computes training losses; call model.train() or use model.predict()")
+            raise RuntimeError(
+                "FSD.forward computes training losses; call model.train() or use model.predict()"
+            )
         out = self._run(batch, step, training=True, timer=_Timer(batch.device, False))
         assert isinstance(out, dict)
         return out
@@ -183,8 +192,9 @@ class FSD(nn.Module):
         pts, bidx = self._prepare(batch)
         xyz = pts[:, :3]
         dev = pts.device
-        empty_inter = Intermediate(xyz, bidx, pts.new_zeros(xyz.shape[0], k), pts.new_zeros(xyz.shape[0], 3 * k),
-                                   xyz)
+        empty_inter = Intermediate(
+            xyz, bidx, pts.new_zeros(xyz.shape[0], k), pts.new_zeros(xyz.shape[0], 3 * k), xyz
+        )
         if xyz.shape[0] < (2 if training else 1):
             if training:
                 return self._empty_losses()
@@ -219,8 +229,9 @@ class FSD(nn.Module):
         c_in = pts.shape[1]
         p_logits = pre.fields[:, c_in : c_in + k]
         p_votes = pre.fields[:, c_in + k : c_in + 4 * k].detach()
-        pi, ci = select_foreground(torch.sigmoid(p_logits.detach()), pre.batch_idx, bsz, cfg.grouping, step,
-                                   training)
+        pi, ci = select_foreground(
+            torch.sigmoid(p_logits.detach()), pre.batch_idx, bsz, cfg.grouping, step, training
+        )
         chan = 3 * ci[:, None] + torch.arange(3, device=dev)[None]
         centres = pre.xyz[pi].detach() + p_votes[pi[:, None], chan]
         if cfg.variant == "plain":
@@ -245,8 +256,9 @@ class FSD(nn.Module):
         s1_logits, s1_codes = self.head(gfeat, g.group_class)
         s1_boxes = decode_group(s1_codes, g.group_centre)
         if training:
-            pos, target = assign_groups_to_gt(g.group_centre, g.group_class, g.group_batch, batch.gt_boxes,
-                                              batch.gt_labels)
+            pos, target = assign_groups_to_gt(
+                g.group_centre, g.group_class, g.group_batch, batch.gt_boxes, batch.gt_labels
+            )
             losses.update(self.head.loss(s1_logits, s1_codes, g.group_centre, pos, target))
         timer.mark("sir")
 
@@ -255,22 +267,49 @@ class FSD(nn.Module):
             assert sir_points is not None
             point_sir = pre.fields.new_zeros(pre.xyz.shape[0], sir_points.shape[1])
             point_sir = point_sir.index_copy(0, g.point_idx, sir_points) if g.point_idx.numel() else point_sir
-            gc_feats = torch.cat([point_sir, pre.fields[:, -self.point_feat_channels:]], dim=1)
+            gc_feats = torch.cat([point_sir, pre.fields[:, -self.point_feat_channels :]], dim=1)
             if training:
                 losses.update(self._gc_losses(s1_boxes, g, gc_feats, pre.xyz, pre.batch_idx, batch))
             else:
-                return self._predict_gc(s1_boxes, s1_logits, g, gc_feats, pre.xyz, pre.batch_idx, bsz, timer,
-                                        Intermediate(xyz, bidx, torch.sigmoid(logits), votes, pre.xyz, g))
+                return self._predict_gc(
+                    s1_boxes,
+                    s1_logits,
+                    g,
+                    gc_feats,
+                    pre.xyz,
+                    pre.batch_idx,
+                    bsz,
+                    timer,
+                    Intermediate(xyz, bidx, torch.sigmoid(logits), votes, pre.xyz, g),
+                )
         if training:
             return self._total(losses)
         scores = torch.sigmoid(s1_logits)
-        keep = select_boxes(s1_boxes, scores, g.group_class, g.group_batch, cfg.head.nms_iou,
-                            cfg.head.score_threshold, cfg.head.max_proposals)
-        dets = to_detections(s1_boxes[keep], scores[keep], g.group_class[keep], g.group_batch[keep], bsz,
-                             cfg.class_names)
+        keep = select_boxes(
+            s1_boxes,
+            scores,
+            g.group_class,
+            g.group_batch,
+            cfg.head.nms_iou,
+            cfg.head.score_threshold,
+            cfg.head.max_proposals,
+        )
+        dets = to_detections(
+            s1_boxes[keep], scores[keep], g.group_class[keep], g.group_batch[keep], bsz, cfg.class_names
+        )
         timer.mark("nms")
-        inter = Intermediate(xyz, bidx, torch.sigmoid(logits), votes, pre.xyz, g, s1_boxes[keep], scores[keep],
-                             g.group_class[keep], g.group_batch[keep])
+        inter = Intermediate(
+            xyz,
+            bidx,
+            torch.sigmoid(logits),
+            votes,
+            pre.xyz,
+            g,
+            s1_boxes[keep],
+            scores[keep],
+            g.group_class[keep],
+            g.group_batch[keep],
+        )
         return dets, inter
 
     def _total(self, losses: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -281,8 +320,13 @@ class FSD(nn.Module):
         return out
 
     def _gc_losses(
-        self, s1_boxes: torch.Tensor, g: Grouping, gc_feats: torch.Tensor, pxyz: torch.Tensor,
-        pbatch: torch.Tensor, batch: PointBatch,
+        self,
+        s1_boxes: torch.Tensor,
+        g: Grouping,
+        gc_feats: torch.Tensor,
+        pxyz: torch.Tensor,
+        pbatch: torch.Tensor,
+        batch: PointBatch,
     ) -> dict[str, torch.Tensor]:
         cfg = self.config.gc
         assert self.gc is not None
@@ -306,14 +350,29 @@ class FSD(nn.Module):
         return self.gc.loss(logits, codes, r, rc, targets)
 
     def _predict_gc(
-        self, s1_boxes: torch.Tensor, s1_logits: torch.Tensor, g: Grouping, gc_feats: torch.Tensor,
-        pxyz: torch.Tensor, pbatch: torch.Tensor, bsz: int, timer: _Timer, inter: Intermediate,
+        self,
+        s1_boxes: torch.Tensor,
+        s1_logits: torch.Tensor,
+        g: Grouping,
+        gc_feats: torch.Tensor,
+        pxyz: torch.Tensor,
+        pbatch: torch.Tensor,
+        bsz: int,
+        timer: _Timer,
+        inter: Intermediate,
     ) -> tuple[list[Detections], Intermediate]:
         cfg = self.config
         assert self.gc is not None
         s1_scores = torch.sigmoid(s1_logits)
-        keep = select_boxes(s1_boxes, s1_scores, g.group_class, g.group_batch, cfg.head.nms_iou,
-                            cfg.head.score_threshold, cfg.head.max_proposals)
+        keep = select_boxes(
+            s1_boxes,
+            s1_scores,
+            g.group_class,
+            g.group_batch,
+            cfg.head.nms_iou,
+            cfg.head.score_threshold,
+            cfg.head.max_proposals,
+        )
         rois, rb, rc = s1_boxes[keep], g.group_batch[keep], g.group_class[keep]
         inter.proposals, inter.proposal_scores = rois, s1_scores[keep]
         inter.proposal_labels, inter.proposal_batch = rc, rb

@@ -1,9 +1,13 @@
-"""Group correction (paper Sec. 3.4): the points inside each (enlarged) proposal form its group regardless of the
-earlier grouping, with a copy for every proposal a point lies in; SIR2 with the point-to-boundary geometry as extra
+"""Group correction (paper Sec. 3.4): the points inside each (enlarged) proposal form its group regardless of
+the
+earlier grouping, with a copy for every proposal a point lies in; SIR2 with the point-to-boundary geometry as
+extra
 features predicts a residual to the box (L1) and an IoU score trained with BCE on a soft label.
 
-Per point and RoI the 13-d geometry vector of the release: local xyz in the RoI frame (3), distances to the 6 faces
-(6), an "in the margin" flag (inside the enlarged box, outside the proposal) (1), xyz minus the RoI bottom centre
+Per point and RoI the 13-d geometry vector of the release: local xyz in the RoI frame (3), distances to the 6
+faces
+(6), an "in the margin" flag (inside the enlarged box, outside the proposal) (1), xyz minus the RoI bottom
+centre
 in the RoI frame (3). It enters as a point feature (/10) and as SIR2's relative coordinate.
 """
 
@@ -52,8 +56,10 @@ def points_in_rois(
     max_per_roi: int,
     training: bool,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Every (point, RoI) pair of the same sample with the point inside the RoI, at most ``max_per_roi`` per RoI
-    (random subset in training, a fixed pseudo-random subset in eval). Returns (point_idx (P,), roi_idx (P,))."""
+    """Every (point, RoI) pair of the same sample with the point inside the RoI, at most ``max_per_roi`` per
+    RoI
+    (random subset in training, a fixed pseudo-random subset in eval). Returns (point_idx (P,), roi_idx
+    (P,))."""
     dev = xyz.device
     pts_all, roi_all = [], []
     for b in torch.unique(roi_batch).tolist():
@@ -104,7 +110,8 @@ def sample_rois(
     cfg: GroupCorrectionConfig,
 ) -> RoiTargets:
     """Per sample: 3D IoU against GT of the same class, then at most ``rois_per_sample`` RoIs with
-    ``pos_fraction`` positives; negatives ``hard_neg_fraction`` from IoU in [hard_neg_iou, thr), the rest below."""
+    ``pos_fraction`` positives; negatives ``hard_neg_fraction`` from IoU in [hard_neg_iou, thr), the rest
+    below."""
     dev = rois.device
     r = rois.shape[0]
     max_iou = rois.new_zeros(r)
@@ -156,7 +163,9 @@ class GroupCorrection(nn.Module):
         hidden = list(cfg.mlp)
         last = hidden[-1] if hidden else c
         self.cls = nn.Sequential(mlp([c, *hidden], norm="ln"), nn.Dropout(cfg.dropout), nn.Linear(last, 1))
-        self.reg = nn.Sequential(mlp([c, *hidden], norm="ln"), nn.Dropout(cfg.dropout), nn.Linear(last, CODE_SIZE))
+        self.reg = nn.Sequential(
+            mlp([c, *hidden], norm="ln"), nn.Dropout(cfg.dropout), nn.Linear(last, CODE_SIZE)
+        )
         reg_out = self.reg[-1]
         assert isinstance(reg_out, nn.Linear)
         nn.init.normal_(reg_out.weight, std=1e-3)
@@ -188,7 +197,11 @@ class GroupCorrection(nn.Module):
         return decode_residual(codes, rois)
 
     def loss(
-        self, logits: torch.Tensor, codes: torch.Tensor, rois: torch.Tensor, roi_class: torch.Tensor,
+        self,
+        logits: torch.Tensor,
+        codes: torch.Tensor,
+        rois: torch.Tensor,
+        roi_class: torch.Tensor,
         targets: RoiTargets,
     ) -> dict[str, torch.Tensor]:
         """logits / codes / rois / roi_class of the sampled RoIs (R',)."""

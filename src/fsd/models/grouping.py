@@ -3,8 +3,10 @@ centres in BEV.
 
 Foreground selection follows the release: score > threshold + buffer, where during training the first
 ``warmup_iters`` steps use the per-sample top-k points of each class instead, after which the buffer decays
-linearly from ``buffer_start`` to 0 over ``buffer_decay_iters`` steps. In training at least one point per sample is
-kept. Voted centres of a class are voxelized (``vote_voxel_sizes``), voxels with fewer than ``min_votes`` votes
+linearly from ``buffer_start`` to 0 over ``buffer_decay_iters`` steps. In training at least one point per
+sample is
+kept. Voted centres of a class are voxelized (``vote_voxel_sizes``), voxels with fewer than ``min_votes``
+votes
 are dropped, and voxel means connected when closer than ``connect_dists`` in xy. A group is keyed by
 (class, sample, component); a point selected for two classes appears in two groups.
 """
@@ -23,7 +25,8 @@ from fsd.ops.voxelize import voxelize
 
 @dataclass
 class PrevoxelPoints:
-    """Points after averaging every field per pre-voxel. xyz (P, 3); batch_idx (P,); fields (P, F) concatenated
+    """Points after averaging every field per pre-voxel. xyz (P, 3); batch_idx (P,); fields (P, F)
+    concatenated
     fields in the order given; source (N,) int64 pre-voxel of every original point."""
 
     xyz: torch.Tensor
@@ -60,9 +63,15 @@ def score_buffer(cfg: GroupingConfig, step: int) -> float:
 
 
 def select_foreground(
-    scores: torch.Tensor, batch_idx: torch.Tensor, batch_size: int, cfg: GroupingConfig, step: int, training: bool
+    scores: torch.Tensor,
+    batch_idx: torch.Tensor,
+    batch_size: int,
+    cfg: GroupingConfig,
+    step: int,
+    training: bool,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """scores (P, K) probabilities -> (point index (S,), class index (S,)) of the selected (point, class) pairs."""
+    """scores (P, K) probabilities -> (point index (S,), class index (S,)) of the selected (point, class)
+    pairs."""
     p, k = scores.shape
     dev = scores.device
     picked = torch.zeros(p, k, dtype=torch.bool, device=dev)
@@ -96,8 +105,10 @@ def select_foreground(
 class Grouping:
     """Groups of (point, class) copies.
 
-    point_idx (S,) into the pre-voxelized points; class_idx (S,); centres (S, 3) voted centres; group_ids (S,) in
-    0..M-1; groups: the Groups of group_ids; group_class (M,), group_batch (M,); group_centre (M, 3) mean voted
+    point_idx (S,) into the pre-voxelized points; class_idx (S,); centres (S, 3) voted centres; group_ids
+    (S,) in
+    0..M-1; groups: the Groups of group_ids; group_class (M,), group_batch (M,); group_centre (M, 3) mean
+    voted
     centre.
     """
 
@@ -150,7 +161,9 @@ def make_groups(
         if not bool(good.any()):
             continue
         good_idx = good.nonzero().flatten()
-        labels = connected_components(vmean[good_idx], cfg.connect_dists[c], batch_idx=vox.coords[good_idx, 0])
+        labels = connected_components(
+            vmean[good_idx], cfg.connect_dists[c], batch_idx=vox.coords[good_idx, 0]
+        )
         vlabel = torch.full((nv,), -1, dtype=torch.long, device=dev)
         vlabel[good_idx] = labels
         plabel = vlabel[vox.point2voxel]

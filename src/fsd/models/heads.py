@@ -1,9 +1,11 @@
 """Stage-1 sparse prediction head (paper Sec. 3.3, "Sparse Prediction"): one box per group.
 
 A shared MLP (LayerNorm, ReLU) then, per class, a score logit and an 8-d box code relative to the group centre
-(see :mod:`fsd.models.box_coding`); a group uses the outputs of its own class. A group is positive when its centre
+(see :mod:`fsd.models.box_coding`); a group uses the outputs of its own class. A group is positive when its
+centre
 lies inside a GT box of its class and sample; its regression target is that box. Losses: focal on the score
-(normalised by the number of positives), L1 on centre offset, log size and (sin, cos) of yaw over the positives.
+(normalised by the number of positives), L1 on centre offset, log size and (sin, cos) of yaw over the
+positives.
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ def assign_groups_to_gt(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """For each group (centre (M, 3)), the GT box of its class and sample containing its centre.
 
-    Returns (positive (M,) bool, target boxes (M, 7), zero where negative). Among several containing boxes the one
+    Returns (positive (M,) bool, target boxes (M, 7), zero where negative). Among several containing boxes
+    the one
     with the nearest centre wins.
     """
     m = centres.shape[0]
@@ -79,7 +82,11 @@ class SparseHead(nn.Module):
         return decode_group(codes, centres)
 
     def loss(
-        self, logits: torch.Tensor, codes: torch.Tensor, centres: torch.Tensor, pos: torch.Tensor,
+        self,
+        logits: torch.Tensor,
+        codes: torch.Tensor,
+        centres: torch.Tensor,
+        pos: torch.Tensor,
         target: torch.Tensor,
     ) -> dict[str, torch.Tensor]:
         """centres (M, 3) group centres; pos / target from :func:`assign_groups_to_gt`."""

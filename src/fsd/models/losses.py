@@ -10,11 +10,16 @@ import torch.nn.functional as F
 
 
 def sigmoid_focal_loss(
-    logits: torch.Tensor, targets: torch.Tensor, gamma: float, alpha: float, weights: torch.Tensor | None = None
+    logits: torch.Tensor,
+    targets: torch.Tensor,
+    gamma: float,
+    alpha: float,
+    weights: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Sum of the binary focal loss (Lin et al.) over all elements.
 
-    logits, targets: (N, K) or (N,) float; targets in [0, 1]. weights: broadcastable to logits, e.g. 0 for ignored.
+    logits, targets: (N, K) or (N,) float; targets in [0, 1]. weights: broadcastable to logits, e.g. 0 for
+    ignored.
     """
     p = torch.sigmoid(logits)
     ce = F.binary_cross_entropy_with_logits(logits, targets, reduction="none")

@@ -17,9 +17,11 @@ def select_boxes(
     score_threshold: float,
     max_per_sample: int,
 ) -> torch.Tensor:
-    """Indices (K,) of boxes kept by score threshold, per-sample class-wise rotated BEV NMS and a per-sample cap.
+    """Indices (K,) of boxes kept by score threshold, per-sample class-wise rotated BEV NMS and a per-sample
+    cap.
 
-    boxes (R, 7), scores / labels / batch_idx (R,). ``iou_threshold`` None skips NMS. Kept indices are grouped by
+    boxes (R, 7), scores / labels / batch_idx (R,). ``iou_threshold`` None skips NMS. Kept indices are
+    grouped by
     sample and sorted by score within each sample.
     """
     keep_all = []

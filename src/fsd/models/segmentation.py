@@ -1,7 +1,8 @@
 """Point segmentation and centre voting (paper Sec. 3.2, "Classification and Voting").
 
 Segmentation: K sigmoid logits per point (background = all zero), focal loss. Voting: 3 offsets per class; the
-target is GT gravity centre minus point, encoded sign(d)*sqrt(|d|) (decode p*|p|); L1 only on foreground points
+target is GT gravity centre minus point, encoded sign(d)*sqrt(|d|) (decode p*|p|); L1 only on foreground
+points
 and only on the channel of their class.
 """
 
@@ -45,7 +46,8 @@ def decode_votes(codes: torch.Tensor, sqrt: bool) -> torch.Tensor:
 def point_targets(
     xyz: torch.Tensor, batch_idx: torch.Tensor, gt_boxes: list[torch.Tensor], gt_labels: list[torch.Tensor]
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per point: label (N,) int64 (class index, BACKGROUND, or IGNORE) and centre offset (N, 3) (zero on bg)."""
+    """Per point: label (N,) int64 (class index, BACKGROUND, or IGNORE) and centre offset (N, 3) (zero on
+    bg)."""
     n = xyz.shape[0]
     labels = torch.full((n,), BACKGROUND, dtype=torch.long, device=xyz.device)
     offsets = xyz.new_zeros(n, 3)
@@ -99,7 +101,9 @@ class SegVoteHead(nn.Module):
         targets = torch.zeros_like(logits)
         targets[fg, labels[fg]] = 1.0
         weights = (labels != IGNORE).to(logits.dtype)[:, None]
-        seg = sigmoid_focal_loss(logits, targets, self.cfg.focal_gamma, self.cfg.focal_alpha, weights) / num_fg
+        seg = (
+            sigmoid_focal_loss(logits, targets, self.cfg.focal_gamma, self.cfg.focal_alpha, weights) / num_fg
+        )
         fg_idx = fg.nonzero().flatten()
         cls = labels[fg_idx]
         chan = 3 * cls[:, None] + torch.arange(3, device=logits.device)[None]

@@ -5,8 +5,10 @@ One block, for points F (S, C) in groups I (S,) with relative coordinates R = X 
     F'  = LinNormAct(CAT(F, R))                       (Eq. 1)
     F'' = LinNormAct(CAT(F', p_max(F', I)[I]))        (Eq. 2)
 
-LinNormAct = Linear -> LayerNorm -> GELU. As in the release, the block input CAT(F, R) is optionally multiplied
-element-wise by a small MLP of R / 10 (``rel_mlp``). The block's group feature is CAT(p_max(F'), p_max(F'')); the
+LinNormAct = Linear -> LayerNorm -> GELU. As in the release, the block input CAT(F, R) is optionally
+multiplied
+element-wise by a small MLP of R / 10 (``rel_mlp``). The block's group feature is CAT(p_max(F'), p_max(F''));
+the
 SIR group feature concatenates those of all blocks.
 """
 
@@ -31,8 +33,13 @@ class SIRBlock(nn.Module):
         super().__init__()
         c = in_channels + rel_channels
         self.rel_mlp = (
-            nn.Sequential(nn.Linear(rel_channels, 16), nn.ReLU(inplace=True), nn.Linear(16, 32),
-                          nn.ReLU(inplace=True), nn.Linear(32, c))
+            nn.Sequential(
+                nn.Linear(rel_channels, 16),
+                nn.ReLU(inplace=True),
+                nn.Linear(16, 32),
+                nn.ReLU(inplace=True),
+                nn.Linear(32, c),
+            )
             if rel_mlp
             else None
         )

@@ -39,7 +39,8 @@ def _subm(c_in: int, c_out: int, key: str) -> _Conv:
 
 
 class SparseUNet(nn.Module):
-    """(V, in_channels) voxel features at coords (V, 4) [b, z, y, x] -> (V, out_channels) at the same voxels."""
+    """(V, in_channels) voxel features at coords (V, 4) [b, z, y, x] -> (V, out_channels) at the same
+    voxels."""
 
     def __init__(self, in_channels: int, cfg: UNetConfig, spatial_shape: tuple[int, int, int]) -> None:
         super().__init__()
@@ -51,8 +52,12 @@ class SparseUNet(nn.Module):
             if i == 0:
                 layers.append(_subm(in_channels, c, "subm0"))
             else:
-                layers.append(_Conv(SparseConv3d(ch[i - 1], c, 3, stride=2, padding=1, bias=False,
-                                                 indice_key=f"down{i}"), c))
+                layers.append(
+                    _Conv(
+                        SparseConv3d(ch[i - 1], c, 3, stride=2, padding=1, bias=False, indice_key=f"down{i}"),
+                        c,
+                    )
+                )
             layers.extend(_subm(c, c, f"subm{i}") for _ in range(max(n - 1, 0)))
             self.encoder.append(nn.Sequential(*layers))
         self.lateral = nn.ModuleList(_subm(c, c, f"subm{i}") for i, c in enumerate(ch))

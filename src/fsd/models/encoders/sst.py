@@ -2,7 +2,8 @@
 
 Voxels are split into BEV windows of ``window`` voxels (x, y); self-attention runs among the voxels of each
 window, the windows shifted by half a window every second layer (SST / Swin). Windows are padded in buckets
-of similar size so that a few huge windows do not pad all the others. Positions enter as a learned embedding of
+of similar size so that a few huge windows do not pad all the others. Positions enter as a learned embedding
+of
 the voxel's position inside its window.
 """
 
@@ -35,12 +36,16 @@ class _AttentionLayer(nn.Module):
 def window_partition(
     coords: torch.Tensor, window: tuple[int, int], shift: bool
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """coords (V, 4) [b, z, y, x] -> (window id (V,) int64 dense in 0..W-1, in-window xy position (V, 2) long)."""
+    """coords (V, 4) [b, z, y, x] -> (window id (V,) int64 dense in 0..W-1, in-window xy position (V, 2)
+    long)."""
     wx, wy = window
     x = coords[:, 3] + (wx // 2 if shift else 0)
     y = coords[:, 2] + (wy // 2 if shift else 0)
-    key = torch.stack([coords[:, 0], y // wy, x // wx], dim=1)
-    _, win = torch.unique(key, dim=0, return_inverse=True)
+    # A 1-D key (torch.unique with dim=0 is far slower on CPU).
+    gy, gx = y // wy, x // wx
+    ny, nx = int(gy.max()) + 1, int(gx.max()) + 1
+    key = (coords[:, 0] * ny + gy) * nx + gx
+    _, win = torch.unique(key, return_inverse=True)
     return win, torch.stack([x % wx, y % wy], dim=1)
 
 
@@ -57,7 +62,9 @@ class SSTEncoder(nn.Module):
         self.layers = nn.ModuleList(
             [_AttentionLayer(d, cfg.num_heads, cfg.ffn_channels, cfg.dropout) for _ in range(cfg.num_layers)]
         )
-        self.proj_out = nn.Sequential(nn.Linear(d, cfg.out_channels), nn.LayerNorm(cfg.out_channels), nn.GELU())
+        self.proj_out = nn.Sequential(
+            nn.Linear(d, cfg.out_channels), nn.LayerNorm(cfg.out_channels), nn.GELU()
+        )
         self.out_channels = cfg.out_channels
 
     def forward(self, feats: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
@@ -65,16 +72,25 @@ class SSTEncoder(nn.Module):
         if x.shape[0] == 0:
             return self.proj_out(x)
         wx, wy = self.cfg.window
-        for i, layer in enumerate(self.layers):
+        for i in range(len(self.layers)):
+            layer = self.layers[i]
+            assert isinstance(layer, _AttentionLayer)
             win, local = window_partition(coords, self.cfg.window, shift=i % 2 == 1)
             rel = torch.stack(
-                [local[:, 0] / wx - 0.5, local[:, 1] / wy - 0.5, coords[:, 1].to(x.dtype) / self.grid_z - 0.5], 1
+                [
+                    local[:, 0] / wx - 0.5,
+                    local[:, 1] / wy - 0.5,
+                    coords[:, 1].to(x.dtype) / self.grid_z - 0.5,
+                ],
+                1,
             ).to(x.dtype)
             x = self._windowed(layer, x, self.pos(rel), win)
         return self.proj_out(x)
 
     @staticmethod
-    def _windowed(layer: _AttentionLayer, x: torch.Tensor, pos: torch.Tensor, win: torch.Tensor) -> torch.Tensor:
+    def _windowed(
+        layer: _AttentionLayer, x: torch.Tensor, pos: torch.Tensor, win: torch.Tensor
+    ) -> torch.Tensor:
         order = torch.argsort(win, stable=True)
         win_sorted = win[order]
         num_win = int(win_sorted[-1]) + 1

@@ -1,7 +1,9 @@
 """Dynamic voxel feature encoder (the release's DynamicVFE).
 
-Every point gets [raw channels, offset to its voxel's point mean, offset to its voxel centre]; linear layers with
-BatchNorm and ReLU; after every layer but the last the per-voxel max is concatenated back onto the points (VFE);
+Every point gets [raw channels, offset to its voxel's point mean, offset to its voxel centre]; linear layers
+with
+BatchNorm and ReLU; after every layer but the last the per-voxel max is concatenated back onto the points
+(VFE);
 the last layer is max-pooled per voxel.
 """
 
@@ -32,7 +34,9 @@ class VoxelGrid:
     groups: Groups
 
 
-def grid_shape(voxel_size: tuple[float, float, float], point_range: tuple[float, ...]) -> tuple[int, int, int]:
+def grid_shape(
+    voxel_size: tuple[float, float, float], point_range: tuple[float, ...]
+) -> tuple[int, int, int]:
     """(nz, ny, nx) voxels covering ``point_range`` (xmin, ymin, zmin, xmax, ymax, zmax)."""
     n = [int(round((point_range[i + 3] - point_range[i]) / voxel_size[i])) for i in range(3)]
     return (n[2], n[1], n[0])
@@ -52,7 +56,9 @@ def make_grid(
     low = torch.tensor(point_range[:3], dtype=xyz.dtype, device=xyz.device)
     centres = (coords[:, [3, 2, 1]].to(xyz.dtype) + 0.5) * size + low
     groups = Groups.from_ids(vox.point2voxel, int(coords.shape[0]))
-    return VoxelGrid(coords, vox.point2voxel, centres, grid_shape(voxel_size, point_range), batch_size, groups)
+    return VoxelGrid(
+        coords, vox.point2voxel, centres, grid_shape(voxel_size, point_range), batch_size, groups
+    )
 
 
 class DynamicVFE(nn.Module):
@@ -66,8 +72,13 @@ class DynamicVFE(nn.Module):
         layers = []
         c_in = in_channels + 6
         for i, c in enumerate(channels):
-            layers.append(nn.Sequential(nn.Linear(c_in, c, bias=False), nn.BatchNorm1d(c, eps=1e-3, momentum=0.1),
-                                        nn.ReLU(inplace=True)))
+            layers.append(
+                nn.Sequential(
+                    nn.Linear(c_in, c, bias=False),
+                    nn.BatchNorm1d(c, eps=1e-3, momentum=0.1),
+                    nn.ReLU(inplace=True),
+                )
+            )
             c_in = 2 * c if i < len(channels) - 1 else c
         self.layers = nn.ModuleList(layers)
         self.out_channels = channels[-1]
