@@ -50,6 +50,8 @@ def test_shared_fixture_reproduced(waymo_fixture: Path) -> None:
 def _waymo_python() -> str | None:
     env = os.environ.get("FSD_WAYMO_PYTHON")
     if env:
+        if not Path(env).exists():
+            pytest.skip(f"FSD_WAYMO_PYTHON={env} does not exist")
         return env
     local = ROOT / ".venv-waymo" / "bin" / "python"
     return str(local) if local.exists() else None
