@@ -91,7 +91,7 @@ def test_official_op_agreement(tmp_path: Path) -> None:
         )
         expected = json.loads((case / "expected_metrics.json").read_text())
         assert any(v["AP"] > 0.05 for v in expected.values())  # the cases are not degenerate
-        assert _max_error(ours, expected) < 5e-4  # measured: <= 2.3e-8 on these cases
+        assert _max_error(ours, expected) < 5e-4  # measured: <= 2.2e-8 on these cases
 
 
 def _brute_force_counts(gt: WaymoTable, pred: WaymoTable) -> dict[str, np.ndarray]:
