@@ -31,6 +31,7 @@ from fsd.data.waymo.range_image import (
     rotation_to_euler,
     row_inclinations,
 )
+from fsd.data.waymo.repack import main as repack_main
 from fsd.data.waymo.repack import repack_segment
 from fsd.data.waymo.submission import decode_objects, encode_objects
 from fsd.data.waymo.world import ArcTrajectory, world_from_synthetic
@@ -498,3 +499,8 @@ def test_unsorted_single_row_group_and_repack(small_segment: Path, tmp_path: Pat
             np.testing.assert_array_equal(a.boxes.tensor, b.boxes.tensor)
     with pytest.raises(ValueError, match="different output folder"):
         repack_segment(split, "small_seg", split)
+    # the command-line form mirrors every split of a root
+    assert repack_main([str(tmp_path / "repacked"), str(tmp_path / "again"), "--rows-per-group", "3"]) == 0
+    again = WaymoSegment(tmp_path / "again" / "training", "small_seg")
+    np.testing.assert_array_equal(again.frame(ts).points, ref.frame(ts).points)
+    assert pq.ParquetFile(tmp_path / "again" / "training" / "lidar" / "small_seg.parquet").num_row_groups == 5

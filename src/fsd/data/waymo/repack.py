@@ -12,6 +12,7 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 from fsd.data.waymo import schema as S
@@ -27,8 +28,15 @@ def repack_component(src: Path, dst: Path, rows_per_group: int = 5, compression:
     f = pq.ParquetFile(src)
     dst.parent.mkdir(parents=True, exist_ok=True)
     with pq.ParquetWriter(dst, f.schema_arrow, compression=compression) as writer:
+        pending: pa.Table | None = None  # rows carried over so that groups have exactly rows_per_group rows
         for g in range(f.num_row_groups):
-            writer.write_table(f.read_row_group(g), row_group_size=rows_per_group)
+            part = f.read_row_group(g)
+            pending = part if pending is None else pa.concat_tables([pending, part])
+            while pending.num_rows >= rows_per_group:
+                writer.write_table(pending.slice(0, rows_per_group), row_group_size=rows_per_group)
+                pending = pending.slice(rows_per_group)
+        if pending is not None and pending.num_rows:
+            writer.write_table(pending, row_group_size=rows_per_group)
     return dst
 
 
@@ -54,3 +62,31 @@ def repack_segment(
     if S.LIDAR not in out:
         raise FileNotFoundError(f"Waymo segment {segment}: component 'lidar' is missing in {src_dir}")
     return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m fsd.data.waymo.repack SRC DST [--rows-per-group N]``: every segment under SRC."""
+    import argparse
+
+    from fsd.data.waymo.reader import find_waymo_segments
+
+    parser = argparse.ArgumentParser(
+        description="Rewrite Waymo v2 segments with small row groups (fast frames)."
+    )
+    parser.add_argument("src", type=Path, help="a split folder ({root}/{split}) or a v2 root")
+    parser.add_argument("dst", type=Path, help="output folder (a split folder is mirrored under it by name)")
+    parser.add_argument("--rows-per-group", type=int, default=5)
+    args = parser.parse_args(argv)
+    found = find_waymo_segments(args.src)
+    if not found:
+        raise SystemExit(f"no Waymo v2 segments under {args.src}")
+    single_split = len({split for split, _ in found}) == 1 and (args.src / S.LIDAR).is_dir()
+    for split, segment in found:
+        out_split = args.dst if single_split else args.dst / split.name
+        repack_segment(split, segment, out_split, args.rows_per_group)
+        print(f"{split.name}/{segment} -> {out_split}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
