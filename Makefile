@@ -13,6 +13,10 @@ $(STAMP): pyproject.toml Makefile
 	# torch first and pinned: the CPU wheel on this disk; a loose range would pull a CUDA build.
 	$(PIP) install torch==2.13.0
 	$(PIP) install -e '.[dev]'
+	# av2 for the agreement tests only: its evaluator's imports first, then av2 itself with --no-deps so that its
+	# torch requirement cannot pull a CUDA build.
+	$(PIP) install pandas polars joblib tqdm universal_pathlib opencv-python-headless numba
+	$(PIP) install --no-deps av2==0.3.6
 	touch $(STAMP)
 
 install: $(STAMP)
