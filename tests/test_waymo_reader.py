@@ -191,10 +191,17 @@ def _reference_point(
     return p[:3]
 
 
-@pytest.mark.parametrize("laser", [1, 3])
-def test_conversion_matches_scalar_reference(laser: int) -> None:
+@pytest.mark.parametrize("laser,random_extrinsic", [(1, False), (3, False), (1, True), (5, True)])
+def test_conversion_matches_scalar_reference(laser: int, random_extrinsic: bool) -> None:
     rng = np.random.default_rng(laser)
     spec = waymo_lidar_specs()[laser]
+    if random_extrinsic:  # any mounting, tilted in every axis
+        ext = np.eye(4)
+        ext[:3, :3] = euler_to_rotation(
+            *(np.array(v) for v in rng.uniform(-0.3, 0.3, 2).tolist() + [rng.uniform(-3, 3)])
+        )
+        ext[:3, 3] = rng.uniform(-3, 3, 3)
+        spec = dataclasses.replace(spec, calibration=dataclasses.replace(spec.calibration, extrinsic=ext))
     h, w = spec.height, spec.width
     img = np.zeros((h, w, 4), dtype=np.float32)
     img[..., 0] = rng.uniform(-1, 70, (h, w))
@@ -467,6 +474,8 @@ def test_other_bad_input(small_segment: Path, tmp_path: Path) -> None:
     split = _copy(small_segment, tmp_path)
     with pytest.raises(ValueError, match="unknown Waymo point channels"):
         WaymoSegment(split, "small_seg", channels=("rgb",))
+    with pytest.raises(ValueError, match="unknown LaserName values"):
+        WaymoSegment(split, "small_seg", lasers=(7,))
     lidar = split / "lidar" / "small_seg.parquet"
     ts = pq.read_table(lidar).column(S.KEY_TIMESTAMP).to_pylist()
     _rewrite(lidar, lambda t: t.filter(pa.array(np.arange(t.num_rows) != 3)))

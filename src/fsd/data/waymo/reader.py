@@ -109,6 +109,9 @@ class WaymoSegment:
             raise ValueError(f"unknown Waymo point channels {unknown}; choose from {ALL_CHANNELS}")
         if class_names not in ("short", "proto"):
             raise ValueError(f"class_names must be 'short' or 'proto', got {class_names!r}")
+        bad_lasers = [x for x in lasers if int(x) not in S.LASER_NAMES]
+        if bad_lasers:
+            raise ValueError(f"unknown LaserName values {bad_lasers}; Waymo lidars are {S.LASER_NAMES}")
         bad_returns = [r for r in returns if r not in (1, 2)]
         if bad_returns:
             raise ValueError(f"returns must be 1 and/or 2, got {returns}")
