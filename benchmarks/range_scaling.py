@@ -1,0 +1,355 @@
+"""Range scaling (paper Fig. "diff_range" / Table "map"): latency and peak memory of FSD and the dense
+CenterPoint baseline at perception ranges 50 / 100 / 150 / 200 m, on a synthetic long-range scene and on the
+real AV2 sweep, inference and one training step.
+
+    .venv/bin/python benchmarks/range_scaling.py            # all settings, writes docs/benchmarks.md section
+    .venv/bin/python benchmarks/range_scaling.py --ranges 50 100 --repeats 2
+
+Method. Every (source, range, model) runs in a fresh Python subprocess with one torch thread: the input is
+cropped to the square |x|, |y| < R (z in [-3, 3) m) and both models get ``point_range = (-R, -R, -3, R, R,
+3)``. Latency: median process CPU time of ``--repeats`` runs after one warm-up (wall time also recorded).
+Memory: ``resource.getrusage`` max RSS of the subprocess, reported as the peak *increment* over the RSS
+measured just before the first run (model, weights and input already loaded) - the working memory of the
+detector - and as the absolute peak. Both detectors have the small preset's widths (VFE 16/32, sparse stages
+16/32/64 at 0.3 m voxels; FSD: full sparse U-Net + SIR 64 + group correction; CenterPoint: the sparse
+encoder half, BEV stride 4 = 1.2 m cells, SECOND neck 64/128, heads 32). Weights: the ones trained by
+benchmarks/large_vehicles.py when cached (both models are range-independent convolutions / point MLPs, so
+weights trained at 51.2 m run at any range), else a short training run here, so that FSD's foreground
+selection is that of a trained model.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+AV2_LOG = Path("/work/shared/data/av2/val/7fab2350-7eaf-3b7e-a39d-6937a4c1bede")
+IMG = Path(__file__).resolve().parents[1] / "docs" / "img" / "range_scaling.png"
+MODELS = ("FSD", "CenterPoint")
+
+
+def _rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+
+
+def _frame(source: str):  # type: ignore[no-untyped-def]
+    """The input sweep: the AV2 log's first sweep (intensity / 255) or a synthetic 200 m scene."""
+    import dataclasses
+
+    from fsd.data.synthetic import WorldConfig
+
+    if source == "av2":
+        from fsd.data.loading import open_log
+
+        f = open_log(AV2_LOG)[0]
+        pts = f.points.copy()
+        pts[:, 3] = pts[:, 3] / 255.0
+        return dataclasses.replace(f, points=pts)
+    from _detectors import synthetic_logs
+
+    w = WorldConfig.cpu_demo(max_range_m=200.0)
+    w = dataclasses.replace(
+        w, scene=dataclasses.replace(w.scene, building_density=0.3, num_vehicles=60, num_pedestrians=30)
+    )
+    return synthetic_logs(w, "long200", [0], 1, 1)[0][0]
+
+
+def worker(args: argparse.Namespace) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    from _detectors import CLASSES, build, model_config, weights_path
+    from fsd.data.dataset import ClassMap, collate
+    from fsd.data.transforms import range_crop
+
+    r = float(args.range)
+    pr = (-r, -r, -3.0, r, r, 3.0)
+    cfg = model_config(args.model, point_range=pr, steps=args.steps)
+    model = build(cfg)
+    wp = weights_path(f"{args.model}_{args.steps}_pvdefault", "large")
+    if wp.exists():
+        model.load_state_dict(torch.load(wp, weights_only=True)["model"])
+    frame = range_crop(_frame(args.source), pr)
+    batch = collate([frame], ClassMap(CLASSES), cfg.point_channels)
+    n_points = int(batch.points.shape[0])
+
+    def infer() -> None:
+        model.predict(batch)
+
+    def train_step() -> None:
+        model.train()
+        losses = model(batch, 10**6)
+        model.zero_grad(set_to_none=True)
+        losses["loss"].backward()
+
+    def timed(fn, n: int, warmup: int) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+        cpu, wall = [], []
+        for i in range(n + warmup):
+            t, c = time.perf_counter(), time.process_time()
+            fn()
+            if i >= warmup:
+                cpu.append(time.process_time() - c)
+                wall.append(time.perf_counter() - t)
+        return 1000 * float(np.median(cpu)), 1000 * float(np.median(wall))
+
+    base = _rss_mb()
+    out: dict[str, object] = {"points": n_points, "trained": wp.exists(), "base_mb": base}
+    cpu, wall = timed(infer, args.repeats, 1)
+    peak = _rss_mb()
+    out.update({"latency_ms": cpu, "wall_ms": wall, "peak_mb": peak, "delta_mb": peak - base})
+    if args.train:
+        cpu, wall = timed(train_step, 1, 0)
+        tpeak = _rss_mb()
+        out.update(
+            {
+                "train_ms": cpu,
+                "train_wall_ms": wall,
+                "train_peak_mb": tpeak,
+                "train_delta_mb": tpeak - base,
+                "train_peak_above_infer": tpeak > peak,
+            }
+        )
+    print(json.dumps(out))
+
+
+def fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
+    """Least-squares y = a x + b; returns a, b, R^2."""
+    a, b = np.polyfit(x, y, 1)
+    pred = a * x + b
+    ss = float(((y - y.mean()) ** 2).sum())
+    return float(a), float(b), 1.0 - float(((y - pred) ** 2).sum()) / ss if ss > 0 else 1.0
+
+
+def ensure_weights(steps: int) -> None:
+    from _detectors import trained, weights_path
+
+    missing = [m for m in MODELS if not weights_path(f"{m}_{steps}_pvdefault", "large").exists()]
+    if not missing:
+        return
+    from _detectors import synthetic_logs
+    from fsd.data.synthetic import WorldConfig
+
+    logs = synthetic_logs(WorldConfig.large_vehicles_rich(WorldConfig.cpu_demo()), "large", range(4), 5, 5)
+    for m in missing:
+        print(f"training {m} for {steps} steps (no cached weights)", flush=True)
+        trained(m, "large", logs, steps)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--ranges", type=float, nargs="*", default=[50.0, 100.0, 150.0, 200.0])
+    ap.add_argument("--sources", nargs="*", default=["synthetic", "av2"])
+    ap.add_argument("--no-train", action="store_true", help="skip the training-step measurement")
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--steps", type=int, default=60, help="training steps of the cached weights")
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--model", default="FSD", help=argparse.SUPPRESS)
+    ap.add_argument("--range", type=float, default=50.0, help=argparse.SUPPRESS)
+    ap.add_argument("--source", default="synthetic", help=argparse.SUPPRESS)
+    ap.add_argument("--train", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--out", type=Path, default=None, help="also write raw results as JSON")
+    args = ap.parse_args()
+    if args.worker:
+        worker(args)
+        return
+    if "av2" in args.sources and not AV2_LOG.exists():
+        print(f"{AV2_LOG} not found: skipping the AV2 sweep", flush=True)
+        args.sources = [s for s in args.sources if s != "av2"]
+    ensure_weights(args.steps)
+    _frame("synthetic")  # simulate (and cache) the long-range scene once, outside the timed workers
+    rows: list[dict[str, object]] = []
+    for source in args.sources:
+        for r in args.ranges:
+            for m in MODELS:
+                cmd = [
+                    sys.executable,
+                    __file__,
+                    "--worker",
+                    "--model",
+                    m,
+                    "--range",
+                    str(r),
+                    "--source",
+                    source,
+                    "--repeats",
+                    str(args.repeats),
+                    "--steps",
+                    str(args.steps),
+                ]
+                if not args.no_train:
+                    cmd.append("--train")
+                out = subprocess.run(cmd, capture_output=True, text=True)
+                if out.returncode != 0:
+                    print(out.stderr[-2000:], flush=True)
+                    raise SystemExit(f"worker failed: {' '.join(cmd)}")
+                res = json.loads(out.stdout.strip().splitlines()[-1])
+                res.update({"source": source, "range": r, "model": m})
+                rows.append(res)
+                print(json.dumps(res), flush=True)
+    if args.out:
+        args.out.write_text(json.dumps(rows, indent=1))
+    report(rows, args)
+
+
+def report(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
+    from _report import markdown_table, write_section
+
+    def get(source: str, r: float, m: str) -> dict[str, float] | None:
+        for x in rows:
+            if (x["source"], x["range"], x["model"]) == (source, r, m):
+                return x  # type: ignore[return-value]
+        return None
+
+    table = []
+    for source in args.sources:
+        for r in args.ranges:
+            f, d = get(source, r, "FSD"), get(source, r, "CenterPoint")
+            if f is None or d is None:
+                continue
+            row: list[object] = [
+                source,
+                int(r),
+                int(f["points"]),
+                f["latency_ms"],
+                d["latency_ms"],
+                d["latency_ms"] / f["latency_ms"],
+                f["delta_mb"],
+                d["delta_mb"],
+                d["delta_mb"] / max(f["delta_mb"], 1e-3),
+                f["peak_mb"],
+                d["peak_mb"],
+            ]
+            if "train_ms" in f and "train_ms" in d:
+                row += [
+                    f["train_ms"],
+                    d["train_ms"],
+                    f["train_delta_mb"],
+                    d["train_delta_mb"],
+                    d["train_delta_mb"] / max(f["train_delta_mb"], 1e-3),
+                ]
+            else:
+                row += ["-"] * 5
+            table.append(row)
+    headers = [
+        "source",
+        "range m",
+        "points",
+        "FSD ms",
+        "dense ms",
+        "dense/FSD time",
+        "FSD peak +MB",
+        "dense peak +MB",
+        "dense/FSD mem",
+        "FSD max RSS MB",
+        "dense max RSS MB",
+        "FSD train ms",
+        "dense train ms",
+        "FSD train +MB",
+        "dense train +MB",
+        "dense/FSD train mem",
+    ]
+
+    def col(m: str, key: str) -> np.ndarray:
+        return np.array([x[key] for x in rows if x["model"] == m], float)
+
+    fits = []
+    if len(col("FSD", "points")) >= 3:
+        for label, m, xkey, scale, unit in (
+            ("FSD", "FSD", "points", 1e3, "per 1k points"),
+            ("dense", "CenterPoint", "range2", 1e4, "per (100 m)^2"),
+        ):
+            x = col(m, "points") if xkey == "points" else col(m, "range") ** 2
+            for what, key, u in (("latency", "latency_ms", "ms"), ("peak memory", "delta_mb", "MB")):
+                a, b, r2 = fit(x, col(m, key))
+                fits.append(
+                    f"{label} {what} vs {'number of points' if xkey == 'points' else 'range^2'}: "
+                    f"{a * scale:.3g} {u} {unit} + {b:.3g} {u}, R^2 = {r2:.3f}"
+                )
+        # For contrast: the other model against the other variable.
+        _, _, r2a = fit(col("CenterPoint", "points"), col("CenterPoint", "latency_ms"))
+        _, _, r2b = fit(col("FSD", "range") ** 2, col("FSD", "latency_ms"))
+        fits.append(
+            f"(contrast) dense latency vs points R^2 = {r2a:.3f}; FSD latency vs range^2 R^2 = {r2b:.3f}"
+        )
+    plot(rows, args)
+    far = [t for t in table if t[1] == int(max(args.ranges))]
+    headline = "; ".join(f"{t[0]} at {t[1]} m: dense / FSD time {t[5]:.2f}x, memory {t[8]:.2f}x" for t in far)
+    trained_note = (
+        "trained weights"
+        if all(x.get("trained") for x in rows)
+        else "UNTRAINED weights for some runs (no cached weights)"
+    )
+    md = (
+        "Inference latency and peak memory of FSD and the dense CenterPoint baseline vs perception range R "
+        "(square crop |x|, |y| < R). One torch thread; latency = median **process CPU time** "
+        f"(`time.process_time`) of {args.repeats} runs after a warm-up (the machine is shared, so CPU time "
+        "is robust where wall time is not); each (source, range, model) in a fresh subprocess; memory = peak "
+        "RSS increment over the RSS just before the first run (model and input loaded), via "
+        "`resource.getrusage` (absolute max RSS also listed). Training = one forward + backward step "
+        "measured after the inference runs in the same process (its peak increment is over the same "
+        "baseline). Same widths for both models (small preset: VFE 16/32, sparse stages 16/32/64, 0.3 m "
+        "voxels; FSD: sparse U-Net + SIR 64 + group correction; CenterPoint: sparse encoder half, BEV stride "
+        f"4 = 1.2 m cells, SECOND neck 64/128, heads 32); {trained_note} ({args.steps} steps, "
+        "benchmarks/large_vehicles.py). Synthetic scene: `cpu_demo(max_range_m=200)` (32 beams), open street "
+        "(building density 0.3), 60 vehicles; AV2: the first sweep of log 7fab2350 (two 32-beam lidars).\n\n"
+        f"**Headline** ({headline}).\n\n"
+        + markdown_table(headers, table)
+        + "\n\nFits over all runs (both sources, all ranges):\n\n"
+        + "\n".join(f"- {s}" for s in fits)
+        + "\n\n![range scaling](img/range_scaling.png)\n"
+    )
+    write_section("range_scaling", md)
+
+
+def plot(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 4, figsize=(19, 4.2))
+    for source, ls in zip(args.sources, ("-", "--")):
+        for m, color in zip(MODELS, ("tab:blue", "tab:red")):
+            sel = [x for x in rows if x["source"] == source and x["model"] == m]
+            rr = [x["range"] for x in sel]
+            lab = f"{m} {source}"
+            axes[0].plot(rr, [x["latency_ms"] for x in sel], ls, color=color, marker="o", label=lab)
+            axes[1].plot(rr, [x["delta_mb"] for x in sel], ls, color=color, marker="o", label=lab)
+            if all("train_delta_mb" in x for x in sel):
+                axes[2].plot(rr, [x["train_delta_mb"] for x in sel], ls, color=color, marker="s", label=lab)
+            axes[3].plot(
+                [x["points"] / 1e3 for x in sel],
+                [x["latency_ms"] for x in sel],
+                ls,
+                color=color,
+                marker="o",
+                label=lab,
+            )
+    axes[0].set(xlabel="perception range R (m)", ylabel="inference CPU time (ms)", title="latency")
+    axes[1].set(xlabel="perception range R (m)", ylabel="peak RSS increment (MB)", title="inference memory")
+    axes[2].set(
+        xlabel="perception range R (m)", ylabel="peak RSS increment (MB)", title="training-step memory"
+    )
+    axes[3].set(
+        xlabel="points in range (thousands)", ylabel="inference CPU time (ms)", title="latency vs points"
+    )
+    for a in axes:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7)
+    fig.suptitle("FSD vs dense CenterPoint baseline (CPU, 1 thread)")
+    fig.tight_layout()
+    IMG.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(IMG, dpi=110)
+
+
+if __name__ == "__main__":
+    main()
