@@ -145,7 +145,9 @@ def length_breakdown(frames: list[Frame], dets: list[Detections]) -> dict[str, A
     if fn is None:
         return None
     f, d = rename_classes(frames, dets, waymo_name)
-    result = fn(f, d)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # "no predictions": APs are 0, reported as such
+        result = fn(f, d)
     return result if isinstance(result, dict) else None
 
 
