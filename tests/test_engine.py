@@ -210,3 +210,32 @@ def test_fsd_model_survives_empty_and_fully_cropped_batches() -> None:
     losses["loss"].backward()
     dets = model.predict(batch)
     assert [len(d) for d in dets] == [0, 0]
+
+
+def test_tensorboard_scalars_when_available(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import fsd.engine.train as engine_train
+
+    class FakeWriter:
+        def __init__(self) -> None:
+            self.scalars: list[tuple[str, float, int]] = []
+            self.closed = False
+
+        def add_scalar(self, tag: str, value: float, step: int) -> None:
+            self.scalars.append((tag, value, step))
+
+        def close(self) -> None:
+            self.closed = True
+
+    writer = FakeWriter()
+    monkeypatch.setattr(engine_train, "_tensorboard", lambda out, info: writer)
+    train(
+        _cfg(max_steps=2),
+        _fresh(),
+        make_dataset(make_sequences()),
+        tmp_path,
+        info=DistInfo(),
+        progress_stream=None,
+    )
+    tags = {t for t, _, _ in writer.scalars}
+    assert {"train/loss", "train/l1", "train/lr"} <= tags and writer.closed
+    assert sorted({s for _, _, s in writer.scalars}) == [1, 2]
