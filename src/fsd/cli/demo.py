@@ -140,7 +140,15 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     timings = _synthesize(args, data)
 
-    overrides = [f"data.root={data}", f"train.seed={args.seed}", "train.device=cpu", *args.overrides]
+    # Small dataset: keep sweeps in memory; one loader process prepares batches while the other core trains.
+    overrides = [
+        f"data.root={data}",
+        f"train.seed={args.seed}",
+        "train.device=cpu",
+        "data.cache=true",
+        "data.num_workers=1",
+        *args.overrides,
+    ]
     if args.steps is not None:
         overrides.append(f"train.max_steps={args.steps}")
     cfg = load_run_config(args.config, overrides)
