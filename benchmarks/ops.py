@@ -58,7 +58,8 @@ def _pool_case(x: torch.Tensor, ids: torch.Tensor, repeat: int) -> dict[str, tup
     groups = Groups.from_ids(ids, 100)
     idx = ids[:, None].expand(n, c)
     fns: dict[str, Callable[[], object]] = {
-        "read": lambda: x.amax(0),
+        "amax0": lambda: x.amax(0),
+        "sum": lambda: x.sum(),
         "ours": lambda: scatter_amax(x, groups),
         "arg": lambda: scatter_max(x, groups),
         "sr": lambda: torch.zeros(100, c).scatter_reduce_(0, idx, x, "amax", include_self=False),
@@ -95,6 +96,9 @@ def pooling(quick: bool) -> str:
                 ts = f"{tm['ts'][0]:.3g}" if "ts" in tm else "n/a"
                 med = {k: v[0] for k, v in tm.items()}
                 best = {k: v[1] for k, v in tm.items()}
+                # The read-once bound: the faster of two full reads of x.
+                med["read"] = min(med.pop("amax0"), med.pop("sum"))
+                best["read"] = min(best.pop("amax0"), best.pop("sum"))
                 rows.append(
                     [c, label, layout, n, med["read"], med["ours"], med["arg"], med["sr"], ts]
                     + [med["ours"] / med["read"], best["ours"] / best["read"]]
@@ -107,7 +111,7 @@ def pooling(quick: bool) -> str:
             "group size",
             "layout",
             "N",
-            "read once (x.amax(0)) ms",
+            "read once ms",
             "ours scatter_amax ms",
             "ours scatter_max (+argmax) ms",
             "torch.scatter_reduce ms",
@@ -120,7 +124,8 @@ def pooling(quick: bool) -> str:
         rows,
     )
     note = (
-        "100 groups per case, float32 features, rows in random order (ids shuffled). `scatter_amax` is the "
+        "100 groups per case, float32 features, rows in random order (ids shuffled). Read once = the faster "
+        "of `x.sum()` and `x.amax(0)`. `scatter_amax` is the "
         "pooling SIR uses (value + gradient); `scatter_max` also returns the argmax (a second pass). "
         "torch_scatter is not installed here (column n/a). `Groups.from_ids` (sort + counts, done once per "
         "grouping and shared by all pooling layers) is not included; it costs "

@@ -208,7 +208,9 @@ def _components_by_cells(p: Tensor, radius: float, group: Tensor) -> tuple[Tenso
     strides = [1] * dim
     for d in range(dim - 2, -1, -1):
         strides[d] = strides[d + 1] * int(span[d + 1])
-    key = cell @ torch.tensor(strides, dtype=torch.int64, device=dev)
+    key = cell[:, dim - 1].clone()  # int64 matmul is CPU-only: pack by hand
+    for d in range(dim - 1):
+        key += cell[:, d] * strides[d]
     if limit > strides[0] * span[0]:
         key = key + group * (strides[0] * span[0])
     skey, order = torch.sort(key)
