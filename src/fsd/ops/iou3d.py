@@ -176,25 +176,44 @@ def _iou_pairwise(a: Tensor, b: Tensor, use_3d: bool) -> Tensor:
 def _candidate_pairs(a: Tensor, b: Tensor, use_3d: bool, upper: bool) -> Iterator[tuple[Tensor, Tensor]]:
     """Chunks of index pairs (i, j) that can overlap: circumscribed circles (and, in 3D, z-ranges) overlap.
 
-    ``upper`` keeps only j > i (a and b the same boxes). Each chunk holds at most about _PAIR_CHUNK rows x K.
+    A sweep along x finds them without an M x K distance matrix: with b sorted by x, the only candidates of
+    a[i] lie in the x-window ``x_i +- (r_i + max r_b)``, found by binary search. ``upper`` keeps only j > i
+    (a and b the same boxes). Pairs come sorted by i, in chunks of about _PAIR_CHUNK window entries.
     """
     m, k = a.shape[0], b.shape[0]
     if m == 0 or k == 0:
         return
+    dev = a.device
     ra = 0.5 * torch.hypot(a[:, 3], a[:, 4])
     rb = 0.5 * torch.hypot(b[:, 3], b[:, 4])
-    step = max(1, _PAIR_CHUNK // k)
-    cols = torch.arange(k, device=a.device)
-    for start in range(0, m, step):
-        r = torch.arange(start, min(m, start + step), device=a.device)
-        cand = torch.cdist(a[r, 0:2], b[:, 0:2]) <= (ra[r, None] + rb[None, :])
+    bx, border = torch.sort(b[:, 0])
+    reach = ra + rb.max()
+    lo = torch.searchsorted(bx, a[:, 0] - reach)
+    hi = torch.searchsorted(bx, a[:, 0] + reach, right=True)
+    counts = hi - lo
+    ends = torch.cumsum(counts, 0)
+    start = 0
+    while start < m:
+        # Rows start..stop-1 hold at most _PAIR_CHUNK window entries (at least one row).
+        base = int(ends[start - 1]) if start else 0
+        stop = max(start + 1, int(torch.searchsorted(ends, base + _PAIR_CHUNK, right=True)))
+        rows = torch.arange(start, stop, device=dev)
+        cnt = counts[start:stop]
+        total = int(cnt.sum())
+        start = stop
+        if total == 0:
+            continue
+        ii = torch.repeat_interleave(rows, cnt)
+        first = torch.cumsum(cnt, 0) - cnt
+        jj = border[lo[ii] + torch.arange(total, device=dev) - torch.repeat_interleave(first, cnt)]
+        d = a[ii, 0:2] - b[jj, 0:2]
+        keep = (d * d).sum(dim=1) <= (ra[ii] + rb[jj]) ** 2
         if use_3d:
-            cand &= (a[r, 2, None] - b[None, :, 2]).abs() <= (a[r, 5, None] + b[None, :, 5]) / 2
+            keep &= (a[ii, 2] - b[jj, 2]).abs() <= (a[ii, 5] + b[jj, 5]) / 2
         if upper:
-            cand &= cols[None, :] > r[:, None]
-        ii, jj = torch.nonzero(cand, as_tuple=True)
-        if ii.numel():
-            yield r[ii], jj
+            keep &= jj > ii
+        if bool(keep.any()):
+            yield ii[keep], jj[keep]
 
 
 def bev_iou(a: Tensor, b: Tensor) -> Tensor:
