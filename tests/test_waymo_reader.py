@@ -513,3 +513,24 @@ def test_unsorted_single_row_group_and_repack(small_segment: Path, tmp_path: Pat
     again = WaymoSegment(tmp_path / "again" / "training", "small_seg")
     np.testing.assert_array_equal(again.frame(ts).points, ref.frame(ts).points)
     assert pq.ParquetFile(tmp_path / "again" / "training" / "lidar" / "small_seg.parquet").num_row_groups == 5
+
+
+def _frame_points_in_child(seg: WaymoSegment, ts: int, queue: object) -> None:
+    queue.put(seg.frame(ts).points)  # type: ignore[attr-defined]
+
+
+def test_segment_opened_before_fork_reads_in_worker(small_segment: Path) -> None:
+    """DataLoader workers fork after the dataset opened its segments: they reopen files, read the same."""
+    import multiprocessing as mp
+
+    seg = WaymoSegment(small_segment, "small_seg")
+    ts = int(seg.timestamps_micros[1])
+    expected = seg.frame(ts).points
+    ctx = mp.get_context("fork")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_frame_points_in_child, args=(seg, ts, queue))
+    proc.start()
+    got = queue.get(timeout=120)
+    proc.join(timeout=60)
+    assert proc.exitcode == 0
+    np.testing.assert_array_equal(got, expected)

@@ -8,6 +8,7 @@ components are indexed by their key columns and read one frame at a time.
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -124,8 +125,10 @@ class WaymoSegment:
 
         self.calibrations = self._read_calibrations()
         self.timestamps_micros, self.poses = self._read_vehicle_poses()
-        self._lidar_file, self._lidar_rows = self._index_frames(S.LIDAR, lasers=True)
-        self._pose_file, self._pose_rows = self._index_frames(S.LIDAR_POSE, lasers=True)
+        self._files: dict[str, pq.ParquetFile] = {}
+        self._files_pid = os.getpid()
+        self._lidar_rows = self._index_frames(S.LIDAR)
+        self._pose_rows = self._index_frames(S.LIDAR_POSE)
         self._check_lidar_timestamps()
         self._boxes = self._read_boxes(require_labels)
         self.stats = self._read_stats()
@@ -199,13 +202,20 @@ class WaymoSegment:
             raise ValueError(f"{self._seg}component 'vehicle_pose' repeats timestamp {dup[0]}")
         return ts, poses
 
-    def _index_frames(
-        self, component: str, lasers: bool
-    ) -> tuple[pq.ParquetFile, dict[tuple[int, int], int]]:
-        """Open a per-frame component and map (timestamp, laser) -> row in the file."""
-        path = self._path(component)
-        assert path is not None
-        f = pq.ParquetFile(path)
+    def _file(self, component: str) -> pq.ParquetFile:
+        """The open parquet file of a per-frame component, reopened in a forked process (DataLoader workers)
+        so that no reader state is shared between processes."""
+        if os.getpid() != self._files_pid:
+            self._files, self._files_pid = {}, os.getpid()
+        if component not in self._files:
+            path = self._path(component)
+            assert path is not None
+            self._files[component] = pq.ParquetFile(path)
+        return self._files[component]
+
+    def _index_frames(self, component: str) -> dict[tuple[int, int], int]:
+        """Map (timestamp, laser) -> row in a per-frame component's file."""
+        f = self._file(component)
         keys = f.read(columns=[S.KEY_SEGMENT, S.KEY_TIMESTAMP, S.KEY_LASER])
         seg = keys.column(S.KEY_SEGMENT).to_numpy(zero_copy_only=False)
         if (seg != self.name).any():
@@ -235,7 +245,7 @@ class WaymoSegment:
                     "lidar_calibration row"
                 )
             rows[(t, laser)] = r
-        return f, rows
+        return rows
 
     def _check_lidar_timestamps(self) -> None:
         pose_ts = set(self.timestamps_micros.tolist())
@@ -404,14 +414,16 @@ class WaymoSegment:
         self.pose(t)
         lasers = [laser for laser in self.lasers if (t, laser) in self._lidar_rows]
         cols = [S.RI1_VALUES, S.RI1_SHAPE] + ([S.RI2_VALUES, S.RI2_SHAPE] if 2 in self.returns else [])
-        present = set(self._lidar_file.schema_arrow.names)
+        present = set(self._file(S.LIDAR).schema_arrow.names)
         lidar, lrows = self._read_rows(
-            self._lidar_file, [self._lidar_rows[(t, x)] for x in lasers], [c for c in cols if c in present]
+            self._file(S.LIDAR), [self._lidar_rows[(t, x)] for x in lasers], [c for c in cols if c in present]
         )
         pose_lasers = [x for x in lasers if (t, x) in self._pose_rows]
         poses, prows = (
             self._read_rows(
-                self._pose_file, [self._pose_rows[(t, x)] for x in pose_lasers], [S.POSE_VALUES, S.POSE_SHAPE]
+                self._file(S.LIDAR_POSE),
+                [self._pose_rows[(t, x)] for x in pose_lasers],
+                [S.POSE_VALUES, S.POSE_SHAPE],
             )
             if pose_lasers
             else (None, [])
