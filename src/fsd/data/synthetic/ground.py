@@ -44,20 +44,6 @@ class HeightField:
             z = z + amp * np.sin(kx * x + ky * y + ph)
         return z
 
-    def height_and_gradient(
-        self, x: NDArray[np.float64], y: NDArray[np.float64]
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        z = np.full(np.broadcast(x, y).shape, self.base)
-        gx = np.zeros_like(z)
-        gy = np.zeros_like(z)
-        for (kx, ky), amp, ph in zip(self.wave, self.amplitude, self.phase, strict=True):
-            arg = kx * x + ky * y + ph
-            z = z + amp * np.sin(arg)
-            c = self.amplitude[:, None] * np.cos(arg)
-            gx = gx + c * kx
-            gy = gy + c * ky
-        return z, gx, gy
-
     def intersect(
         self, origin: NDArray[np.float64], directions: NDArray[np.float64], max_t: float, iterations: int = 4
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
