@@ -26,14 +26,18 @@ def machine_description() -> str:
     except OSError:
         pass
     gpu = f", GPU {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else ""
-    return f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__}{gpu}"
+    # A shared machine: the load average says how noisy the figures may be (ratios are measured side by side).
+    load = os.getloadavg()[0]
+    return f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__}{gpu}, load average {load:.1f} at start"
 
 
 def write_section(name: str, markdown: str, command: str | None = None) -> None:
     """Replace (or append) the section ``name`` of docs/benchmarks.md with ``markdown``."""
-    command = command or "python " + " ".join([Path(sys.argv[0]).name if sys.argv else name, *sys.argv[1:]])
+    script = f"benchmarks/{Path(sys.argv[0]).name}" if sys.argv and sys.argv[0] else name
+    command = command or " ".join(["python", script, *sys.argv[1:]])
     try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+        git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+        commit = git.stdout.strip()
     except OSError:
         commit = "?"
     body = (
