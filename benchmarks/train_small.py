@@ -30,16 +30,20 @@ from fsd.ops.iou3d import iou_3d
 from fsd.structures import Frame
 
 
-def make_frames(cache: Path, logs: range, frames_per_log: int, stride: int) -> list[list[Frame]]:
+def make_frames(
+    cache: Path, logs: range, frames_per_log: int, stride: int, max_range: float = 75.0
+) -> list[list[Frame]]:
     cache.mkdir(parents=True, exist_ok=True)
     out = []
     for i in logs:
-        f = cache / f"log{i}_{frames_per_log}_{stride}.pkl"
+        f = cache / f"log{i}_{frames_per_log}_{stride}_{max_range:g}.pkl"
         if f.exists():
             out.append(pickle.loads(f.read_bytes()))
             continue
         frames = list(
-            simulate_log(WorldConfig.cpu_demo(), seed=1234, num_frames=frames_per_log * stride, log_index=i)
+            simulate_log(
+                WorldConfig.cpu_demo(max_range), seed=1234, num_frames=frames_per_log * stride, log_index=i
+            )
         )
         frames = frames[::stride]
         f.write_bytes(pickle.dumps(frames))
@@ -121,6 +125,9 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=12, help="frames per log")
     ap.add_argument("--stride", type=int, default=5, help="keep every k-th simulated sweep")
     ap.add_argument("--batch", type=int, default=2)
+    ap.add_argument(
+        "--range", type=float, default=40.0, dest="max_range", help="sensor range (m), as the demo"
+    )
     ap.add_argument("--lr", type=float, default=3e-3)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--encoder", choices=["unet", "sst"], default=None)
@@ -131,6 +138,8 @@ def main() -> None:
     )
     ap.add_argument("--cache", type=Path, default=Path("/tmp/fsd_train_small_cache"))
     ap.add_argument("--out", type=Path, default=None, help="write the result JSON here")
+    ap.add_argument("--save", type=Path, default=None, help="write {'model': state_dict, 'config': ...} here")
+    ap.add_argument("--section", action="store_true", help="write the result into docs/benchmarks.md")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -149,8 +158,10 @@ def main() -> None:
     cmap = ClassMap(cfg.class_names)
 
     t0 = time.time()
-    train_logs = make_frames(args.cache, range(args.train_logs), args.frames, args.stride)
-    val_logs = make_frames(args.cache, range(1000, 1000 + args.val_logs), args.frames, args.stride)
+    train_logs = make_frames(args.cache, range(args.train_logs), args.frames, args.stride, args.max_range)
+    val_logs = make_frames(
+        args.cache, range(1000, 1000 + args.val_logs), args.frames, args.stride, args.max_range
+    )
     print(f"data ready in {time.time() - t0:.0f}s", flush=True)
     ds = DetectionDataset(train_logs, cmap, cfg.point_range, augment_config=AugmentConfig())
 
@@ -202,6 +213,51 @@ def main() -> None:
     res = evaluate(model, [f for log in val_logs for f in log], cfg, cmap)
     res.update({"steps": step, "train_s": train_s, "frames_per_s": step * args.batch / train_s})
     print(json.dumps(res), flush=True)
+    if args.save:
+        from fsd.config import to_dict
+
+        torch.save({"model": model.state_dict(), "config": to_dict(cfg)}, args.save)
+    if args.section:
+        import sys
+
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from _report import markdown_table, write_section
+
+        rows = [
+            [
+                cfg.variant,
+                cfg.encoder.kind,
+                str(cfg.encoder.voxel_size),
+                step,
+                round(train_s),
+                round(res["frames_per_s"], 3),
+                round(res["vehicle_l1_ap70"], 3),
+                round(res["vehicle_l1_ap50"], 3),
+            ]
+        ]
+        note = (
+            f"{args.train_logs} training logs x {args.frames} sweeps, {args.val_logs} held-out logs, batch "
+            f"{args.batch}, peak lr {args.lr}, torch threads {args.threads}; AP pooled over held-out sweeps, "
+            "LEVEL_1 = GT with > 5 points. The 2-core machine was shared with other jobs."
+        )
+        write_section(
+            "FSD small training on synthetic logs",
+            note
+            + "\n\n"
+            + markdown_table(
+                [
+                    "variant",
+                    "encoder",
+                    "voxel",
+                    "steps",
+                    "train s",
+                    "frames/s",
+                    "Vehicle L1 AP@0.7",
+                    "AP@0.5",
+                ],
+                rows,
+            ),
+        )
     if args.out:
         args.out.write_text(
             json.dumps(

@@ -23,7 +23,7 @@ from fsd.ops.scatter import Groups, scatter_max
 
 class LinNormAct(nn.Sequential):
     def __init__(self, c_in: int, c_out: int, eps: float) -> None:
-        super().__init__(nn.Linear(c_in, c_out, bias=False), nn.LayerNorm(c_out, eps=eps), nn.GELU())
+        super().__init__(nn.Linear(c_in, c_out), nn.LayerNorm(c_out, eps=eps), nn.GELU())
 
 
 class SIRBlock(nn.Module):
