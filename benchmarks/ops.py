@@ -322,7 +322,8 @@ def rpp(quick: bool) -> str:
         f"Current frame {n // 1000}k points, 5 base frames x {n // 1000}k points (float32, already in the "
         "current "
         f"frame), cell {CELL} m over range {RANGE}. Hash table: {info.num_base_keys} distinct keys in "
-        f"{info.num_slots} slots (sized from the {sum(len(b) for b in base)} in-range base keys / 0.5), "
+        f"{info.num_slots} slots (sized from the in-range base points, {sum(len(b) for b in base)} here, "
+        "/ 0.5), "
         f"longest probe {info.max_probes}. Every time includes quantising all points."
     )
     return note + "\n\n" + table

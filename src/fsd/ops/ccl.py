@@ -266,8 +266,38 @@ def _components_by_cells(p: Tensor, radius: float, group: Tensor) -> tuple[Tenso
     labels = _propagate(cells, _take(a, sure), _take(b, sure))
     # Closest cell pairs first: they are the likeliest links, and each batch's links let later batches skip
     # cell pairs already connected. Batches grow geometrically, so there are O(log) of them.
-    maybe = _take(maybe, torch.argsort(_take(near2, maybe)))
     ma, mb = _take(a, maybe), _take(b, maybe)
+    if ma.numel():
+        # Cheap links first: each cell's extreme points (lowest / highest along each axis) face the other
+        # cell; any such pair within the radius links the cells. Only the rest are checked point by point.
+        pos = torch.arange(n, device=dev)
+        reps = []
+        for d in range(dim):
+            for v in (box[d], box[dim + d]):
+                at = torch.where(ps[:, d] == _take(v, cell_of), pos, n)
+                reps.append(
+                    torch.full((nc,), n, dtype=torch.int64, device=dev).scatter_reduce_(
+                        0, cell_of, at, "amin"
+                    )
+                )
+        # Coordinates of the representatives, one contiguous (K,) tensor per (representative, axis).
+        cols = [ps[:, d].contiguous() for d in range(dim)]
+        xa = [[_take(c, _take(r, ma)) for c in cols] for r in reps]
+        xb = [[_take(c, _take(r, mb)) for c in cols] for r in reps]
+        linked = torch.zeros(ma.shape, dtype=torch.bool, device=dev)
+        for u in xa:
+            for w in xb:
+                d2 = (u[0] - w[0]).square_()
+                for d in range(1, dim):
+                    d2 += (u[d] - w[d]).square_()
+                linked |= d2 <= r2
+        hit = torch.nonzero(linked).squeeze(1)
+        labels = _propagate(labels, _take(ma, hit), _take(mb, hit))
+        rest = torch.nonzero(~linked).squeeze(1)
+        maybe = _take(maybe, rest)
+        ma, mb = _take(ma, rest), _take(mb, rest)
+    by_gap = torch.argsort(_take(near2, maybe))
+    ma, mb = _take(ma, by_gap), _take(mb, by_gap)
     bounds = [0]
     while bounds[-1] < ma.numel():
         bounds.append(min(ma.numel(), max(_FIRST_BATCH, 2 * bounds[-1])))
