@@ -14,9 +14,8 @@ SIZE = (0.5, 0.5, 1.0)
 RANGE = (-4.0, -4.0, -2.0, 4.0, 4.0, 2.0)
 
 
-def _numpy_reference(
-    p: np.ndarray, b: np.ndarray, policy: str
-) -> dict[int, tuple[tuple[int, ...], list[int]]]:
+def _numpy_reference(p: np.ndarray, b: np.ndarray, policy: str) -> dict[tuple[int, ...], list[int]]:
+    """(b, z, y, x) -> the rows in that voxel, one point at a time."""
     lo, size = np.array(RANGE[:3]), np.array(SIZE)
     shape = np.round((np.array(RANGE[3:]) - lo) / size).astype(int)
     vox: dict[tuple[int, ...], list[int]] = {}
@@ -27,7 +26,7 @@ def _numpy_reference(
         elif ((g < 0) | (g >= shape)).any():
             continue
         vox.setdefault((int(bi), int(g[2]), int(g[1]), int(g[0])), []).append(i)
-    return {k: (k, v) for k, v in vox.items()}  # type: ignore[misc]
+    return vox
 
 
 @settings(max_examples=30, deadline=None)
@@ -43,13 +42,13 @@ def test_matches_numpy(n: int, seed: int, policy: str) -> None:
     assert v.coords.tolist() == [list(k) for k in keys]
     assert v.coords.dtype == torch.int64 and v.point2voxel.dtype == torch.int64
     for vi, k in enumerate(keys):
-        rows = ref[k][1]
+        rows = ref[k]
         assert sorted(torch.nonzero(v.point2voxel == vi).flatten().tolist()) == rows
         assert int(v.counts[vi]) == len(rows)
         assert np.allclose(v.means[vi].numpy(), p[rows].mean(0))
-        bzyx = np.array(k[1:][::-1])
-        assert np.allclose(v.centres[vi].numpy(), np.array(RANGE[:3]) + (bzyx + 0.5) * np.array(SIZE))
-    dropped = set(range(n)) - {i for k in keys for i in ref[k][1]}
+        xyz = np.array(k[1:][::-1])
+        assert np.allclose(v.centres[vi].numpy(), np.array(RANGE[:3]) + (xyz + 0.5) * np.array(SIZE))
+    dropped = set(range(n)) - {i for k in keys for i in ref[k]}
     assert set(torch.nonzero(v.point2voxel < 0).flatten().tolist()) == dropped
     assert torch.equal(v.kept, v.point2voxel >= 0)
     assert v.spatial_shape == (4, 16, 16)
