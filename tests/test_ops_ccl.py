@@ -134,3 +134,12 @@ def test_empty_single_and_bad_input() -> None:
         connected_components(torch.zeros(2, 2), 1.0, class_idx=torch.zeros(2, dtype=torch.float32))
     with pytest.raises(ValueError, match="float"):
         connected_components(torch.zeros(2, 2, dtype=torch.int64), 1.0)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_cuda_matches_scipy() -> None:
+    rng = np.random.default_rng(5)
+    for dim in (2, 3):
+        p = rng.uniform(0, 20, (20000, dim))
+        got = connected_components(torch.from_numpy(p).cuda(), 0.3)
+        assert np.array_equal(got.cpu().numpy(), scipy_reference(p, 0.3))

@@ -103,3 +103,13 @@ def test_empty_and_bad_input() -> None:
         points_in_boxes_mask(torch.zeros(1, 3), torch.tensor([[0.0, 0, 0, -1, 1, 1, 0]]))
     with pytest.raises(ValueError, match="float"):
         points_in_boxes_mask(torch.zeros(1, 3, dtype=torch.int64), torch.zeros(1, 7))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_cuda_matches_cpu() -> None:
+    rng = np.random.default_rng(7)
+    p = torch.from_numpy(rng.uniform(-5, 5, (3000, 3)))
+    boxes = torch.from_numpy(
+        np.c_[rng.uniform(-3, 3, (20, 3)), rng.uniform(0.5, 4, (20, 3)), rng.uniform(-np.pi, np.pi, 20)]
+    )
+    assert torch.equal(points_in_boxes_mask(p.cuda(), boxes.cuda()).cpu(), points_in_boxes_mask(p, boxes))

@@ -117,3 +117,13 @@ def test_empty_and_bad_input() -> None:
         residual_points(torch.zeros(1, 3, dtype=torch.int64), [], CELL, RANGE)
     with pytest.raises(ValueError, match="load_factor"):
         residual_points(torch.zeros(1, 3), [torch.zeros(1, 3)], CELL, RANGE, load_factor=1.5)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_cuda_matches_reference() -> None:
+    rng = np.random.default_rng(6)
+    cur = torch.from_numpy(rng.uniform(-11, 11, (5000, 3))).float()
+    base = [torch.from_numpy(rng.uniform(-11, 11, (5000, 3))).float() for _ in range(3)]
+    for method in ("hash", "bitset"):
+        keep = residual_points(cur.cuda(), [b.cuda() for b in base], CELL, RANGE, method=method)  # type: ignore[arg-type]
+        assert np.array_equal(keep.cpu().numpy(), set_difference(cur, base))

@@ -109,3 +109,15 @@ def test_bad_input() -> None:
         scatter_max(torch.zeros(3, 2), groups)
     with pytest.raises(ValueError, match="floating"):
         scatter_sum(torch.zeros(2, 2, dtype=torch.int64), groups)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_cuda_matches_cpu() -> None:
+    torch.manual_seed(0)
+    ids = torch.randint(0, 50, (5000,))
+    x = torch.randn(5000, 16)
+    g_cpu, g_gpu = Groups.from_ids(ids, 60), Groups.from_ids(ids.cuda(), 60)
+    for fn in (scatter_amax, scatter_mean, scatter_sum):
+        assert torch.allclose(fn(x.cuda(), g_gpu).cpu(), fn(x, g_cpu))
+    pooled, arg = scatter_max(x.cuda(), g_gpu)
+    assert torch.equal(arg.cpu(), scatter_max(x, g_cpu)[1])

@@ -77,3 +77,12 @@ def test_empty_and_bad_input() -> None:
         voxelize(torch.zeros(2, 3), None, (0.1, 0.0, 0.1), RANGE)
     with pytest.raises(ValueError, match="float"):
         voxelize(torch.zeros(2, 3, dtype=torch.int64), None, SIZE, RANGE)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_cuda_matches_cpu() -> None:
+    p = torch.rand(2000, 3, dtype=torch.float64) * 10 - 5
+    b = torch.randint(0, 2, (2000,))
+    cpu = voxelize(p, b, SIZE, RANGE, policy="clamp")
+    gpu = voxelize(p.cuda(), b.cuda(), SIZE, RANGE, policy="clamp")
+    assert torch.equal(gpu.coords.cpu(), cpu.coords) and torch.equal(gpu.point2voxel.cpu(), cpu.point2voxel)
