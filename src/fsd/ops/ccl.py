@@ -241,15 +241,13 @@ def _components_by_cells(p: Tensor, radius: float, group: Tensor) -> tuple[Tenso
     ]
     if bases:
         shifts = torch.tensor(bases, dtype=torch.int64, device=dev)
-        first = torch.searchsorted(ukey, (ukey[None, :] + (shifts[:, None] - 2)).flatten())
-        src = cells.repeat(len(bases))
-        top = (ukey[None, :] + (shifts[:, None] + 2)).flatten()
-        # All five candidates at once, (5, K), and one nonzero for the valid ones.
-        pos = first[None, :] + torch.arange(5, device=dev)[:, None]
-        ok = (pos < nc) & (_take(ukey, pos.clamp(max=nc - 1).flatten()).view(5, -1) <= top[None, :])
-        hit = torch.nonzero(ok.flatten()).squeeze(1)
-        cand_a.append(_take(src, hit % src.numel()))
-        cand_b.append(_take(pos.flatten(), hit))
+        centre = (ukey[None, :] + shifts[:, None]).flatten()
+        # The cells of each target row within -2..+2 along the last axis form one run of the sorted keys.
+        first = torch.searchsorted(ukey, centre - 2)
+        count = torch.searchsorted(ukey, centre + 2, right=True) - first
+        src, pos = _segment_pairs(cells.repeat(len(bases)), first, count)
+        cand_a.append(src)
+        cand_b.append(pos)
     a, b = torch.cat(cand_a), torch.cat(cand_b)
     # Bounding-box tests: all pairs within the radius (link), none possibly within (drop), or undecided.
     ba = [_take(v, a) for v in box]
@@ -280,17 +278,22 @@ def _components_by_cells(p: Tensor, radius: float, group: Tensor) -> tuple[Tenso
                         0, cell_of, at, "amin"
                     )
                 )
-        # Coordinates of the representatives, one contiguous (K,) tensor per (representative, axis).
+        # Per axis, the two facing extremes: the highest point of the lower cell against the lowest point of
+        # the upper one (D checks per pair).
         cols = [ps[:, d].contiguous() for d in range(dim)]
-        xa = [[_take(c, _take(r, ma)) for c in cols] for r in reps]
-        xb = [[_take(c, _take(r, mb)) for c in cols] for r in reps]
+        rep_of = torch.stack(reps)  # (2D, nc): rows min-x, max-x, min-y, max-y, ...
         linked = torch.zeros(ma.shape, dtype=torch.bool, device=dev)
-        for u in xa:
-            for w in xb:
-                d2 = (u[0] - w[0]).square_()
-                for d in range(1, dim):
-                    d2 += (u[d] - w[d]).square_()
-                linked |= d2 <= r2
+        for d in range(dim):
+            a_low = (_take(box[d], ma) + _take(box[dim + d], ma)) <= (
+                _take(box[d], mb) + _take(box[dim + d], mb)
+            )
+            ia = torch.where(a_low, 2 * d + 1, 2 * d) * nc + ma
+            ib = torch.where(a_low, 2 * d, 2 * d + 1) * nc + mb
+            pa_, pb_ = _take(rep_of.flatten(), ia), _take(rep_of.flatten(), ib)
+            d2 = (_take(cols[0], pa_) - _take(cols[0], pb_)).square_()
+            for e in range(1, dim):
+                d2 += (_take(cols[e], pa_) - _take(cols[e], pb_)).square_()
+            linked |= d2 <= r2
         hit = torch.nonzero(linked).squeeze(1)
         labels = _propagate(labels, _take(ma, hit), _take(mb, hit))
         rest = torch.nonzero(~linked).squeeze(1)
