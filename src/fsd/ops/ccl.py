@@ -8,7 +8,8 @@ the number of points and neighbour cell pairs (no N x N matrix):
    points sharing a sub-cell are always within the radius, so sub-cells are the graph's nodes;
 2. neighbouring sub-cells (half of the 5^D stencil) are linked outright when the bounding boxes of their
    points lie entirely within the radius, dropped when the boxes are farther apart than it, and otherwise
-   decided point by point, closest cell pairs first, skipping pairs already connected;
+   decided by their facing extreme points, then point by point (closest cell pairs first, skipping pairs
+   already connected);
 3. label propagation with hooking and pointer jumping; labels ``0..K-1`` come out in order of each
    component's first point (scipy's order too).
 """
