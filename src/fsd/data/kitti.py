@@ -18,9 +18,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 from numpy.typing import NDArray
 
 from fsd.data.classes import KITTI_DONT_CARE
+from fsd.ops.points_in_boxes import count_points_in_boxes as count_in_boxes
 from fsd.structures.boxes import Boxes3D
 from fsd.structures.frame import Frame, Sequence
 from fsd.structures.se3 import inverse_se3
@@ -222,20 +224,10 @@ def read_kitti_velodyne(path: Path | str, *, allow_empty: bool = False) -> NDArr
 
 
 def count_points_in_boxes(xyz: NDArray[np.floating], boxes: Boxes3D) -> NDArray[np.int64]:
-    """(M,) int64 number of the (N, 3) points inside each box (boundary inclusive); numpy, box by box."""
-    counts = np.zeros(len(boxes), dtype=np.int64)
-    pts = np.asarray(xyz, dtype=np.float64)
-    for i, (x, y, z, length, width, height, yaw) in enumerate(boxes.tensor[:, :7]):
-        d = pts - (x, y, z)
-        # A cheap bounding-sphere prefilter keeps the rotation to the few nearby points.
-        near = np.einsum("ij,ij->i", d, d) <= (length * length + width * width + height * height) / 4
-        dn = d[near]
-        c, s = np.cos(yaw), np.sin(yaw)
-        lx = dn[:, 0] * c + dn[:, 1] * s
-        ly = -dn[:, 0] * s + dn[:, 1] * c
-        inside = (np.abs(lx) <= length / 2) & (np.abs(ly) <= width / 2) & (np.abs(dn[:, 2]) <= height / 2)
-        counts[i] = int(inside.sum())
-    return counts
+    """(M,) int64 number of the (N, 3) points inside each box (boundary inclusive), float64."""
+    return count_in_boxes(
+        torch.from_numpy(np.asarray(xyz, dtype=np.float64)), torch.from_numpy(boxes.tensor[:, :7])
+    ).numpy()
 
 
 # -------------------------------------------------------------------------------------------------- datasets

@@ -6,7 +6,12 @@ IoU / NMS and sparse convolution; each lives in its own module (``fsd.ops.<modul
 
 from fsd.ops.ccl import connected_components
 from fsd.ops.iou3d import batched_nms_rotated, bev_iou, bev_iou_aligned, iou_3d, iou_3d_aligned, nms_rotated
-from fsd.ops.points_in_boxes import points_in_boxes_first, points_in_boxes_mask, points_in_boxes_pairs
+from fsd.ops.points_in_boxes import (
+    count_points_in_boxes,
+    points_in_boxes_first,
+    points_in_boxes_mask,
+    points_in_boxes_pairs,
+)
 from fsd.ops.rpp import ProbeInfo, residual_points, residual_points_with_info
 from fsd.ops.scatter import Groups, broadcast, scatter_amax, scatter_max, scatter_mean, scatter_sum
 from fsd.ops.sparse_conv import SparseTensor, sparse_conv3d, sparse_inverse_conv3d, subm_conv3d
@@ -25,6 +30,7 @@ __all__ = [
     "iou_3d",
     "iou_3d_aligned",
     "nms_rotated",
+    "count_points_in_boxes",
     "points_in_boxes_first",
     "points_in_boxes_mask",
     "points_in_boxes_pairs",

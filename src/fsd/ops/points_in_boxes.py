@@ -112,3 +112,15 @@ def points_in_boxes_first(xyz: Tensor, boxes: Tensor, margin: float | Sequence[f
         first = torch.argmax(inside.to(torch.uint8), dim=1)  # first True (argmax returns the first maximum)
         out[lo : lo + inside.shape[0]] = torch.where(hit, first, -1)
     return out
+
+
+def count_points_in_boxes(xyz: Tensor, boxes: Tensor, margin: float | Sequence[float] = 0.0) -> Tensor:
+    """(M,) int64: how many of the (N, >=3) points lie inside each of the (M, >=7) boxes (AV2's
+    ``num_interior_pts``); a point inside two overlapping boxes counts for both."""
+    xyz, boxes = _check(xyz, boxes, "count_points_in_boxes")
+    out = torch.zeros(boxes.shape[0], dtype=torch.int64, device=xyz.device)
+    if xyz.shape[0] == 0 or boxes.shape[0] == 0:
+        return out
+    for _, inside in _chunks(xyz, boxes, margin):
+        out += inside.sum(0)
+    return out

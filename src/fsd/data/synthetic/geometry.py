@@ -1,28 +1,28 @@
-"""Small numpy geometry the world builder needs: rotated-box membership and rotated-rectangle overlap."""
+"""Geometry the world builder needs: rotated-box membership (via fsd.ops) and rotated-rectangle overlap."""
 
 from __future__ import annotations
 
 import numpy as np
+import torch
 from numpy.typing import NDArray
+
+from fsd.ops.points_in_boxes import count_points_in_boxes as count_in_boxes
+from fsd.ops.points_in_boxes import points_in_boxes_mask
 
 
 def points_in_box_mask(xyz: NDArray[np.floating], box: NDArray[np.floating]) -> NDArray[np.bool_]:
     """(N,) bool: point inside (or on) one box (7,) = (x, y, z gravity centre, l, w, h, yaw)."""
-    p = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
-    b = np.asarray(box, dtype=np.float64)
-    c, s = np.cos(b[6]), np.sin(b[6])
-    dx, dy = p[:, 0] - b[0], p[:, 1] - b[1]
-    lx = c * dx + s * dy
-    ly = -s * dx + c * dy
-    return (np.abs(lx) <= b[3] / 2) & (np.abs(ly) <= b[4] / 2) & (np.abs(p[:, 2] - b[2]) <= b[5] / 2)
+    p = torch.from_numpy(np.asarray(xyz, dtype=np.float64).reshape(-1, 3))
+    b = torch.from_numpy(np.asarray(box, dtype=np.float64).reshape(1, -1)[:, :7])
+    return points_in_boxes_mask(p, b)[:, 0].numpy()
 
 
 def count_points_in_boxes(xyz: NDArray[np.floating], boxes: NDArray[np.floating]) -> NDArray[np.int64]:
     """(M,) int64 number of points of ``xyz`` (N, 3) inside each box of ``boxes`` (M, 7+)."""
-    b = np.asarray(boxes, dtype=np.float64).reshape(
-        -1, np.asarray(boxes).shape[-1] if np.asarray(boxes).size else 7
-    )
-    return np.array([int(points_in_box_mask(xyz, box).sum()) for box in b], dtype=np.int64)
+    b = np.asarray(boxes, dtype=np.float64)
+    b = b.reshape(-1, b.shape[-1]) if b.size else np.zeros((0, 7))
+    p = torch.from_numpy(np.asarray(xyz, dtype=np.float64).reshape(-1, 3))
+    return count_in_boxes(p, torch.from_numpy(b[:, :7])).numpy()
 
 
 def rectangles_overlap(a: NDArray[np.floating], b: NDArray[np.floating]) -> NDArray[np.bool_]:
