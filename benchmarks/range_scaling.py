@@ -76,8 +76,12 @@ def worker(args: argparse.Namespace) -> None:
     cfg = model_config(args.model, point_range=pr, steps=args.steps)
     model = build(cfg)
     wp = weights_path(f"{args.model}_{args.steps}_pvdefault", "large")
+    missing: list[str] = []
     if wp.exists():
-        model.load_state_dict(torch.load(wp, weights_only=True)["model"])
+        # strict=False: the model code moves on in parallel; parameters added since the weights were trained
+        # keep their initial values (counted in the output).
+        res = model.load_state_dict(torch.load(wp, weights_only=True)["model"], strict=False)
+        missing = list(res.missing_keys) + list(res.unexpected_keys)
     frame = range_crop(_frame(args.source), pr)
     batch = collate([frame], ClassMap(CLASSES), cfg.point_channels)
     n_points = int(batch.points.shape[0])
@@ -102,7 +106,8 @@ def worker(args: argparse.Namespace) -> None:
         return 1000 * float(np.median(cpu)), 1000 * float(np.median(wall))
 
     base = _rss_mb()
-    out: dict[str, object] = {"points": n_points, "trained": wp.exists(), "base_mb": base}
+    out: dict[str, object] = {"points": n_points, "trained": wp.exists(), "base_mb": base,
+                              "weights_mismatch": len(missing)}
     cpu, wall = timed(infer, args.repeats, 1)
     peak = _rss_mb()
     out.update({"latency_ms": cpu, "wall_ms": wall, "peak_mb": peak, "delta_mb": peak - base})
@@ -283,6 +288,10 @@ def report(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
     plot(rows, args)
     far = [t for t in table if t[1] == int(max(args.ranges))]
     headline = "; ".join(f"{t[0]} at {t[1]} m: dense / FSD time {t[5]:.2f}x, memory {t[8]:.2f}x" for t in far)
+    mismatch = sorted({f"{x['model']}: {x['weights_mismatch']}" for x in rows if x.get("weights_mismatch")})
+    if mismatch:
+        fits.append("weights loaded with strict=False; parameters missing / unexpected in the cached weights "
+                    "(model code changed after training, those keep their init): " + ", ".join(mismatch))
     trained_note = (
         "trained weights"
         if all(x.get("trained") for x in rows)
