@@ -31,6 +31,8 @@ STAGES = ("voxelize+encoder", "seg+vote", "grouping", "sir", "nms", "group_corre
 def build(name: str):  # type: ignore[no-untyped-def]
     from fsd.models.config import FSDConfig, small_config
 
+    if name == "ckpt":  # replaced by the checkpoint's own config
+        return small_config()
     if name == "small-unet":
         return small_config()
     if name == "small-sst":
@@ -76,14 +78,22 @@ def child(name: str, ckpt: str | None, repeats: int, fraction: float, threads: i
     sweep = sorted((AV2_LOG / "sensors" / "lidar").glob("*.feather"))[0]
     pts = read_sweep(sweep, ("x", "y", "z", "intensity"))
     cfg = build(name)
-    model = FSD(cfg)
+    state = None
     if ckpt:
-        model.load_state_dict(torch.load(ckpt, map_location="cpu")["model"])
+        from fsd.config import from_dict
+        from fsd.models.config import FSDConfig
+
+        state = torch.load(ckpt, map_location="cpu")
+        if name == "ckpt":
+            cfg = from_dict(FSDConfig, state["config"])
+    model = FSD(cfg)
+    if state is not None and name == "ckpt":
+        model.load_state_dict(state["model"])
     model.to(device)
     batch = PointBatch(
         torch.from_numpy(pts), torch.zeros(len(pts), dtype=torch.long), 1, ("x", "y", "z", "intensity")
     ).to(device)
-    if not ckpt:
+    if name != "ckpt":
         calibrate(model, batch, fraction)
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     if device.startswith("cuda"):
@@ -208,12 +218,9 @@ def main() -> None:
     note = (
         f"One AV2 val sweep, batch 1, device {args.device}, torch threads {args.threads}, median of "
         f"{args.repeats} runs after one warm-up. "
-        + (
-            "Trained weights."
-            if args.ckpt
-            else f"Random weights; segmentation bias calibrated so that {args.fg_fraction:.0%} of the points "
-            "are foreground per class."
-        )
+        + "Config `ckpt`: the weights and config of `--ckpt` (trained by benchmarks/train_small.py). Other "
+        f"configs: random weights, segmentation bias calibrated so that {args.fg_fraction:.0%} of the points "
+        "are foreground per class."
         + " Peak MB: process peak RSS on CPU (includes the interpreter and torch, about 400 MB), peak "
         "allocated on CUDA. Train frames/s: training steps of batch 2 on synthetic 32-beam sweeps (~30k "
         "points). The shared 2-core machine was heavily loaded by other jobs: absolute CPU numbers are "

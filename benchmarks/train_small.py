@@ -130,6 +130,9 @@ def main() -> None:
     )
     ap.add_argument("--lr", type=float, default=3e-3)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument(
+        "--rotation", type=float, default=math.pi / 4, help="global rotation augmentation, radians"
+    )
     ap.add_argument("--encoder", choices=["unet", "sst"], default=None)
     ap.add_argument("--variant", choices=["plain", "agg", "nogc", "fsd"], default=None)
     ap.add_argument("--voxel", type=float, nargs=3, default=None)
@@ -163,7 +166,8 @@ def main() -> None:
         args.cache, range(1000, 1000 + args.val_logs), args.frames, args.stride, args.max_range
     )
     print(f"data ready in {time.time() - t0:.0f}s", flush=True)
-    ds = DetectionDataset(train_logs, cmap, cfg.point_range, augment_config=AugmentConfig())
+    aug = AugmentConfig(rotation=(-args.rotation, args.rotation))
+    ds = DetectionDataset(train_logs, cmap, cfg.point_range, augment_config=aug)
 
     model = FSD(cfg)
     model.train()
@@ -261,7 +265,7 @@ def main() -> None:
     if args.out:
         args.out.write_text(
             json.dumps(
-                {"result": res, "args": vars(args) | {"cache": str(args.cache), "out": str(args.out)}},
+                {"result": res, "args": {k: str(v) for k, v in vars(args).items()}},
                 indent=1,
             )
         )

@@ -190,9 +190,11 @@ def waymo_config() -> FSDConfig:
 
 
 def small_config(**overrides: object) -> FSDConfig:
-    """CPU preset for tests and the demo: Vehicle/Pedestrian/Cyclist, x/y/z/intensity, a 3-stage 16/32/64
-    U-Net,
-    SIR hidden 64, short warm-up. Keyword overrides replace top-level fields."""
+    """CPU preset for tests and the demo: Vehicle/Pedestrian/Cyclist, x/y/z/intensity, SIR hidden 64, short
+    warm-up. The encoder is the SST-style one over 0.4 m BEV pillars (2 layers, 32-d, 8x8 windows): on the
+    2-core CPU a training step costs about a third of the 3-stage 16/32/64 U-Net's (``encoder.unet``, kept
+    for ``encoder.kind=unet`` together with ``encoder.voxel_size=(0.3, 0.3, 0.3)``). Keyword overrides replace
+    top-level fields."""
     cfg = FSDConfig(
         class_names=("Vehicle", "Pedestrian", "Cyclist"),
         point_channels=("x", "y", "z", "intensity"),
@@ -200,12 +202,12 @@ def small_config(**overrides: object) -> FSDConfig:
         point_range=(-51.2, -51.2, -3.0, 51.2, 51.2, 3.0),
         variant="fsd",
         encoder=EncoderConfig(
-            kind="unet",
-            voxel_size=(0.3, 0.3, 0.3),
+            kind="sst",
+            voxel_size=(0.4, 0.4, 6.0),
             vfe=VFEConfig(channels=(16, 32)),
             unet=UNetConfig(stage_channels=(16, 32, 64), stage_blocks=(1, 2, 2), out_channels=32),
             sst=SSTConfig(
-                d_model=32, num_heads=4, num_layers=2, ffn_channels=64, window=(12, 12), out_channels=32
+                d_model=32, num_heads=4, num_layers=2, ffn_channels=64, window=(8, 8), out_channels=32
             ),
         ),
         seg=SegVoteConfig(hidden=(64,)),
