@@ -33,7 +33,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 AV2_LOG = Path("/work/shared/data/av2/val/7fab2350-7eaf-3b7e-a39d-6937a4c1bede")
-IMG = Path(__file__).resolve().parents[1] / "docs" / "img" / "range_scaling.png"
+IMG_DIR = Path(__file__).resolve().parents[1] / "docs" / "img"
 MODELS = ("FSD", "CenterPoint")
 
 
@@ -85,6 +85,10 @@ def worker(args: argparse.Namespace) -> None:
     frame = range_crop(_frame(args.source), pr)
     batch = collate([frame], ClassMap(CLASSES), cfg.point_channels)
     n_points = int(batch.points.shape[0])
+    cuda = args.device == "cuda"
+    if cuda:
+        model.cuda()
+        batch = batch.to("cuda")
 
     def infer() -> None:
         model.predict(batch)
@@ -100,20 +104,37 @@ def worker(args: argparse.Namespace) -> None:
         for i in range(n + warmup):
             t, c = time.perf_counter(), time.process_time()
             fn()
+            if cuda:
+                torch.cuda.synchronize()
             if i >= warmup:
                 cpu.append(time.process_time() - c)
                 wall.append(time.perf_counter() - t)
         return 1000 * float(np.median(cpu)), 1000 * float(np.median(wall))
 
-    base = _rss_mb()
-    out: dict[str, object] = {"points": n_points, "trained": wp.exists(), "base_mb": base,
-                              "weights_mismatch": len(missing)}
+    def mem_mb() -> float:
+        # CUDA: peak allocated device memory; CPU: max RSS of this process.
+        return torch.cuda.max_memory_allocated() / 2**20 if cuda else _rss_mb()
+
+    if cuda:
+        torch.cuda.synchronize()
+        torch.cuda.reset_peak_memory_stats()
+    base = mem_mb()
+    out: dict[str, object] = {
+        "points": n_points,
+        "trained": wp.exists(),
+        "base_mb": base,
+        "weights_mismatch": len(missing),
+    }
     cpu, wall = timed(infer, args.repeats, 1)
-    peak = _rss_mb()
+    peak = mem_mb()
+    if cuda:  # on a GPU the host CPU time is not the latency
+        cpu = wall
     out.update({"latency_ms": cpu, "wall_ms": wall, "peak_mb": peak, "delta_mb": peak - base})
     if args.train:
         cpu, wall = timed(train_step, 1, 0)
-        tpeak = _rss_mb()
+        tpeak = mem_mb()
+        if cuda:
+            cpu = wall
         out.update(
             {
                 "train_ms": cpu,
@@ -155,6 +176,12 @@ def main() -> None:
     ap.add_argument("--sources", nargs="*", default=["synthetic", "av2"])
     ap.add_argument("--no-train", action="store_true", help="skip the training-step measurement")
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument(
+        "--device",
+        choices=["cpu", "cuda"],
+        default="cpu",
+        help="cuda: wall time after synchronize, memory = torch.cuda.max_memory_allocated",
+    )
     ap.add_argument("--steps", type=int, default=60, help="training steps of the cached weights")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--model", default="FSD", help=argparse.SUPPRESS)
@@ -162,9 +189,13 @@ def main() -> None:
     ap.add_argument("--source", default="synthetic", help=argparse.SUPPRESS)
     ap.add_argument("--train", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--out", type=Path, default=None, help="also write raw results as JSON")
+    ap.add_argument("--from-json", type=Path, default=None, help="rewrite the section from saved --out")
     args = ap.parse_args()
     if args.worker:
         worker(args)
+        return
+    if args.from_json:
+        report(json.loads(args.from_json.read_text()), args)
         return
     if "av2" in args.sources and not AV2_LOG.exists():
         print(f"{AV2_LOG} not found: skipping the AV2 sweep", flush=True)
@@ -189,6 +220,8 @@ def main() -> None:
                     str(args.repeats),
                     "--steps",
                     str(args.steps),
+                    "--device",
+                    args.device,
                 ]
                 if not args.no_train:
                     cmd.append("--train")
@@ -290,8 +323,10 @@ def report(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
     headline = "; ".join(f"{t[0]} at {t[1]} m: dense / FSD time {t[5]:.2f}x, memory {t[8]:.2f}x" for t in far)
     mismatch = sorted({f"{x['model']}: {x['weights_mismatch']}" for x in rows if x.get("weights_mismatch")})
     if mismatch:
-        fits.append("weights loaded with strict=False; parameters missing / unexpected in the cached weights "
-                    "(model code changed after training, those keep their init): " + ", ".join(mismatch))
+        fits.append(
+            "weights loaded with strict=False; parameters missing / unexpected in the cached weights "
+            "(model code changed after training, those keep their init): " + ", ".join(mismatch)
+        )
     trained_note = (
         "trained weights"
         if all(x.get("trained") for x in rows)
@@ -314,9 +349,15 @@ def report(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
         + markdown_table(headers, table)
         + "\n\nFits over all runs (both sources, all ranges):\n\n"
         + "\n".join(f"- {s}" for s in fits)
-        + "\n\n![range scaling](img/range_scaling.png)\n"
+        + f"\n\n![range scaling](img/range_scaling{'_cuda' if args.device == 'cuda' else ''}.png)\n"
     )
-    write_section("range_scaling", md)
+    if args.device == "cuda":
+        md = (
+            "**CUDA run**: latency = median wall time after `torch.cuda.synchronize()`, memory = "
+            "`torch.cuda.max_memory_allocated` increment over the loaded model and input (the CPU wording "
+            "below does not apply).\n\n" + md
+        )
+    write_section("range_scaling_cuda" if args.device == "cuda" else "range_scaling", md)
 
 
 def plot(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
@@ -354,10 +395,14 @@ def plot(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
     for a in axes:
         a.grid(alpha=0.3)
         a.legend(fontsize=7)
-    fig.suptitle("FSD vs dense CenterPoint baseline (CPU, 1 thread)")
+    fig.suptitle(
+        f"FSD vs dense CenterPoint baseline ({'CUDA' if args.device == 'cuda' else 'CPU, 1 thread'})"
+    )
     fig.tight_layout()
-    IMG.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(IMG, dpi=110)
+    IMG_DIR.mkdir(parents=True, exist_ok=True)
+    fig.savefig(
+        IMG_DIR / ("range_scaling_cuda.png" if args.device == "cuda" else "range_scaling.png"), dpi=110
+    )
 
 
 if __name__ == "__main__":
