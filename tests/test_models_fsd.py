@@ -1,7 +1,6 @@
 """The FSD detector end to end: every variant trains a step, a tiny scene is overfit (boxes recovered), bad
 input (empty sweep, no GT, everything out of range) gives zero losses and no detections, a state-dict round
-trip
-predicts identically, and a randomly initialised model runs on the real AV2 sweep."""
+trip predicts identically, and a randomly initialised model runs on the real AV2 sweep."""
 
 from __future__ import annotations
 

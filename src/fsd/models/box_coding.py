@@ -1,8 +1,7 @@
 """Box codes. Boxes are (x, y, z, l, w, h, yaw), gravity centre, yaw CCW from +x (metres, radians).
 
-Group code (stage 1), relative to a group centre c: [x - cx, y - cy, z - cz, log l, log w, log h, sin yaw,
-cos yaw].
-Residual code (stage 2), in the canonical frame of a RoI r: [R(-yaw_r)(x - x_r), log(l/l_r), log(w/w_r),
+Group code (stage 1), relative to a group centre c: [x - cx, y - cy, z - cz, log l, log w, log h, sin yaw, cos
+yaw]. Residual code (stage 2), in the canonical frame of a RoI r: [R(-yaw_r)(x - x_r), log(l/l_r), log(w/w_r),
 log(h/h_r), sin(yaw - yaw_r), cos(yaw - yaw_r)].
 """
 

@@ -25,9 +25,8 @@ class VFEConfig:
 @dataclass(frozen=True)
 class UNetConfig:
     """Part-A2-style sparse U-Net. ``stage_channels[i]`` / ``stage_blocks[i]``: width and number of
-    submanifold
-    convs of stage i; every stage after the first opens with a stride-2 sparse conv (that conv counts as a
-    block)."""
+    submanifold convs of stage i; every stage after the first opens with a stride-2 sparse conv (that conv
+    counts as a block)."""
 
     stage_channels: tuple[int, ...] = (64, 64, 64, 128, 256)
     stage_blocks: tuple[int, ...] = (1, 3, 3, 3, 3)
@@ -192,8 +191,8 @@ def waymo_config() -> FSDConfig:
 def small_config(**overrides: object) -> FSDConfig:
     """CPU preset for tests and the demo: Vehicle/Pedestrian/Cyclist, x/y/z/intensity, SIR hidden 64, short
     warm-up. The encoder is the SST-style one over 0.4 m BEV pillars (2 layers, 32-d, 8x8 windows): on the
-    2-core CPU a training step costs about a third of the 3-stage 16/32/64 U-Net's (``encoder.unet``, kept
-    for ``encoder.kind=unet`` together with ``encoder.voxel_size=(0.3, 0.3, 0.3)``). Keyword overrides replace
+    2-core CPU a training step costs about a third of the 3-stage 16/32/64 U-Net's (``encoder.unet``, kept for
+    ``encoder.kind=unet`` together with ``encoder.voxel_size=(0.3, 0.3, 0.3)``). Keyword overrides replace
     top-level fields."""
     cfg = FSDConfig(
         class_names=("Vehicle", "Pedestrian", "Cyclist"),

@@ -1,14 +1,10 @@
 """Group correction (paper Sec. 3.4): the points inside each (enlarged) proposal form its group regardless of
-the
-earlier grouping, with a copy for every proposal a point lies in; SIR2 with the point-to-boundary geometry as
-extra
-features predicts a residual to the box (L1) and an IoU score trained with BCE on a soft label.
+the earlier grouping, with a copy for every proposal a point lies in; SIR2 with the point-to-boundary geometry
+as extra features predicts a residual to the box (L1) and an IoU score trained with BCE on a soft label.
 
 Per point and RoI the 13-d geometry vector of the release: local xyz in the RoI frame (3), distances to the 6
-faces
-(6), an "in the margin" flag (inside the enlarged box, outside the proposal) (1), xyz minus the RoI bottom
-centre
-in the RoI frame (3). It enters as a point feature (/10) and as SIR2's relative coordinate.
+faces (6), an "in the margin" flag (inside the enlarged box, outside the proposal) (1), xyz minus the RoI
+bottom centre in the RoI frame (3). It enters as a point feature (/10) and as SIR2's relative coordinate.
 """
 
 from __future__ import annotations
@@ -57,8 +53,7 @@ def points_in_rois(
     training: bool,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Every (point, RoI) pair of the same sample with the point inside the RoI, at most ``max_per_roi`` per
-    RoI
-    (random subset in training, a fixed pseudo-random subset in eval). Returns (point_idx (P,), roi_idx
+    RoI (random subset in training, a fixed pseudo-random subset in eval). Returns (point_idx (P,), roi_idx
     (P,))."""
     dev = xyz.device
     pts_all, roi_all = [], []

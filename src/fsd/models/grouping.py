@@ -4,11 +4,9 @@ centres in BEV.
 Foreground selection follows the release: score > threshold + buffer, where during training the first
 ``warmup_iters`` steps use the per-sample top-k points of each class instead, after which the buffer decays
 linearly from ``buffer_start`` to 0 over ``buffer_decay_iters`` steps. In training at least one point per
-sample is
-kept. Voted centres of a class are voxelized (``vote_voxel_sizes``), voxels with fewer than ``min_votes``
-votes
-are dropped, and voxel means connected when closer than ``connect_dists`` in xy. A group is keyed by
-(class, sample, component); a point selected for two classes appears in two groups.
+sample is kept. Voted centres of a class are voxelized (``vote_voxel_sizes``), voxels with fewer than
+``min_votes`` votes are dropped, and voxel means connected when closer than ``connect_dists`` in xy. A group
+is keyed by (class, sample, component); a point selected for two classes appears in two groups.
 """
 
 from __future__ import annotations
@@ -26,8 +24,7 @@ from fsd.ops.voxelize import voxelize
 @dataclass
 class PrevoxelPoints:
     """Points after averaging every field per pre-voxel. xyz (P, 3); batch_idx (P,); fields (P, F)
-    concatenated
-    fields in the order given; source (N,) int64 pre-voxel of every original point."""
+    concatenated fields in the order given; source (N,) int64 pre-voxel of every original point."""
 
     xyz: torch.Tensor
     batch_idx: torch.Tensor
@@ -105,11 +102,9 @@ def select_foreground(
 class Grouping:
     """Groups of (point, class) copies.
 
-    point_idx (S,) into the pre-voxelized points; class_idx (S,); centres (S, 3) voted centres; group_ids
-    (S,) in
-    0..M-1; groups: the Groups of group_ids; group_class (M,), group_batch (M,); group_centre (M, 3) mean
-    voted
-    centre.
+    point_idx (S,) into the pre-voxelized points; class_idx (S,); centres (S, 3) voted centres; group_ids (S,)
+    in 0..M-1; groups: the Groups of group_ids; group_class (M,), group_batch (M,); group_centre (M, 3) mean
+    voted centre.
     """
 
     point_idx: torch.Tensor

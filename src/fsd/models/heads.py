@@ -2,9 +2,8 @@
 
 A shared MLP (LayerNorm, ReLU) then, per class, a score logit and an 8-d box code relative to the group centre
 (see :mod:`fsd.models.box_coding`); a group uses the outputs of its own class. A group is positive when its
-centre
-lies inside a GT box of its class and sample; its regression target is that box. Losses: focal on the score
-(normalised by the number of positives), L1 on centre offset, log size and (sin, cos) of yaw over the
+centre lies inside a GT box of its class and sample; its regression target is that box. Losses: focal on the
+score (normalised by the number of positives), L1 on centre offset, log size and (sin, cos) of yaw over the
 positives.
 """
 
@@ -29,9 +28,8 @@ def assign_groups_to_gt(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """For each group (centre (M, 3)), the GT box of its class and sample containing its centre.
 
-    Returns (positive (M,) bool, target boxes (M, 7), zero where negative). Among several containing boxes
-    the one
-    with the nearest centre wins.
+    Returns (positive (M,) bool, target boxes (M, 7), zero where negative). Among several containing boxes the
+    one with the nearest centre wins.
     """
     m = centres.shape[0]
     pos = torch.zeros(m, dtype=torch.bool, device=centres.device)

@@ -20,9 +20,8 @@ def select_boxes(
     """Indices (K,) of boxes kept by score threshold, per-sample class-wise rotated BEV NMS and a per-sample
     cap.
 
-    boxes (R, 7), scores / labels / batch_idx (R,). ``iou_threshold`` None skips NMS. Kept indices are
-    grouped by
-    sample and sorted by score within each sample.
+    boxes (R, 7), scores / labels / batch_idx (R,). ``iou_threshold`` None skips NMS. Kept indices are grouped
+    by sample and sorted by score within each sample.
     """
     keep_all = []
     for b in torch.unique(batch_idx).tolist():

@@ -2,8 +2,7 @@
 
 Segmentation: K sigmoid logits per point (background = all zero), focal loss. Voting: 3 offsets per class; the
 target is GT gravity centre minus point, encoded sign(d)*sqrt(|d|) (decode p*|p|); L1 only on foreground
-points
-and only on the channel of their class.
+points and only on the channel of their class.
 """
 
 from __future__ import annotations

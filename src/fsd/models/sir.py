@@ -6,10 +6,8 @@ One block, for points F (S, C) in groups I (S,) with relative coordinates R = X 
     F'' = LinNormAct(CAT(F', p_max(F', I)[I]))        (Eq. 2)
 
 LinNormAct = Linear -> LayerNorm -> GELU. As in the release, the block input CAT(F, R) is optionally
-multiplied
-element-wise by a small MLP of R / 10 (``rel_mlp``). The block's group feature is CAT(p_max(F'), p_max(F''));
-the
-SIR group feature concatenates those of all blocks.
+multiplied element-wise by a small MLP of R / 10 (``rel_mlp``). The block's group feature is CAT(p_max(F'),
+p_max(F'')); the SIR group feature concatenates those of all blocks.
 """
 
 from __future__ import annotations

@@ -1,9 +1,8 @@
 """SST-style single-stride sparse regional attention encoder (FSD_sst).
 
 Voxels are split into BEV windows of ``window`` voxels (x, y); self-attention runs among the voxels of each
-window, the windows shifted by half a window every second layer (SST / Swin). Windows are padded in buckets
-of similar size so that a few huge windows do not pad all the others. Positions enter as a learned embedding
-of
+window, the windows shifted by half a window every second layer (SST / Swin). Windows are padded in buckets of
+similar size so that a few huge windows do not pad all the others. Positions enter as a learned embedding of
 the voxel's position inside its window.
 """
 

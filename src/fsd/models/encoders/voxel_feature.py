@@ -1,10 +1,8 @@
 """Dynamic voxel feature encoder (the release's DynamicVFE).
 
 Every point gets [raw channels, offset to its voxel's point mean, offset to its voxel centre]; linear layers
-with
-BatchNorm and ReLU; after every layer but the last the per-voxel max is concatenated back onto the points
-(VFE);
-the last layer is max-pooled per voxel.
+with BatchNorm and ReLU; after every layer but the last the per-voxel max is concatenated back onto the points
+(VFE); the last layer is max-pooled per voxel.
 """
 
 from __future__ import annotations
