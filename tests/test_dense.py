@@ -215,7 +215,7 @@ def test_tiny_batch_overfits() -> None:
     first = None
     for _ in range(30):
         loss = model(batch)["loss"]
-        first = float(loss) if first is None else first
+        first = float(loss.detach()) if first is None else first
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -223,7 +223,7 @@ def test_tiny_batch_overfits() -> None:
     with torch.no_grad():
         hm, reg = model.forward_maps(batch)
     dets = model.decode(torch.sigmoid(hm), reg, 1)[0]
-    assert float(loss) < 0.25 * first
+    assert float(loss.detach()) < 0.25 * first
     from fsd.ops.iou3d import bev_iou
 
     iou = bev_iou(batch.gt_boxes[0], dets.boxes[:10])
