@@ -99,17 +99,17 @@ def _bev_images(out: Path, frames: list[Frame], dets: list[Detections], count: i
     step = max(1, len(frames) // max(count, 1))
     for k, i in enumerate(range(0, len(frames), step)[:count]):
         f, d = frames[i], dets[i]
-        keep = (d.scores >= thr).numpy()
         path = out / f"bev_{k}.png"
         draw_bev(
             path,
             f.points,
             gt_boxes=f.boxes.tensor,
             gt_names=f.class_names,
-            pred_boxes=d.boxes.numpy()[keep],
-            pred_scores=d.scores.numpy()[keep],
-            pred_names=d.names()[keep] if len(d) else None,
-            title=f"{f.log_id[:8]} {f.timestamp_ns}: GT solid, predicted dashed (score >= {thr})",
+            pred_boxes=d.boxes.numpy(),
+            pred_scores=d.scores.numpy(),
+            pred_names=d.names() if len(d) else None,
+            score_threshold=thr,
+            title=f"{f.log_id[:8]} {f.timestamp_ns}: GT solid, predicted dashed",
             figsize=(8.0, 8.0),
             dpi=110,
         )
