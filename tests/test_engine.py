@@ -206,7 +206,7 @@ def test_fsd_model_survives_empty_and_fully_cropped_batches() -> None:
     batch = collate([ds[0], ds[1]], ClassMap(CLASSES), cfg.model.point_channels)
     model.train()
     losses = model(batch, 0)
-    assert float(losses["loss"]) == 0.0
+    assert float(losses["loss"].detach()) == 0.0
     losses["loss"].backward()
     dets = model.predict(batch)
     assert [len(d) for d in dets] == [0, 0]
