@@ -34,11 +34,11 @@ def build(name: str):  # type: ignore[no-untyped-def]
     if name == "ckpt":  # replaced by the checkpoint's own config
         return small_config()
     if name == "small-unet":
-        return small_config()
-    if name == "small-sst":
         cfg = small_config()
-        enc = dataclasses.replace(cfg.encoder, kind="sst", voxel_size=(0.4, 0.4, 6.0))
+        enc = dataclasses.replace(cfg.encoder, kind="unet", voxel_size=(0.3, 0.3, 0.3))
         return dataclasses.replace(cfg, encoder=enc)
+    if name == "small-sst":
+        return small_config()
     if name == "waymo-unet":
         return dataclasses.replace(
             FSDConfig(), point_channels=("x", "y", "z", "intensity"), tanh_channels=("intensity",)
