@@ -191,7 +191,7 @@ def waymo_config() -> FSDConfig:
 def small_config(**overrides: object) -> FSDConfig:
     """CPU preset for tests and the demo: Vehicle/Pedestrian/Cyclist, x/y/z/intensity, SIR hidden 64, short
     warm-up. The encoder is the SST-style one over 0.4 m BEV pillars (2 layers, 32-d, 8x8 windows): on the
-    2-core CPU a training step costs about a third of the 3-stage 16/32/64 U-Net's (``encoder.unet``, kept for
+    2-core CPU a training step costs about half of the 3-stage 16/32/64 U-Net's (``encoder.unet``, kept for
     ``encoder.kind=unet`` together with ``encoder.voxel_size=(0.3, 0.3, 0.3)``). Keyword overrides replace
     top-level fields."""
     cfg = FSDConfig(
