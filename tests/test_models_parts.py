@@ -311,3 +311,39 @@ def test_sparse_unet_shapes_and_gradients():
     f2[coords[:, 0] == 1] += 3.0
     b = net(f2, coords, 2)
     torch.testing.assert_close(a[coords[:, 0] == 0], b[coords[:, 0] == 0])
+
+
+@pytest.mark.parametrize("soft_label", ["paper", "release"])
+def test_group_correction_forward_loss_and_gradients(soft_label: str):
+    from fsd.models.config import GroupCorrectionConfig, SIRConfig
+    from fsd.models.group_correction import GroupCorrection, sample_rois
+
+    cfg = GroupCorrectionConfig(
+        max_points_per_roi=32,
+        sir=SIRConfig(num_blocks=2, hidden=16),
+        mlp=(16,),
+        dropout=0.0,
+        assign_iou=(0.45,),
+        release_pos_iou=(0.8,),
+        release_neg_iou=(0.2,),
+        soft_label=soft_label,  # type: ignore[arg-type]
+        rois_per_sample=8,
+    )
+    gt = torch.tensor([[0.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.3]])
+    rois = torch.cat([gt + torch.tensor([0.2, 0.1, 0.0, 0.0, 0.0, 0.0, 0.05]), gt + 3.0, gt * 0 + 30.0 + 1.0])
+    roi_class = torch.zeros(3, dtype=torch.long)
+    xyz = torch.rand(400, 3) * torch.tensor([5.0, 3.0, 1.5]) - torch.tensor([2.5, 1.5, 0.75])
+    feats = torch.randn(400, 5, requires_grad=True)
+    gc = GroupCorrection(5, cfg)
+    t = sample_rois(rois, torch.zeros(3, dtype=torch.long), roi_class, [gt], [torch.tensor([0])], cfg)
+    assert t.positive.sum() == 1 and t.index.numel() == 3
+    logits, codes, has_points = gc(
+        rois[t.index], torch.zeros(3, dtype=torch.long), xyz, torch.zeros(400, dtype=torch.long), feats
+    )
+    assert logits.shape == (3,) and codes.shape == (3, 8)
+    # the far RoI holds no point
+    assert has_points.tolist() == [r != 2 for r in t.index.tolist()]
+    loss = gc.loss(logits, codes, rois[t.index], roi_class, t)
+    assert set(loss) == {"loss_iou", "loss_res"} and all(torch.isfinite(v) for v in loss.values())
+    (loss["loss_iou"] + loss["loss_res"]).backward()
+    assert feats.grad is not None and feats.grad.abs().sum() > 0
