@@ -357,9 +357,9 @@ def test_kitti_real_counts_and_conventions(kitti_root: Path) -> None:
         assert frame.channels == ("x", "y", "z", "intensity") and 113_000 < frame.num_points < 128_000
         counts = _shapely_counts(frame.xyz.astype(np.float64), frame.boxes)
         assert counts == list(frame.num_interior_pts)
-        # Reference counts agree within 2 % or 2 boundary points (see docs/data.md for the per-box values).
+        # Reference counts agree within 2 % (boundary points; see docs/data.md for the per-box values).
         for got, ref in zip(counts, expected):
-            assert abs(got - ref) <= max(0.02 * ref, 2), (sid, counts, expected)
+            assert abs(got - ref) <= 0.02 * ref, (sid, counts, expected)
         # Back in the rectified camera frame the boxes give the label's bottom centre, size and rotation_y.
         calib = read_kitti_calib(kitti_root / "training" / "calib" / f"{sid}.txt")
         loc, hwl, ry = frame.boxes.to_kitti_camera(calib.rect_T_lidar)

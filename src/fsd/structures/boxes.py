@@ -125,9 +125,11 @@ class Boxes3D:
         loc = np.asarray(location_cam, dtype=np.float64).reshape(-1, 3)
         hwl = np.asarray(dims_hwl, dtype=np.float64).reshape(-1, 3)
         ry = np.asarray(rotation_y, dtype=np.float64).reshape(-1)
-        # The camera's y axis points down: the gravity centre is h/2 above (smaller y than) the bottom centre.
-        centre_cam = loc - np.stack([np.zeros_like(ry), hwl[:, 0] / 2, np.zeros_like(ry)], axis=1)
-        centre = transform_points(T, centre_cam)
+        # Boxes stand upright in the LiDAR frame: the gravity centre is h/2 above the bottom centre along LiDAR z
+        # (the common convention; shifting along the slightly tilted camera y instead moves far boxes by
+        # centimetres, e.g. 72 instead of 70 points in a 12 m truck at 69 m in KITTI 000001).
+        centre = transform_points(T, loc)
+        centre[:, 2] += hwl[:, 0] / 2
         # Heading vector of the box in the camera frame is (cos ry, 0, -sin ry); rotate it into the LiDAR frame.
         heading_cam = np.stack([np.cos(ry), np.zeros_like(ry), -np.sin(ry)], axis=1)
         heading = heading_cam @ T[:3, :3].T
@@ -140,9 +142,9 @@ class Boxes3D:
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """Inverse of :meth:`from_kitti_camera`: (bottom centres (M, 3), dims hwl (M, 3), rotation_y (M,))."""
         T = np.asarray(cam_T_lidar, dtype=np.float64)
-        centre_cam = transform_points(T, self.center)
         h = self.dims[:, 2]
-        loc = centre_cam + np.stack([np.zeros_like(h), h / 2, np.zeros_like(h)], axis=1)
+        bottom = self.center - np.stack([np.zeros_like(h), np.zeros_like(h), h / 2], axis=1)
+        loc = transform_points(T, bottom)
         heading = np.stack([np.cos(self.yaw), np.sin(self.yaw), np.zeros_like(h)], axis=1) @ T[:3, :3].T
         ry = np.arctan2(-heading[:, 2], heading[:, 0])
         hwl = self.dims[:, [2, 1, 0]]
