@@ -1,4 +1,4 @@
-"""Run every benchmark script in this folder (``make bench``); each writes its section of docs/benchmarks.md."""
+"""Run every benchmark script here (``make bench``); each writes its own section of docs/benchmarks.md."""
 
 from __future__ import annotations
 

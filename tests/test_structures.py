@@ -47,9 +47,10 @@ def test_kitti_round_trip_and_known_case():
     # KITTI: camera x right, y down, z forward; LiDAR x forward, y left, z up.
     cam_T_lidar = np.array([[0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1.0]])
     lidar_T_cam = inverse_se3(cam_T_lidar)
-    # A car 10 m ahead, bottom at camera y = 1.5 (1.5 m below camera), ry = 0 means heading along camera +x (right).
-    b = Boxes3D.from_kitti_camera(np.array([[0, 1.5, 10.0]]), np.array([[1.5, 1.6, 4.0]]), np.array([0.0]),
-                                  lidar_T_cam)
+    # A car 10 m ahead, bottom 1.5 m below the camera; ry = 0 means heading along camera +x (right).
+    b = Boxes3D.from_kitti_camera(
+        np.array([[0, 1.5, 10.0]]), np.array([[1.5, 1.6, 4.0]]), np.array([0.0]), lidar_T_cam
+    )
     assert np.allclose(b.center[0], [10, 0, -1.5 + 0.75])
     assert np.allclose(b.dims[0], [4.0, 1.6, 1.5])
     assert np.isclose(b.yaw[0], -np.pi / 2)  # camera +x (right) is LiDAR -y

@@ -7,7 +7,7 @@ import importlib
 import logging
 import sys
 
-# name -> module; each module defines ``add_parser(subparsers)`` which registers the command and sets ``func``.
+# name -> module; each module's ``add_parser(subparsers)`` registers the command and sets ``func``.
 COMMANDS: dict[str, str] = {
     "synth": "fsd.cli.synth",
     "info": "fsd.cli.info",
@@ -23,7 +23,9 @@ COMMANDS: dict[str, str] = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="fsd", description="Fully sparse LiDAR 3D object detection (FSD, FSD++)")
+    parser = argparse.ArgumentParser(
+        prog="fsd", description="Fully sparse LiDAR 3D object detection (FSD, FSD++)"
+    )
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for module_name in COMMANDS.values():

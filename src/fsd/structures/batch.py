@@ -1,4 +1,4 @@
-"""Torch-side containers: a flat batch of points (:class:`PointBatch`) and model output (:class:`Detections`)."""
+"""Torch containers: flat batch of points (:class:`PointBatch`) and model outputs (:class:`Detections`)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ class PointBatch:
 
     points:     (N, 3 + C) float32, x/y/z metres then channels ``channels[3:]``.
     batch_idx:  (N,) int64 in [0, batch_size).
-    gt_boxes:   per sample (M_b, 7 | 9) float32 boxes in the internal convention; ``gt_labels`` (M_b,) int64 class
+    gt_boxes:   per sample (M_b, 7 | 9) float32 boxes, internal convention; ``gt_labels`` (M_b,) int64 class
                 indices into the model's class list (-1 = ignore).
     """
 

@@ -1,6 +1,6 @@
 """3D boxes in the library's one convention, with conversions at the dataset edges.
 
-Internal convention (every layer): ``(x, y, z, length, width, height, yaw[, vx, vy])`` with (x, y, z) the gravity
+Internal convention (every layer): ``(x, y, z, length, width, height, yaw[, vx, vy])``, (x, y, z) the gravity
 centre in metres, length along the heading, yaw counter-clockwise from +x in radians, velocity in m/s.
 """
 
@@ -15,10 +15,13 @@ from fsd.structures.se3 import quat_to_yaw, transform_points, wrap_angle, yaw_of
 
 # Unit-box corner signs (x along length, y along width, z along height): bottom face 0-3 then top face 4-7,
 # counter-clockwise seen from above starting at front-left.
-_CORNER_SIGNS = np.array(
-    [[1, 1, -1], [-1, 1, -1], [-1, -1, -1], [1, -1, -1], [1, 1, 1], [-1, 1, 1], [-1, -1, 1], [1, -1, 1]],
-    dtype=np.float64,
-) / 2.0
+_CORNER_SIGNS = (
+    np.array(
+        [[1, 1, -1], [-1, 1, -1], [-1, -1, -1], [1, -1, -1], [1, 1, 1], [-1, 1, 1], [-1, -1, 1], [1, -1, 1]],
+        dtype=np.float64,
+    )
+    / 2.0
+)
 
 
 @dataclass(frozen=True)
@@ -95,7 +98,7 @@ class Boxes3D:
         v = np.zeros((len(self), 2)) if velocity is None else np.asarray(velocity, dtype=np.float64)
         return Boxes3D(np.concatenate([self.tensor[:, :7], v.reshape(-1, 2)], axis=1))
 
-    # --- Argoverse 2: centre (tx, ty, tz), (length, width, height), quaternion (qw, qx, qy, qz) of ego_R_object.
+    # --- Argoverse 2: centre (tx, ty, tz), (length, width, height), quaternion (qw, qx, qy, qz) ego_R_object.
     @staticmethod
     def from_av2(
         translation: NDArray[np.floating], dims_lwh: NDArray[np.floating], quat_wxyz: NDArray[np.floating]
@@ -108,7 +111,7 @@ class Boxes3D:
         """(translation (M, 3), dims lwh (M, 3), quaternion wxyz (M, 4)) in AV2's convention."""
         return self.center.copy(), self.dims.copy(), yaw_to_quat(self.yaw)
 
-    # --- KITTI labels: rectified camera frame, bottom centre, (h, w, l), rotation_y about the camera's +y (down).
+    # --- KITTI labels: rectified camera frame, bottom centre, (h, w, l), rotation_y about camera +y (down).
     @staticmethod
     def from_kitti_camera(
         location_cam: NDArray[np.floating],
@@ -118,19 +121,21 @@ class Boxes3D:
     ) -> Boxes3D:
         """From KITTI label fields to LiDAR-frame boxes.
 
-        ``location_cam`` (M, 3) bottom centres in the rectified camera frame, ``dims_hwl`` (M, 3), ``rotation_y``
+        ``location_cam`` (M, 3) bottom centres in the rectified camera frame, ``dims_hwl`` (M, 3),
+        ``rotation_y``
         (M,), ``lidar_T_cam`` (4, 4) = inverse(R0_rect @ Tr_velo_to_cam) (both padded to 4x4).
         """
         T = np.asarray(lidar_T_cam, dtype=np.float64)
         loc = np.asarray(location_cam, dtype=np.float64).reshape(-1, 3)
         hwl = np.asarray(dims_hwl, dtype=np.float64).reshape(-1, 3)
         ry = np.asarray(rotation_y, dtype=np.float64).reshape(-1)
-        # Boxes stand upright in the LiDAR frame: the gravity centre is h/2 above the bottom centre along LiDAR z
+        # Boxes stand upright in the LiDAR frame: the gravity centre is h/2 above the bottom centre along
+        # LiDAR z
         # (the common convention; shifting along the slightly tilted camera y instead moves far boxes by
         # centimetres, e.g. 72 instead of 70 points in a 12 m truck at 69 m in KITTI 000001).
         centre = transform_points(T, loc)
         centre[:, 2] += hwl[:, 0] / 2
-        # Heading vector of the box in the camera frame is (cos ry, 0, -sin ry); rotate it into the LiDAR frame.
+        # The heading vector in the camera frame is (cos ry, 0, -sin ry); rotate it into the LiDAR frame.
         heading_cam = np.stack([np.cos(ry), np.zeros_like(ry), -np.sin(ry)], axis=1)
         heading = heading_cam @ T[:3, :3].T
         yaw = np.arctan2(heading[:, 1], heading[:, 0])
@@ -144,7 +149,7 @@ class Boxes3D:
         T = np.asarray(cam_T_lidar, dtype=np.float64)
         h = self.dims[:, 2]
         bottom = self.center - np.stack([np.zeros_like(h), np.zeros_like(h), h / 2], axis=1)
-        loc = transform_points(T, bottom)
+        loc = np.asarray(transform_points(T, bottom), dtype=np.float64)
         heading = np.stack([np.cos(self.yaw), np.sin(self.yaw), np.zeros_like(h)], axis=1) @ T[:3, :3].T
         ry = np.arctan2(-heading[:, 2], heading[:, 0])
         hwl = self.dims[:, [2, 1, 0]]

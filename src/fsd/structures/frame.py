@@ -40,10 +40,13 @@ class Frame:
     def __post_init__(self) -> None:
         pts = np.asarray(self.points)
         if pts.ndim != 2 or pts.shape[1] < 3:
-            raise ValueError(f"Frame {self.log_id}/{self.timestamp_ns}: points must be (N, 3 + C), got {pts.shape}")
+            raise ValueError(
+                f"Frame {self.log_id}/{self.timestamp_ns}: points must be (N, 3 + C), got {pts.shape}"
+            )
         if pts.shape[1] != len(self.channels):
             raise ValueError(
-                f"Frame {self.log_id}/{self.timestamp_ns}: {pts.shape[1]} point columns but channels {self.channels}"
+                f"Frame {self.log_id}/{self.timestamp_ns}: {pts.shape[1]} point columns "
+                f"but channels {self.channels}"
             )
         if tuple(self.channels[:3]) != ("x", "y", "z"):
             raise ValueError(f"channels must start with x, y, z, got {self.channels}")
@@ -65,7 +68,11 @@ class Frame:
         if counts.size == 0 and m:
             counts = np.full(m, -1, dtype=np.int64)
         object.__setattr__(self, "num_interior_pts", counts)
-        for name, arr in (("track_ids", tracks), ("num_interior_pts", counts), ("difficulty", self.difficulty)):
+        for name, arr in (
+            ("track_ids", tracks),
+            ("num_interior_pts", counts),
+            ("difficulty", self.difficulty),
+        ):
             if arr is not None and len(arr) != m:
                 raise ValueError(f"{name} has length {len(arr)}, expected {m} (one per box)")
         if self.point_labels is not None and len(self.point_labels) != len(pts):
