@@ -29,15 +29,17 @@ from fsd.eval.breakdowns import LENGTH_BINS_M, bin_name, vehicle_length_breakdow
 from fsd.structures import Detections, Frame  # noqa: E402
 
 
-def centre_recall(frames: list[Frame], dets: list[Detections], radius: float = 2.0) -> dict[str, float]:
-    """Per length bin: share of Vehicle GT (> 5 points) with a Vehicle detection (score > 0.3) within
-    ``radius`` metres of its BEV centre."""
+def centre_recall(
+    frames: list[Frame], dets: list[Detections], radius: float = 2.0, min_score: float = 0.1
+) -> dict[str, float]:
+    """Per length bin: share of Vehicle GT (> 5 points) with a Vehicle detection (score > ``min_score``)
+    within ``radius`` metres of its BEV centre."""
     hit = {bin_name(lo, hi): [0, 0] for lo, hi in LENGTH_BINS_M}
     for f, d in zip(frames, dets):
         g = f.boxes.tensor[:, :7]
         keep = (f.class_names == "Vehicle") & (f.num_interior_pts > 5)
         g = g[keep]
-        p = d.boxes[(d.names() == "Vehicle") & (d.scores.numpy() > 0.3)].numpy()
+        p = d.boxes[(d.names() == "Vehicle") & (d.scores.numpy() > min_score)].numpy()
         for box in g:
             name = next(bin_name(lo, hi) for lo, hi in LENGTH_BINS_M if lo <= box[3] < hi)
             hit[name][1] += 1
@@ -55,6 +57,7 @@ def main() -> None:
     ap.add_argument("--val-logs", type=int, default=2)
     ap.add_argument("--frames", type=int, default=5, help="frames per log")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--recall-score", type=float, default=0.1, help="score threshold of the centre recall")
     ap.add_argument("--models", nargs="*", default=list(MODEL_NAMES))
     ap.add_argument("--out", type=Path, default=None, help="also write the raw results as JSON here")
     args = ap.parse_args()
@@ -80,7 +83,7 @@ def main() -> None:
             "train": info,
             "predict_s_per_frame": pred_s,
             "length_ap": lengths,
-            "centre_recall": centre_recall(gt, dets),
+            "centre_recall": centre_recall(gt, dets, min_score=args.recall_score),
             "num_dets": sum(len(d) for d in dets),
         }
         print(json.dumps(results[name])[:600], flush=True)
@@ -113,7 +116,8 @@ def main() -> None:
         f"{args.threads}), FSD warm-up shortened to steps/4. All models use the small preset's widths (VFE "
         "16/32, sparse stages 16/32/64, 0.3 m voxels, +-51.2 m). AP: Waymo vehicle AP at 3D IoU 0.7, "
         "LEVEL_2, per GT length bin (`fsd.eval.breakdowns.vehicle_length_breakdown`); recall@2m: share of "
-        "vehicle GT with a vehicle detection (score > 0.3) whose BEV centre is within 2 m.\n\n"
+        f"vehicle GT with a vehicle detection (score > {args.recall_score}) whose BEV centre is within 2 m."
+        "\n\n"
         + markdown_table(headers, rows)
         + "\n\nThis budget is far below convergence (the paper trains 12-24 epochs on GPUs); read the "
         "numbers as a smoke test of the comparison, not as a reproduction of Table 3."
