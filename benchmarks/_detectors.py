@@ -20,7 +20,7 @@ from torch import nn
 
 from fsd.data.dataset import ClassMap, DetectionDataset, collate
 from fsd.data.synthetic import WorldConfig, simulate_log
-from fsd.models.config import FSDConfig, small_config
+from fsd.models.config import EncoderConfig, FSDConfig, UNetConfig, VFEConfig, small_config
 from fsd.models.dense import DenseConfig, small_dense_config
 from fsd.structures import Detections, Frame
 
@@ -47,7 +47,11 @@ def model_config(
     if name == "CenterPoint":
         return small_dense_config("centerpoint", point_range=pr)
     variant = {"FSD": "fsd", "FSD_nogc": "nogc", "FSD_plain": "plain"}[name]
-    cfg = small_config(point_range=pr, variant=variant)
+    # Pinned to the sparse U-Net at 0.3 m (the dense baseline shares its encoder stages and widths), whatever
+    # the small preset's default encoder is.
+    enc = EncoderConfig(kind="unet", voxel_size=(0.3, 0.3, 0.3), vfe=VFEConfig(channels=(16, 32)),
+                        unet=UNetConfig(stage_channels=(16, 32, 64), stage_blocks=(1, 2, 2), out_channels=32))
+    cfg = small_config(point_range=pr, variant=variant, encoder=enc)
     g = cfg.grouping
     if steps is not None:
         g = dataclasses.replace(
