@@ -149,6 +149,7 @@ def test_every_variant_trains_a_step(variant: str):
     assert all(p.grad is not None for p in model.parameters())
     assert sum(float(p.grad.abs().sum()) for p in model.parameters()) > 0
     check_detections(model.predict(batch), 2, 2)  # type: ignore[arg-type]
+    assert model.training  # predict restores the mode
 
 
 def test_unet_variant_trains_a_step():

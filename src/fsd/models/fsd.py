@@ -172,10 +172,14 @@ class FSD(nn.Module):
     def predict(
         self, batch: PointBatch, return_intermediate: bool = False
     ) -> list[Detections] | tuple[list[Detections], Intermediate]:
-        """One Detections per sample (the model is switched to eval mode)."""
+        """One Detections per sample, computed in eval mode (the previous train/eval mode is restored)."""
+        was_training = self.training
         self.eval()
         timer = _Timer(batch.device, return_intermediate)
-        res = self._run(batch, 0, training=False, timer=timer)
+        try:
+            res = self._run(batch, 0, training=False, timer=timer)
+        finally:
+            self.train(was_training)
         assert isinstance(res, tuple)
         dets, inter = res
         if return_intermediate:
