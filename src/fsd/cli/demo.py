@@ -160,7 +160,7 @@ def run(args: argparse.Namespace) -> int:
     # Training gets what is left of the budget after an allowance for evaluation and the report.
     val_sequences = open_split(data, "val")
     n_val = sum(len(s) for s in val_sequences)
-    eval_allowance = 20.0 + 4.0 * n_val
+    eval_allowance = 20.0 + 2.0 * n_val
     train_budget = budget_s - (time.monotonic() - t_start) - eval_allowance
     calibrated = None
     if args.steps is None:
@@ -170,7 +170,7 @@ def run(args: argparse.Namespace) -> int:
         sec_per_step = _seconds_per_step(cfg, dataset)
         timings["calibrate_s"] = time.monotonic() - t0
         train_budget -= timings["calibrate_s"]
-        calibrated = max(10, int(0.8 * train_budget / sec_per_step))  # margin: load varies
+        calibrated = max(10, int(0.9 * train_budget / sec_per_step))  # margin: load varies
         cfg = replace(cfg, train=replace(cfg.train, max_steps=calibrated))
         log.info("calibration: %.2f s per step -> %d steps", sec_per_step, calibrated)
     log.info("training for at most %.0f s (%d samples)", train_budget, len(dataset))

@@ -1,5 +1,7 @@
 # Small FSD for CPU: tests and `fsd demo` (synthetic street scenes in AV2 layout, x/y/z/intensity).
-# The model section mirrors fsd.models.config.small_config() (written by the model engineer).
+# The model section mirrors fsd.models.config.small_config() (written by the model engineer), with the settings
+# docs/model.md recommends for learning in a few hundred CPU steps: SST over 0.4 m pillars, peak lr 1e-2,
+# little rotation augmentation.
 data:
   root: ""
   train_split: train
@@ -8,7 +10,7 @@ data:
   augment:
     flip_x: 0.5
     flip_y: 0.5
-    rotation: [-0.78539816, 0.78539816]
+    rotation: [-0.1, 0.1]
     scaling: [0.95, 1.05]
     translation_std: [0.0, 0.0, 0.1]
   copy_paste:
@@ -22,10 +24,11 @@ model:
   point_range: [-51.2, -51.2, -3.0, 51.2, 51.2, 3.0]
   variant: fsd
   encoder:
-    voxel_size: [0.3, 0.3, 0.3]
+    kind: sst
+    voxel_size: [0.4, 0.4, 6.0]
     vfe: {channels: [16, 32]}
     unet: {stage_channels: [16, 32, 64], stage_blocks: [1, 2, 2], out_channels: 32}
-    sst: {d_model: 32, num_heads: 4, num_layers: 2, ffn_channels: 64, out_channels: 32}
+    sst: {d_model: 32, num_heads: 4, num_layers: 2, ffn_channels: 64, window: [8, 8], out_channels: 32}
   seg: {hidden: [64]}
   grouping:
     pre_voxel_size: 0.2
@@ -45,7 +48,7 @@ model:
 train:
   epochs: 4
   batch_size: 2
-  lr: 3.0e-3
+  lr: 1.0e-2
   div_factor: 10.0
   final_div_factor: 100.0
   pct_start: 0.15
