@@ -21,7 +21,7 @@ from fsd.models.heads import SparseHead, assign_groups_to_gt
 from fsd.models.postprocess import select_boxes, to_detections
 from fsd.models.segmentation import SegVoteHead, point_targets
 from fsd.models.sir import SIR
-from fsd.ops.scatter import scatter_max
+from fsd.ops.scatter import scatter_amax
 from fsd.structures.batch import Detections, PointBatch
 
 LOSS_KEYS_STAGE1 = ("loss_seg", "loss_vote", "loss_cls", "loss_center", "loss_size", "loss_rot")
@@ -253,7 +253,7 @@ class FSD(nn.Module):
         else:
             rel = pre.xyz[g.point_idx] - g.group_centre[g.group_ids]
             if cfg.variant == "agg":
-                gfeat, _ = scatter_max(torch.cat([gfields, rel], dim=1), g.groups)
+                gfeat = scatter_amax(torch.cat([gfields, rel], dim=1), g.groups)
             else:
                 assert self.sir is not None
                 sir_points, gfeat = self.sir(gfields, rel, g.group_ids, g.groups)

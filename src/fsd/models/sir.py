@@ -16,7 +16,7 @@ import torch
 from torch import nn
 
 from fsd.models.config import SIRConfig
-from fsd.ops.scatter import Groups, scatter_max
+from fsd.ops.scatter import Groups, scatter_amax
 
 
 class LinNormAct(nn.Sequential):
@@ -51,9 +51,10 @@ class SIRBlock(nn.Module):
         if self.rel_mlp is not None:
             x = x * self.rel_mlp(rel / 10.0)
         f1 = self.lin1(x)
-        g1, _ = scatter_max(f1, groups)
+        # Values only: the argmax pass of scatter_max costs 5-40x more and SIR never uses it.
+        g1 = scatter_amax(f1, groups)
         f2 = self.lin2(torch.cat([f1, g1[ids]], dim=1))
-        g2, _ = scatter_max(f2, groups)
+        g2 = scatter_amax(f2, groups)
         return f2, torch.cat([g1, g2], dim=1)
 
 

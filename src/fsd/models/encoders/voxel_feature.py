@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from fsd.ops.scatter import Groups, scatter_max, scatter_mean
+from fsd.ops.scatter import Groups, scatter_amax, scatter_mean
 from fsd.ops.voxelize import voxelize
 
 
@@ -90,7 +90,7 @@ class DynamicVFE(nn.Module):
         pooled = feats
         for i, layer in enumerate(self.layers):
             feats = layer(feats)
-            pooled, _ = scatter_max(feats, grid.groups)
+            pooled = scatter_amax(feats, grid.groups)  # values only: no argmax pass
             if i < len(self.layers) - 1:
                 feats = torch.cat([feats, pooled[p2v]], dim=1)
         return pooled
