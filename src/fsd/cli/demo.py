@@ -170,7 +170,7 @@ def run(args: argparse.Namespace) -> int:
         sec_per_step = _seconds_per_step(cfg, dataset)
         timings["calibrate_s"] = time.monotonic() - t0
         train_budget -= timings["calibrate_s"]
-        calibrated = max(10, int(0.9 * train_budget / sec_per_step))  # margin: load varies
+        calibrated = max(10, int(0.8 * train_budget / sec_per_step))  # margin: load varies
         cfg = replace(cfg, train=replace(cfg.train, max_steps=calibrated))
         log.info("calibration: %.2f s per step -> %d steps", sec_per_step, calibrated)
     log.info("training for at most %.0f s (%d samples)", train_budget, len(dataset))
