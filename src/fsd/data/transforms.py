@@ -11,8 +11,10 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+import torch
 from numpy.typing import NDArray
 
+from fsd.ops.points_in_boxes import points_in_boxes_mask
 from fsd.structures import Boxes3D, Frame, wrap_angle
 
 
@@ -47,30 +49,14 @@ class AugmentConfig:
 
 
 def points_in_boxes(xyz: NDArray[np.floating], boxes: NDArray[np.floating]) -> NDArray[np.bool_]:
-    """(N, M) bool: point n lies inside (or on the surface of) box m.
+    """(N, M) bool: point n lies inside (or on the surface of) box m (numpy face of ``fsd.ops``, float64).
 
     xyz: (N, 3) metres; boxes: (M, 7+) internal convention (gravity centre, l, w, h, yaw).
-    Chunked over points to bound memory at about 16 M booleans per chunk.
     """
-    xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+    p = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
     b = np.asarray(boxes, dtype=np.float64)
     b = b.reshape(-1, b.shape[-1]) if b.size else np.zeros((0, 7))
-    n, m = xyz.shape[0], b.shape[0]
-    out = np.zeros((n, m), dtype=bool)
-    if n == 0 or m == 0:
-        return out
-    c, s = np.cos(b[:, 6]), np.sin(b[:, 6])
-    half = b[:, 3:6] / 2
-    chunk = max(1, (1 << 24) // max(m, 1))
-    for start in range(0, n, chunk):
-        d = xyz[start : start + chunk, None, :] - b[None, :, 0:3]
-        # Rotate the offset into each box's frame (by -yaw).
-        lx = d[..., 0] * c + d[..., 1] * s
-        ly = -d[..., 0] * s + d[..., 1] * c
-        out[start : start + chunk] = (
-            (np.abs(lx) <= half[:, 0]) & (np.abs(ly) <= half[:, 1]) & (np.abs(d[..., 2]) <= half[:, 2])
-        )
-    return out
+    return points_in_boxes_mask(torch.from_numpy(p), torch.from_numpy(b[:, :7])).numpy()
 
 
 def range_crop(frame: Frame, point_range: tuple[float, ...] | NDArray[np.floating]) -> Frame:

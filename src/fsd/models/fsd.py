@@ -18,6 +18,7 @@ from fsd.models.encoders.voxel_feature import DynamicVFE, grid_shape, make_grid
 from fsd.models.group_correction import GroupCorrection, sample_rois
 from fsd.models.grouping import Grouping, make_groups, pre_voxelize, select_foreground, singleton_groups
 from fsd.models.heads import SparseHead, assign_groups_to_gt
+from fsd.models.inputs import prepare_points
 from fsd.models.postprocess import select_boxes, to_detections
 from fsd.models.segmentation import SegVoteHead, point_targets
 from fsd.models.sir import SIR
@@ -123,26 +124,9 @@ class FSD(nn.Module):
 
     # ------------------------------------------------------------------ input
     def _prepare(self, batch: PointBatch) -> tuple[torch.Tensor, torch.Tensor]:
-        """Select the configured channels, crop to the point range, apply tanh. -> points (N, C), batch_idx
-        (N,)."""
+        """Configured channels, range crop, tanh -> points (N, C) float32, batch_idx (N,) int64."""
         cfg = self.config
-        cols = []
-        for name in cfg.point_channels:
-            if name not in batch.channels:
-                raise KeyError(
-                    f"PointBatch.channels {batch.channels} lacks channel {name!r} the model expects"
-                )
-            cols.append(batch.channels.index(name))
-        pts = batch.points[:, cols].to(torch.float32)
-        r = torch.tensor(cfg.point_range, dtype=pts.dtype, device=pts.device)
-        xyz = pts[:, :3]
-        keep = ((xyz >= r[:3]) & (xyz < r[3:])).all(dim=1) & torch.isfinite(pts).all(dim=1)
-        pts, bidx = pts[keep], batch.batch_idx[keep].long()
-        for name in cfg.tanh_channels:
-            if name in cfg.point_channels:
-                j = cfg.point_channels.index(name)
-                pts[:, j] = torch.tanh(pts[:, j])
-        return pts, bidx
+        return prepare_points(batch, cfg.point_channels, cfg.point_range, cfg.tanh_channels)
 
     def _zero(self) -> torch.Tensor:
         # Touch every parameter so that each loss term has a gradient path (and DDP sees all parameters used).

@@ -31,6 +31,7 @@ from fsd.models.dense.targets import (
     topk_peaks,
 )
 from fsd.models.encoders.voxel_feature import DynamicVFE, grid_shape, make_grid
+from fsd.models.inputs import prepare_points
 from fsd.models.postprocess import select_boxes, to_detections
 from fsd.nn import SparseConv3d, SparseTensor, SubMConv3d
 from fsd.structures.batch import Detections, PointBatch
@@ -183,24 +184,9 @@ class DenseDetector(nn.Module):
         return (self.config.point_range[0], self.config.point_range[1])
 
     def _prepare(self, batch: PointBatch) -> tuple[torch.Tensor, torch.Tensor]:
-        """Configured channels, range crop, tanh. -> points (N, C) float32, batch_idx (N,) int64."""
+        """Configured channels, range crop, tanh -> points (N, C) float32, batch_idx (N,) int64."""
         cfg = self.config
-        cols = []
-        for name in cfg.point_channels:
-            if name not in batch.channels:
-                raise KeyError(
-                    f"PointBatch.channels {batch.channels} lacks channel {name!r} the model expects"
-                )
-            cols.append(batch.channels.index(name))
-        pts = batch.points[:, cols].to(torch.float32)
-        r = torch.tensor(cfg.point_range, dtype=pts.dtype, device=pts.device)
-        keep = ((pts[:, :3] >= r[:3]) & (pts[:, :3] < r[3:])).all(dim=1) & torch.isfinite(pts).all(dim=1)
-        pts, bidx = pts[keep], batch.batch_idx[keep].long()
-        for name in cfg.tanh_channels:
-            if name in cfg.point_channels:
-                j = cfg.point_channels.index(name)
-                pts[:, j] = torch.tanh(pts[:, j])
-        return pts, bidx
+        return prepare_points(batch, cfg.point_channels, cfg.point_range, cfg.tanh_channels)
 
     def bev_features(self, batch: PointBatch) -> torch.Tensor:
         """(B, C_head_in, H, W) BEV features at the head's stride (zeros where no voxel is active)."""
