@@ -60,7 +60,7 @@ def temporal_training_frame(
     """
 
     def load(i: int) -> tuple[Frame, torch.Tensor]:
-        f = sequence[max(i, 0)]
+        f = sequence[i if i >= 0 else index]  # before the log starts: the current sweep
         cols = [f.channels.index(c) for c in config.point_channels]
         return f, torch.from_numpy(np.ascontiguousarray(f.points[:, cols]))
 
