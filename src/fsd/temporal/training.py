@@ -59,10 +59,17 @@ def temporal_training_frame(
     Channels become ``config.point_channels + ("time",)``; GT boxes and labels are those of the current sweep.
     """
 
+    # A sample touches each past sweep up to three times (base frame, skeleton crop, residual of a past step):
+    # read every sweep from disk once.
+    loaded: dict[int, tuple[Frame, torch.Tensor]] = {}
+
     def load(i: int) -> tuple[Frame, torch.Tensor]:
-        f = sequence[i if i >= 0 else index]  # before the log starts: the current sweep
-        cols = [f.channels.index(c) for c in config.point_channels]
-        return f, torch.from_numpy(np.ascontiguousarray(f.points[:, cols]))
+        i = i if i >= 0 else index  # before the log starts: the current sweep
+        if i not in loaded:
+            f = sequence[i]
+            cols = [f.channels.index(c) for c in config.point_channels]
+            loaded[i] = (f, torch.from_numpy(np.ascontiguousarray(f.points[:, cols])))
+        return loaded[i]
 
     def timed(i: int) -> TimedPoints:
         f, pts = load(i)
