@@ -143,7 +143,7 @@ def test_every_variant_trains_a_step(variant: str):
     assert "loss" in losses and torch.isfinite(losses["loss"])
     expected = {"loss_seg", "loss_vote", "loss_cls", "loss_center", "loss_size", "loss_rot"}
     if variant == "fsd":
-        expected |= {"loss_iou", "loss_res"}
+        expected |= {"loss_iou", "loss_res", "loss_corner"}
     assert set(losses) - {"loss"} == expected
     losses["loss"].backward()
     assert all(p.grad is not None for p in model.parameters())

@@ -11,7 +11,19 @@ import pytest
 import torch
 
 from fsd.data.transforms import points_in_boxes as np_points_in_boxes
-from fsd.models.box_coding import decode_group, decode_residual, encode_group, encode_residual
+from fsd.models.box_coding import (
+    box_corners,
+    decode_group,
+    decode_residual,
+    encode_group,
+    encode_residual,
+    flip_min_corner_loss,
+    flip_min_l1,
+    flip_to_nearest,
+)
+from fsd.models.config import HeadConfig
+from fsd.models.heads import SparseHead
+from fsd.structures import Boxes3D
 from fsd.models.config import GroupingConfig, SegVoteConfig, SSTConfig, UNetConfig
 from fsd.models.encoders.sst import SSTEncoder, window_partition
 from fsd.models.encoders.voxel_feature import DynamicVFE, make_grid
@@ -38,6 +50,50 @@ def random_boxes(n: int, gen: torch.Generator) -> torch.Tensor:
     d = torch.rand(n, 3, generator=gen) * 4 + 0.5
     yaw = torch.rand(n, 1, generator=gen) * 2 * math.pi - math.pi
     return torch.cat([c, d, yaw], 1).double()
+
+
+def test_flip_aware_yaw_helpers_against_loops():
+    g = torch.Generator().manual_seed(3)
+    boxes = random_boxes(40, g)
+    # corners equal the numpy structure's (same order)
+    np.testing.assert_allclose(box_corners(boxes).numpy(), Boxes3D(boxes.numpy()).corners(), atol=1e-12)
+    yaw, ref = boxes[:, 6], random_boxes(40, g)[:, 6]
+    near = flip_to_nearest(yaw, ref)
+    for y, r, n in zip(yaw.tolist(), ref.tolist(), near.tolist()):
+        cands = [y, y + math.pi]
+        best = min(cands, key=lambda a: abs(math.remainder(a - r, 2 * math.pi)))
+        assert abs(math.remainder(n - best, 2 * math.pi)) < 1e-9 and -math.pi <= n < math.pi
+    pred = torch.randn(40, 2, generator=g, dtype=torch.float64)
+    ref_l1 = [
+        min(abs(p0 - math.sin(y)) + abs(p1 - math.cos(y)), abs(p0 + math.sin(y)) + abs(p1 + math.cos(y)))
+        for (p0, p1), y in zip(pred.tolist(), yaw.tolist())
+    ]
+    np.testing.assert_allclose(flip_min_l1(pred, yaw).numpy(), ref_l1, atol=1e-12)
+    # the corner loss is zero for the box and for its heading-flipped copy, positive for a shifted box
+    flipped = boxes.clone()
+    flipped[:, 6] += math.pi
+    assert flip_min_corner_loss(boxes, boxes).abs().max() < 1e-12
+    assert flip_min_corner_loss(flipped, boxes).abs().max() < 1e-9
+    shifted = boxes.clone()
+    shifted[:, 0] += 0.5
+    np.testing.assert_allclose(flip_min_corner_loss(shifted, boxes).numpy(), 0.125, atol=1e-9)
+
+
+def test_direction_logit_flips_decoded_heading():
+    head = SparseHead(8, 2, HeadConfig(shared=(16,), yaw_loss="flip_min", direction_weight=0.2))
+    codes = torch.zeros(3, 8)
+    codes[:, 7] = 1.0  # yaw 0
+    boxes = head.decode(codes, torch.zeros(3, 3), torch.tensor([-1.0, 2.0, 0.5]))
+    np.testing.assert_allclose(boxes[:, 6].abs().numpy(), [0.0, math.pi, math.pi], atol=1e-6)
+    feats = torch.randn(5, 8, requires_grad=True)
+    logits, codes, direction = head(feats, torch.tensor([0, 1, 0, 1, 1]))
+    assert direction is not None and direction.shape == (5,)
+    target = torch.tensor([[0.0, 0, 0, 4, 2, 1.5, 3.0]]).repeat(5, 1)
+    pos = torch.tensor([True, True, False, True, False])
+    loss = head.loss(logits, codes, torch.zeros(5, 3), pos, target, direction)
+    assert set(loss) >= {"loss_dir", "loss_rot"}
+    sum(loss.values()).backward()
+    assert feats.grad is not None and head.direction is not None and head.direction.weight.grad is not None
 
 
 def test_box_codes_round_trip():
@@ -344,6 +400,7 @@ def test_group_correction_forward_loss_and_gradients(soft_label: str):
     # the far RoI holds no point
     assert has_points.tolist() == [r != 2 for r in t.index.tolist()]
     loss = gc.loss(logits, codes, rois[t.index], roi_class, t)
-    assert set(loss) == {"loss_iou", "loss_res"} and all(torch.isfinite(v) for v in loss.values())
-    (loss["loss_iou"] + loss["loss_res"]).backward()
+    assert set(loss) == {"loss_iou", "loss_res", "loss_corner"}
+    assert all(torch.isfinite(v) for v in loss.values())
+    sum(loss.values()).backward()
     assert feats.grad is not None and feats.grad.abs().sum() > 0

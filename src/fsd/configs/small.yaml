@@ -37,7 +37,8 @@ model:
     buffer_start: 0.2
     buffer_decay_iters: 200
   sir: {hidden: 64}
-  head: {shared: [128, 128]}
+  # Flip-aware yaw: most synthetic cars look the same from the front and the back (see box_coding).
+  head: {shared: [128, 128], yaw_loss: flip_min, direction_weight: 0.2}
   gc:
     max_points_per_roi: 128
     sir: {num_blocks: 3, hidden: 64}
@@ -45,6 +46,7 @@ model:
     dropout: 0.0
     rois_per_sample: 48
     add_gt_rois: true
+    flip_residual: true
 train:
   epochs: 4
   batch_size: 2

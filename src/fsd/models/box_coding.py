@@ -3,6 +3,11 @@
 Group code (stage 1), relative to a group centre c: [x - cx, y - cy, z - cz, log l, log w, log h, sin yaw, cos
 yaw]. Residual code (stage 2), in the canonical frame of a RoI r: [R(-yaw_r)(x - x_r), log(l/l_r), log(w/w_r),
 log(h/h_r), sin(yaw - yaw_r), cos(yaw - yaw_r)].
+
+A symmetric object (most cars from a single sweep) looks the same at yaw and yaw + pi. Plain L1 on (sin, cos)
+then pulls the prediction towards the mean of the two, (0, 0), where the decoded angle is arbitrary; the
+flip-aware losses compare against the nearer of the two headings (``flip_to_nearest``, ``flip_min_l1``) and a
+separate direction logit decides the sign.
 """
 
 from __future__ import annotations
@@ -49,3 +54,49 @@ def decode_residual(codes: torch.Tensor, rois: torch.Tensor) -> torch.Tensor:
     yaw = rois[:, 6:7] + torch.atan2(codes[:, 6], codes[:, 7])[:, None]
     yaw = torch.atan2(yaw.sin(), yaw.cos())
     return torch.cat([centre, dims, yaw], dim=1)
+
+
+def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
+    """Angles (radians) wrapped to [-pi, pi)."""
+    return torch.remainder(angle + torch.pi, 2 * torch.pi) - torch.pi
+
+
+def flip_to_nearest(yaw: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+    """``yaw`` or ``yaw + pi``, whichever is nearer to ``reference`` (same shapes, radians), wrapped."""
+    flip = wrap_angle(yaw - reference).abs() > torch.pi / 2
+    return wrap_angle(torch.where(flip, yaw + torch.pi, yaw))
+
+
+def flip_min_l1(pred_sincos: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    """(M, 2) predicted (sin, cos), (M,) target yaw -> (M,) L1 to the nearer of (sin, cos) of yaw and yaw + pi."""
+    t = torch.stack([yaw.sin(), yaw.cos()], dim=1)
+    same = (pred_sincos - t).abs().sum(dim=1)
+    flipped = (pred_sincos + t).abs().sum(dim=1)
+    return torch.minimum(same, flipped)
+
+
+def box_corners(boxes: torch.Tensor) -> torch.Tensor:
+    """(M, >=7) boxes -> (M, 8, 3) corners (differentiable): bottom face then top face."""
+    sx = boxes.new_tensor([0.5, -0.5, -0.5, 0.5, 0.5, -0.5, -0.5, 0.5])
+    sy = boxes.new_tensor([0.5, 0.5, -0.5, -0.5, 0.5, 0.5, -0.5, -0.5])
+    sz = boxes.new_tensor([-0.5, -0.5, -0.5, -0.5, 0.5, 0.5, 0.5, 0.5])
+    local = torch.stack(
+        [boxes[:, 3:4] * sx, boxes[:, 4:5] * sy, boxes[:, 5:6] * sz], dim=-1
+    )  # (M, 8, 3)
+    c, s = boxes[:, 6].cos()[:, None], boxes[:, 6].sin()[:, None]
+    x = c * local[..., 0] - s * local[..., 1]
+    y = s * local[..., 0] + c * local[..., 1]
+    return torch.stack([x, y, local[..., 2]], dim=-1) + boxes[:, None, :3]
+
+
+def flip_min_corner_loss(pred: torch.Tensor, target: torch.Tensor, delta: float = 1.0) -> torch.Tensor:
+    """(M, 7) predicted and target boxes -> (M,) corner loss: mean over the 8 corners of the Huber distance
+    (``delta`` metres), the smaller of the target and its heading-flipped copy (as the release's corner loss)."""
+    pc = box_corners(pred)
+    flipped = target.clone()
+    flipped[:, 6] = flipped[:, 6] + torch.pi
+    losses = []
+    for t in (target, flipped):
+        d = (pc - box_corners(t)).norm(dim=-1)
+        losses.append(torch.where(d < delta, 0.5 * d**2 / delta, d - 0.5 * delta).mean(dim=1))
+    return torch.minimum(losses[0], losses[1])

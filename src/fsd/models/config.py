@@ -105,6 +105,11 @@ class HeadConfig:
     center_weight: float = 0.5
     size_weight: float = 0.5
     rot_weight: float = 0.2
+    # "l1": L1 on (sin, cos) of yaw, as the release. "flip_min": L1 to the nearer of yaw and yaw + pi, so that
+    # a front/back-symmetric object still gets a sharp axis; the sign then comes from the direction logit.
+    yaw_loss: Literal["l1", "flip_min"] = "l1"
+    # Direction logit (weight > 0 turns it on): does the decoded heading point backwards? Flipped at decode.
+    direction_weight: float = 0.0
     nms_iou: float = 0.25
     score_threshold: float = 0.1
     max_proposals: int = 500
@@ -129,6 +134,13 @@ class GroupCorrectionConfig:
     hard_neg_iou: float = 0.1
     reg_weight: float = 2.0
     iou_weight: float = 1.0
+    # Residual yaw target: the GT heading or its flip, whichever is nearer the RoI (|dyaw| <= pi/2), so that
+    # the correction refines the axis and keeps the proposal's direction (as PV-RCNN / Part-A2 RoI heads).
+    flip_residual: bool = False
+    # The release's corner loss (Huber, delta 1 m, min over the GT and its heading-flipped copy) on the
+    # positives of these classes (release: Car only).
+    corner_weight: float = 1.0
+    corner_classes: tuple[int, ...] = (0,)
     add_gt_rois: bool = False
     final_nms_iou: float | None = None
 

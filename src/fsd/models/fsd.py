@@ -11,7 +11,6 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from fsd.models.box_coding import decode_group
 from fsd.models.config import FSDConfig
 from fsd.models.encoders.sst import SSTEncoder
 from fsd.models.encoders.voxel_feature import DynamicVFE, grid_shape, make_grid
@@ -119,6 +118,10 @@ class FSD(nn.Module):
         if cfg.variant == "fsd":
             assert self.sir is not None
             self.gc = GroupCorrection(self.sir.point_channels + self.point_feat_channels, cfg.gc)
+        keys = LOSS_KEYS_STAGE1 + (("loss_dir",) if cfg.head.direction_weight > 0 else ())
+        if self.gc is not None:
+            keys += LOSS_KEYS_GC + (("loss_corner",) if cfg.gc.corner_weight > 0 else ())
+        self.loss_keys: tuple[str, ...] = keys
         self._coord_scale: torch.Tensor
         self.register_buffer("_coord_scale", torch.tensor(cfg.sir.coord_scale), persistent=False)
 
@@ -136,8 +139,7 @@ class FSD(nn.Module):
 
     def _empty_losses(self) -> dict[str, torch.Tensor]:
         zero = self._zero()
-        keys = LOSS_KEYS_STAGE1 + (LOSS_KEYS_GC if self.gc is not None else ())
-        out = {k: zero.clone() for k in keys}
+        out = {k: zero.clone() for k in self.loss_keys}
         out["loss"] = zero
         return out
 
@@ -241,13 +243,13 @@ class FSD(nn.Module):
             else:
                 assert self.sir is not None
                 sir_points, gfeat = self.sir(gfields, rel, g.group_ids, g.groups)
-        s1_logits, s1_codes = self.head(gfeat, g.group_class)
-        s1_boxes = decode_group(s1_codes, g.group_centre)
+        s1_logits, s1_codes, s1_direction = self.head(gfeat, g.group_class)
+        s1_boxes = self.head.decode(s1_codes, g.group_centre, s1_direction)
         if training:
             pos, target = assign_groups_to_gt(
                 g.group_centre, g.group_class, g.group_batch, batch.gt_boxes, batch.gt_labels
             )
-            losses.update(self.head.loss(s1_logits, s1_codes, g.group_centre, pos, target))
+            losses.update(self.head.loss(s1_logits, s1_codes, g.group_centre, pos, target, s1_direction))
         timer.mark("sir")
 
         # 5. group correction
@@ -302,7 +304,7 @@ class FSD(nn.Module):
 
     def _total(self, losses: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         zero = self._zero()
-        keys = LOSS_KEYS_STAGE1 + (LOSS_KEYS_GC if self.gc is not None else ())
+        keys = self.loss_keys
         out = {key: losses[key] + zero if key in losses else zero.clone() for key in keys}
         out["loss"] = sum((out[key] for key in keys), zero)
         return out

@@ -1,6 +1,7 @@
 """Group correction (paper Sec. 3.4): the points inside each (enlarged) proposal form its group regardless of
 the earlier grouping, with a copy for every proposal a point lies in; SIR2 with the point-to-boundary geometry
-as extra features predicts a residual to the box (L1) and an IoU score trained with BCE on a soft label.
+as extra features predicts a residual to the box (L1, plus the release's corner loss) and an IoU score trained
+with BCE on a soft label.
 
 Per point and RoI the 13-d geometry vector of the release: local xyz in the RoI frame (3), distances to the 6
 faces (6), an "in the margin" flag (inside the enlarged box, outside the proposal) (1), xyz minus the RoI
@@ -14,7 +15,14 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from fsd.models.box_coding import CODE_SIZE, decode_residual, encode_residual, rotate_z
+from fsd.models.box_coding import (
+    CODE_SIZE,
+    decode_residual,
+    encode_residual,
+    flip_min_corner_loss,
+    flip_to_nearest,
+    rotate_z,
+)
 from fsd.models.config import GroupCorrectionConfig
 from fsd.models.losses import l1_sum, paper_iou_label, release_iou_label, soft_bce_sum
 from fsd.models.segmentation import mlp
@@ -211,6 +219,14 @@ class GroupCorrection(nn.Module):
         iou_loss = soft_bce_sum(logits, q.detach()) / n
         p = targets.positive
         num_pos = p.sum().clamp(min=1).to(codes.dtype)
-        tcode = encode_residual(targets.gt[p], rois[p].detach())
-        res = l1_sum(codes[p], tcode) / num_pos
-        return {"loss_iou": cfg.iou_weight * iou_loss, "loss_res": cfg.reg_weight * res}
+        gt, r = targets.gt[p], rois[p].detach()
+        if cfg.flip_residual:
+            gt = torch.cat([gt[:, :6], flip_to_nearest(gt[:, 6], r[:, 6])[:, None]], dim=1)
+        res = l1_sum(codes[p], encode_residual(gt, r)) / num_pos
+        out = {"loss_iou": cfg.iou_weight * iou_loss, "loss_res": cfg.reg_weight * res}
+        if cfg.corner_weight > 0:
+            classes = torch.tensor(cfg.corner_classes, dtype=roi_class.dtype, device=roi_class.device)
+            sel = torch.isin(roi_class[p], classes)
+            corner = flip_min_corner_loss(decode_residual(codes[p][sel], r[sel]), gt[sel]).sum()
+            out["loss_corner"] = cfg.corner_weight * corner / num_pos
+        return out
