@@ -18,7 +18,7 @@ import torch
 from fsd.structures.batch import Detections, PointBatch
 from fsd.structures.frame import Frame
 from fsd.temporal.skeleton import SkeletonConfig, sample_skeleton_points
-from fsd.temporal.super_sparse import TimedPoints, build_super_sparse_input
+from fsd.temporal.super_sparse import SuperSparseInput, TimedPoints, build_super_sparse_input
 
 TIME_CHANNEL = "time"
 
@@ -68,7 +68,13 @@ class StreamConfig:
 
 @dataclass(frozen=True)
 class StreamOutput:
-    """One step's result: detections plus what the paper's analyses measure."""
+    """One step's result: detections plus what the paper's analyses measure.
+
+    Only with ``Stream(..., keep_inputs=True)`` (for drawing and debugging; None otherwise):
+    super_sparse:    the FSD++ input of this step (None on seed steps, whose input is the raw sweep).
+    skeleton_points: (S, 3 + C) float32 skeleton points sampled this step from the raw sweep, in its own ego
+                     frame (they enter the input of the next N steps).
+    """
 
     detections: Detections
     is_seed: bool
@@ -77,10 +83,29 @@ class StreamOutput:
     num_input_points: int
     num_residual_points: int
     latency_ms: dict[str, float]
+    super_sparse: SuperSparseInput | None = None
+    skeleton_points: torch.Tensor | None = None
 
     @property
     def residual_ratio(self) -> float:
         return self.num_residual_points / max(self.num_raw_points, 1)
+
+    def input_parts(self) -> dict[str, torch.Tensor]:
+        """The parts of the FSD++ input, each (K, 3 + C + 1) float32 in the current ego frame, time offset (s)
+        last: ``residual`` (ΔP_t), ``past_residual`` (ΔP of the previous M − 1 steps), ``skeleton`` (skeleton
+        points of the previous N steps), ``padding`` (raw non-residual points added below ``min_points``).
+
+        Raises ValueError when this output holds no input (a seed step, or ``keep_inputs`` was off).
+        """
+        inp = self.super_sparse
+        if inp is None:
+            raise ValueError(
+                "this StreamOutput holds no FSD++ input: a seed step, or Stream(keep_inputs=False)"
+            )
+        # build_super_sparse_input concatenates the parts in this order.
+        sizes = [inp.num_residual, inp.num_past_residual, inp.num_skeleton, inp.num_padding]
+        chunks = torch.split(inp.points, sizes, dim=0)
+        return dict(zip(("residual", "past_residual", "skeleton", "padding"), chunks))
 
 
 def perturb_seed(
@@ -105,14 +130,24 @@ def perturb_seed(
 
 
 class Stream:
-    """Online FSD++: feed sweeps in time order with :meth:`step`; holds only bounded queues."""
+    """Online FSD++: feed sweeps in time order with :meth:`step`; holds only bounded queues.
+
+    keep_inputs: each :class:`StreamOutput` also carries this step's super sparse input and skeleton points
+    (for drawing; off by default so that callers keeping every output do not keep every input).
+    """
 
     def __init__(
-        self, detector: Detector, seed_detector: Detector, config: StreamConfig | None = None
+        self,
+        detector: Detector,
+        seed_detector: Detector,
+        config: StreamConfig | None = None,
+        *,
+        keep_inputs: bool = False,
     ) -> None:
         self.detector = detector
         self.seed_detector = seed_detector
         self.config = config or StreamConfig()
+        self.keep_inputs = keep_inputs
         self._rng = np.random.default_rng(self.config.seed)
         self._gen = torch.Generator().manual_seed(self.config.seed)
         self.reset()
@@ -158,6 +193,7 @@ class Stream:
             c.keyframe_interval is not None and self._since_seed >= c.keyframe_interval
         )
         latency: dict[str, float] = {}
+        inp: SuperSparseInput | None
         with torch.no_grad():
             if is_seed:
                 t1 = time.perf_counter()
@@ -165,6 +201,7 @@ class Stream:
                 dets = perturb_seed(dets, c.seed_drop_fraction, c.seed_insert_fraction, self._rng)
                 latency["detector"] = (time.perf_counter() - t1) * 1e3
                 residual, num_input, num_residual = None, int(points.shape[0]), int(points.shape[0])
+                inp = None
                 self._since_seed = 0
             else:
                 t1 = time.perf_counter()
@@ -192,4 +229,7 @@ class Stream:
         self._log_id, self._last_ns = frame.log_id, frame.timestamp_ns
         self._since_seed += 1
         latency["total"] = (time.perf_counter() - t0) * 1e3
-        return StreamOutput(dets, is_seed, was_reset, int(points.shape[0]), num_input, num_residual, latency)
+        kept = (inp, skeleton) if self.keep_inputs else (None, None)
+        return StreamOutput(
+            dets, is_seed, was_reset, int(points.shape[0]), num_input, num_residual, latency, *kept
+        )

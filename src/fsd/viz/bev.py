@@ -9,13 +9,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from collections.abc import Sequence as SequenceABC
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
-from matplotlib.colors import Normalize
+from matplotlib.colors import Normalize, to_rgba
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon
@@ -33,6 +34,23 @@ _PALETTE = (
     "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#bcbd22", "#17becf",
     "#aec7e8", "#ffbb78", "#98df8a", "#ff9896", "#c5b0d5", "#c49c94", "#f7b6d2", "#dbdb8d", "#9edae5",
 )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class PointLayer:
+    """Extra points drawn over the sweep in one colour, with a legend entry "label (K pts)".
+
+    points: (K, 2+) float, x/y metres in the sweep's ego frame (e.g. FSD++ residual or skeleton points).
+    color:  a matplotlib colour name / hex string or an RGB(A) tuple in [0, 1].
+    size:   marker area in points^2.  zorder: default above the sweep (2) and below the boxes (4).
+    """
+
+    points: ArrayLike
+    color: str | tuple[float, float, float] | tuple[float, float, float, float]
+    label: str
+    size: float = 1.6
+    alpha: float = 1.0
+    zorder: float = 3.0
 
 
 def category_color(index: int) -> str:
@@ -104,6 +122,9 @@ def draw_bev(
     title: str | None = None,
     figsize: tuple[float, float] = (10.0, 10.0),
     dpi: int = 150,
+    layers: SequenceABC[PointLayer] = (),
+    gt_color: str | None = None,
+    pred_color: str | None = None,
 ) -> Axes | Path:
     """Draw a BEV image of one sweep.
 
@@ -119,6 +140,9 @@ def draw_bev(
                    filter by ``score_threshold``; ``pred_names`` (K,) only count in the legend.
     extent:        half-width in metres of a square view, or (x_min, x_max, y_min, y_max); default from the
                    99th range percentile. ``range_rings`` radii in metres (default every 10/25/50 m).
+    layers:        extra :class:`PointLayer` s drawn over the sweep in order, each with a legend entry.
+    gt_color / pred_color: one colour for all GT / predicted boxes (default: GT by class, predictions red),
+                   e.g. to keep boxes apart from red / blue point layers.
     Returns the ``Axes`` drawn on, or the written path.
     """
     pts = np.asarray(points, dtype=np.float64)
@@ -127,14 +151,16 @@ def draw_bev(
     if isinstance(target, Axes):
         ax = target
         _draw(ax, pts, point_colors, point_labels, label_names, gt_boxes, gt_names, pred_boxes, pred_scores,
-              pred_names, score_threshold, extent, range_rings, height_range, point_size, title)  # fmt: skip
+              pred_names, score_threshold, extent, range_rings, height_range, point_size, title,
+              layers, gt_color, pred_color)  # fmt: skip
         return ax
     path = Path(target)
     fig = Figure(figsize=figsize, dpi=dpi, facecolor=BACKGROUND)
     FigureCanvasAgg(fig)
     ax = fig.add_axes((0.06, 0.05, 0.84, 0.9))
     _draw(ax, pts, point_colors, point_labels, label_names, gt_boxes, gt_names, pred_boxes, pred_scores,
-          pred_names, score_threshold, extent, range_rings, height_range, point_size, title)  # fmt: skip
+          pred_names, score_threshold, extent, range_rings, height_range, point_size, title,
+          layers, gt_color, pred_color)  # fmt: skip
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, facecolor=BACKGROUND)
     return path
@@ -157,6 +183,9 @@ def _draw(
     height_range: tuple[float, float] | None,
     point_size: float,
     title: str | None,
+    layers: SequenceABC[PointLayer] = (),
+    gt_color: str | None = None,
+    pred_color: str | None = None,
 ) -> None:
     n = len(pts)
     ax.set_facecolor(BACKGROUND)
@@ -220,6 +249,17 @@ def _draw(
             cbar.set_label("height z (m)", color="white")
             cbar.ax.tick_params(colors="white")
 
+    # --- extra point layers (e.g. FSD++ residual / skeleton points), on top of the sweep
+    for layer in layers:
+        xy = np.asarray(layer.points, dtype=np.float64)
+        if xy.size == 0:
+            xy = np.zeros((0, 2))
+        if xy.ndim != 2 or xy.shape[1] < 2:
+            raise ValueError(f"layer {layer.label!r}: points must be (K, 2+) x, y, got shape {xy.shape}")
+        ax.scatter(xy[:, 0], xy[:, 1], color=layer.color, s=layer.size, alpha=layer.alpha, linewidths=0,
+                   zorder=layer.zorder, rasterized=True)  # fmt: skip
+        handles.append(Patch(color=layer.color, alpha=layer.alpha, label=f"{layer.label} ({len(xy)} pts)"))
+
     # --- GT boxes, coloured by class
     gt = _as_boxes(gt_boxes)
     if len(gt):
@@ -228,13 +268,13 @@ def _draw(
             raise ValueError(f"gt_names has shape {names.shape} for {len(gt)} boxes")
         outlines, heading = _box_outlines(gt)
         classes, inverse = np.unique(names, return_inverse=True)
-        box_colors = [category_color(int(i)) for i in inverse]
+        box_colors = [gt_color or category_color(int(i)) for i in inverse]
         ax.add_collection(LineCollection(list(outlines), colors=box_colors, linewidths=1.0, zorder=4))
         ax.add_collection(LineCollection(list(heading), colors=box_colors, linewidths=1.0, zorder=4))
         for i, name in enumerate(classes):
             count = int((inverse == i).sum())
             label = f"GT {name} ({count})"
-            handles.append(Line2D([], [], color=category_color(i), linewidth=1.5, label=label))
+            handles.append(Line2D([], [], color=gt_color or category_color(i), linewidth=1.5, label=label))
 
     # --- predictions, dashed, opacity by score
     pred = _as_boxes(pred_boxes)
@@ -247,7 +287,7 @@ def _draw(
             outlines, heading = _box_outlines(pred[keep])
             alpha = np.clip(0.35 + 0.65 * scores[keep], 0.0, 1.0)
             rgba = np.zeros((int(keep.sum()), 4))
-            rgba[:, :3] = (1.0, 0.3, 0.3)
+            rgba[:, :3] = (1.0, 0.3, 0.3) if pred_color is None else to_rgba(pred_color)[:3]
             rgba[:, 3] = alpha
             dashed = LineCollection(list(outlines), colors=rgba, linewidths=1.0, linestyles="--", zorder=5)
             ax.add_collection(dashed)
@@ -258,7 +298,9 @@ def _draw(
             if len(kept_names):
                 top = ", ".join(f"{c} {k}" for c, k in zip(*np.unique(kept_names, return_counts=True)))
                 label += f": {top}" if len(top) < 60 else ""
-        handles.append(Line2D([], [], color=PRED_COLOR, linewidth=1.5, linestyle="--", label=label))
+        handles.append(
+            Line2D([], [], color=pred_color or PRED_COLOR, linewidth=1.5, linestyle="--", label=label)
+        )
 
     # --- ego marker and frame
     ax.add_patch(Polygon([[2.0, 0.0], [-1.0, 1.0], [-1.0, -1.0]], closed=True, color="white", zorder=6))
