@@ -12,8 +12,9 @@ from collections.abc import Iterator, Sequence
 import torch
 from torch import Tensor
 
-# About this many (point, box) pairs are evaluated at once.
-_CHUNK_PAIRS = 1 << 22
+# About this many (point, box) pairs are evaluated at once: each (chunk, M) float temporary is then 1 MiB, so
+# the working memory stays a few MiB however many points and boxes there are (larger chunks gain no speed).
+_CHUNK_PAIRS = 1 << 18
 
 
 def _check(xyz: Tensor, boxes: Tensor, op: str) -> tuple[Tensor, Tensor]:
@@ -53,13 +54,19 @@ def _chunks(xyz: Tensor, boxes: Tensor, margin: float | Sequence[float]) -> Iter
     half = boxes[:, 3:6] / 2 + _margin(margin, boxes)
     c, s = torch.cos(boxes[:, 6]), torch.sin(boxes[:, 6])
     step = max(1, _CHUNK_PAIRS // max(m, 1))
+    bx, by, bz = boxes[:, 0], boxes[:, 1], boxes[:, 2]
     for lo in range(0, n, step):
         p = xyz[lo : lo + step]
-        d = p[:, None, :] - boxes[None, :, :3]
-        lx = d[..., 0] * c + d[..., 1] * s
-        ly = -d[..., 0] * s + d[..., 1] * c
-        inside = (lx.abs() <= half[:, 0]) & (ly.abs() <= half[:, 1]) & (d[..., 2].abs() <= half[:, 2])
+        # Per axis (chunk, M) offsets instead of one (chunk, M, 3) tensor: the same values, a third of the
+        # peak; each temporary is dropped as soon as it is used.
+        dx = p[:, 0, None] - bx
+        dy = p[:, 1, None] - by
+        inside = (dx * c + dy * s).abs_() <= half[:, 0]
+        inside &= (dy * c).sub_(dx * s).abs_() <= half[:, 1]
+        del dx, dy
+        inside &= (p[:, 2, None] - bz).abs_() <= half[:, 2]
         yield lo, inside
+        del inside
 
 
 def points_in_boxes_mask(xyz: Tensor, boxes: Tensor, margin: float | Sequence[float] = 0.0) -> Tensor:
