@@ -64,6 +64,7 @@ def _pool_case(x: torch.Tensor, ids: torch.Tensor, repeat: int) -> dict[str, tup
         "arg": lambda: scatter_max(x, groups),
         "sr": lambda: torch.zeros(100, c).scatter_reduce_(0, idx, x, "amax", include_self=False),
         "groups": lambda: Groups.from_ids(ids, 100),
+        "sort_rows": lambda: groups.sort_rows(x),
     }
     if torch_scatter is not None:
         fns["ts"] = lambda: torch_scatter.scatter_max(x, ids, 0, dim_size=100)
@@ -75,41 +76,47 @@ def pooling(quick: bool) -> str:
     ranges = [(1, 10), (10, 100), (100, 1000)] + ([] if quick else [(1000, 10000)])
     max_elems = 1 << 27 if quick else 1 << 28  # skip inputs over 0.5 / 1 GiB (shared machine)
     rows = []
-    t_groups = float("nan")
+    t_groups = t_sort = float("nan")
     gen = torch.Generator().manual_seed(0)
     for c in dims:
         for lo, hi in ranges:
-            for layout in ("balanced", "imbalanced"):
+            for balance in ("balanced", "imbalanced"):
                 counts = torch.randint(lo, hi, (100,), generator=gen)
-                if layout == "imbalanced":
+                if balance == "imbalanced":
                     counts[:10] *= 10  # one tenth of the groups ten times larger
                 n = int(counts.sum())
                 label = f"[{lo}, {hi})"
                 if n * c > max_elems:
-                    rows.append([c, label, layout, n, "skipped (memory)", "", "", "", "", "", "", "", ""])
+                    rows.append([c, label, balance, "", n, "skipped (memory)"] + [""] * 8)
                     continue
                 ids = torch.repeat_interleave(torch.arange(100), counts)[torch.randperm(n, generator=gen)]
                 x = torch.randn(n, c, generator=gen)
                 repeat = 5 if n * c > 1 << 24 else (15 if n * c > 1 << 18 else 51)
-                tm = _pool_case(x, ids, repeat)
-                t_groups = tm["groups"][0]
-                ts = f"{tm['ts'][0]:.3g}" if "ts" in tm else "n/a"
-                med = {k: v[0] for k, v in tm.items()}
-                best = {k: v[1] for k, v in tm.items()}
-                # The read-once bound: the faster of two full reads of x.
-                med["read"] = min(med.pop("amax0"), med.pop("sum"))
-                best["read"] = min(best.pop("amax0"), best.pop("sum"))
-                rows.append(
-                    [c, label, layout, n, med["read"], med["ours"], med["arg"], med["sr"], ts]
-                    + [med["ours"] / med["read"], best["ours"] / best["read"]]
-                    + [med["ours"] / med["sr"], best["ours"] / best["sr"]]
-                )
-                print("pooling", rows[-1], flush=True)
+                # The same rows twice: shuffled (ids in random order), and grouped (permuted once into group
+                # order, what Groups.sort_rows gives; every method then reads the grouped rows).
+                order = torch.argsort(ids, stable=True)
+                for layout, xi, ii in (("shuffled", x, ids), ("grouped", x[order], ids[order])):
+                    tm = _pool_case(xi, ii, repeat)
+                    if layout == "shuffled":
+                        t_groups, t_sort = tm["groups"][0], tm["sort_rows"][0]
+                    ts = f"{tm['ts'][0]:.3g}" if "ts" in tm else "n/a"
+                    med = {k: v[0] for k, v in tm.items()}
+                    best = {k: v[1] for k, v in tm.items()}
+                    # The read-once bound: the faster of two full reads of x.
+                    med["read"] = min(med.pop("amax0"), med.pop("sum"))
+                    best["read"] = min(best.pop("amax0"), best.pop("sum"))
+                    rows.append(
+                        [c, label, balance, layout, n, med["read"], med["ours"], med["arg"], med["sr"], ts]
+                        + [med["ours"] / med["read"], best["ours"] / best["read"]]
+                        + [med["ours"] / med["sr"], best["ours"] / best["sr"]]
+                    )
+                    print("pooling", rows[-1], flush=True)
     table = markdown_table(
         [
             "C",
             "group size",
-            "layout",
+            "balance",
+            "rows",
             "N",
             "read once ms",
             "ours scatter_amax ms",
@@ -124,12 +131,17 @@ def pooling(quick: bool) -> str:
         rows,
     )
     note = (
-        "100 groups per case, float32 features, rows in random order (ids shuffled). Read once = the faster "
+        "100 groups per case, float32 features. Each case twice: rows `shuffled` (ids in random order) and "
+        "`grouped` (the same rows permuted once into group order, as `Groups.sort_rows` gives; "
+        "every method then reads grouped rows). What SIR feeds today: shuffled rows (`fsd.models.sir` pools "
+        "the points in their input order; docs/ops.md gives the change that would feed grouped rows). "
+        "Read once = the faster "
         "of `x.sum()` and `x.amax(0)`. `scatter_amax` is the "
         "pooling SIR uses (value + gradient); `scatter_max` also returns the argmax (a second pass). "
         "torch_scatter is not installed here (column n/a). `Groups.from_ids` (sort + counts, done once per "
         "grouping and shared by all pooling layers) is not included; it costs "
-        f"{t_groups:.3g} ms for the last row."
+        f"{t_groups:.3g} ms for the last shuffled row, and permuting its rows into group order "
+        f"(`sort_rows`, also once per grouping) {t_sort:.3g} ms."
     )
     return note + "\n\n" + table
 

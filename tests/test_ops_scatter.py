@@ -59,6 +59,54 @@ def test_matches_loop_reference(n: int, m: int, c: int, seed: int, ties: bool) -
     assert torch.equal(groups.order[groups.inverse], torch.arange(n))
 
 
+@settings(max_examples=30, deadline=None)
+@given(n=st.integers(0, 40), m=st.integers(1, 8), c=st.integers(1, 4), seed=st.integers(0, 2**16))
+def test_grouped_rows_pool_the_same(n: int, m: int, c: int, seed: int) -> None:
+    g = torch.Generator().manual_seed(seed)
+    ids = torch.randint(0, m, (n,), generator=g)
+    values = torch.randn(n, c, generator=g, dtype=torch.float64)
+    groups = Groups.from_ids(ids, m)
+    (sv, sid) = groups.sort_rows(values, ids)
+    sg = groups.sorted()
+    assert sg.sorted_rows and torch.equal(sg.ids, sid) and torch.equal(sg.order, torch.arange(n))
+    assert Groups.from_ids(sid, m).sorted_rows  # detected from the ids alone
+    assert torch.equal(groups.unsort_rows(sv), values)
+    assert torch.equal(scatter_amax(sv, sg), scatter_amax(values, groups))
+    assert torch.equal(scatter_max(sv, sg)[0], scatter_max(values, groups)[0])
+    # argmax rows index the grouped rows: map them back through the order
+    arg_sorted = scatter_max(sv, sg)[1]
+    arg = scatter_max(values, groups)[1]
+    if n:
+        assert torch.equal(torch.where(arg_sorted >= 0, groups.order[arg_sorted.clamp(min=0)], -1), arg)
+    assert torch.allclose(scatter_mean(sv, sg), scatter_mean(values, groups))
+    assert torch.equal(
+        sg.broadcast(scatter_amax(sv, sg)),
+        groups.sort_rows(groups.broadcast(scatter_amax(values, groups)))[0],
+    )
+
+
+def test_sort_rows_is_differentiable_and_checks_lengths() -> None:
+    ids = torch.tensor([2, 0, 1, 0])
+    groups = Groups.from_ids(ids, 3)
+    assert not groups.sorted_rows
+    x = torch.randn(4, 2, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda v: scatter_amax(groups.sort_rows(v)[0], groups.sorted()), (x,))
+    assert torch.autograd.gradcheck(lambda v: groups.unsort_rows(groups.sort_rows(v)[0] * 2), (x,))
+    with pytest.raises(ValueError, match="rows"):
+        groups.sort_rows(torch.zeros(3, 2))
+    with pytest.raises(ValueError, match="rows"):
+        groups.unsort_rows(torch.zeros(5))
+
+
+def test_sum_and_mean_of_one_dimensional_values() -> None:
+    ids = torch.tensor([1, 1, 3, 0])
+    groups = Groups.from_ids(ids, 5)
+    v = torch.tensor([1.0, 2.0, 4.0, 8.0], dtype=torch.float64, requires_grad=True)
+    assert scatter_sum(v, groups).tolist() == [8.0, 3.0, 0.0, 4.0, 0.0]
+    assert scatter_mean(v, groups).tolist() == [8.0, 1.5, 0.0, 4.0, 0.0]
+    assert torch.autograd.gradcheck(lambda t: scatter_mean(t, groups), (v,))
+
+
 def test_gradcheck_double() -> None:
     torch.manual_seed(0)
     ids = torch.tensor([0, 2, 2, 0, 1, 2, 4])  # group 3 empty

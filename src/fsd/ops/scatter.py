@@ -1,10 +1,18 @@
 """Dynamic pooling over group ids (N points -> M groups) and broadcast back, as in the paper's appendix.
 
 A :class:`Groups` is computed once per grouping (sorted order, offsets, counts) and reused by every SIR layer.
-Reductions go through ``Tensor.scatter_reduce_`` / ``index_add_`` with an *expanded* index: on CPU that hits
-PyTorch's sorted-segment fast path (it radix-sorts the index and reduces contiguous row segments vectorised
-over the channels), which measured faster than ``torch.segment_reduce`` on pre-sorted rows (see docs/ops.md
-and ``benchmarks/ops.py``). Broadcasting back is plain indexing: ``pooled[groups.ids]``.
+
+- max: ``Tensor.scatter_reduce_`` with an *expanded* (stride-0) index. On CPU that is PyTorch's sorted-segment
+  kernel (radix-sort the index, reduce each group's rows vectorised over the channels), the fastest max
+  reduction over arbitrary groups torch has (``segment_reduce``, ``index_reduce_`` and ``embedding_bag(max)``
+  measured 2-30x slower, docs/ops.md). It reads rows in group order, so it runs at near memory speed when
+  the rows are already grouped (``Groups.sorted_rows``; see :meth:`Groups.sort_rows`) and 2-4x slower on
+  shuffled rows.
+- sum / mean: ``embedding_bag(mode="sum")`` over the sorted order and the offsets: one fused gather + segment
+  sum (FBGEMM on x86 CPUs, prefetching the shuffled rows), 2-4x faster than ``index_add_``.
+
+Broadcasting back is plain indexing: ``pooled[groups.ids]``. Validation on the pooling hot path is O(1)
+(types and shapes); the ids themselves are checked once, in :meth:`Groups.from_ids`.
 """
 
 from __future__ import annotations
@@ -12,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 
@@ -25,6 +34,8 @@ class Groups:
         order: (N,) int64 stable argsort of ``ids`` (rows of group g are ``order[offsets[g]:offsets[g+1]]``).
         offsets: (M + 1,) int64 segment starts in ``order``.
         counts: (M,) int64 rows per group.
+        sorted_rows: whether ``ids`` is non-decreasing (rows already grouped; ``order`` is then ``arange(N)``
+            and max pooling reads the rows sequentially).
     """
 
     ids: Tensor
@@ -34,6 +45,7 @@ class Groups:
     counts: Tensor
     # Expanded (N, C) views of ``ids`` by channel count, built on first use (views: no memory).
     _expanded: dict[int, Tensor] = field(default_factory=dict, repr=False, compare=False)
+    sorted_rows: bool = False
 
     @staticmethod
     def from_ids(ids: Tensor, num_groups: int | None = None) -> Groups:
@@ -46,7 +58,8 @@ class Groups:
             raise ValueError(f"Groups.from_ids: ids must be 1-D (N,), got shape {tuple(ids.shape)}")
         n = ids.numel()
         if n:
-            lo, hi = int(ids.min()), int(ids.max())
+            lo_t, hi_t = torch.aminmax(ids)
+            lo, hi = int(lo_t), int(hi_t)
             if lo < 0:
                 raise ValueError(f"Groups.from_ids: group id {lo} is negative")
             if num_groups is None:
@@ -57,11 +70,22 @@ class Groups:
             num_groups = 0
         if num_groups < 0:
             raise ValueError(f"Groups.from_ids: num_groups must be >= 0, got {num_groups}")
-        order = torch.argsort(ids, stable=True)
+        is_sorted = n < 2 or bool((ids[1:] >= ids[:-1]).all())
+        if is_sorted:
+            order = torch.arange(n, device=ids.device)
+        else:
+            order = torch.argsort(ids, stable=True)
         counts = torch.bincount(ids, minlength=num_groups)
         offsets = torch.zeros(num_groups + 1, dtype=torch.int64, device=ids.device)
         torch.cumsum(counts, 0, out=offsets[1:])
-        return Groups(ids=ids, num_groups=int(num_groups), order=order, offsets=offsets, counts=counts)
+        return Groups(
+            ids=ids,
+            num_groups=int(num_groups),
+            order=order,
+            offsets=offsets,
+            counts=counts,
+            sorted_rows=is_sorted,
+        )
 
     def __len__(self) -> int:
         return self.num_groups
@@ -83,9 +107,45 @@ class Groups:
             raise ValueError(f"broadcast: pooled has {pooled.shape[0]} rows, groups has {self.num_groups}")
         return pooled[self.ids]
 
+    def sort_rows(self, *rows: Tensor) -> tuple[Tensor, ...]:
+        """Per-row tensors (N, ...) permuted into group order (``t[order]``; differentiable).
+
+        Do it once where a grouping is made, pool any number of times with :meth:`sorted`, and undo it with
+        :meth:`unsort_rows` only where the original row order is needed: max pooling over grouped rows reads
+        them sequentially (2-4x faster than over shuffled rows for C >= 64).
+        """
+        for t in rows:
+            if t.shape[0] != self.order.shape[0]:
+                raise ValueError(f"sort_rows: a tensor has {t.shape[0]} rows, groups has {self.num_rows} ids")
+        if self.sorted_rows:
+            return tuple(rows)
+        return tuple(torch.index_select(t, 0, self.order) for t in rows)
+
+    def sorted(self) -> Groups:
+        """The same grouping over the rows permuted by :meth:`sort_rows` (``sorted_rows`` is True)."""
+        if self.sorted_rows:
+            return self
+        n = self.order.numel()
+        return Groups(
+            ids=torch.index_select(self.ids, 0, self.order),
+            num_groups=self.num_groups,
+            order=torch.arange(n, device=self.order.device),
+            offsets=self.offsets,
+            counts=self.counts,
+            sorted_rows=True,
+        )
+
+    def unsort_rows(self, t: Tensor) -> Tensor:
+        """Undo :meth:`sort_rows`: (N, ...) rows in group order -> original row order (differentiable)."""
+        if t.shape[0] != self.order.shape[0]:
+            raise ValueError(f"unsort_rows: tensor has {t.shape[0]} rows, groups has {self.num_rows} ids")
+        if self.sorted_rows:
+            return t
+        return torch.index_select(t, 0, self.inverse)
+
 
 def _check(values: Tensor, groups: Groups, op: str) -> None:
-    # Kept cheap: this runs in every pooling layer, and the small-group cases are overhead-bound.
+    # O(1): this runs in every pooling layer, and the small-group cases are overhead-bound.
     if not isinstance(values, Tensor) or not values.is_floating_point() or values.dim() not in (1, 2):
         raise ValueError(
             f"{op}: values must be a floating-point (N,) or (N, C) tensor, got "
@@ -106,18 +166,40 @@ def _index(values: Tensor, groups: Groups) -> Tensor:
     return idx
 
 
+def _zeros(values: Tensor, m: int) -> Tensor:
+    # new_zeros with plain ints: a shape tuple built from torch.Size costs several microseconds more.
+    return values.new_zeros(m, values.shape[1]) if values.dim() == 2 else values.new_zeros(m)
+
+
+class _SegmentSum(torch.autograd.Function):
+    """Per-group sum through ``embedding_bag`` (a fused gather + segment sum); backward gathers."""
+
+    @staticmethod
+    def forward(ctx, values: Tensor, groups: Groups) -> Tensor:
+        ctx.groups = groups
+        v2 = values if values.dim() == 2 else values.unsqueeze(1)
+        out = F.embedding_bag(groups.order, v2, groups.offsets, mode="sum", include_last_offset=True)
+        return out if values.dim() == 2 else out.squeeze(1)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> tuple[Tensor, None]:
+        return torch.index_select(grad, 0, ctx.groups.ids), None
+
+
 def scatter_sum(values: Tensor, groups: Groups) -> Tensor:
     """Per-group sum: values (N, C) or (N,) -> (M, C) or (M,); empty groups give 0. Differentiable."""
     _check(values, groups, "scatter_sum")
-    out = values.new_zeros((groups.num_groups, *values.shape[1:]))
-    return out.index_add(0, groups.ids, values)
+    if values.shape[0] == 0 or groups.num_groups == 0:
+        return _zeros(values, groups.num_groups) + values.sum() * 0  # keeps the graph for empty inputs
+    out: Tensor = _SegmentSum.apply(values, groups)
+    return out
 
 
 def scatter_mean(values: Tensor, groups: Groups) -> Tensor:
     """Per-group mean: values (N, C) or (N,) -> (M, C) or (M,); empty groups give 0. Differentiable."""
     total = scatter_sum(values, groups)
     denom = groups.counts.clamp(min=1).to(values.dtype)
-    return total / denom.view(-1, *([1] * (values.dim() - 1)))
+    return total / (denom.unsqueeze(1) if values.dim() == 2 else denom)
 
 
 def scatter_amax(values: Tensor, groups: Groups) -> Tensor:
@@ -127,7 +209,7 @@ def scatter_amax(values: Tensor, groups: Groups) -> Tensor:
     by the rows that attain the maximum (one row in the generic, tie-free case).
     """
     _check(values, groups, "scatter_amax")
-    out = values.new_zeros((groups.num_groups,) + values.shape[1:])
+    out = _zeros(values, groups.num_groups)
     if values.shape[0] == 0:
         return out + values.sum() * 0  # keeps the autograd graph for empty inputs
     # In place on a fresh tensor (autograd records it); the out-of-place form would copy ``out`` first.
@@ -153,7 +235,7 @@ class _ScatterMax(torch.autograd.Function):
     @staticmethod
     def forward(ctx, values: Tensor, groups: Groups) -> tuple[Tensor, Tensor]:
         with torch.no_grad():
-            pooled = values.new_zeros((groups.num_groups, *values.shape[1:]))
+            pooled = _zeros(values, groups.num_groups)
             if values.numel():
                 pooled.scatter_reduce_(0, _index(values, groups), values, "amax", include_self=False)
             argmax = _argmax_of(values, pooled, groups)
