@@ -216,6 +216,9 @@ class FSD(nn.Module):
         scale = self._coord_scale.to(pts.dtype)
         fields = torch.cat([xyz / scale, pts[:, 3:], logits, votes, pfeat], dim=1)
         pre = pre_voxelize(xyz, bidx, fields, cfg.grouping.pre_voxel_size, cfg.point_range)
+        # The per-point tensors are pooled now: drop them (about 30 MB on an 80k-point sweep) before SIR and
+        # group correction, whose temporaries would otherwise stack on top of them.
+        del fields, pfeat, vfeat, vcodes
         c_in = pts.shape[1]
         p_logits = pre.fields[:, c_in : c_in + k]
         p_votes = pre.fields[:, c_in + k : c_in + 4 * k].detach()
