@@ -19,6 +19,7 @@ COMMANDS: dict[str, str] = {
     "detect": "fsd.cli.detect",
     "stream": "fsd.cli.stream",
     "demo": "fsd.cli.demo",
+    "demo-temporal": "fsd.cli.demo_temporal",
 }
 
 
