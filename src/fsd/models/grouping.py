@@ -45,8 +45,9 @@ def pre_voxelize(
         return PrevoxelPoints(xyz, batch_idx, fields, torch.arange(n, device=xyz.device))
     vox = voxelize(xyz, batch_idx, (voxel_size,) * 3, point_range, policy="clamp")
     groups = Groups.from_ids(vox.point2voxel, int(vox.coords.shape[0]))
-    pooled = scatter_mean(torch.cat([xyz, fields], dim=1), groups)
-    return PrevoxelPoints(pooled[:, :3], vox.coords[:, 0].clone(), pooled[:, 3:], vox.point2voxel)
+    # Pooled column by column, so no (N, 3 + F) copy of the inputs; ``vox.means`` is the same per-voxel mean
+    # of xyz (same ids, same row order, hence the same values).
+    return PrevoxelPoints(vox.means, vox.coords[:, 0].clone(), scatter_mean(fields, groups), vox.point2voxel)
 
 
 def score_buffer(cfg: GroupingConfig, step: int) -> float:

@@ -49,11 +49,18 @@ class SIRBlock(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         x = torch.cat([feats, rel], dim=1)
         if self.rel_mlp is not None:
-            x = x * self.rel_mlp(rel / 10.0)
+            w = self.rel_mlp(rel / 10.0)
+            # Without autograd the product can overwrite x (same values, one (S, C) buffer fewer).
+            x = x * w if torch.is_grad_enabled() else x.mul_(w)
+            del w
         f1 = self.lin1(x)
+        del x  # (S, C) temporaries are freed as soon as they are used (they dominate inference memory)
         # Values only: the argmax pass of scatter_max costs 5-40x more and SIR never uses it.
         g1 = scatter_amax(f1, groups)
-        f2 = self.lin2(torch.cat([f1, g1[ids]], dim=1))
+        x = torch.cat([f1, g1[ids]], dim=1)
+        del f1
+        f2 = self.lin2(x)
+        del x
         g2 = scatter_amax(f2, groups)
         return f2, torch.cat([g1, g2], dim=1)
 

@@ -143,7 +143,7 @@ def voxelize(
     coords = torch.stack([b, z, y, x], dim=1)
     centres = lo + (torch.stack([x, y, z], 1).to(points.dtype) + 0.5) * sz
     groups = Groups.from_ids(inverse, int(uniq.numel()))
-    means = scatter_mean(xyz[kept], groups)
+    means = scatter_mean(xyz if policy == "clamp" else xyz[kept], groups)  # clamp keeps every point
     return Voxels(
         coords=coords,
         point2voxel=point2voxel,

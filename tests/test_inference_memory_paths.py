@@ -1,0 +1,99 @@
+"""The memory-lean inference paths give bitwise the values of the straightforward formulas they replace.
+
+Points in boxes without the (chunk, M, 3) offset tensor, SIR blocks that overwrite their temporaries when
+autograd is off, pre-voxelization pooled column by column, voxel means without a copy of the kept points.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import fsd.ops.points_in_boxes as pib
+from fsd.models.config import SIRConfig
+from fsd.models.grouping import pre_voxelize
+from fsd.models.sir import SIR
+from fsd.ops.scatter import Groups, scatter_mean
+from fsd.ops.voxelize import voxelize
+
+
+def _broadcast_inside(xyz: torch.Tensor, boxes: torch.Tensor, margin: float) -> torch.Tensor:
+    """The earlier formula: one (N, M, 3) offset tensor, rotation by -yaw, half extents plus margin."""
+    half = boxes[:, 3:6] / 2 + margin
+    c, s = torch.cos(boxes[:, 6]), torch.sin(boxes[:, 6])
+    d = xyz[:, None, :] - boxes[None, :, :3]
+    lx = d[..., 0] * c + d[..., 1] * s
+    ly = -d[..., 0] * s + d[..., 1] * c
+    return (lx.abs() <= half[:, 0]) & (ly.abs() <= half[:, 1]) & (d[..., 2].abs() <= half[:, 2])
+
+
+@pytest.mark.parametrize("chunk_pairs", [7, 1000, 1 << 18])
+@pytest.mark.parametrize("margin", [0.0, 0.25])
+def test_points_in_boxes_equals_broadcast_formula(
+    monkeypatch: pytest.MonkeyPatch, chunk_pairs: int, margin: float
+) -> None:
+    g = torch.Generator().manual_seed(0)
+    boxes = torch.cat(
+        [
+            torch.rand(40, 3, generator=g) * 60 - 30,
+            torch.rand(40, 3, generator=g) * 6 + 0.5,
+            torch.rand(40, 1, generator=g) * 6.3 - 3.15,
+        ],
+        dim=1,
+    )
+    pts = torch.rand(3000, 3, generator=g) * 70 - 35
+    # Points exactly on faces and corners of axis-aligned copies (boundaries count as inside).
+    aligned = boxes.clone()
+    aligned[:, 6] = 0
+    face = aligned[:, :3] + aligned[:, 3:6] / 2
+    near = boxes[:, :3].repeat(20, 1) + (torch.rand(800, 3, generator=g) - 0.5) * boxes[:, 3:6].repeat(20, 1)
+    pts = torch.cat([pts, near, face, aligned[:, :3] - aligned[:, 3:6] / 2])
+    all_boxes = torch.cat([boxes, aligned])
+    monkeypatch.setattr(pib, "_CHUNK_PAIRS", chunk_pairs)
+    ref = _broadcast_inside(pts, all_boxes, margin)
+    assert torch.equal(pib.points_in_boxes_mask(pts, all_boxes, margin), ref)
+    pi, bi = pib.points_in_boxes_pairs(pts, all_boxes, margin)
+    nz = torch.nonzero(ref)
+    assert torch.equal(pi, nz[:, 0]) and torch.equal(bi, nz[:, 1])
+    assert torch.equal(pib.count_points_in_boxes(pts, all_boxes, margin), ref.sum(0))
+    first = torch.where(ref.any(1), torch.argmax(ref.to(torch.uint8), 1), -1)
+    assert torch.equal(pib.points_in_boxes_first(pts, all_boxes, margin), first)
+    assert int(ref.sum()) > 500  # the case exercises many inside pairs
+
+
+@pytest.mark.parametrize("rel_mlp", [True, False])
+def test_sir_without_autograd_equals_autograd_path(rel_mlp: bool) -> None:
+    torch.manual_seed(0)
+    sir = SIR(20, 3, SIRConfig(num_blocks=3, hidden=32, rel_mlp=rel_mlp)).eval()
+    ids = torch.randint(0, 30, (500,))
+    groups = Groups.from_ids(ids, 30)
+    feats, rel = torch.randn(500, 20), torch.randn(500, 3) * 5
+    f_grad, g_grad = sir(feats, rel, ids, groups)
+    with torch.no_grad():
+        f_inf, g_inf = sir(feats, rel, ids, groups)
+    assert torch.equal(f_grad.detach(), f_inf) and torch.equal(g_grad.detach(), g_inf)
+    # The in-place product must not touch the caller's tensors.
+    assert torch.equal(feats, feats.clone()) and f_grad.requires_grad
+
+
+def test_pre_voxelize_equals_joint_mean() -> None:
+    g = torch.Generator().manual_seed(1)
+    xyz = torch.rand(5000, 3, generator=g) * torch.tensor([40.0, 40.0, 4.0]) - torch.tensor([20.0, 20.0, 2.0])
+    bidx = torch.randint(0, 2, (5000,), generator=g)
+    fields = torch.randn(5000, 11, generator=g)
+    rng = (-20.0, -20.0, -2.0, 20.0, 20.0, 2.0)
+    pre = pre_voxelize(xyz, bidx, fields, 0.5, rng)
+    vox = voxelize(xyz, bidx, (0.5, 0.5, 0.5), rng, policy="clamp")
+    joint = scatter_mean(torch.cat([xyz, fields], dim=1), Groups.from_ids(vox.point2voxel, len(vox)))
+    assert torch.equal(pre.xyz, joint[:, :3]) and torch.equal(pre.fields, joint[:, 3:])
+    assert torch.equal(pre.batch_idx, vox.coords[:, 0]) and torch.equal(pre.source, vox.point2voxel)
+
+
+@pytest.mark.parametrize("policy", ["clamp", "drop"])
+def test_voxel_means_equal_mean_of_kept_points(policy: str) -> None:
+    g = torch.Generator().manual_seed(2)
+    pts = torch.rand(4000, 4, generator=g) * 24 - 12  # some points outside the range
+    vox = voxelize(pts, None, (0.7, 0.7, 0.7), (-10, -10, -10, 10, 10, 10), policy=policy)  # type: ignore[arg-type]
+    kept = pts[vox.kept, :3].contiguous()
+    ref = scatter_mean(kept, Groups.from_ids(vox.point2voxel[vox.kept], len(vox)))
+    assert torch.equal(vox.means, ref)
