@@ -10,18 +10,25 @@ cropped to the square |x|, |y| < R (z in [-3, 3) m) and both models get ``point_
 3)``. Latency: median process CPU time of ``--repeats`` runs after one warm-up (wall time also recorded).
 Memory: ``resource.getrusage`` max RSS of the subprocess, reported as the peak *increment* over the RSS
 measured just before the first run (model, weights and input already loaded) - the working memory of the
-detector - and as the absolute peak. Both detectors have the small preset's widths (VFE 16/32, sparse stages
-16/32/64 at 0.3 m voxels; FSD: full sparse U-Net + SIR 64 + group correction; CenterPoint: the sparse
-encoder half, BEV stride 4 = 1.2 m cells, SECOND neck 64/128, heads 32). Weights: the ones trained by
-benchmarks/large_vehicles.py when cached (both models are range-independent convolutions / point MLPs, so
-weights trained at 51.2 m run at any range), else a short training run here, so that FSD's foreground
-selection is that of a trained model.
+detector - and as the absolute peak. The workers run with glibc's mmap threshold fixed at its initial
+128 KiB (``MALLOC_MMAP_THRESHOLD_``): by default glibc raises the threshold each time a large block is
+freed, after which freed tensors stay in the heap and the peak RSS grows from run to run with the allocator's
+history (the dense model's grew 376 -> 415 -> 456 MB over three identical runs) instead of following the
+detector's memory. With the fixed threshold a freed tensor goes back to the OS and the peak RSS is the peak
+of live tensors plus some 20 MB. ``--malloc default`` measures with glibc's defaults; the largest range is
+also measured that way (inference only) and reported beside the table. Both detectors have the small
+preset's widths (VFE 16/32, sparse stages 16/32/64 at 0.3 m voxels; FSD: full sparse U-Net + SIR 64 + group
+correction; CenterPoint: the sparse encoder half, BEV stride 4 = 1.2 m cells, SECOND neck 64/128, heads
+32). Weights: the ones trained by benchmarks/large_vehicles.py when cached (both models are range-independent
+convolutions / point MLPs, so weights trained at 51.2 m run at any range), else a short training run here, so
+that FSD's foreground selection is that of a trained model.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -35,6 +42,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 AV2_LOG = Path("/work/shared/data/av2/val/7fab2350-7eaf-3b7e-a39d-6937a4c1bede")
 IMG_DIR = Path(__file__).resolve().parents[1] / "docs" / "img"
 MODELS = ("FSD", "CenterPoint")
+# glibc's initial mmap threshold; setting it explicitly turns off the dynamic raise (see the docstring).
+FIXED_MMAP_THRESHOLD = str(128 * 1024)
 
 
 def _rss_mb() -> float:
@@ -124,6 +133,7 @@ def worker(args: argparse.Namespace) -> None:
         "trained": wp.exists(),
         "base_mb": base,
         "weights_mismatch": len(missing),
+        "malloc": "fixed" if os.environ.get("MALLOC_MMAP_THRESHOLD_") == FIXED_MMAP_THRESHOLD else "default",
     }
     cpu, wall = timed(infer, args.repeats, 1)
     peak = mem_mb()
@@ -183,6 +193,13 @@ def main() -> None:
         help="cuda: wall time after synchronize, memory = torch.cuda.max_memory_allocated",
     )
     ap.add_argument("--steps", type=int, default=60, help="training steps of the cached weights")
+    ap.add_argument(
+        "--malloc",
+        choices=["fixed", "default"],
+        default="fixed",
+        help="fixed: workers run with MALLOC_MMAP_THRESHOLD_=128 KiB (freed tensors go back to the OS); "
+        "default: glibc's dynamic threshold",
+    )
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--model", default="FSD", help=argparse.SUPPRESS)
     ap.add_argument("--range", type=float, default=50.0, help=argparse.SUPPRESS)
@@ -203,36 +220,47 @@ def main() -> None:
     ensure_weights(args.steps)
     _frame("synthetic")  # simulate (and cache) the long-range scene once, outside the timed workers
     rows: list[dict[str, object]] = []
-    for source in args.sources:
-        for r in args.ranges:
-            for m in MODELS:
-                cmd = [
-                    sys.executable,
-                    __file__,
-                    "--worker",
-                    "--model",
-                    m,
-                    "--range",
-                    str(r),
-                    "--source",
-                    source,
-                    "--repeats",
-                    str(args.repeats),
-                    "--steps",
-                    str(args.steps),
-                    "--device",
-                    args.device,
-                ]
-                if not args.no_train:
-                    cmd.append("--train")
-                out = subprocess.run(cmd, capture_output=True, text=True)
-                if out.returncode != 0:
-                    print(out.stderr[-2000:], flush=True)
-                    raise SystemExit(f"worker failed: {' '.join(cmd)}")
-                res = json.loads(out.stdout.strip().splitlines()[-1])
-                res.update({"source": source, "range": r, "model": m})
-                rows.append(res)
-                print(json.dumps(res), flush=True)
+    runs = [
+        (source, r, m, args.malloc, not args.no_train)
+        for source in args.sources
+        for r in args.ranges
+        for m in MODELS
+    ]
+    if args.malloc == "fixed" and args.device == "cpu":
+        # The largest range once more with glibc's default allocator settings, inference only.
+        runs += [(source, max(args.ranges), m, "default", False) for source in args.sources for m in MODELS]
+    for source, r, m, malloc, train in runs:
+        cmd = [
+            sys.executable,
+            __file__,
+            "--worker",
+            "--model",
+            m,
+            "--range",
+            str(r),
+            "--source",
+            source,
+            "--repeats",
+            str(args.repeats),
+            "--steps",
+            str(args.steps),
+            "--device",
+            args.device,
+        ]
+        if train:
+            cmd.append("--train")
+        env = dict(os.environ)
+        env.pop("MALLOC_MMAP_THRESHOLD_", None)
+        if malloc == "fixed":
+            env["MALLOC_MMAP_THRESHOLD_"] = FIXED_MMAP_THRESHOLD
+        out = subprocess.run(cmd, capture_output=True, text=True, env=env)
+        if out.returncode != 0:
+            print(out.stderr[-2000:], flush=True)
+            raise SystemExit(f"worker failed: {' '.join(cmd)}")
+        res = json.loads(out.stdout.strip().splitlines()[-1])
+        res.update({"source": source, "range": r, "model": m, "supplementary": malloc != args.malloc})
+        rows.append(res)
+        print(json.dumps(res), flush=True)
     if args.out:
         args.out.write_text(json.dumps(rows, indent=1))
     report(rows, args)
@@ -241,8 +269,11 @@ def main() -> None:
 def report(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
     from _report import markdown_table, write_section
 
-    def get(source: str, r: float, m: str) -> dict[str, float] | None:
-        for x in rows:
+    extra = [x for x in rows if x.get("supplementary")]
+    rows = [x for x in rows if not x.get("supplementary")]
+
+    def get(source: str, r: float, m: str, among: list[dict[str, object]] = rows) -> dict[str, float] | None:
+        for x in among:
             if (x["source"], x["range"], x["model"]) == (source, r, m):
                 return x  # type: ignore[return-value]
         return None
@@ -327,6 +358,26 @@ def report(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
             "weights loaded with strict=False; parameters missing / unexpected in the cached weights "
             "(model code changed after training, those keep their init): " + ", ".join(mismatch)
         )
+    far_r = max(args.ranges)
+    alloc_lines = []
+    for source in args.sources:
+        f, d = get(source, far_r, "FSD", extra), get(source, far_r, "CenterPoint", extra)
+        if f is not None and d is not None:
+            alloc_lines.append(
+                f"{source} at {int(far_r)} m with glibc's default (dynamic) mmap threshold, inference only: "
+                f"FSD peak +{f['delta_mb']:.0f} MB, dense +{d['delta_mb']:.0f} MB, dense/FSD memory "
+                f"{d['delta_mb'] / max(f['delta_mb'], 1e-3):.2f}x (freed tensors partly stay in the heap; "
+                "the figure depends on the allocator's history)"
+            )
+    malloc_note = (
+        " with glibc's mmap threshold fixed at 128 KiB (`MALLOC_MMAP_THRESHOLD_=131072`, both models), so "
+        "that freed tensors go back to the OS and the peak RSS follows the peak of live tensors (glibc's "
+        "default raises the threshold each time a large block is freed; the peak RSS then grows from run to "
+        "run with the allocator's history: the dense model's grew 376 -> 415 -> 456 MB over three identical "
+        "runs; default-allocator figures at the largest range are listed below the table)"
+        if args.malloc == "fixed"
+        else " with glibc's default allocator settings"
+    )
     trained_note = (
         "trained weights"
         if all(x.get("trained") for x in rows)
@@ -338,17 +389,19 @@ def report(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
         f"(`time.process_time`) of {args.repeats} runs after a warm-up (the machine is shared, so CPU time "
         "is robust where wall time is not); each (source, range, model) in a fresh subprocess; memory = peak "
         "RSS increment over the RSS just before the first run (model and input loaded), via "
-        "`resource.getrusage` (absolute max RSS also listed). Training = one forward + backward step "
-        "measured after the inference runs in the same process (its peak increment is over the same "
-        "baseline). Same widths for both models (small preset: VFE 16/32, sparse stages 16/32/64, 0.3 m "
-        "voxels; FSD: sparse U-Net + SIR 64 + group correction; CenterPoint: sparse encoder half, BEV stride "
-        f"4 = 1.2 m cells, SECOND neck 64/128, heads 32); {trained_note} ({args.steps} steps, "
+        f"`resource.getrusage` (absolute max RSS also listed){malloc_note}. Training = one forward + "
+        "backward step measured after the inference runs in the same process (its peak increment is over "
+        "the same baseline). Same widths for both models (small preset: VFE 16/32, sparse stages 16/32/64, "
+        "0.3 m voxels; FSD: sparse U-Net + SIR 64 + group correction; CenterPoint: sparse encoder half, BEV "
+        f"stride 4 = 1.2 m cells, SECOND neck 64/128, heads 32); {trained_note} ({args.steps} steps, "
         "benchmarks/large_vehicles.py). Synthetic scene: `cpu_demo(max_range_m=200)` (32 beams), open street "
         "(building density 0.3), 60 vehicles; AV2: the first sweep of log 7fab2350 (two 32-beam lidars).\n\n"
         f"**Headline** ({headline}).\n\n"
         + markdown_table(headers, table)
         + "\n\nFits over all runs (both sources, all ranges):\n\n"
         + "\n".join(f"- {s}" for s in fits)
+        + ("\n\nThe same at the largest range with glibc's default allocator:\n\n" if alloc_lines else "")
+        + "\n".join(f"- {s}" for s in alloc_lines)
         + f"\n\n![range scaling](img/range_scaling{'_cuda' if args.device == 'cuda' else ''}.png)\n"
     )
     if args.device == "cuda":
