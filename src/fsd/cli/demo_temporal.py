@@ -234,14 +234,22 @@ def _warm_up_fsdpp(model: Any, frame: Frame, config: StreamConfig) -> None:
         model.predict(PointBatch(pts, torch.zeros(pts.shape[0], dtype=torch.long), 1, channels))
 
 
-def run_stream(
-    detector: Any, seed_detector: Any, config: StreamConfig, frames: list[Frame]
-) -> list[StreamOutput]:
-    """The online FSD++ stream over ``frames`` in order, keeping each step's input for drawing."""
+def run_side_by_side(
+    detector: Any, seed_detector: Any, config: StreamConfig, frames: list[Frame], channels: tuple[str, ...]
+) -> tuple[list[StreamOutput], list[Detections], list[float]]:
+    """The online FSD++ stream over ``frames`` in order (keeping each step's input for drawing), and
+    single-frame FSD (``seed_detector``) on each sweep right after its stream step, so that both latencies
+    see the same machine load; -> stream outputs, single-frame detections, single-frame latency (ms)."""
     from fsd.temporal.stream import Stream
 
     stream = Stream(detector, seed_detector, config, keep_inputs=True)
-    return [stream.step(f) for f in frames]
+    outputs, single, single_ms = [], [], []
+    for f in frames:
+        outputs.append(stream.step(f))
+        d, ms = single_frame_predictions(seed_detector, [f], channels)
+        single += d
+        single_ms += ms
+    return outputs, single, single_ms
 
 
 def vehicle_ap(frames: list[Frame], dets: list[Detections]) -> dict[str, float] | None:
@@ -510,11 +518,9 @@ def run(args: argparse.Namespace) -> int:
     if fsdpp_model is not seed_model:
         _warm_up_fsdpp(fsdpp_model, frames[0], sc)
     t0 = time.monotonic()
-    outputs = run_stream(fsdpp_model, seed_model, sc, frames)
-    timings["stream_s"] = time.monotonic() - t0
-    t0 = time.monotonic()
-    single, single_ms = single_frame_predictions(seed_model, frames, tuple(cfg.model.point_channels))
-    timings["single_frame_s"] = time.monotonic() - t0
+    channels = tuple(cfg.model.point_channels)
+    outputs, single, single_ms = run_side_by_side(fsdpp_model, seed_model, sc, frames, channels)
+    timings["inference_s"] = time.monotonic() - t0
     fsdpp_dets = [_cpu(o.detections) for o in outputs]
     t0 = time.monotonic()
     ap_fsdpp, ap_fsd = vehicle_ap(frames, fsdpp_dets), vehicle_ap(frames, single)
@@ -532,7 +538,7 @@ def run(args: argparse.Namespace) -> int:
             single[i],
             thr,
             extent,
-            f"log {frames[i].log_id[:8]}, sweep {i} of {len(frames)} "
+            f"log {frames[i].log_id[:8]}, frame {i} (frames 0-{len(frames) - 1}) "
             f"(t = {(frames[i].timestamp_ns - frames[0].timestamp_ns) * 1e-9:.1f} s)",
         )
         for k, i in enumerate(_pick_frames(outputs, args.images))
@@ -558,6 +564,8 @@ def run(args: argparse.Namespace) -> int:
         f"{_median([r['fsd_confident_detections'] for r in steady]):.0f}",
     }
     gt_boxes = sum(len(f.boxes) for f in frames)
+    seeds = _median([int((o.detections.scores >= sc.skeleton_score_threshold).sum()) for o in outputs])
+    summary["median_skeleton_seed_boxes"] = seeds
     settings = [
         f"held-out log: 1 synthetic log x {len(frames)} sweeps (seed {held_out_seed}: a world no training "
         f"run uses), 32-beam CPU-demo sensor, {args.max_range:.0f} m range, {gt_boxes} GT boxes in all",
@@ -568,10 +576,13 @@ def run(args: argparse.Namespace) -> int:
         f"{sc.max_age}, s = {tuple(sc.cell_size)} m, skeleton sampling {sc.skeleton.mode} (cap "
         f"{sc.skeleton.max_points_per_box} per box, boxes + {sc.skeleton.enlarge} m, seeds at score >= "
         f"{sc.skeleton_score_threshold:g}), min points {sc.min_points}, keyframes "
-        f"{sc.keyframe_interval or 'off'}",
+        f"{sc.keyframe_interval or 'off'}; median {seeds:.0f} boxes per sweep seed skeleton points (an "
+        "under-trained FSD predicts many low-score boxes, and their skeleton points then dominate the input; "
+        "`--set skeleton_score_threshold=0.3` raises the bar)",
+        "latency: single-frame FSD runs on each sweep right after the stream step on it (same machine load); "
+        "wall time on this CPU",
         "timings (s): " + ", ".join(f"{k[:-2]} {v:.0f}" for k, v in timings.items()),
-        f"machine: {torch.get_num_threads()} torch threads, load average {os.getloadavg()[0]:.1f} at the "
-        "end; latencies are wall time on this CPU",
+        f"machine: {torch.get_num_threads()} torch threads, load average {os.getloadavg()[0]:.1f} at the end",
     ]
     report = out / "report.md"
     report.write_text(render_report(rows, summary, settings, images))
