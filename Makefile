@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip --disable-pip-version-check -q
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test lint bench waymo-env clean
+.PHONY: install demo demo-temporal test lint bench waymo-env clean
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -23,6 +23,9 @@ install: $(STAMP)
 
 demo: $(STAMP)
 	$(VENV)/bin/fsd demo --out runs/demo
+
+demo-temporal: $(STAMP)
+	$(VENV)/bin/fsd demo-temporal --out runs/demo_temporal
 
 test: $(STAMP)
 	$(PY) -m pytest -q -p no:cacheprovider

@@ -138,6 +138,19 @@ def _train_with_demo(args: argparse.Namespace, out: Path, budget_minutes: float)
         raise ValueError(f"fsd demo --out {out} failed with exit code {rc}")
 
 
+def _demo_summary(demo_out: Path) -> str:
+    """ "; N steps in T s, held-out AP x (report: ...)" from an ``fsd demo`` output folder, or ""."""
+    try:
+        d = json.loads((demo_out / "demo.json").read_text())
+        ap = d.get("vehicle_l1_ap")
+        return (
+            f"; {d['steps']} steps in {d['timings']['train_s']:.0f} s, Vehicle L1 AP on its own held-out "
+            f"logs {'n/a' if ap is None else f'{ap:.3f}'} (its report: `{demo_out / 'report.md'}`)"
+        )
+    except (OSError, KeyError, TypeError, ValueError):
+        return ""
+
+
 def resolve_checkpoint(args: argparse.Namespace, out: Path, train_budget_minutes: float) -> Checkpoint:
     """The single-frame FSD checkpoint: given, ``make demo``'s, an earlier run's, or trained now."""
     from fsd.engine.checkpoint import load_checkpoint
@@ -147,8 +160,10 @@ def resolve_checkpoint(args: argparse.Namespace, out: Path, train_budget_minutes
         path, origin = Path(args.ckpt), f"given with --ckpt ({args.ckpt})"
     elif not args.retrain and DEMO_CHECKPOINT.is_file():
         path, origin = DEMO_CHECKPOINT, f"`{DEMO_CHECKPOINT}`, written by `make demo`"
+        origin += _demo_summary(DEMO_CHECKPOINT.parent.parent)
     elif not args.retrain and own.is_file():
-        path, origin = own, f"`{own}`, trained by an earlier `fsd demo-temporal` run (`--retrain` to redo)"
+        path, origin = own, f"`{own}`, trained by `fsd demo` in an earlier `fsd demo-temporal` run"
+        origin += _demo_summary(out / "fsd") + " (`--retrain` to redo)"
     else:
         log.info(
             "no FSD checkpoint: training a short small FSD with fsd demo (%.1f min)", train_budget_minutes
@@ -158,7 +173,7 @@ def resolve_checkpoint(args: argparse.Namespace, out: Path, train_budget_minutes
         path = own
         origin = (
             f"`{own}`, trained here by `fsd demo --budget-minutes {train_budget_minutes:.1f}` in "
-            f"{(time.monotonic() - t0) / 60:.1f} min (its own report: `fsd/report.md`)"
+            f"{(time.monotonic() - t0) / 60:.1f} min" + _demo_summary(out / "fsd")
         )
     state = load_checkpoint(path)
     step = state.get("step")
