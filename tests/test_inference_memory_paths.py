@@ -1,7 +1,7 @@
 """The memory-lean inference paths give bitwise the values of the straightforward formulas they replace.
 
-Points in boxes without the (chunk, M, 3) offset tensor, SIR blocks that overwrite their temporaries when
-autograd is off, pre-voxelization pooled column by column, voxel means without a copy of the kept points.
+Points in boxes without the (chunk, M, 3) offset tensor, SIR blocks computed on row blocks when autograd is
+off, pre-voxelization pooled column by column, voxel means without a copy of the kept points.
 """
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+import fsd.models.sir as sir_module
 import fsd.ops.points_in_boxes as pib
 from fsd.models.config import SIRConfig
 from fsd.models.grouping import pre_voxelize
@@ -61,19 +62,26 @@ def test_points_in_boxes_equals_broadcast_formula(
     assert int(ref.sum()) > 500  # the case exercises many inside pairs
 
 
+@pytest.mark.parametrize("rows", [64, 4096])
 @pytest.mark.parametrize("rel_mlp", [True, False])
-def test_sir_without_autograd_equals_autograd_path(rel_mlp: bool) -> None:
+@pytest.mark.parametrize("n", [0, 500])
+def test_sir_without_autograd_equals_autograd_path(
+    monkeypatch: pytest.MonkeyPatch, rows: int, rel_mlp: bool, n: int
+) -> None:
+    monkeypatch.setattr(sir_module, "_ROWS", rows)  # 64: many row blocks, the last one partial
     torch.manual_seed(0)
     sir = SIR(20, 3, SIRConfig(num_blocks=3, hidden=32, rel_mlp=rel_mlp)).eval()
-    ids = torch.randint(0, 30, (500,))
+    ids = torch.randint(0, 30, (n,))
     groups = Groups.from_ids(ids, 30)
-    feats, rel = torch.randn(500, 20), torch.randn(500, 3) * 5
+    feats, rel = torch.randn(n, 20), torch.randn(n, 3) * 5
     f_grad, g_grad = sir(feats, rel, ids, groups)
     with torch.no_grad():
         f_inf, g_inf = sir(feats, rel, ids, groups)
-    assert torch.equal(f_grad.detach(), f_inf) and torch.equal(g_grad.detach(), g_inf)
-    # The in-place product must not touch the caller's tensors.
-    assert torch.equal(feats, feats.clone()) and f_grad.requires_grad
+    # Bitwise equal with one MKL thread here; a BLAS may order a GEMM's sums by the row count, hence the
+    # float32 rounding-level tolerance.
+    torch.testing.assert_close(f_inf, f_grad.detach(), rtol=1e-6, atol=1e-6)
+    torch.testing.assert_close(g_inf, g_grad.detach(), rtol=1e-6, atol=1e-6)
+    assert f_grad.requires_grad and f_inf.shape == (n, 32) and g_inf.shape == (30, 192)
 
 
 def test_pre_voxelize_equals_joint_mean() -> None:

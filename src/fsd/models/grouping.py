@@ -11,6 +11,7 @@ is keyed by (class, sample, component); a point selected for two classes appears
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -35,19 +36,31 @@ class PrevoxelPoints:
 def pre_voxelize(
     xyz: torch.Tensor,
     batch_idx: torch.Tensor,
-    fields: torch.Tensor,
+    fields: torch.Tensor | Sequence[torch.Tensor],
     voxel_size: float | None,
     point_range: tuple[float, ...],
 ) -> PrevoxelPoints:
-    """Average xyz and (N, F) fields per cubic voxel of ``voxel_size`` metres (None: identity)."""
+    """Average xyz and the (N, F) fields per cubic voxel of ``voxel_size`` metres (None: identity).
+
+    ``fields`` may be given as (N, F_i) pieces: they are pooled one by one and concatenated in order, so the
+    (N, sum F_i) concatenation of the points is never built (only the smaller pooled one).
+    """
     n = xyz.shape[0]
+    pieces = [fields] if isinstance(fields, torch.Tensor) else list(fields)
     if voxel_size is None or n == 0:
-        return PrevoxelPoints(xyz, batch_idx, fields, torch.arange(n, device=xyz.device))
+        return PrevoxelPoints(xyz, batch_idx, _cat(pieces, xyz, n), torch.arange(n, device=xyz.device))
     vox = voxelize(xyz, batch_idx, (voxel_size,) * 3, point_range, policy="clamp")
     groups = Groups.from_ids(vox.point2voxel, int(vox.coords.shape[0]))
-    # Pooled column by column, so no (N, 3 + F) copy of the inputs; ``vox.means`` is the same per-voxel mean
-    # of xyz (same ids, same row order, hence the same values).
-    return PrevoxelPoints(vox.means, vox.coords[:, 0].clone(), scatter_mean(fields, groups), vox.point2voxel)
+    # Pooled column block by column block; ``vox.means`` is the same per-voxel mean of xyz (same ids, same
+    # row order, hence the same values).
+    pooled = _cat([scatter_mean(f, groups) for f in pieces], xyz, len(vox))
+    return PrevoxelPoints(vox.means, vox.coords[:, 0].clone(), pooled, vox.point2voxel)
+
+
+def _cat(pieces: list[torch.Tensor], like: torch.Tensor, rows: int) -> torch.Tensor:
+    if not pieces:
+        return like.new_zeros(rows, 0)
+    return pieces[0] if len(pieces) == 1 else torch.cat(pieces, dim=1)
 
 
 def score_buffer(cfg: GroupingConfig, step: int) -> float:

@@ -15,6 +15,7 @@ from fsd.models.losses import l1_sum, sigmoid_focal_loss
 from fsd.ops.points_in_boxes import points_in_boxes_first
 
 IGNORE = -2  # point label inside a GT box labelled -1 (ignore)
+_ROWS = 8192  # points per block of the inference forward
 BACKGROUND = -1
 
 
@@ -83,8 +84,19 @@ class SegVoteHead(nn.Module):
         nn.init.zeros_(self.vote.bias)
 
     def forward(self, feats: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        h = self.trunk(feats)
-        return self.seg(h), self.vote(h)
+        if self.training or torch.is_grad_enabled():
+            h = self.trunk(feats)
+            return self.seg(h), self.vote(h)
+        # Inference: every layer is row-wise (BatchNorm uses its running statistics), so blocks of rows give
+        # the same values without the (N, hidden) activations of all points at once.
+        n = feats.shape[0]
+        logits = feats.new_empty(n, self.seg.out_features)
+        votes = feats.new_empty(n, self.vote.out_features)
+        for a in range(0, n, _ROWS):
+            h = self.trunk(feats[a : a + _ROWS])
+            logits[a : a + _ROWS] = self.seg(h)
+            votes[a : a + _ROWS] = self.vote(h)
+        return logits, votes
 
     def decoded_votes(self, vote_codes: torch.Tensor) -> torch.Tensor:
         """(N, 3K) codes -> (N, 3K) metric offsets."""

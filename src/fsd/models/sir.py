@@ -18,6 +18,9 @@ from torch import nn
 from fsd.models.config import SIRConfig
 from fsd.ops.scatter import Groups, scatter_amax
 
+# Rows per block of the inference path (temporaries of a few MB at SIR widths).
+_ROWS = 4096
+
 
 class LinNormAct(nn.Sequential):
     def __init__(self, c_in: int, c_out: int, eps: float) -> None:
@@ -41,26 +44,47 @@ class SIRBlock(nn.Module):
             if rel_mlp
             else None
         )
+        self.hidden = hidden
         self.lin1 = LinNormAct(c, hidden, eps)
         self.lin2 = LinNormAct(2 * hidden, hidden, eps)
 
     def forward(
         self, feats: torch.Tensor, rel: torch.Tensor, ids: torch.Tensor, groups: Groups
     ) -> tuple[torch.Tensor, torch.Tensor]:
+        if not torch.is_grad_enabled():
+            return self._forward_rows(feats, rel, ids, groups)
         x = torch.cat([feats, rel], dim=1)
         if self.rel_mlp is not None:
-            w = self.rel_mlp(rel / 10.0)
-            # Without autograd the product can overwrite x (same values, one (S, C) buffer fewer).
-            x = x * w if torch.is_grad_enabled() else x.mul_(w)
-            del w
+            x = x * self.rel_mlp(rel / 10.0)
         f1 = self.lin1(x)
-        del x  # (S, C) temporaries are freed as soon as they are used (they dominate inference memory)
         # Values only: the argmax pass of scatter_max costs 5-40x more and SIR never uses it.
         g1 = scatter_amax(f1, groups)
-        x = torch.cat([f1, g1[ids]], dim=1)
+        f2 = self.lin2(torch.cat([f1, g1[ids]], dim=1))
+        g2 = scatter_amax(f2, groups)
+        return f2, torch.cat([g1, g2], dim=1)
+
+    def _first(self, feats: torch.Tensor, rel: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([feats, rel], dim=1)
+        if self.rel_mlp is not None:
+            x.mul_(self.rel_mlp(rel / 10.0))
+        out: torch.Tensor = self.lin1(x)
+        return out
+
+    def _forward_rows(
+        self, feats: torch.Tensor, rel: torch.Tensor, ids: torch.Tensor, groups: Groups
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The same computation without autograd, the per-point layers on blocks of ``_ROWS`` rows: only
+        the (S, hidden) outputs are full size, not the (S, C) concatenations and layer temporaries.
+        Every layer is row-wise (Linear, LayerNorm, GELU), so the values are those of the batched path."""
+        s, h = feats.shape[0], self.hidden
+        f1 = feats.new_empty(s, h)
+        for a in range(0, s, _ROWS):
+            f1[a : a + _ROWS] = self._first(feats[a : a + _ROWS], rel[a : a + _ROWS])
+        g1 = scatter_amax(f1, groups)
+        f2 = feats.new_empty(s, h)
+        for a in range(0, s, _ROWS):
+            f2[a : a + _ROWS] = self.lin2(torch.cat([f1[a : a + _ROWS], g1[ids[a : a + _ROWS]]], dim=1))
         del f1
-        f2 = self.lin2(x)
-        del x
         g2 = scatter_amax(f2, groups)
         return f2, torch.cat([g1, g2], dim=1)
 
