@@ -214,7 +214,8 @@ class FSD(nn.Module):
 
         # 3. pre-voxelization, foreground selection, grouping
         scale = self._coord_scale.to(pts.dtype)
-        fields = torch.cat([xyz / scale, pts[:, 3:], logits, votes, pfeat], dim=1)
+        # Pooled piece by piece: the (N, F) concatenation of all point fields is never built.
+        fields = [xyz / scale, pts[:, 3:], logits, votes, pfeat]
         pre = pre_voxelize(xyz, bidx, fields, cfg.grouping.pre_voxel_size, cfg.point_range)
         # The per-point tensors are pooled now: drop them (about 30 MB on an 80k-point sweep) before SIR and
         # group correction, whose temporaries would otherwise stack on top of them.
