@@ -1,7 +1,8 @@
-"""The memory-lean inference paths give bitwise the values of the straightforward formulas they replace.
+"""The memory-lean inference paths give the values of the straightforward formulas they replace.
 
 Points in boxes without the (chunk, M, 3) offset tensor, SIR blocks computed on row blocks when autograd is
-off, pre-voxelization pooled column by column, voxel means without a copy of the kept points.
+off, the segmentation head on row blocks in eval, pre-voxelization pooled column by column, voxel means
+without a copy of the kept points (bitwise equal, except where a GEMM runs on fewer rows: float rounding).
 """
 
 from __future__ import annotations
@@ -11,8 +12,9 @@ import torch
 
 import fsd.models.sir as sir_module
 import fsd.ops.points_in_boxes as pib
-from fsd.models.config import SIRConfig
+from fsd.models.config import SegVoteConfig, SIRConfig
 from fsd.models.grouping import pre_voxelize
+from fsd.models.segmentation import SegVoteHead
 from fsd.models.sir import SIR
 from fsd.ops.scatter import Groups, scatter_mean
 from fsd.ops.voxelize import voxelize
@@ -105,3 +107,33 @@ def test_voxel_means_equal_mean_of_kept_points(policy: str) -> None:
     kept = pts[vox.kept, :3].contiguous()
     ref = scatter_mean(kept, Groups.from_ids(vox.point2voxel[vox.kept], len(vox)))
     assert torch.equal(vox.means, ref)
+
+
+def test_pre_voxelize_pieces_equal_one_tensor() -> None:
+    g = torch.Generator().manual_seed(3)
+    xyz = torch.rand(3000, 3, generator=g) * 20 - 10
+    bidx = torch.zeros(3000, dtype=torch.long)
+    pieces = [torch.randn(3000, c, generator=g) for c in (3, 1, 9)]
+    rng = (-10.0, -10.0, -10.0, 10.0, 10.0, 10.0)
+    for size in (0.4, None):
+        one = pre_voxelize(xyz, bidx, torch.cat(pieces, dim=1), size, rng)
+        many = pre_voxelize(xyz, bidx, pieces, size, rng)
+        assert torch.equal(one.fields, many.fields) and torch.equal(one.xyz, many.xyz)
+
+
+@pytest.mark.parametrize("n", [0, 20000])
+def test_seg_head_inference_rows_equal_batched(n: int) -> None:
+    torch.manual_seed(0)
+    head = SegVoteHead(35, 3, SegVoteConfig()).eval()
+    with torch.no_grad():  # non-trivial running statistics
+        for m in head.modules():
+            if isinstance(m, torch.nn.BatchNorm1d):
+                assert m.running_mean is not None and m.running_var is not None
+                m.running_mean.uniform_(-1, 1)
+                m.running_var.uniform_(0.5, 2)
+    feats = torch.randn(n, 35)
+    ref_logits, ref_votes = head(feats)  # grad enabled: the batched path
+    with torch.no_grad():
+        logits, votes = head(feats)  # row blocks
+    torch.testing.assert_close(logits, ref_logits.detach(), rtol=1e-6, atol=1e-6)
+    torch.testing.assert_close(votes, ref_votes.detach(), rtol=1e-6, atol=1e-6)
