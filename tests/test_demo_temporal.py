@@ -151,3 +151,28 @@ def test_demo_temporal_end_to_end_untrained(tmp_path: Path) -> None:
         assert {"input", "detector", "skeleton", "total"} <= set(r["latency_ms"])
     # Bad input: a clear error naming the flag.
     assert main([*args[:-4], "--frames", "1"]) == 2
+
+
+def test_demo_temporal_with_an_fsdpp_checkpoint(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from fsd.cli import main
+    from fsd.config import to_dict
+    from fsd.engine.checkpoint import build_model, save_checkpoint
+    from fsd.engine.config import load_run_config
+
+    def untrained(name: str, overrides: list[str]) -> Path:
+        cfg = load_run_config("small", overrides)
+        torch.manual_seed(0)
+        state = {"model": build_model(cfg).state_dict(), "config": to_dict(cfg), "step": 0}
+        return save_checkpoint(tmp_path / name, state)
+
+    fsd = untrained("fsd.pt", [])
+    fsdpp = untrained("fsdpp.pt", ["model.point_channels=[x, y, z, intensity, time]", "temporal.input=fsdpp"])
+    out = tmp_path / "demo"
+    common = ["--out", str(out), "--frames", "2", "--range", "20", "--threads", "1", "--workers", "1"]
+    assert main(["demo-temporal", "--ckpt", str(fsd), "--fsdpp-ckpt", str(fsdpp), *common]) == 0
+    report = (out / "report.md").read_text()
+    assert f"FSD++ model `{fsdpp}`" in report and (out / "bev_0.png").is_file()
+    # An FSD++ model cannot be the seed detector.
+    capsys.readouterr()
+    assert main(["demo-temporal", "--ckpt", str(fsdpp), *common]) == 2
+    assert "time channel cannot seed the stream" in capsys.readouterr().err
