@@ -15,8 +15,9 @@ detector - and as the absolute peak. The workers run with glibc's mmap threshold
 freed, after which freed tensors stay in the heap and the peak RSS grows from run to run with the allocator's
 history (the dense model's grew 376 -> 415 -> 456 MB over three identical runs) instead of following the
 detector's memory. With the fixed threshold a freed tensor goes back to the OS and the peak RSS is the peak
-of live tensors plus some 20 MB. ``--malloc default`` measures with glibc's defaults; the largest range is
-also measured that way (inference only) and reported beside the table. Both detectors have the small
+of live tensors plus some 20 MB. That threshold costs page faults, so latency is measured in a separate
+worker with glibc's defaults (whose peak RSS is reported too). ``--malloc default``: one worker per setting,
+everything with glibc's defaults. Both detectors have the small
 preset's widths (VFE 16/32, sparse stages 16/32/64 at 0.3 m voxels; FSD: full sparse U-Net + SIR 64 + group
 correction; CenterPoint: the sparse encoder half, BEV stride 4 = 1.2 m cells, SECOND neck 64/128, heads
 32). Weights: the ones trained by benchmarks/large_vehicles.py when cached (both models are range-independent
@@ -220,60 +221,67 @@ def main() -> None:
     ensure_weights(args.steps)
     _frame("synthetic")  # simulate (and cache) the long-range scene once, outside the timed workers
     rows: list[dict[str, object]] = []
-    runs = [
-        (source, r, m, args.malloc, not args.no_train)
-        for source in args.sources
-        for r in args.ranges
-        for m in MODELS
-    ]
-    if args.malloc == "fixed" and args.device == "cpu":
-        # The largest range once more with glibc's default allocator settings, inference only.
-        runs += [(source, max(args.ranges), m, "default", False) for source in args.sources for m in MODELS]
-    for source, r, m, malloc, train in runs:
-        cmd = [
-            sys.executable,
-            __file__,
-            "--worker",
-            "--model",
-            m,
-            "--range",
-            str(r),
-            "--source",
-            source,
-            "--repeats",
-            str(args.repeats),
-            "--steps",
-            str(args.steps),
-            "--device",
-            args.device,
-        ]
-        if train:
-            cmd.append("--train")
-        env = dict(os.environ)
-        env.pop("MALLOC_MMAP_THRESHOLD_", None)
-        if malloc == "fixed":
-            env["MALLOC_MMAP_THRESHOLD_"] = FIXED_MMAP_THRESHOLD
-        out = subprocess.run(cmd, capture_output=True, text=True, env=env)
-        if out.returncode != 0:
-            print(out.stderr[-2000:], flush=True)
-            raise SystemExit(f"worker failed: {' '.join(cmd)}")
-        res = json.loads(out.stdout.strip().splitlines()[-1])
-        res.update({"source": source, "range": r, "model": m, "supplementary": malloc != args.malloc})
-        rows.append(res)
-        print(json.dumps(res), flush=True)
+    mem_keys = ("base_mb", "peak_mb", "delta_mb", "train_peak_mb", "train_delta_mb", "train_peak_above_infer")
+    for source in args.sources:
+        for r in args.ranges:
+            for m in MODELS:
+                # Latency (and glibc-default memory) with the default allocator; with --malloc fixed the
+                # memory columns come from a second run with the fixed mmap threshold (whose page faults and
+                # unmaps would slow the timed runs down).
+                res = _run_worker(args, source, r, m, fixed_malloc=False)
+                res["default_delta_mb"] = res["delta_mb"]
+                res["default_train_delta_mb"] = res.get("train_delta_mb")
+                if args.malloc == "fixed" and args.device == "cpu":
+                    mem = _run_worker(args, source, r, m, fixed_malloc=True)
+                    res.update({k: mem[k] for k in mem_keys if k in mem})
+                    res["malloc"] = mem["malloc"]
+                res.update({"source": source, "range": r, "model": m})
+                rows.append(res)
+                print(json.dumps(res), flush=True)
     if args.out:
         args.out.write_text(json.dumps(rows, indent=1))
     report(rows, args)
 
 
+def _run_worker(
+    args: argparse.Namespace, source: str, r: float, model: str, fixed_malloc: bool
+) -> dict[str, object]:
+    cmd = [
+        sys.executable,
+        __file__,
+        "--worker",
+        "--model",
+        model,
+        "--range",
+        str(r),
+        "--source",
+        source,
+        "--repeats",
+        str(args.repeats),
+        "--steps",
+        str(args.steps),
+        "--device",
+        args.device,
+    ]
+    if not args.no_train:
+        cmd.append("--train")
+    env = dict(os.environ)
+    env.pop("MALLOC_MMAP_THRESHOLD_", None)
+    if fixed_malloc:
+        env["MALLOC_MMAP_THRESHOLD_"] = FIXED_MMAP_THRESHOLD
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    if out.returncode != 0:
+        print(out.stderr[-2000:], flush=True)
+        raise SystemExit(f"worker failed: {' '.join(cmd)}")
+    res: dict[str, object] = json.loads(out.stdout.strip().splitlines()[-1])
+    return res
+
+
 def report(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
     from _report import markdown_table, write_section
 
-    extra = [x for x in rows if x.get("supplementary")]
-    rows = [x for x in rows if not x.get("supplementary")]
-
-    def get(source: str, r: float, m: str, among: list[dict[str, object]] = rows) -> dict[str, float] | None:
-        for x in among:
+    def get(source: str, r: float, m: str) -> dict[str, float] | None:
+        for x in rows:
             if (x["source"], x["range"], x["model"]) == (source, r, m):
                 return x  # type: ignore[return-value]
         return None
@@ -294,6 +302,8 @@ def report(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
                 f["delta_mb"],
                 d["delta_mb"],
                 d["delta_mb"] / max(f["delta_mb"], 1e-3),
+                d.get("default_delta_mb", d["delta_mb"])
+                / max(f.get("default_delta_mb", f["delta_mb"]), 1e-3),
                 f["peak_mb"],
                 d["peak_mb"],
             ]
@@ -318,6 +328,7 @@ def report(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
         "FSD peak +MB",
         "dense peak +MB",
         "dense/FSD mem",
+        "dense/FSD mem, glibc default",
         "FSD max RSS MB",
         "dense max RSS MB",
         "FSD train ms",
@@ -351,7 +362,11 @@ def report(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
         )
     plot(rows, args)
     far = [t for t in table if t[1] == int(max(args.ranges))]
-    headline = "; ".join(f"{t[0]} at {t[1]} m: dense / FSD time {t[5]:.2f}x, memory {t[8]:.2f}x" for t in far)
+    headline = "; ".join(
+        f"{t[0]} at {t[1]} m: dense / FSD time {t[5]:.2f}x, memory {t[8]:.2f}x"
+        + (f" ({t[9]:.2f}x with glibc's default allocator)" if args.malloc == "fixed" else "")
+        for t in far
+    )
     mismatch = sorted({f"{x['model']}: {x['weights_mismatch']}" for x in rows if x.get("weights_mismatch")})
     if mismatch:
         fits.append(
@@ -361,20 +376,29 @@ def report(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
     far_r = max(args.ranges)
     alloc_lines = []
     for source in args.sources:
-        f, d = get(source, far_r, "FSD", extra), get(source, far_r, "CenterPoint", extra)
-        if f is not None and d is not None:
+        f, d = get(source, far_r, "FSD"), get(source, far_r, "CenterPoint")
+        if f is None or d is None or f.get("malloc") != "fixed":
+            continue
+        if f.get("default_delta_mb") is not None and d.get("default_delta_mb") is not None:
             alloc_lines.append(
-                f"{source} at {int(far_r)} m with glibc's default (dynamic) mmap threshold, inference only: "
-                f"FSD peak +{f['delta_mb']:.0f} MB, dense +{d['delta_mb']:.0f} MB, dense/FSD memory "
-                f"{d['delta_mb'] / max(f['delta_mb'], 1e-3):.2f}x (freed tensors partly stay in the heap; "
-                "the figure depends on the allocator's history)"
+                f"{source} at {int(far_r)} m, inference: FSD peak +{f['default_delta_mb']:.0f} MB, dense "
+                f"+{d['default_delta_mb']:.0f} MB, dense/FSD memory "
+                f"{d['default_delta_mb'] / max(f['default_delta_mb'], 1e-3):.2f}x"
+                + (
+                    f"; training step: FSD +{f['default_train_delta_mb']:.0f} MB, dense "
+                    f"+{d['default_train_delta_mb']:.0f} MB"
+                    if f.get("default_train_delta_mb") is not None
+                    and d.get("default_train_delta_mb") is not None
+                    else ""
+                )
             )
     malloc_note = (
         " with glibc's mmap threshold fixed at 128 KiB (`MALLOC_MMAP_THRESHOLD_=131072`, both models), so "
         "that freed tensors go back to the OS and the peak RSS follows the peak of live tensors (glibc's "
         "default raises the threshold each time a large block is freed; the peak RSS then grows from run to "
         "run with the allocator's history: the dense model's grew 376 -> 415 -> 456 MB over three identical "
-        "runs; default-allocator figures at the largest range are listed below the table)"
+        "runs; the latency runs use glibc's defaults, in a separate process; their peak RSS at the largest "
+        "range is listed below the table)"
         if args.malloc == "fixed"
         else " with glibc's default allocator settings"
     )
@@ -400,7 +424,12 @@ def report(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
         + markdown_table(headers, table)
         + "\n\nFits over all runs (both sources, all ranges):\n\n"
         + "\n".join(f"- {s}" for s in fits)
-        + ("\n\nThe same at the largest range with glibc's default allocator:\n\n" if alloc_lines else "")
+        + (
+            "\n\nPeak RSS increments with glibc's default (dynamic) mmap threshold, from the latency runs "
+            "(freed tensors partly stay in the heap, so these depend on the allocator's history):\n\n"
+            if alloc_lines
+            else ""
+        )
         + "\n".join(f"- {s}" for s in alloc_lines)
         + f"\n\n![range scaling](img/range_scaling{'_cuda' if args.device == 'cuda' else ''}.png)\n"
     )
