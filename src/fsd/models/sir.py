@@ -76,15 +76,23 @@ class SIRBlock(nn.Module):
         """The same computation without autograd, the per-point layers on blocks of ``_ROWS`` rows: only
         the (S, hidden) outputs are full size, not the (S, C) concatenations and layer temporaries.
         Every layer is row-wise (Linear, LayerNorm, GELU), so the values are those of the batched path."""
-        s, h = feats.shape[0], self.hidden
-        f1 = feats.new_empty(s, h)
-        for a in range(0, s, _ROWS):
+        return self.rows_second(self.rows_first(feats, rel), ids, groups)
+
+    def rows_first(self, feats: torch.Tensor, rel: torch.Tensor) -> torch.Tensor:
+        """Eq. 1 without autograd, on row blocks: (S, C), (S, R) -> F' (S, hidden)."""
+        f1 = feats.new_empty(feats.shape[0], self.hidden)
+        for a in range(0, feats.shape[0], _ROWS):
             f1[a : a + _ROWS] = self._first(feats[a : a + _ROWS], rel[a : a + _ROWS])
+        return f1
+
+    def rows_second(
+        self, f1: torch.Tensor, ids: torch.Tensor, groups: Groups
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Eq. 2 and the pooling without autograd, on row blocks: F' -> (F'' (S, hidden), (M, 2 hidden))."""
         g1 = scatter_amax(f1, groups)
-        f2 = feats.new_empty(s, h)
-        for a in range(0, s, _ROWS):
+        f2 = f1.new_empty(f1.shape[0], self.hidden)
+        for a in range(0, f1.shape[0], _ROWS):
             f2[a : a + _ROWS] = self.lin2(torch.cat([f1[a : a + _ROWS], g1[ids[a : a + _ROWS]]], dim=1))
-        del f1
         g2 = scatter_amax(f2, groups)
         return f2, torch.cat([g1, g2], dim=1)
 
@@ -111,7 +119,16 @@ class SIR(nn.Module):
         self, feats: torch.Tensor, rel: torch.Tensor, ids: torch.Tensor, groups: Groups
     ) -> tuple[torch.Tensor, torch.Tensor]:
         pooled = []
+        if torch.is_grad_enabled():
+            for block in self.blocks:
+                feats, g = block(feats, rel, ids, groups)
+                pooled.append(g)
+            return feats, torch.cat(pooled, dim=1)
         for block in self.blocks:
-            feats, g = block(feats, rel, ids, groups)
+            assert isinstance(block, SIRBlock)
+            f1 = block.rows_first(feats, rel)
+            del feats  # a block's input is dead once F' is computed (the caller keeps the first one)
+            feats, g = block.rows_second(f1, ids, groups)
+            del f1
             pooled.append(g)
         return feats, torch.cat(pooled, dim=1)
