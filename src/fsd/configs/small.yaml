@@ -38,7 +38,7 @@ model:
     buffer_decay_iters: 200
   sir: {hidden: 64}
   # Flip-aware yaw: most synthetic cars look the same from the front and the back (see box_coding).
-  head: {shared: [128, 128], yaw_loss: flip_min, direction_weight: 0.2}
+  head: {shared: [128, 128], yaw_loss: flip_min, direction_weight: 0.2, activation: gelu}
   gc:
     max_points_per_roi: 128
     sir: {num_blocks: 3, hidden: 64}
@@ -47,6 +47,7 @@ model:
     rois_per_sample: 48
     add_gt_rois: true
     flip_residual: true
+    activation: gelu
 train:
   epochs: 4
   batch_size: 2

@@ -110,6 +110,9 @@ class HeadConfig:
     yaw_loss: Literal["l1", "flip_min"] = "l1"
     # Direction logit (weight > 0 turns it on): does the decoded heading point backwards? Flipped at decode.
     direction_weight: float = 0.0
+    # Hidden activation of the MLPs (the release: ReLU). GELU cannot die: at the small preset's high learning
+    # rate most ReLU units of the regression branches went silent and the box outputs became constants.
+    activation: Literal["relu", "gelu"] = "relu"
     nms_iou: float = 0.25
     score_threshold: float = 0.1
     max_proposals: int = 500
@@ -141,6 +144,7 @@ class GroupCorrectionConfig:
     # positives of these classes (release: Car only).
     corner_weight: float = 1.0
     corner_classes: tuple[int, ...] = (0,)
+    activation: Literal["relu", "gelu"] = "relu"  # of the classification / regression MLPs (see HeadConfig)
     add_gt_rois: bool = False
     final_nms_iou: float | None = None
 

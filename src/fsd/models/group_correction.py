@@ -165,9 +165,12 @@ class GroupCorrection(nn.Module):
         c = self.sir.out_channels
         hidden = list(cfg.mlp)
         last = hidden[-1] if hidden else c
-        self.cls = nn.Sequential(mlp([c, *hidden], norm="ln"), nn.Dropout(cfg.dropout), nn.Linear(last, 1))
+        act = cfg.activation
+        self.cls = nn.Sequential(
+            mlp([c, *hidden], norm="ln", act=act), nn.Dropout(cfg.dropout), nn.Linear(last, 1)
+        )
         self.reg = nn.Sequential(
-            mlp([c, *hidden], norm="ln"), nn.Dropout(cfg.dropout), nn.Linear(last, CODE_SIZE)
+            mlp([c, *hidden], norm="ln", act=act), nn.Dropout(cfg.dropout), nn.Linear(last, CODE_SIZE)
         )
         reg_out = self.reg[-1]
         assert isinstance(reg_out, nn.Linear)

@@ -64,7 +64,7 @@ class SparseHead(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.num_classes = num_classes
-        self.shared = mlp([in_channels, *cfg.shared], norm="ln")
+        self.shared = mlp([in_channels, *cfg.shared], norm="ln", act=cfg.activation)
         c = cfg.shared[-1] if cfg.shared else in_channels
         self.cls = nn.Linear(c, num_classes)
         self.reg = nn.Linear(c, num_classes * CODE_SIZE)
