@@ -18,11 +18,14 @@ from __future__ import annotations
 
 import itertools
 
+import numpy as np
 import torch
 from torch import Tensor
 
 # Enumerate candidate pairs in chunks of about this many, to bound temporary memory.
 _PAIR_CHUNK = 1 << 22
+# Below this many point pairs, undecided cell pairs skip the extreme-point test.
+_FEW_POINT_PAIRS = 1 << 15
 # First batch of undecided cell pairs checked point by point (later batches double).
 _FIRST_BATCH = 1024
 
@@ -178,33 +181,168 @@ def _take(x: Tensor, idx: Tensor) -> Tensor:
     return torch.index_select(x, 0, idx)
 
 
-def _components_by_cells(p: Tensor, radius: float, group: Tensor) -> tuple[Tensor, int]:
+def _nonzero(mask: Tensor) -> Tensor:
+    """(K,) int64 positions of the True entries of a 1-D bool mask."""
+    if mask.device.type == "cpu":
+        # numpy's flatnonzero is about 5x faster than torch.nonzero on one CPU thread.
+        return torch.from_numpy(np.flatnonzero(mask.numpy()))
+    return torch.nonzero(mask).squeeze(1)
+
+
+def _search(sorted_keys: Tensor, queries: Tensor) -> Tensor:
+    """torch.searchsorted (left); on CPU numpy's, which exploits sorted queries (2-3x faster here)."""
+    if sorted_keys.device.type == "cpu":
+        return torch.from_numpy(np.searchsorted(sorted_keys.numpy(), queries.numpy()))
+    return torch.searchsorted(sorted_keys, queries)
+
+
+class _RowRuns:
+    """Runs of the sorted distinct cell keys ``ukey`` (``key = row * width + last``: a grid row and the
+    last-axis coordinate) by row: ``run(delta)`` gives, for every cell, the run of cells in grid row
+    ``row + delta`` whose last coordinate is within 2 of the cell's.
+
+    Rows are looked up per occupied row (a dense table over the grid rows when it is small, else a binary
+    search), and the runs within a row come from a prefix count over each row's last-axis extent (a small
+    dense table), so each cell costs a few gathers instead of two binary searches (about 25 ns each here;
+    3D needs 24 per cell). When the rows' extents are too sparse for the table, it falls back to binary
+    searches over all keys.
+    """
+
+    def __init__(self, ukey: Tensor, width: int, num_rows: int) -> None:
+        nc = ukey.numel()
+        dev = ukey.device
+        self.ukey, self.width = ukey, width
+        rows = torch.div(ukey, width, rounding_mode="floor")
+        self.last = ukey - rows * width
+        self.urow, self.row_of, row_len = torch.unique_consecutive(
+            rows, return_inverse=True, return_counts=True
+        )
+        nrow = self.urow.numel()
+        row_start = torch.cumsum(row_len, 0) - row_len
+        lo = _take(self.last, row_start)
+        # Each row's table covers last coordinates lo - 2 .. hi + 3 (every query of a cell within 2).
+        ext = _take(self.last, row_start + row_len - 1) - lo + 6
+        total = int(ext.sum())
+        self.dense = total <= 16 * nc + (1 << 16)
+        if not self.dense:
+            return
+        tab = torch.cumsum(ext, 0) - ext
+        occ = torch.zeros(total + 1, dtype=torch.int32, device=dev)
+        # A cell at last coordinate z is counted by the queries above z: entry (z - (lo - 2)) + 1.
+        occ[_take(tab - lo, self.row_of) + self.last + 3] = 1
+        # count[i]: cells before table entry i (cells of earlier rows included: one global prefix sum).
+        self.count = torch.cumsum(occ, 0, dtype=torch.int32)
+        # Per occupied row, plus a sentinel row (index nrow) for rows not occupied: clamped to entry 0 at
+        # both ends, its runs are empty. int32: half the memory traffic of the per-cell gathers.
+        zero = torch.zeros(1, dtype=torch.int64, device=dev)
+        self.base = torch.cat([tab - lo + 2, zero]).to(torch.int32)
+        self.first_entry = torch.cat([tab, zero]).to(torch.int32)
+        self.last_entry = torch.cat([tab + ext - 1, zero]).to(torch.int32)
+        self.last32 = self.last.to(torch.int32)
+        self.rank: Tensor | None = None
+        if num_rows <= max(64 * nc, 1 << 20):
+            self.rank = torch.full((num_rows,), nrow, dtype=torch.int64, device=dev)
+            self.rank[self.urow] = torch.arange(nrow, device=dev)
+
+    def run(self, delta: int) -> tuple[Tensor, Tensor]:
+        """((nc,) int64 first cell, (nc,) int64 number of cells) of each cell's run in row ``row + delta``."""
+        if not self.dense:
+            first = _search(self.ukey, self.ukey + (delta * self.width - 2))
+            return first, _search(self.ukey, self.ukey + (delta * self.width + 3)) - first
+        target = self.urow + delta
+        if self.rank is not None:
+            row_rank = _take(self.rank, target)
+        else:
+            nrow = self.urow.numel()
+            pos = _search(self.urow, target).clamp_(max=nrow - 1)
+            row_rank = torch.where(_take(self.urow, pos) == target, pos, nrow)
+        r = _take(row_rank, self.row_of)
+        base = _take(self.base, r) + self.last32
+        lo, hi = _take(self.first_entry, r), _take(self.last_entry, r)
+        first = _take(self.count, torch.clamp(base - 2, lo, hi))
+        end = _take(self.count, torch.clamp(base + 3, lo, hi))
+        return first.to(torch.int64), (end - first).to(torch.int64)
+
+
+def _candidate_cell_pairs(ukey: Tensor, span: list[int], limit: int) -> tuple[Tensor, Tensor]:
+    """Pairs (a, b) of occupied cells (indices into the sorted keys ``ukey``) whose cell coordinates differ
+    by at most 2 along every axis: half of the 5^D neighbourhood, each unordered pair once.
+
+    Cells of one grid row (all last-axis offsets) are consecutive in the sorted keys, so one run per row
+    offset (2 offsets in BEV, 12 in 3D) holds a cell's neighbours in that row.
+    """
+    nc = ukey.numel()
+    dim = len(span)
+    runs = _RowRuns(ukey, span[-1], limit // span[-1])
+    cand_a: list[Tensor] = []
+    cand_b: list[Tensor] = []
+    for t in (1, 2):
+        # Same row: the next one or two cells in sorted order, when within +2 along the last axis.
+        close = _nonzero(ukey[t:] - ukey[: nc - t] <= 2)
+        cand_a.append(close)
+        cand_b.append(close + t)
+    row_strides = [1] * (dim - 1)
+    for d in range(dim - 3, -1, -1):
+        row_strides[d] = row_strides[d + 1] * span[d + 1]
+    for off in itertools.product(range(-2, 3), repeat=dim - 1):
+        if off <= (0,) * (dim - 1):
+            continue
+        first, count = runs.run(sum(o * s for o, s in zip(off, row_strides)))
+        keep = _nonzero(count > 0)
+        src, pos = _segment_pairs(keep, _take(first, keep), _take(count, keep))
+        cand_a.append(src)
+        cand_b.append(pos)
+    return torch.cat(cand_a), torch.cat(cand_b)
+
+
+def _sort_keys(key: Tensor, limit: int) -> tuple[Tensor, Tensor]:
+    """(sorted keys, permutation) of (N,) int64 keys in ``[0, limit)``."""
+    n = key.numel()
+    if key.device.type == "cpu" and limit * max(n, 1) < 2**62:
+        # Sort (key, index) packed into one int64 with numpy's vectorised sort: about 2x faster than an
+        # argsort, and equal keys keep their input order.
+        packed = np.sort(key.numpy() * n + np.arange(n))
+        return torch.from_numpy(packed // n), torch.from_numpy(packed % n)
+    skey, order = torch.sort(key, stable=True)
+    return skey, order
+
+
+def _components_by_cells(
+    p: Tensor, radius: float, group: Tensor | None, p_lo: Tensor, p_hi: Tensor
+) -> Tensor:
     """Component of each point via sub-cells of side radius / sqrt(D).
 
-    Returns ((N,) int64 root cell of each point, number of cells).
+    Args: points (N, D) float64, the radius, (N,) int64 group of each point (None: one group) and the
+    points' per-axis minimum and maximum (D,).
 
-    Points sharing a sub-cell are always within the radius, so sub-cells are the graph's nodes. A pair of
-    nearby sub-cells is linked outright when the bounding boxes of their points are entirely within the
-    radius, skipped when they are farther apart than it, and otherwise decided point by point, but only when
-    the two sub-cells are not already known to be connected.
+    Returns (N,) int64 labels 0..K-1 in order of each component's first point.
+
+    Points sharing a sub-cell are always within the radius, so sub-cells are the graph's nodes. Candidate
+    pairs of nearby sub-cells are decided in stages, each stage only on the pairs whose cells are not yet
+    known to be connected (over 90 % of the candidates end inside one component, so most are never tested
+    beyond the first, cheapest stage):
+
+    1. the first point of each cell against the other's: within the radius -> linked;
+    2. bounding boxes of the cells' points: entirely within the radius -> linked, farther than it -> never;
+    3. facing extreme points (per axis, the highest point of the lower cell against the lowest of the upper);
+    4. point by point, closest cell pairs first.
     """
     n, dim = p.shape
     dev = p.device
     r2 = radius * radius
     side = radius / dim**0.5 * (1.0 - 1e-7)  # margin: in-cell distances stay < radius despite rounding
     inv = 1.0 / side
-    # floor(p * inv) is monotone in p, so the cell range comes from the point range (one pass).
-    p_lo, p_hi = torch.aminmax(p, dim=0)
+    # floor(p * inv) is monotone in p, so the cell range comes from the point range.
     c_lo = torch.floor(p_lo * inv).to(torch.int64)
-    cell = torch.floor(p * inv).to(torch.int64) - (c_lo - 2)  # >= 2: neighbours (-2) stay >= 0, no wrapping
+    cell = (p * inv).floor_().to(torch.int64) - (c_lo - 2)  # >= 2: neighbours (-2) stay >= 0, no wrapping
     span = (torch.floor(p_hi * inv).to(torch.int64) - c_lo + 5).tolist()
-    limit = int(group.max() + 1)
+    limit = 1 if group is None else int(group.max() + 1)
     for d in range(dim):
         limit *= int(span[d])
     if limit >= 2**62:
         raise ValueError(
             f"connected_components: the cell grid is too large to hash ({limit} cells); the points span "
-            f"{(p.max(0).values - p.min(0).values).tolist()} m at radius {radius}"
+            f"{(p_hi - p_lo).tolist()} m at radius {radius}"
         )
     strides = [1] * dim
     for d in range(dim - 2, -1, -1):
@@ -212,45 +350,48 @@ def _components_by_cells(p: Tensor, radius: float, group: Tensor) -> tuple[Tenso
     key = cell[:, dim - 1].clone()  # int64 matmul is CPU-only: pack by hand
     for d in range(dim - 1):
         key += cell[:, d] * strides[d]
-    if limit > strides[0] * span[0]:
+    if group is not None and limit > strides[0] * span[0]:
         key = key + group * (strides[0] * span[0])
-    skey, order = torch.sort(key)
+    skey, order = _sort_keys(key, limit)
     ps = _take(p, order)
     ukey, cell_of, counts = torch.unique_consecutive(skey, return_inverse=True, return_counts=True)
     nc = ukey.numel()
     starts = torch.cumsum(counts, 0) - counts
-    idx = cell_of[:, None].expand(n, dim)
-    # Per-cell bounding boxes of the actual points: 2*dim contiguous (nc,) tensors (min x, .., max x, ..).
-    lo_box = ps.new_empty(nc, dim).scatter_reduce_(0, idx, ps, "amin", include_self=False).T
-    hi_box = ps.new_empty(nc, dim).scatter_reduce_(0, idx, ps, "amax", include_self=False).T
-    box = [lo_box[d].contiguous() for d in range(dim)] + [hi_box[d].contiguous() for d in range(dim)]
+    cols = [ps[:, d].contiguous() for d in range(dim)]
     cells = torch.arange(nc, device=dev)
-    # Candidate neighbour cell pairs: half of the 5^D neighbourhood, one row (all last-axis offsets -2..2) at
-    # a time. Cells of one row are consecutive in the sorted keys, so one binary search per row offset finds
-    # all five candidates.
-    cand_a: list[Tensor] = []
-    cand_b: list[Tensor] = []
-    for t in (1, 2):
-        # Same row: the next one or two cells in sorted order, when within +2 along the last axis.
-        close = ukey[t:] - ukey[: nc - t] <= 2
-        cand_a.append(cells[: nc - t][close])
-        cand_b.append(cells[t:][close])
-    bases = [
-        sum(o * s for o, s in zip(off, strides))
-        for off in itertools.product(range(-2, 3), repeat=dim - 1)
-        if off > (0,) * (dim - 1)
-    ]
-    if bases:
-        shifts = torch.tensor(bases, dtype=torch.int64, device=dev)
-        centre = (ukey[None, :] + shifts[:, None]).flatten()
-        # The cells of each target row within -2..+2 along the last axis form one run of the sorted keys.
-        first = torch.searchsorted(ukey, centre - 2)
-        count = torch.searchsorted(ukey, centre + 2, right=True) - first
-        src, pos = _segment_pairs(cells.repeat(len(bases)), first, count)
-        cand_a.append(src)
-        cand_b.append(pos)
-    a, b = torch.cat(cand_a), torch.cat(cand_b)
-    # Bounding-box tests: all pairs within the radius (link), none possibly within (drop), or undecided.
+    a, b = _candidate_cell_pairs(ukey, span, limit)
+
+    # Stage 1: the first point of each cell against the other cell's first point (a real pair when close).
+    # In float32 (half the memory traffic) with a threshold shrunk by the worst-case rounding of the
+    # coordinates (relative to the points' minimum) and of the arithmetic: a float32 hit is a pair within the
+    # radius in exact arithmetic, hence also in float64; borderline pairs are left to the exact stages.
+    u32 = 2.0**-24
+    extent = float((p_hi - p_lo).max())
+    slack = dim**0.5 * (2.0 * extent + 2.0 * radius) * u32
+    if radius > 8.0 * slack:
+        rep = [(_take(c, starts) - float(p_lo[d])).to(torch.float32) for d, c in enumerate(cols)]
+        thr = (radius - slack) ** 2 / (1.0 + (dim + 3) * u32) * (1.0 - 1e-6)
+    else:
+        rep, thr = [_take(c, starts) for c in cols], r2
+    d2 = (_take(rep[0], a) - _take(rep[0], b)).square_()
+    for d in range(1, dim):
+        d2 += (_take(rep[d], a) - _take(rep[d], b)).square_()
+    close = d2 <= thr
+    hit = _nonzero(close)
+    labels = _propagate(cells, _take(a, hit), _take(b, hit))
+    # Hits are connected now: only the misses can still join two components.
+    miss = _nonzero(close.logical_not_())
+    a, b = _take(a, miss), _take(b, miss)
+    open_ = _nonzero(_take(labels, a) != _take(labels, b))
+    a, b = _take(a, open_), _take(b, open_)
+    if a.numel() == 0:
+        return _label_points(labels, cell_of, order, starts)
+
+    # Stage 2: bounding boxes of the actual points: all pairs within the radius (link), none possibly within
+    # (drop), or undecided. Points are sorted by cell, so boxes are contiguous segment reductions.
+    lo_box = torch.segment_reduce(ps, "min", lengths=counts, axis=0).T
+    hi_box = torch.segment_reduce(ps, "max", lengths=counts, axis=0).T
+    box = [lo_box[d].contiguous() for d in range(dim)] + [hi_box[d].contiguous() for d in range(dim)]
     ba = [_take(v, a) for v in box]
     bb = [_take(v, b) for v in box]
     far2 = torch.zeros(a.shape, dtype=p.dtype, device=dev)
@@ -260,46 +401,55 @@ def _components_by_cells(p: Tensor, radius: float, group: Tensor) -> tuple[Tenso
         near = torch.maximum(bb[d] - ba[dim + d], ba[d] - bb[dim + d]).clamp_(min=0)
         far2 += far * far
         near2 += near * near
-    sure = torch.nonzero(far2 <= r2).squeeze(1)
-    maybe = torch.nonzero((near2 <= r2) & (far2 > r2)).squeeze(1)
-    labels = _propagate(cells, _take(a, sure), _take(b, sure))
-    # Closest cell pairs first: they are the likeliest links, and each batch's links let later batches skip
-    # cell pairs already connected. Batches grow geometrically, so there are O(log) of them.
+    sure = _nonzero(far2 <= r2)
+    maybe = _nonzero((near2 <= r2) & (far2 > r2))
+    labels = _propagate(labels, _take(a, sure), _take(b, sure))
     ma, mb = _take(a, maybe), _take(b, maybe)
-    if ma.numel():
-        # Cheap links first: each cell's extreme points (lowest / highest along each axis) face the other
-        # cell; any such pair within the radius links the cells. Only the rest are checked point by point.
-        pos = torch.arange(n, device=dev)
+    open_ = _nonzero(_take(labels, ma) != _take(labels, mb))
+    maybe, ma, mb = _take(maybe, open_), _take(ma, open_), _take(mb, open_)
+    # Few point pairs left (the usual case): straight to the point-by-point stage.
+    if ma.numel() and int((_take(counts, ma) * _take(counts, mb)).sum()) > _FEW_POINT_PAIRS:
+        # Stage 3: each cell's extreme points (lowest / highest along each axis) face the other cell; any
+        # such pair within the radius links the cells. Only the rest are checked point by point. The extreme
+        # points are found for the cells still involved only.
+        involved = torch.zeros(nc, dtype=torch.bool, device=dev)
+        involved[ma] = True
+        involved[mb] = True
+        inv_cells = _nonzero(involved)
+        pts = _segment_pairs(inv_cells, _take(starts, inv_cells), _take(counts, inv_cells))[1]
+        seg_len = _take(counts, inv_cells)
+        pos_f = pts.to(p.dtype)  # exact (N < 2**53); segment_reduce takes floating point only
+        rows = torch.repeat_interleave(torch.arange(inv_cells.numel(), device=dev), seg_len)
+        slot = torch.full((nc,), -1, dtype=torch.int64, device=dev)
+        slot[inv_cells] = torch.arange(inv_cells.numel(), device=dev)
         reps = []
         for d in range(dim):
+            coord = _take(cols[d], pts)
             for v in (box[d], box[dim + d]):
-                at = torch.where(ps[:, d] == _take(v, cell_of), pos, n)
-                reps.append(
-                    torch.full((nc,), n, dtype=torch.int64, device=dev).scatter_reduce_(
-                        0, cell_of, at, "amin"
-                    )
-                )
-        # Per axis, the two facing extremes: the highest point of the lower cell against the lowest point of
-        # the upper one (D checks per pair).
-        cols = [ps[:, d].contiguous() for d in range(dim)]
-        rep_of = torch.stack(reps)  # (2D, nc): rows min-x, max-x, min-y, max-y, ...
+                at = torch.where(coord == _take(_take(v, inv_cells), rows), pos_f, float(n))
+                reps.append(torch.segment_reduce(at, "min", lengths=seg_len).to(torch.int64))
+        rep_of = torch.stack(reps)  # (2D, #involved): rows min-x, max-x, min-y, max-y, ...
+        ni = inv_cells.numel()
+        sa, sb = _take(slot, ma), _take(slot, mb)
         linked = torch.zeros(ma.shape, dtype=torch.bool, device=dev)
         for d in range(dim):
             a_low = (_take(box[d], ma) + _take(box[dim + d], ma)) <= (
                 _take(box[d], mb) + _take(box[dim + d], mb)
             )
-            ia = torch.where(a_low, 2 * d + 1, 2 * d) * nc + ma
-            ib = torch.where(a_low, 2 * d, 2 * d + 1) * nc + mb
+            ia = torch.where(a_low, 2 * d + 1, 2 * d) * ni + sa
+            ib = torch.where(a_low, 2 * d, 2 * d + 1) * ni + sb
             pa_, pb_ = _take(rep_of.flatten(), ia), _take(rep_of.flatten(), ib)
             d2 = (_take(cols[0], pa_) - _take(cols[0], pb_)).square_()
             for e in range(1, dim):
                 d2 += (_take(cols[e], pa_) - _take(cols[e], pb_)).square_()
             linked |= d2 <= r2
-        hit = torch.nonzero(linked).squeeze(1)
+        hit = _nonzero(linked)
         labels = _propagate(labels, _take(ma, hit), _take(mb, hit))
-        rest = torch.nonzero(~linked).squeeze(1)
+        rest = _nonzero(~linked)
         maybe = _take(maybe, rest)
         ma, mb = _take(ma, rest), _take(mb, rest)
+    # Stage 4: point by point. Closest cell pairs first: they are the likeliest links, and each batch's links
+    # let later batches skip cell pairs already connected. Batches grow geometrically: O(log) of them.
     by_gap = torch.argsort(_take(near2, maybe))
     ma, mb = _take(ma, by_gap), _take(mb, by_gap)
     bounds = [0]
@@ -307,7 +457,7 @@ def _components_by_cells(p: Tensor, radius: float, group: Tensor) -> tuple[Tenso
         bounds.append(min(ma.numel(), max(_FIRST_BATCH, 2 * bounds[-1])))
     for lo, hi in zip(bounds[:-1], bounds[1:]):
         a, b = ma[lo:hi], mb[lo:hi]
-        open_ = torch.nonzero(_take(labels, a) != _take(labels, b)).squeeze(1)
+        open_ = _nonzero(_take(labels, a) != _take(labels, b))
         a, b = _take(a, open_), _take(b, open_)
         if a.numel() == 0:
             continue
@@ -319,9 +469,28 @@ def _components_by_cells(p: Tensor, radius: float, group: Tensor) -> tuple[Tenso
         b_rows = _take(b, rows_a)
         i, j = _close_pairs(ps, pa, _take(starts, b_rows), _take(counts, b_rows), r2)
         labels = _propagate(labels, _take(cell_of, i), _take(cell_of, j))
+    return _label_points(labels, cell_of, order, starts)
+
+
+def _label_points(labels: Tensor, cell_of: Tensor, order: Tensor, starts: Tensor) -> Tensor:
+    """(N,) labels 0..K-1 of the points in input order, numbered by each component's first point.
+
+    ``labels`` (C,) is each cell's root cell (a component's lowest cell, a root points at itself); the points
+    are sorted by cell (``order``), stably, so a cell's first point is its lowest input index.
+    """
+    nc = labels.numel()
+    n = order.numel()
+    dev = labels.device
+    cell_first = _take(order, starts)
+    comp_first = torch.full((nc,), n, dtype=torch.int64, device=dev)
+    comp_first.scatter_reduce_(0, labels, cell_first, "amin")
+    roots = _nonzero(labels == torch.arange(nc, device=dev))
+    by_first = _take(roots, torch.argsort(_take(comp_first, roots)))
+    rank = torch.empty(nc, dtype=torch.int64, device=dev)
+    rank[by_first] = torch.arange(by_first.numel(), device=dev)
     point_label = torch.empty(n, dtype=torch.int64, device=dev)
-    point_label.index_copy_(0, order, _take(labels, cell_of))
-    return point_label, nc
+    point_label.index_copy_(0, order, _take(_take(rank, labels), cell_of))
+    return point_label
 
 
 def _close_pairs(
@@ -348,7 +517,7 @@ def _close_pairs(
         d2 = diff[:, 0] * diff[:, 0]
         for d in range(1, dim):
             d2 = d2 + diff[:, d] * diff[:, d]
-        close = torch.nonzero(d2 <= r2).squeeze(1)
+        close = _nonzero(d2 <= r2)
         out_i.append(_take(a, close))
         out_j.append(_take(b, close))
         done = int(csum[hi - 1])
@@ -368,6 +537,10 @@ def _propagate(labels: Tensor, i: Tensor, j: Tensor) -> Tensor:
     src, dst = i, j
     while src.numel():
         ls, ld = _take(labels, src), _take(labels, dst)
+        differ = _nonzero(ls != ld)
+        if differ.numel() == 0:
+            break
+        src, dst, ls, ld = _take(src, differ), _take(dst, differ), _take(ls, differ), _take(ld, differ)
         new = labels.clone()
         new.scatter_reduce_(0, torch.maximum(ls, ld), torch.minimum(ls, ld), "amin")
         while True:
@@ -376,8 +549,6 @@ def _propagate(labels: Tensor, i: Tensor, j: Tensor) -> Tensor:
                 break
             new = jumped
         labels = new
-        differ = torch.nonzero(_take(labels, src) != _take(labels, dst)).squeeze(1)
-        src, dst = _take(src, differ), _take(dst, differ)
     return labels
 
 
@@ -410,19 +581,20 @@ def connected_components(
         raise ValueError(f"connected_components: radius must be finite and >= 0, got {radius}")
     n = points.shape[0]
     dev = points.device
-    if n and not bool(torch.isfinite(points).all()):
+    p64 = points.to(torch.float64)
+    p_lo, p_hi = torch.aminmax(p64, dim=0) if n else (p64.new_zeros(0), p64.new_zeros(0))
+    # min / max propagate NaN and show infinities: one pass checks finiteness and gives the cell range.
+    if n and not bool(torch.isfinite(torch.cat([p_lo, p_hi])).all()):
         bad = int(torch.nonzero(~torch.isfinite(points).all(1))[0, 0])
         raise ValueError(f"connected_components: points has a non-finite coordinate at row {bad}")
     b = _check_ids(batch_idx, n, "batch_idx", dev)
     c = _check_ids(class_idx, n, "class_idx", dev)
     if n == 0:
         return torch.zeros(0, dtype=torch.int64, device=dev)
-    if batch_idx is None and class_idx is None:
-        group = b
-    else:
+    group: Tensor | None = None
+    if batch_idx is not None or class_idx is not None:
         _, group = torch.unique(b * (int(c.max()) + 1) + c, return_inverse=True)
     if radius == 0.0:
-        i, j = radius_pairs(points, radius, group)
+        i, j = radius_pairs(points, radius, b if group is None else group)
         return components_from_edges(n, i, j)
-    cell_label, num_cells = _components_by_cells(points.to(torch.float64), radius, group)
-    return _first_appearance(cell_label, num_cells)
+    return _components_by_cells(p64, radius, group, p_lo, p_hi)
