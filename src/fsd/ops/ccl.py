@@ -296,13 +296,14 @@ def _candidate_cell_pairs(ukey: Tensor, span: list[int], limit: int) -> tuple[Te
 
 
 def _sort_keys(key: Tensor, limit: int) -> tuple[Tensor, Tensor]:
-    """(sorted keys, permutation) of (N,) int64 keys in ``[0, limit)``."""
+    """(sorted keys, permutation) of (N,) int64 keys in ``[0, limit)``; equal keys keep their input order."""
     n = key.numel()
-    if key.device.type == "cpu" and limit * max(n, 1) < 2**62:
+    shift = max(n - 1, 1).bit_length()
+    if key.device.type == "cpu" and limit.bit_length() + shift <= 62:
         # Sort (key, index) packed into one int64 with numpy's vectorised sort: about 2x faster than an
-        # argsort, and equal keys keep their input order.
-        packed = np.sort(key.numpy() * n + np.arange(n))
-        return torch.from_numpy(packed // n), torch.from_numpy(packed % n)
+        # argsort, and stable by construction.
+        packed = np.sort((key.numpy() << shift) | np.arange(n))
+        return torch.from_numpy(packed >> shift), torch.from_numpy(packed & ((1 << shift) - 1))
     skey, order = torch.sort(key, stable=True)
     return skey, order
 
@@ -453,6 +454,8 @@ def _components_by_cells(
     by_gap = torch.argsort(_take(near2, maybe))
     ma, mb = _take(ma, by_gap), _take(mb, by_gap)
     bounds = [0]
+    if ma.numel() and int((_take(counts, ma) * _take(counts, mb)).sum()) <= _FEW_POINT_PAIRS:
+        bounds.append(ma.numel())  # little work: one batch (each batch has a fixed cost)
     while bounds[-1] < ma.numel():
         bounds.append(min(ma.numel(), max(_FIRST_BATCH, 2 * bounds[-1])))
     for lo, hi in zip(bounds[:-1], bounds[1:]):
@@ -485,9 +488,12 @@ def _label_points(labels: Tensor, cell_of: Tensor, order: Tensor, starts: Tensor
     comp_first = torch.full((nc,), n, dtype=torch.int64, device=dev)
     comp_first.scatter_reduce_(0, labels, cell_first, "amin")
     roots = _nonzero(labels == torch.arange(nc, device=dev))
-    by_first = _take(roots, torch.argsort(_take(comp_first, roots)))
+    # Rank of each component's first point among all components' first points: mark them, count.
+    root_first = _take(comp_first, roots)
+    opened = torch.zeros(n, dtype=torch.int32, device=dev)
+    opened[root_first] = 1
     rank = torch.empty(nc, dtype=torch.int64, device=dev)
-    rank[by_first] = torch.arange(by_first.numel(), device=dev)
+    rank[roots] = _take(torch.cumsum(opened, 0, dtype=torch.int32), root_first).to(torch.int64) - 1
     point_label = torch.empty(n, dtype=torch.int64, device=dev)
     point_label.index_copy_(0, order, _take(_take(rank, labels), cell_of))
     return point_label
