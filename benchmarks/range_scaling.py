@@ -215,6 +215,7 @@ def main() -> None:
     if args.from_json:
         report(json.loads(args.from_json.read_text()), args)
         return
+    args.code = _code_version()
     if "av2" in args.sources and not AV2_LOG.exists():
         print(f"{AV2_LOG} not found: skipping the AV2 sweep", flush=True)
         args.sources = [s for s in args.sources if s != "av2"]
@@ -235,12 +236,29 @@ def main() -> None:
                     mem = _run_worker(args, source, r, m, fixed_malloc=True)
                     res.update({k: mem[k] for k in mem_keys if k in mem})
                     res["malloc"] = mem["malloc"]
-                res.update({"source": source, "range": r, "model": m})
+                res.update({"source": source, "range": r, "model": m, "code": args.code})
                 rows.append(res)
                 print(json.dumps(res), flush=True)
     if args.out:
         args.out.write_text(json.dumps(rows, indent=1))
     report(rows, args)
+
+
+def _code_version() -> str:
+    """The commit the workers run (taken before they start: the section's own commit is taken at writing),
+    and where the fsd package is imported from when it is not this checkout's src/ or has local changes."""
+    import fsd
+
+    root = Path(__file__).resolve().parents[1]
+    git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=root)
+    out = f"commit {git.stdout.strip() or '?'}"
+    pkg = Path(fsd.__file__).resolve().parents[1]
+    if pkg != root / "src":
+        return out + f", fsd imported from {pkg}"
+    dirty = subprocess.run(
+        ["git", "status", "--porcelain", "--", "src"], capture_output=True, text=True, cwd=root
+    ).stdout.split()
+    return out + (f" plus uncommitted changes in {', '.join(dirty[1::2])}" if dirty else "")
 
 
 def _run_worker(
@@ -407,8 +425,10 @@ def report(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
         if all(x.get("trained") for x in rows)
         else "UNTRAINED weights for some runs (no cached weights)"
     )
+    code = rows[0].get("code") if rows else None
     md = (
-        "Inference latency and peak memory of FSD and the dense CenterPoint baseline vs perception range R "
+        (f"Workers ran the code of {code}.\n\n" if code else "")
+        + "Inference latency and peak memory of FSD and the dense CenterPoint baseline vs perception range R "
         "(square crop |x|, |y| < R). One torch thread; latency = median **process CPU time** "
         f"(`time.process_time`) of {args.repeats} runs after a warm-up (the machine is shared, so CPU time "
         "is robust where wall time is not); each (source, range, model) in a fresh subprocess; memory = peak "
