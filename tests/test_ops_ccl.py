@@ -15,6 +15,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components as scipy_components
 from scipy.spatial import cKDTree
 
+import fsd.ops.ccl as ccl
 from fsd.ops.ccl import components_from_edges, connected_components, radius_pairs
 
 
@@ -75,6 +76,50 @@ def test_clustered(dim: int, radius: float) -> None:
     p = centres[rng.integers(0, len(centres), n)] + rng.normal(0, 0.4, (n, dim))
     p = np.concatenate([p, rng.uniform(-40, 40, (1000, dim))])  # background
     check(p, radius)
+
+
+@pytest.fixture
+def every_stage(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Send every undecided cell pair through the box, extreme-point and batched point stages (by default
+    small inputs go straight to the point checks)."""
+    monkeypatch.setattr(ccl, "_FEW_POINT_PAIRS", 0)
+    monkeypatch.setattr(ccl, "_FIRST_BATCH", 4)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("radius", [0.1, 0.6])
+def test_clustered_every_stage(every_stage: None, dim: int, radius: float) -> None:
+    rng = np.random.default_rng(dim * 10 + int(radius * 10) + 7)
+    n = 4000
+    centres = rng.uniform(-20, 20, (n // 60, dim))
+    p = centres[rng.integers(0, len(centres), n)] + rng.normal(0, 0.4, (n, dim))
+    p = np.concatenate([p, rng.uniform(-20, 20, (500, dim))])
+    check(p, radius)
+    lattice = np.round(rng.uniform(-3, 3, (600, dim)) * 4) / 4  # pairs at exactly the radius
+    check(lattice, 0.5)
+    check(lattice, 0.25 * 5**0.5)
+
+
+@pytest.mark.parametrize("offset", [1e4, 1e7])
+def test_far_from_origin(offset: float) -> None:
+    # Large coordinates: the float32 first-point test shrinks its threshold by the rounding (1e4), or is
+    # skipped for float64 (1e7, where float32 cannot resolve the radius).
+    rng = np.random.default_rng(6)
+    p = offset + np.round(rng.uniform(0, 4, (3000, 2)) * 8) / 8
+    check(p, 0.25)
+    check(np.concatenate([p, offset + rng.uniform(0, 4, (1000, 2))]), 0.1)
+
+
+def test_sparse_grids_fall_back_to_searches() -> None:
+    rng = np.random.default_rng(7)
+    # Tall, nearly empty columns (the per-row tables would be mostly empty): binary searches over keys.
+    xy = rng.uniform(0, 3, (400, 2))
+    z = np.where(rng.random(400) < 0.5, 0.0, 600.0) + rng.normal(0, 0.05, 400)
+    check(np.c_[xy, z], 0.12)
+    # A wide, sparse grid (more grid rows than a dense row table allows): rows found by binary search.
+    p = rng.uniform(0, 3000, (300, 3))
+    p = np.concatenate([p, p[:100] + rng.normal(0, 0.05, (100, 3))])
+    check(p, 0.1)
 
 
 def test_uniform_random_3d() -> None:

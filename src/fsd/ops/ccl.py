@@ -25,7 +25,7 @@ from torch import Tensor
 # Enumerate candidate pairs in chunks of about this many, to bound temporary memory.
 _PAIR_CHUNK = 1 << 22
 # Below this many point pairs, undecided cell pairs skip the extreme-point test.
-_FEW_POINT_PAIRS = 1 << 15
+_FEW_POINT_PAIRS = 1 << 17
 # First batch of undecided cell pairs checked point by point (later batches double).
 _FIRST_BATCH = 1024
 
@@ -212,6 +212,13 @@ class _RowRuns:
         nc = ukey.numel()
         dev = ukey.device
         self.ukey, self.width = ukey, width
+        self.grid_count: Tensor | None = None
+        if num_rows * width <= 16 * nc + (1 << 16):
+            # The whole grid is small (typical in BEV): one prefix count over all keys, a gather per query.
+            occ = torch.zeros(num_rows * width + 1, dtype=torch.int32, device=dev)
+            occ[ukey + 1] = 1
+            self.grid_count = torch.cumsum(occ, 0, dtype=torch.int32)  # cells with key < i
+            return
         rows = torch.div(ukey, width, rounding_mode="floor")
         self.last = ukey - rows * width
         self.urow, self.row_of, row_len = torch.unique_consecutive(
@@ -246,6 +253,10 @@ class _RowRuns:
 
     def run(self, delta: int) -> tuple[Tensor, Tensor]:
         """((nc,) int64 first cell, (nc,) int64 number of cells) of each cell's run in row ``row + delta``."""
+        if self.grid_count is not None:
+            first = _take(self.grid_count, self.ukey + (delta * self.width - 2))
+            end = _take(self.grid_count, self.ukey + (delta * self.width + 3))
+            return first.to(torch.int64), (end - first).to(torch.int64)
         if not self.dense:
             first = _search(self.ukey, self.ukey + (delta * self.width - 2))
             return first, _search(self.ukey, self.ukey + (delta * self.width + 3)) - first
@@ -385,7 +396,10 @@ def _components_by_cells(
     a, b = _take(a, miss), _take(b, miss)
     open_ = _nonzero(_take(labels, a) != _take(labels, b))
     a, b = _take(a, open_), _take(b, open_)
-    if a.numel() == 0:
+    if a.numel() == 0 or int((_take(counts, a) * _take(counts, b)).sum()) <= _FEW_POINT_PAIRS:
+        # Few point pairs left (sparse cells, the usual case in BEV): check them all at once.
+        if a.numel():
+            labels = _link_by_points(labels, a, b, cols, starts, counts, cell_of, r2)
         return _label_points(labels, cell_of, order, starts)
 
     # Stage 2: bounding boxes of the actual points: all pairs within the radius (link), none possibly within
@@ -464,15 +478,52 @@ def _components_by_cells(
         a, b = _take(a, open_), _take(b, open_)
         if a.numel() == 0:
             continue
-        # Every point of cell a against every point of cell b (pairs expanded in bounded batches).
-        na = _take(counts, a)
-        rows_a = torch.repeat_interleave(torch.arange(a.numel(), device=dev), na)
-        seg = torch.cumsum(na, 0) - na
-        pa = _take(_take(starts, a) - seg, rows_a) + torch.arange(rows_a.numel(), device=dev)
-        b_rows = _take(b, rows_a)
-        i, j = _close_pairs(ps, pa, _take(starts, b_rows), _take(counts, b_rows), r2)
-        labels = _propagate(labels, _take(cell_of, i), _take(cell_of, j))
+        labels = _link_by_points(labels, a, b, cols, starts, counts, cell_of, r2)
     return _label_points(labels, cell_of, order, starts)
+
+
+def _link_by_points(
+    labels: Tensor,
+    a: Tensor,
+    b: Tensor,
+    cols: list[Tensor],
+    starts: Tensor,
+    counts: Tensor,
+    cell_of: Tensor,
+    r2: float,
+) -> Tensor:
+    """``labels`` merged along every point pair of cells (a[k], b[k]) within sqrt(r2).
+
+    Points are sorted by cell (cell c holds sorted points ``starts[c] .. starts[c] + counts[c] - 1``) and
+    given as per-axis columns ``cols``. The na * nb point pairs of a cell pair are enumerated directly
+    (pair t: point t // nb of a, point t % nb of b), in chunks of about _PAIR_CHUNK pairs.
+    """
+    dev = labels.device
+    na, nb = _take(counts, a), _take(counts, b)
+    size = na * nb
+    csum = torch.cumsum(size, 0)
+    hits_i: list[Tensor] = []
+    hits_j: list[Tensor] = []
+    k_lo, done = 0, 0
+    while k_lo < a.numel():
+        k_hi = max(int(torch.searchsorted(csum, done + _PAIR_CHUNK, right=True)), k_lo + 1)
+        sz = size[k_lo:k_hi]
+        total = int(csum[k_hi - 1]) - done
+        k = torch.repeat_interleave(torch.arange(k_lo, k_hi, device=dev), sz, output_size=total)
+        t = torch.arange(total, device=dev) - _take(csum - size - done, k)
+        nb_k = _take(nb, k)
+        pi = _take(_take(starts, a), k) + torch.div(t, nb_k, rounding_mode="floor")
+        pj = _take(_take(starts, b), k) + torch.remainder(t, nb_k)
+        d2 = (_take(cols[0], pi) - _take(cols[0], pj)).square_()
+        for d in range(1, len(cols)):
+            d2 += (_take(cols[d], pi) - _take(cols[d], pj)).square_()
+        close = _nonzero(d2 <= r2)
+        hits_i.append(_take(pi, close))
+        hits_j.append(_take(pj, close))
+        done = int(csum[k_hi - 1])
+        k_lo = k_hi
+    i, j = torch.cat(hits_i), torch.cat(hits_j)
+    return _propagate(labels, _take(cell_of, i), _take(cell_of, j))
 
 
 def _label_points(labels: Tensor, cell_of: Tensor, order: Tensor, starts: Tensor) -> Tensor:
@@ -497,38 +548,6 @@ def _label_points(labels: Tensor, cell_of: Tensor, order: Tensor, starts: Tensor
     point_label = torch.empty(n, dtype=torch.int64, device=dev)
     point_label.index_copy_(0, order, _take(_take(rank, labels), cell_of))
     return point_label
-
-
-def _close_pairs(
-    ps: Tensor, first: Tensor, start: Tensor, length: Tensor, r2: float
-) -> tuple[Tensor, Tensor]:
-    """Pairs (first[k], start[k] + t), t < length[k], whose squared distance is <= r2 (sorted-point
-    indices)."""
-    out_i: list[Tensor] = []
-    out_j: list[Tensor] = []
-    keep = length > 0
-    first, start, length = first[keep], start[keep], length[keep]
-    m = first.numel()
-    if m == 0:
-        e = torch.zeros(0, dtype=torch.int64, device=ps.device)
-        return e, e
-    csum = torch.cumsum(length, 0)
-    lo, done = 0, 0
-    dim = ps.shape[1]
-    while lo < m:
-        # Rows [lo, hi) expand to at most _PAIR_CHUNK candidates (at least one row).
-        hi = max(int(torch.searchsorted(csum, done + _PAIR_CHUNK, right=True)), lo + 1)
-        a, b = _segment_pairs(first[lo:hi], start[lo:hi], length[lo:hi])
-        diff = _take(ps, a) - _take(ps, b)
-        d2 = diff[:, 0] * diff[:, 0]
-        for d in range(1, dim):
-            d2 = d2 + diff[:, d] * diff[:, d]
-        close = _nonzero(d2 <= r2)
-        out_i.append(_take(a, close))
-        out_j.append(_take(b, close))
-        done = int(csum[hi - 1])
-        lo = hi
-    return torch.cat(out_i), torch.cat(out_j)
 
 
 def _propagate(labels: Tensor, i: Tensor, j: Tensor) -> Tensor:
