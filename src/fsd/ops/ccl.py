@@ -390,7 +390,7 @@ def _components_by_cells(
         d2 += (_take(rep[d], a) - _take(rep[d], b)).square_()
     close = d2 <= thr
     hit = _nonzero(close)
-    labels = _propagate(cells, _take(a, hit), _take(b, hit))
+    labels = _propagate(cells, _take(a, hit), _take(b, hit), singletons=True)  # a < b: see candidates
     # Hits are connected now: only the misses can still join two components.
     miss = _nonzero(close.logical_not_())
     a, b = _take(a, miss), _take(b, miss)
@@ -550,22 +550,38 @@ def _label_points(labels: Tensor, cell_of: Tensor, order: Tensor, starts: Tensor
     return point_label
 
 
-def _propagate(labels: Tensor, i: Tensor, j: Tensor) -> Tensor:
+def _propagate(labels: Tensor, i: Tensor, j: Tensor, singletons: bool = False) -> Tensor:
     """Merge the components of ``labels`` along the edges (i, j).
 
     ``labels`` (N,) int64 is a forest of rooted trees, fully compressed (every node points at its root, a root
     at itself) with ``labels[k] <= k``. Each round hooks the larger root of every disagreeing edge onto the
     smaller one, then pointer-jumps until compressed again. Only roots are ever re-pointed, so trees only
     merge and an edge whose ends agree keeps agreeing: it is dropped. Returns labels pointing at each
-    component's lowest node.
+    component's lowest node. ``singletons``: ``labels`` is ``arange(N)`` and every edge has i < j.
     """
+    if not singletons and 0 < 8 * i.numel() < labels.numel():
+        # Few edges: merge their roots in a small problem (a few passes over the edges) and relabel all
+        # nodes once, instead of pointer-jumping over every node each round.
+        roots, inv = torch.unique(torch.cat([_take(labels, i), _take(labels, j)]), return_inverse=True)
+        m = roots.numel()
+        merged = _propagate(torch.arange(m, device=labels.device), inv[: i.numel()], inv[i.numel() :])
+        remap = torch.arange(labels.numel(), device=labels.device)
+        remap[roots] = _take(roots, merged)  # roots ascending: the lowest root of each merged set
+        return _take(remap, labels)
     src, dst = i, j
+    first_round = singletons
     while src.numel():
-        ls, ld = _take(labels, src), _take(labels, dst)
-        differ = _nonzero(ls != ld)
-        if differ.numel() == 0:
-            break
-        src, dst, ls, ld = _take(src, differ), _take(dst, differ), _take(ls, differ), _take(ld, differ)
+        if first_round:
+            # Every node its own root and i < j: the roots are the ends themselves, all disagreeing.
+            ls, ld = src, dst
+            first_round = False
+        else:
+            ls, ld = _take(labels, src), _take(labels, dst)
+            differ = _nonzero(ls != ld)
+            if differ.numel() == 0:
+                break
+            src, dst = _take(src, differ), _take(dst, differ)
+            ls, ld = _take(ls, differ), _take(ld, differ)
         new = labels.clone()
         new.scatter_reduce_(0, torch.maximum(ls, ld), torch.minimum(ls, ld), "amin")
         while True:
