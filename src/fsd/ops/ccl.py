@@ -383,8 +383,11 @@ def _components_by_cells(
     if radius > 8.0 * slack:
         rep = [(_take(c, starts) - float(p_lo[d])).to(torch.float32) for d, c in enumerate(cols)]
         thr = (radius - slack) ** 2 / (1.0 + (dim + 3) * u32) * (1.0 - 1e-6)
+        # Beyond this the pair is farther than the radius for sure.
+        thr_far = (radius + slack) ** 2 * (1.0 + (dim + 3) * u32) * (1.0 + 1e-6)
     else:
         rep, thr = [_take(c, starts) for c in cols], r2
+        thr_far = r2  # the same float64 arithmetic as the point checks
     d2 = (_take(rep[0], a) - _take(rep[0], b)).square_()
     for d in range(1, dim):
         d2 += (_take(rep[d], a) - _take(rep[d], b)).square_()
@@ -397,9 +400,11 @@ def _components_by_cells(
     open_ = _nonzero(_take(labels, a) != _take(labels, b))
     a, b = _take(a, open_), _take(b, open_)
     if a.numel() == 0 or int((_take(counts, a) * _take(counts, b)).sum()) <= _FEW_POINT_PAIRS:
-        # Few point pairs left (sparse cells, the usual case in BEV): check them all at once.
+        # Few point pairs left (sparse cells, the usual case in BEV): check them all at once, but for the
+        # first-point pairs already found farther than the radius.
         if a.numel():
-            labels = _link_by_points(labels, a, b, cols, starts, counts, cell_of, r2)
+            tested = (_take(_take(d2, miss), open_) > thr_far).to(torch.int64)
+            labels = _link_by_points(labels, a, b, cols, starts, counts, cell_of, r2, tested)
         return _label_points(labels, cell_of, order, starts)
 
     # Stage 2: bounding boxes of the actual points: all pairs within the radius (link), none possibly within
@@ -491,8 +496,11 @@ def _link_by_points(
     counts: Tensor,
     cell_of: Tensor,
     r2: float,
+    skip_first: Tensor | None = None,
 ) -> Tensor:
     """``labels`` merged along every point pair of cells (a[k], b[k]) within sqrt(r2).
+
+    ``skip_first`` (K,) int64 0/1: 1 where the pair of the two cells' first points is known to be farther.
 
     Points are sorted by cell (cell c holds sorted points ``starts[c] .. starts[c] + counts[c] - 1``) and
     given as per-axis columns ``cols``. The na * nb point pairs of a cell pair are enumerated directly
@@ -500,17 +508,18 @@ def _link_by_points(
     """
     dev = labels.device
     na, nb = _take(counts, a), _take(counts, b)
-    size = na * nb
+    skip = torch.zeros_like(na) if skip_first is None else skip_first
+    size = na * nb - skip  # pair t of cell pair k is t + skip[k] of its na * nb
     csum = torch.cumsum(size, 0)
     hits_i: list[Tensor] = []
     hits_j: list[Tensor] = []
     k_lo, done = 0, 0
-    while k_lo < a.numel():
+    while k_lo < a.numel() and done < int(csum[-1]):
         k_hi = max(int(torch.searchsorted(csum, done + _PAIR_CHUNK, right=True)), k_lo + 1)
         sz = size[k_lo:k_hi]
         total = int(csum[k_hi - 1]) - done
         k = torch.repeat_interleave(torch.arange(k_lo, k_hi, device=dev), sz, output_size=total)
-        t = torch.arange(total, device=dev) - _take(csum - size - done, k)
+        t = torch.arange(total, device=dev) - _take(csum - size - skip - done, k)
         nb_k = _take(nb, k)
         pi = _take(_take(starts, a), k) + torch.div(t, nb_k, rounding_mode="floor")
         pj = _take(_take(starts, b), k) + torch.remainder(t, nb_k)
@@ -522,6 +531,8 @@ def _link_by_points(
         hits_j.append(_take(pj, close))
         done = int(csum[k_hi - 1])
         k_lo = k_hi
+    if not hits_i:
+        return labels
     i, j = torch.cat(hits_i), torch.cat(hits_j)
     return _propagate(labels, _take(cell_of, i), _take(cell_of, j))
 
