@@ -248,31 +248,38 @@ class _RowRuns:
         self.last32 = self.last.to(torch.int32)
         self.rank: Tensor | None = None
         if num_rows <= max(64 * nc, 1 << 20):
-            self.rank = torch.full((num_rows,), nrow, dtype=torch.int64, device=dev)
-            self.rank[self.urow] = torch.arange(nrow, device=dev)
+            self.rank = torch.full((num_rows,), nrow, dtype=torch.int32, device=dev)
+            self.rank[self.urow] = torch.arange(nrow, dtype=torch.int32, device=dev)
 
-    def run(self, delta: int) -> tuple[Tensor, Tensor]:
-        """((nc,) int64 first cell, (nc,) int64 number of cells) of each cell's run in row ``row + delta``."""
+    def runs(self, deltas: list[int]) -> tuple[Tensor, Tensor]:
+        """((B * nc,) first cell, (B * nc,) number of cells; int32 or int64): each cell's run in row
+        ``row + deltas[k]``, for all B offsets at once (entry k * nc + c), a few large ops instead of many
+        small ones."""
+        dev = self.ukey.device
+        shift = torch.tensor(deltas, dtype=torch.int64, device=dev)[:, None]
         if self.grid_count is not None:
-            first = _take(self.grid_count, self.ukey + (delta * self.width - 2))
-            end = _take(self.grid_count, self.ukey + (delta * self.width + 3))
-            return first.to(torch.int64), (end - first).to(torch.int64)
+            q = (self.ukey[None, :] + shift * self.width).flatten()
+            first = _take(self.grid_count, q - 2)
+            return first, _take(self.grid_count, q + 3) - first
         if not self.dense:
-            first = _search(self.ukey, self.ukey + (delta * self.width - 2))
-            return first, _search(self.ukey, self.ukey + (delta * self.width + 3)) - first
-        target = self.urow + delta
+            q = (self.ukey[None, :] + shift * self.width).flatten()
+            first = _search(self.ukey, q - 2)
+            return first, _search(self.ukey, q + 3) - first
+        nrow = self.urow.numel()
+        target = (self.urow[None, :] + shift).flatten()
         if self.rank is not None:
             row_rank = _take(self.rank, target)
         else:
-            nrow = self.urow.numel()
             pos = _search(self.urow, target).clamp_(max=nrow - 1)
-            row_rank = torch.where(_take(self.urow, pos) == target, pos, nrow)
-        r = _take(row_rank, self.row_of)
-        base = _take(self.base, r) + self.last32
+            row_rank = torch.where(_take(self.urow, pos) == target, pos, nrow).to(torch.int32)
+        # Per (offset, cell): the target row's rank, then that row's table entries.
+        slot = (torch.arange(len(deltas), device=dev)[:, None] * nrow + self.row_of[None, :]).flatten()
+        r = _take(row_rank, slot)
+        base = _take(self.base, r) + self.last32.repeat(len(deltas))
         lo, hi = _take(self.first_entry, r), _take(self.last_entry, r)
         first = _take(self.count, torch.clamp(base - 2, lo, hi))
         end = _take(self.count, torch.clamp(base + 3, lo, hi))
-        return first.to(torch.int64), (end - first).to(torch.int64)
+        return first, end - first  # int32: the caller widens only the non-empty runs
 
 
 def _candidate_cell_pairs(ukey: Tensor, span: list[int], limit: int) -> tuple[Tensor, Tensor]:
@@ -284,7 +291,6 @@ def _candidate_cell_pairs(ukey: Tensor, span: list[int], limit: int) -> tuple[Te
     """
     nc = ukey.numel()
     dim = len(span)
-    runs = _RowRuns(ukey, span[-1], limit // span[-1])
     cand_a: list[Tensor] = []
     cand_b: list[Tensor] = []
     for t in (1, 2):
@@ -295,14 +301,17 @@ def _candidate_cell_pairs(ukey: Tensor, span: list[int], limit: int) -> tuple[Te
     row_strides = [1] * (dim - 1)
     for d in range(dim - 3, -1, -1):
         row_strides[d] = row_strides[d + 1] * span[d + 1]
-    for off in itertools.product(range(-2, 3), repeat=dim - 1):
-        if off <= (0,) * (dim - 1):
-            continue
-        first, count = runs.run(sum(o * s for o, s in zip(off, row_strides)))
-        keep = _nonzero(count > 0)
-        src, pos = _segment_pairs(keep, _take(first, keep), _take(count, keep))
-        cand_a.append(src)
-        cand_b.append(pos)
+    deltas = [
+        sum(o * s for o, s in zip(off, row_strides))
+        for off in itertools.product(range(-2, 3), repeat=dim - 1)
+        if off > (0,) * (dim - 1)
+    ]
+    first, count = _RowRuns(ukey, span[-1], limit // span[-1]).runs(deltas)
+    keep = _nonzero(count > 0)
+    first, count = _take(first, keep).to(torch.int64), _take(count, keep).to(torch.int64)
+    src, pos = _segment_pairs(torch.remainder(keep, nc), first, count)
+    cand_a.append(src)
+    cand_b.append(pos)
     return torch.cat(cand_a), torch.cat(cand_b)
 
 
