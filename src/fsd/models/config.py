@@ -146,6 +146,7 @@ class GroupCorrectionConfig:
     corner_classes: tuple[int, ...] = (0,)
     activation: Literal["relu", "gelu"] = "relu"  # of the classification / regression MLPs (see HeadConfig)
     add_gt_rois: bool = False
+    gt_roi_copies: int = 2  # jittered copies of each GT box added as RoIs when add_gt_rois
     final_nms_iou: float | None = None
 
 

@@ -330,10 +330,10 @@ class FSD(nn.Module):
         if cfg.add_gt_rois:
             for b, (boxes, lab) in enumerate(zip(batch.gt_boxes, batch.gt_labels)):
                 ok = lab >= 0
-                jit = jitter_boxes(boxes[ok].to(s1_boxes.dtype), 2)
+                jit = jitter_boxes(boxes[ok].to(s1_boxes.dtype), cfg.gt_roi_copies)
                 rois.append(jit)
                 roi_batch.append(torch.full((jit.shape[0],), b, dtype=torch.long, device=jit.device))
-                roi_class.append(lab[ok].repeat(2))
+                roi_class.append(lab[ok].repeat(cfg.gt_roi_copies))
         all_rois, all_batch, all_class = torch.cat(rois), torch.cat(roi_batch), torch.cat(roi_class)
         targets = sample_rois(all_rois, all_batch, all_class, batch.gt_boxes, batch.gt_labels, cfg)
         idx = targets.index
