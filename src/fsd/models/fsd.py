@@ -182,12 +182,12 @@ class FSD(nn.Module):
         pts, bidx = self._prepare(batch)
         xyz = pts[:, :3]
         dev = pts.device
-        empty_inter = Intermediate(
-            xyz, bidx, pts.new_zeros(xyz.shape[0], k), pts.new_zeros(xyz.shape[0], 3 * k), xyz
-        )
         if xyz.shape[0] < (2 if training else 1):
             if training:
                 return self._empty_losses()
+            empty_inter = Intermediate(
+                xyz, bidx, pts.new_zeros(xyz.shape[0], k), pts.new_zeros(xyz.shape[0], 3 * k), xyz
+            )
             return [Detections.empty(cfg.class_names, dev) for _ in range(bsz)], empty_inter
 
         # 1. voxels, encoder, point features
@@ -259,9 +259,14 @@ class FSD(nn.Module):
         # 5. group correction
         if self.gc is not None:
             assert sir_points is not None
-            point_sir = pre.fields.new_zeros(pre.xyz.shape[0], sir_points.shape[1])
-            point_sir = point_sir.index_copy(0, g.point_idx, sir_points) if g.point_idx.numel() else point_sir
-            gc_feats = torch.cat([point_sir, pre.fields[:, -self.point_feat_channels :]], dim=1)
+            # [SIR point features (zero for points in no group), point features], written in place: no
+            # (P, C) intermediate beside it.
+            c_sir = sir_points.shape[1]
+            gc_feats = pre.fields.new_zeros(pre.xyz.shape[0], c_sir + self.point_feat_channels)
+            gc_feats[:, c_sir:] = pre.fields[:, -self.point_feat_channels :]
+            if g.point_idx.numel():
+                gc_feats[g.point_idx, :c_sir] = sir_points
+            del sir_points, gfields  # only gc_feats is needed from here on
             if training:
                 losses.update(self._gc_losses(s1_boxes, g, gc_feats, pre.xyz, pre.batch_idx, batch))
             else:
