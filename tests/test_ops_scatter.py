@@ -119,6 +119,21 @@ def test_gradcheck_double() -> None:
     assert torch.autograd.gradcheck(lambda v: broadcast(scatter_max(v, groups)[0], groups), (x,))
 
 
+def test_amax_gradient_when_the_maximum_is_zero() -> None:
+    # PyTorch's scatter_reduce backward counts a zero output start as a tied maximum: the whole gradient
+    # must still reach the row attaining a maximum of exactly 0 (common after ReLU).
+    ids = torch.tensor([0, 0, 2])
+    x = torch.tensor([[0.0, -1.0], [-2.0, -3.0], [0.0, 0.0]], requires_grad=True)
+    pooled = scatter_amax(x, Groups.from_ids(ids, 3))  # group 1 empty
+    assert pooled.tolist() == [[0.0, -1.0], [0.0, 0.0], [0.0, 0.0]]
+    pooled.sum().backward()
+    assert torch.equal(x.grad, torch.tensor([[1.0, 1.0], [0.0, 0.0], [1.0, 1.0]]))
+    with torch.no_grad():  # the no-gradient path: no zero fill when every group has a row
+        full = Groups.from_ids(torch.tensor([1, 0, 1]))
+        assert full.all_nonempty
+        assert scatter_amax(x, full).tolist() == [[-2.0, -3.0], [0.0, 0.0]]
+
+
 def test_max_gradient_goes_to_argmax_row() -> None:
     ids = torch.tensor([0, 0, 1])
     x = torch.tensor([[1.0, 5.0], [3.0, 2.0], [7.0, 7.0]], requires_grad=True)

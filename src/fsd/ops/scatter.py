@@ -36,6 +36,7 @@ class Groups:
         counts: (M,) int64 rows per group.
         sorted_rows: whether ``ids`` is non-decreasing (rows already grouped; ``order`` is then ``arange(N)``
             and max pooling reads the rows sequentially).
+        all_nonempty: whether every group has at least one row.
     """
 
     ids: Tensor
@@ -46,6 +47,7 @@ class Groups:
     # Expanded (N, C) views of ``ids`` by channel count, built on first use (views: no memory).
     _expanded: dict[int, Tensor] = field(default_factory=dict, repr=False, compare=False)
     sorted_rows: bool = False
+    all_nonempty: bool = False  # every group has a row (then max pooling needs no zero fill)
 
     @staticmethod
     def from_ids(ids: Tensor, num_groups: int | None = None) -> Groups:
@@ -85,6 +87,7 @@ class Groups:
             offsets=offsets,
             counts=counts,
             sorted_rows=is_sorted,
+            all_nonempty=bool(num_groups == 0 or int(counts.min()) > 0),
         )
 
     def __len__(self) -> int:
@@ -133,6 +136,7 @@ class Groups:
             offsets=self.offsets,
             counts=self.counts,
             sorted_rows=True,
+            all_nonempty=self.all_nonempty,
         )
 
     def unsort_rows(self, t: Tensor) -> Tensor:
@@ -208,12 +212,36 @@ def scatter_amax(values: Tensor, groups: Groups) -> Tensor:
     Empty groups give 0. Gradient (PyTorch's ``scatter_reduce`` rule): the upstream gradient is shared evenly
     by the rows that attain the maximum (one row in the generic, tie-free case).
     """
-    _check(values, groups, "scatter_amax")
-    out = _zeros(values, groups.num_groups)
-    if values.shape[0] == 0:
-        return out + values.sum() * 0  # keeps the autograd graph for empty inputs
-    # In place on a fresh tensor (autograd records it); the out-of-place form would copy ``out`` first.
-    return out.scatter_reduce_(0, _index(values, groups), values, "amax", include_self=False)
+    # The common case checked inline (this runs in every SIR layer, and small inputs are overhead-bound):
+    # (N, C) floating point with N == len(ids); anything else takes the full check, which raises clearly.
+    if not isinstance(values, Tensor):
+        _check(values, groups, "scatter_amax")
+    shape = values.shape
+    if len(shape) == 2 and shape[0] == groups.ids.shape[0] and values.is_floating_point():
+        idx = groups._expanded.get(shape[1])
+        if idx is None:
+            idx = groups._expanded[shape[1]] = groups.ids.unsqueeze(1).expand(-1, shape[1])
+        out_shape: tuple[int, ...] = (groups.num_groups, shape[1])
+    else:
+        _check(values, groups, "scatter_amax")
+        idx, out_shape = groups.ids, (groups.num_groups,)
+    if shape[0] == 0:
+        return values.new_zeros(out_shape) + values.sum() * 0  # keeps the autograd graph for empty inputs
+    if values.requires_grad and torch.is_grad_enabled():
+        # PyTorch's backward counts an output start value equal to the maximum as one more tie even with
+        # include_self=False (a group whose maximum is 0 got half its gradient from a zero start): start
+        # from NaN, which equals nothing, and zero the empty groups afterwards.
+        out = values.new_full(out_shape, float("nan")).scatter_reduce_(
+            0, idx, values, "amax", include_self=False
+        )
+        if not groups.all_nonempty:
+            empty = groups.counts == 0
+            out = out.masked_fill(empty.unsqueeze(1) if len(out_shape) == 2 else empty, 0.0)
+        return out
+    # No gradient: every scattered row is overwritten, so only empty groups need the zero start.
+    # (Sizes unpacked: a tuple argument costs about 1.5 us more, a tenth of the smallest calls.)
+    out = values.new_empty(*out_shape) if groups.all_nonempty else values.new_zeros(*out_shape)
+    return out.scatter_reduce_(0, idx, values, "amax", include_self=False)
 
 
 def _argmax_of(values: Tensor, pooled: Tensor, groups: Groups) -> Tensor:
