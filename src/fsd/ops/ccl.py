@@ -355,7 +355,6 @@ def _components_by_cells(
     inv = 1.0 / side
     # floor(p * inv) is monotone in p, so the cell range comes from the point range.
     c_lo = torch.floor(p_lo * inv).to(torch.int64)
-    cell = (p * inv).floor_().to(torch.int64) - (c_lo - 2)  # >= 2: neighbours (-2) stay >= 0, no wrapping
     span = (torch.floor(p_hi * inv).to(torch.int64) - c_lo + 5).tolist()
     limit = 1 if group is None else int(group.max() + 1)
     for d in range(dim):
@@ -368,9 +367,16 @@ def _components_by_cells(
     strides = [1] * dim
     for d in range(dim - 2, -1, -1):
         strides[d] = strides[d + 1] * int(span[d + 1])
-    key = cell[:, dim - 1].clone()  # int64 matmul is CPU-only: pack by hand
-    for d in range(dim - 1):
-        key += cell[:, d] * strides[d]
+    # Cell coordinates floor(p / side) - (c_lo - 2) are >= 2 (neighbours at -2 stay >= 0, no wrapping).
+    cell_f = (p * inv).floor_().sub_((c_lo - 2).to(p.dtype))
+    if limit < 2**53:
+        # Integers below 2**53 are exact in float64: pack with one matrix-vector product, convert once.
+        key = torch.mv(cell_f, torch.tensor(strides, dtype=p.dtype, device=dev)).to(torch.int64)
+    else:
+        cell = cell_f.to(torch.int64)
+        key = cell[:, dim - 1].clone()  # int64 matmul is CPU-only: pack by hand
+        for d in range(dim - 1):
+            key += cell[:, d] * strides[d]
     if group is not None and limit > strides[0] * span[0]:
         key = key + group * (strides[0] * span[0])
     skey, order = _sort_keys(key, limit)
@@ -400,19 +406,16 @@ def _components_by_cells(
     d2 = (_take(rep[0], a) - _take(rep[0], b)).square_()
     for d in range(1, dim):
         d2 += (_take(rep[d], a) - _take(rep[d], b)).square_()
-    close = d2 <= thr
-    hit = _nonzero(close)
+    hit = _nonzero(d2 <= thr)
     labels = _propagate(cells, _take(a, hit), _take(b, hit), singletons=True)  # a < b: see candidates
-    # Hits are connected now: only the misses can still join two components.
-    miss = _nonzero(close.logical_not_())
-    a, b = _take(a, miss), _take(b, miss)
+    # Only the pairs of cells still in different components can change anything.
     open_ = _nonzero(_take(labels, a) != _take(labels, b))
     a, b = _take(a, open_), _take(b, open_)
     if a.numel() == 0 or int((_take(counts, a) * _take(counts, b)).sum()) <= _FEW_POINT_PAIRS:
         # Few point pairs left (sparse cells, the usual case in BEV): check them all at once, but for the
         # first-point pairs already found farther than the radius.
         if a.numel():
-            tested = (_take(_take(d2, miss), open_) > thr_far).to(torch.int64)
+            tested = (_take(d2, open_) > thr_far).to(torch.int64)
             labels = _link_by_points(labels, a, b, cols, starts, counts, cell_of, r2, tested)
         return _label_points(labels, cell_of, order, starts)
 
