@@ -380,11 +380,11 @@ def _components_by_cells(
     if group is not None and limit > strides[0] * span[0]:
         key = key + group * (strides[0] * span[0])
     skey, order = _sort_keys(key, limit)
-    ps = _take(p, order)
     ukey, cell_of, counts = torch.unique_consecutive(skey, return_inverse=True, return_counts=True)
     nc = ukey.numel()
     starts = torch.cumsum(counts, 0) - counts
-    cols = [ps[:, d].contiguous() for d in range(dim)]
+    # Per-axis columns of the sorted points (1-D gathers are several times faster than (N, D) rows).
+    cols = [_take(p[:, d], order) for d in range(dim)]
     cells = torch.arange(nc, device=dev)
     a, b = _candidate_cell_pairs(ukey, span, limit)
 
@@ -421,6 +421,7 @@ def _components_by_cells(
 
     # Stage 2: bounding boxes of the actual points: all pairs within the radius (link), none possibly within
     # (drop), or undecided. Points are sorted by cell, so boxes are contiguous segment reductions.
+    ps = torch.stack(cols, 1)
     lo_box = torch.segment_reduce(ps, "min", lengths=counts, axis=0).T
     hi_box = torch.segment_reduce(ps, "max", lengths=counts, axis=0).T
     box = [lo_box[d].contiguous() for d in range(dim)] + [hi_box[d].contiguous() for d in range(dim)]
