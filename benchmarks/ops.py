@@ -226,9 +226,9 @@ def ccl(quick: bool) -> str:
     note = (
         "scipy = `cKDTree.query_pairs(r, output_type='ndarray')` + `csgraph.connected_components` (its "
         "fastest form). Ours (`fsd.ops.ccl`, pure torch with numpy's sort / search / nonzero on CPU): "
-        "sub-cells of side r/sqrt(D) as graph nodes, neighbour runs from per-row prefix counts, a first-point "
-        "test on every candidate cell pair, then exact box / point checks only for the pairs whose cells are "
-        "still in different components, hooking + pointer jumping. Both sides take the same float64 points; "
+        "sub-cells of side r/sqrt(D) as graph nodes, neighbour runs from per-row prefix counts, a "
+        "first-point test on every candidate cell pair, then exact box / point checks only for the pairs "
+        "whose cells are still in different components, hooking + pointer jumping. Both sides take the same float64 points; "
         "partitions compared label for label."
     )
     return note + "\n\n" + table
