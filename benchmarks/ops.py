@@ -228,8 +228,8 @@ def ccl(quick: bool) -> str:
         "fastest form). Ours (`fsd.ops.ccl`, pure torch with numpy's sort / search / nonzero on CPU): "
         "sub-cells of side r/sqrt(D) as graph nodes, neighbour runs from per-row prefix counts, a "
         "first-point test on every candidate cell pair, then exact box / point checks only for the pairs "
-        "whose cells are still in different components, hooking + pointer jumping. Both sides take the same float64 points; "
-        "partitions compared label for label."
+        "whose cells are still in different components, hooking + pointer jumping. Both sides take the "
+        "same float64 points; partitions compared label for label."
     )
     return note + "\n\n" + table
 
