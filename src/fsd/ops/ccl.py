@@ -50,13 +50,14 @@ def _check_ids(ids: Tensor | None, n: int, name: str, dev: torch.device) -> Tens
 
 
 def _segment_pairs(first: Tensor, start: Tensor, length: Tensor) -> tuple[Tensor, Tensor]:
-    """Expand (first[i], start[i] + k) for k < length[i]: (P,), (P,) int64."""
+    """Expand (first[i], start[i] + k) for k < length[i]: (P,), (P,) of the inputs' integer dtype."""
     total = int(length.sum())
+    dt, dev = start.dtype, start.device
     rows = torch.repeat_interleave(
-        torch.arange(first.numel(), device=first.device), length, output_size=total
+        torch.arange(first.numel(), dtype=dt, device=dev), length, output_size=total
     )
-    shift = start - (torch.cumsum(length, 0) - length)
-    return _take(first, rows), _take(shift, rows) + torch.arange(total, device=first.device)
+    shift = start - (torch.cumsum(length, 0, dtype=dt) - length)
+    return _take(first, rows), _take(shift, rows) + torch.arange(total, dtype=dt, device=dev)
 
 
 def radius_pairs(points: Tensor, radius: float, group: Tensor | None = None) -> tuple[Tensor, Tensor]:
@@ -293,9 +294,11 @@ def _candidate_cell_pairs(ukey: Tensor, span: list[int], limit: int) -> tuple[Te
     dim = len(span)
     cand_a: list[Tensor] = []
     cand_b: list[Tensor] = []
+    # Cell indices as int32 (half the memory traffic of the gathers downstream) when they fit.
+    idt = torch.int32 if nc < 2**31 else torch.int64
     for t in (1, 2):
         # Same row: the next one or two cells in sorted order, when within +2 along the last axis.
-        close = _nonzero(ukey[t:] - ukey[: nc - t] <= 2)
+        close = _nonzero(ukey[t:] - ukey[: nc - t] <= 2).to(idt)
         cand_a.append(close)
         cand_b.append(close + t)
     row_strides = [1] * (dim - 1)
@@ -308,8 +311,9 @@ def _candidate_cell_pairs(ukey: Tensor, span: list[int], limit: int) -> tuple[Te
     ]
     first, count = _RowRuns(ukey, span[-1], limit // span[-1]).runs(deltas)
     keep = _nonzero(count > 0)
-    first, count = _take(first, keep).to(torch.int64), _take(count, keep).to(torch.int64)
-    src, pos = _segment_pairs(torch.remainder(keep, nc), first, count)
+    src, pos = _segment_pairs(
+        torch.remainder(keep, nc).to(idt), _take(first, keep).to(idt), _take(count, keep).to(idt)
+    )
     cand_a.append(src)
     cand_b.append(pos)
     return torch.cat(cand_a), torch.cat(cand_b)
@@ -597,7 +601,7 @@ def _propagate(labels: Tensor, i: Tensor, j: Tensor, singletons: bool = False) -
     while src.numel():
         if first_round:
             # Every node its own root and i < j: the roots are the ends themselves, all disagreeing.
-            ls, ld = src, dst
+            ls, ld = src.to(labels.dtype), dst.to(labels.dtype)
             first_round = False
         else:
             ls, ld = _take(labels, src), _take(labels, dst)
