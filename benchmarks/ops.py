@@ -56,6 +56,7 @@ def _pool_case(x: torch.Tensor, ids: torch.Tensor, repeat: int) -> dict[str, tup
     """(median, min) ms: read once, scatter_amax, scatter_max, torch.scatter_reduce, torch_scatter, Groups."""
     n, c = x.shape
     groups = Groups.from_ids(ids, 100)
+    xin = x[:, :8].contiguous()  # stands for SIR's per-point inputs (coordinates and a few fields)
     idx = ids[:, None].expand(n, c)
     fns: dict[str, Callable[[], object]] = {
         "amax0": lambda: x.amax(0),
@@ -65,6 +66,7 @@ def _pool_case(x: torch.Tensor, ids: torch.Tensor, repeat: int) -> dict[str, tup
         "sr": lambda: torch.zeros(100, c).scatter_reduce_(0, idx, x, "amax", include_self=False),
         "groups": lambda: Groups.from_ids(ids, 100),
         "sort_rows": lambda: groups.sort_rows(x),
+        "sort_inputs": lambda: groups.sort_rows(xin),
     }
     if torch_scatter is not None:
         fns["ts"] = lambda: torch_scatter.scatter_max(x, ids, 0, dim_size=100)
@@ -76,7 +78,7 @@ def pooling(quick: bool) -> str:
     ranges = [(1, 10), (10, 100), (100, 1000)] + ([] if quick else [(1000, 10000)])
     max_elems = 1 << 27 if quick else 1 << 28  # skip inputs over 0.5 / 1 GiB (shared machine)
     rows = []
-    t_groups = t_sort = float("nan")
+    t_groups = t_sort = t_sort_in = float("nan")
     gen = torch.Generator().manual_seed(0)
     for c in dims:
         for lo, hi in ranges:
@@ -98,7 +100,9 @@ def pooling(quick: bool) -> str:
                 for layout, xi, ii in (("shuffled", x, ids), ("grouped", x[order], ids[order])):
                     tm = _pool_case(xi, ii, repeat)
                     if layout == "shuffled":
-                        t_groups, t_sort = tm["groups"][0], tm["sort_rows"][0]
+                        t_groups, t_sort, t_sort_in = (
+                            tm[k][0] for k in ("groups", "sort_rows", "sort_inputs")
+                        )
                     ts = f"{tm['ts'][0]:.3g}" if "ts" in tm else "n/a"
                     med = {k: v[0] for k, v in tm.items()}
                     best = {k: v[1] for k, v in tm.items()}
@@ -140,8 +144,10 @@ def pooling(quick: bool) -> str:
         "pooling SIR uses (value + gradient); `scatter_max` also returns the argmax (a second pass). "
         "torch_scatter is not installed here (column n/a). `Groups.from_ids` (sort + counts, done once per "
         "grouping and shared by all pooling layers) is not included; it costs "
-        f"{t_groups:.3g} ms for the last shuffled row, and permuting its rows into group order "
-        f"(`sort_rows`, also once per grouping) {t_sort:.3g} ms."
+        f"{t_groups:.3g} ms for the last shuffled row. Permuting that row's (N, C) features into group order "
+        f"(`sort_rows`) costs {t_sort:.3g} ms, more than a pooling: grouped rows pay off when the *inputs* "
+        f"are permuted once per grouping ((N, 8) here: {t_sort_in:.3g} ms) and every later per-point "
+        "feature is computed in that order."
     )
     return note + "\n\n" + table
 
@@ -195,7 +201,7 @@ def ccl(quick: bool) -> str:
         cases.append((f"AV2 sweep BEV, {len(real) // 1000}k", real[:, :2], 0.1))
     rows = []
     for name, p, radius in cases:
-        repeat = 1 if len(p) >= 1_000_000 else 3
+        repeat = 1 if len(p) >= 1_000_000 else 5
         pt = torch.from_numpy(p)
         ref = scipy_ccl(p, radius)
         ours = connected_components(pt, radius).numpy()
