@@ -247,25 +247,30 @@ class _RowRuns:
         self.first_entry = torch.cat([tab, zero]).to(torch.int32)
         self.last_entry = torch.cat([tab + ext - 1, zero]).to(torch.int32)
         self.last32 = self.last.to(torch.int32)
+        self.row_start, self.row_len = row_start, row_len
         self.rank: Tensor | None = None
         if num_rows <= max(64 * nc, 1 << 20):
             self.rank = torch.full((num_rows,), nrow, dtype=torch.int32, device=dev)
             self.rank[self.urow] = torch.arange(nrow, dtype=torch.int32, device=dev)
 
-    def runs(self, deltas: list[int]) -> tuple[Tensor, Tensor]:
-        """((B * nc,) first cell, (B * nc,) number of cells; int32 or int64): each cell's run in row
-        ``row + deltas[k]``, for all B offsets at once (entry k * nc + c), a few large ops instead of many
-        small ones."""
+    def runs(self, deltas: list[int]) -> tuple[Tensor, Tensor, Tensor]:
+        """Each cell's run of cells in row ``row + delta`` (last coordinate within 2 of its own), for every
+        offset in ``deltas`` at once (a few large ops instead of many small ones).
+
+        Returns (source cell, first cell of the run, number of cells), (Q,) each, int32 or int64; entries
+        whose target row is empty may be left out.
+        """
         dev = self.ukey.device
+        nc = self.ukey.numel()
         shift = torch.tensor(deltas, dtype=torch.int64, device=dev)[:, None]
-        if self.grid_count is not None:
+        if self.grid_count is not None or not self.dense:
             q = (self.ukey[None, :] + shift * self.width).flatten()
-            first = _take(self.grid_count, q - 2)
-            return first, _take(self.grid_count, q + 3) - first
-        if not self.dense:
-            q = (self.ukey[None, :] + shift * self.width).flatten()
+            src = torch.arange(nc, device=dev).repeat(len(deltas))
+            if self.grid_count is not None:
+                first = _take(self.grid_count, q - 2)
+                return src, first, _take(self.grid_count, q + 3) - first
             first = _search(self.ukey, q - 2)
-            return first, _search(self.ukey, q + 3) - first
+            return src, first, _search(self.ukey, q + 3) - first
         nrow = self.urow.numel()
         target = (self.urow[None, :] + shift).flatten()
         if self.rank is not None:
@@ -273,14 +278,21 @@ class _RowRuns:
         else:
             pos = _search(self.urow, target).clamp_(max=nrow - 1)
             row_rank = torch.where(_take(self.urow, pos) == target, pos, nrow).to(torch.int32)
-        # Per (offset, cell): the target row's rank, then that row's table entries.
-        slot = (torch.arange(len(deltas), device=dev)[:, None] * nrow + self.row_of[None, :]).flatten()
-        r = _take(row_rank, slot)
-        base = _take(self.base, r) + self.last32.repeat(len(deltas))
+        # Only (offset, row) pairs whose target row is occupied (a minority in sparse 3D scans), expanded to
+        # the cells of the source row.
+        pair = _nonzero(row_rank != nrow)
+        src_row = torch.remainder(pair, nrow)
+        pair_id, src = _segment_pairs(
+            torch.arange(pair.numel(), device=dev),
+            _take(self.row_start, src_row),
+            _take(self.row_len, src_row),
+        )
+        r = _take(_take(row_rank, pair), pair_id)
+        base = _take(self.base, r) + _take(self.last32, src)
         lo, hi = _take(self.first_entry, r), _take(self.last_entry, r)
         first = _take(self.count, torch.clamp(base - 2, lo, hi))
         end = _take(self.count, torch.clamp(base + 3, lo, hi))
-        return first, end - first  # int32: the caller widens only the non-empty runs
+        return src, first, end - first  # int32 counts: the caller widens only the non-empty runs
 
 
 def _candidate_cell_pairs(ukey: Tensor, span: list[int], limit: int) -> tuple[Tensor, Tensor]:
@@ -309,10 +321,10 @@ def _candidate_cell_pairs(ukey: Tensor, span: list[int], limit: int) -> tuple[Te
         for off in itertools.product(range(-2, 3), repeat=dim - 1)
         if off > (0,) * (dim - 1)
     ]
-    first, count = _RowRuns(ukey, span[-1], limit // span[-1]).runs(deltas)
+    src, first, count = _RowRuns(ukey, span[-1], limit // span[-1]).runs(deltas)
     keep = _nonzero(count > 0)
     src, pos = _segment_pairs(
-        torch.remainder(keep, nc).to(idt), _take(first, keep).to(idt), _take(count, keep).to(idt)
+        _take(src, keep).to(idt), _take(first, keep).to(idt), _take(count, keep).to(idt)
     )
     cand_a.append(src)
     cand_b.append(pos)
