@@ -21,19 +21,17 @@ from fsd.models.box_coding import (
     flip_min_l1,
     flip_to_nearest,
 )
-from fsd.models.config import HeadConfig
-from fsd.models.heads import SparseHead
-from fsd.structures import Boxes3D
-from fsd.models.config import GroupingConfig, SegVoteConfig, SSTConfig, UNetConfig
+from fsd.models.config import GroupingConfig, HeadConfig, SegVoteConfig, SSTConfig, UNetConfig
 from fsd.models.encoders.sst import SSTEncoder, window_partition
 from fsd.models.encoders.voxel_feature import DynamicVFE, make_grid
 from fsd.models.group_correction import points_in_rois, roi_geometry
 from fsd.models.grouping import make_groups, pre_voxelize, score_buffer, select_foreground
-from fsd.models.heads import assign_groups_to_gt
+from fsd.models.heads import SparseHead, assign_groups_to_gt
 from fsd.models.losses import paper_iou_label, release_iou_label
 from fsd.models.segmentation import BACKGROUND, IGNORE, SegVoteHead, decode_votes, encode_votes, point_targets
 from fsd.models.sir import SIRBlock
 from fsd.ops.scatter import Groups
+from fsd.structures import Boxes3D
 
 
 @pytest.fixture(autouse=True)

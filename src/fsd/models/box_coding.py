@@ -68,7 +68,8 @@ def flip_to_nearest(yaw: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
 
 
 def flip_min_l1(pred_sincos: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
-    """(M, 2) predicted (sin, cos), (M,) target yaw -> (M,) L1 to the nearer of (sin, cos) of yaw and yaw + pi."""
+    """(M, 2) predicted (sin, cos), (M,) target yaw -> (M,) L1 to the nearer of (sin, cos) of yaw and of
+    yaw + pi."""
     t = torch.stack([yaw.sin(), yaw.cos()], dim=1)
     same = (pred_sincos - t).abs().sum(dim=1)
     flipped = (pred_sincos + t).abs().sum(dim=1)
@@ -80,9 +81,7 @@ def box_corners(boxes: torch.Tensor) -> torch.Tensor:
     sx = boxes.new_tensor([0.5, -0.5, -0.5, 0.5, 0.5, -0.5, -0.5, 0.5])
     sy = boxes.new_tensor([0.5, 0.5, -0.5, -0.5, 0.5, 0.5, -0.5, -0.5])
     sz = boxes.new_tensor([-0.5, -0.5, -0.5, -0.5, 0.5, 0.5, 0.5, 0.5])
-    local = torch.stack(
-        [boxes[:, 3:4] * sx, boxes[:, 4:5] * sy, boxes[:, 5:6] * sz], dim=-1
-    )  # (M, 8, 3)
+    local = torch.stack([boxes[:, 3:4] * sx, boxes[:, 4:5] * sy, boxes[:, 5:6] * sz], dim=-1)  # (M, 8, 3)
     c, s = boxes[:, 6].cos()[:, None], boxes[:, 6].sin()[:, None]
     x = c * local[..., 0] - s * local[..., 1]
     y = s * local[..., 0] + c * local[..., 1]
@@ -91,7 +90,8 @@ def box_corners(boxes: torch.Tensor) -> torch.Tensor:
 
 def flip_min_corner_loss(pred: torch.Tensor, target: torch.Tensor, delta: float = 1.0) -> torch.Tensor:
     """(M, 7) predicted and target boxes -> (M,) corner loss: mean over the 8 corners of the Huber distance
-    (``delta`` metres), the smaller of the target and its heading-flipped copy (as the release's corner loss)."""
+    (``delta`` metres), the smaller of the target and its heading-flipped copy (the release's corner
+    loss)."""
     pc = box_corners(pred)
     flipped = target.clone()
     flipped[:, 6] = flipped[:, 6] + torch.pi

@@ -1,20 +1,19 @@
 """Stage-1 sparse prediction head (paper Sec. 3.3, "Sparse Prediction"): one box per group.
 
-A shared MLP (LayerNorm, ReLU) then, per class, a score logit and an 8-d box code relative to the group centre
-(see :mod:`fsd.models.box_coding`); a group uses the outputs of its own class. A group is positive when its
-centre lies inside a GT box of its class and sample; its regression target is that box. Losses: focal on the
-score (normalised by the number of positives), L1 on centre offset, log size and (sin, cos) of yaw over the
-positives (``yaw_loss="flip_min"``: to the nearer of yaw and yaw + pi). With ``direction_weight > 0`` a per-class
-direction logit learns whether the decoded heading points backwards (BCE over the positives) and flips it at
-decode time.
+A shared MLP (LayerNorm, ReLU or GELU) then, per class, a score logit and an 8-d box code relative to the
+group centre (see :mod:`fsd.models.box_coding`); a group uses the outputs of its own class. A group is
+positive when its centre lies inside a GT box of its class and sample; its regression target is that box.
+Losses: focal on the score (normalised by the number of positives), L1 on centre offset, log size and (sin,
+cos) of yaw over the positives (``yaw_loss="flip_min"``: to the nearer of yaw and yaw + pi). With
+``direction_weight > 0`` a per-class direction logit learns whether the decoded heading points backwards (BCE
+over the positives) and flips it at decode time.
 """
 
 from __future__ import annotations
 
 import torch
-from torch import nn
-
 import torch.nn.functional as F
+from torch import nn
 
 from fsd.models.box_coding import CODE_SIZE, decode_group, encode_group, flip_min_l1, wrap_angle
 from fsd.models.config import HeadConfig
@@ -85,7 +84,9 @@ class SparseHead(nn.Module):
         return logits, codes, direction
 
     @staticmethod
-    def decode(codes: torch.Tensor, centres: torch.Tensor, direction: torch.Tensor | None = None) -> torch.Tensor:
+    def decode(
+        codes: torch.Tensor, centres: torch.Tensor, direction: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Boxes (M, 7); headings whose direction logit is positive ("points backwards") are turned by pi."""
         boxes = decode_group(codes, centres)
         if direction is not None:
