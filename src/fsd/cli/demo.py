@@ -160,7 +160,7 @@ def run(args: argparse.Namespace) -> int:
     # Training gets what is left of the budget after an allowance for evaluation and the report.
     val_sequences = open_split(data, "val")
     n_val = sum(len(s) for s in val_sequences)
-    eval_allowance = 20.0 + 2.0 * n_val
+    eval_allowance = 15.0 + 1.0 * n_val  # measured: 5-10 s for 12 held-out sweeps
     train_budget = budget_s - (time.monotonic() - t_start) - eval_allowance
     calibrated = None
     if args.steps is None:

@@ -40,11 +40,14 @@ model:
   # Flip-aware yaw: most synthetic cars look the same from the front and the back (see box_coding).
   head: {shared: [128, 128], yaw_loss: flip_min, direction_weight: 0.2, activation: gelu}
   gc:
-    max_points_per_roi: 128
+    # Group correction is what makes boxes tight enough for IoU 0.7, and it learns from its RoI samples: many
+    # RoIs (jittered GT copies) of few points each learned fastest per CPU second (docs/training.md).
+    max_points_per_roi: 64
     sir: {num_blocks: 3, hidden: 64}
     mlp: [128, 128]
     dropout: 0.0
-    rois_per_sample: 48
+    rois_per_sample: 256
+    gt_roi_copies: 8
     add_gt_rois: true
     flip_residual: true
     activation: gelu
