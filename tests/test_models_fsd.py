@@ -285,3 +285,9 @@ def test_random_model_on_real_av2_sweep(av2_log):
     r = np.asarray(cfg.point_range)
     assert ((inter.xyz.numpy() >= r[:3]) & (inter.xyz.numpy() < r[3:])).all()
     assert set(inter.timings) >= {"voxelize+encoder", "seg+vote", "grouping", "sir"}
+
+
+def test_small_config_equals_the_packaged_small_yaml():
+    from fsd.engine.config import load_run_config
+
+    assert load_run_config("small", []).model == small_config()

@@ -24,6 +24,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 TARGET_AP = 0.5
+LATE_STEP_FACTOR = 1.5  # cost of a training step after the warm-up / cost of the first steps (measured)
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -170,7 +171,10 @@ def run(args: argparse.Namespace) -> int:
         sec_per_step = _seconds_per_step(cfg, dataset)
         timings["calibrate_s"] = time.monotonic() - t0
         train_budget -= timings["calibrate_s"]
-        calibrated = max(10, int(0.8 * train_budget / sec_per_step))  # margin: load varies
+        # Later steps cost more than these first ones (after the warm-up more points are foreground, more
+        # groups reach SIR): 1.57x on the idle 2-core machine (0.81 -> 1.27 s). A run cut by the time budget
+        # stops with its learning rate still high, so the step count leaves room for that and for load.
+        calibrated = max(10, int(0.95 * train_budget / (LATE_STEP_FACTOR * sec_per_step)))
         cfg = replace(cfg, train=replace(cfg.train, max_steps=calibrated))
         log.info("calibration: %.2f s per step -> %d steps", sec_per_step, calibrated)
     log.info("training for at most %.0f s (%d samples)", train_budget, len(dataset))

@@ -206,11 +206,12 @@ def waymo_config() -> FSDConfig:
 
 
 def small_config(**overrides: object) -> FSDConfig:
-    """CPU preset for tests and the demo: Vehicle/Pedestrian/Cyclist, x/y/z/intensity, SIR hidden 64, short
-    warm-up. The encoder is the SST-style one over 0.4 m BEV pillars (2 layers, 32-d, 8x8 windows): on the
-    2-core CPU a training step costs about half of the 3-stage 16/32/64 U-Net's (``encoder.unet``, kept for
-    ``encoder.kind=unet`` together with ``encoder.voxel_size=(0.3, 0.3, 0.3)``). Keyword overrides replace
-    top-level fields."""
+    """CPU preset for tests and the demo (the model section of ``configs/small.yaml``; a test keeps the two
+    equal): Vehicle/Pedestrian/Cyclist, x/y/z/intensity, SIR hidden 64, short warm-up, flip-aware yaw, GELU
+    heads, group correction trained on many small RoIs. The encoder is the SST-style one over 0.4 m BEV
+    pillars (2 layers, 32-d, 8x8 windows): on the 2-core CPU a training step costs about half of the 3-stage
+    16/32/64 U-Net's (``encoder.unet``, kept for ``encoder.kind=unet`` together with
+    ``encoder.voxel_size=(0.3, 0.3, 0.3)``). Keyword overrides replace top-level fields."""
     cfg = FSDConfig(
         class_names=("Vehicle", "Pedestrian", "Cyclist"),
         point_channels=("x", "y", "z", "intensity"),
@@ -238,14 +239,17 @@ def small_config(**overrides: object) -> FSDConfig:
             connect_dists=(0.6, 0.1, 0.4),
         ),
         sir=SIRConfig(num_blocks=3, hidden=64),
-        head=HeadConfig(shared=(128, 128)),
+        head=HeadConfig(shared=(128, 128), yaw_loss="flip_min", direction_weight=0.2, activation="gelu"),
         gc=GroupCorrectionConfig(
-            max_points_per_roi=128,
+            max_points_per_roi=64,
             sir=SIRConfig(num_blocks=3, hidden=64),
             mlp=(128, 128),
             dropout=0.0,
-            rois_per_sample=48,
+            rois_per_sample=256,
+            gt_roi_copies=8,
             add_gt_rois=True,
+            flip_residual=True,
+            activation="gelu",
         ),
     )
     return dataclasses.replace(cfg, **overrides)  # type: ignore[arg-type]
