@@ -38,7 +38,9 @@ model:
     buffer_decay_iters: 200
   sir: {hidden: 64}
   # Flip-aware yaw: most synthetic cars look the same from the front and the back (see box_coding).
-  head: {shared: [128, 128], yaw_loss: flip_min, direction_weight: 0.2, activation: gelu}
+  head: {shared: [128, 128], yaw_loss: flip_min, direction_weight: 0.2, activation: gelu, nms_iou: 0.7}
+  # nms_iou 0.7 (authors 0.25): overlapping stage-1 proposals all reach group correction, which picks the
+  # best; on held-out logs of another seed Vehicle AP@0.7 0.249 -> 0.298 with the same weights (docs/training.md).
   gc:
     # Group correction is what makes boxes tight enough for IoU 0.7, and it learns from its RoI samples: many
     # RoIs (jittered GT copies) of few points each learned fastest per CPU second (docs/training.md).

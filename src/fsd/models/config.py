@@ -239,7 +239,9 @@ def small_config(**overrides: object) -> FSDConfig:
             connect_dists=(0.6, 0.1, 0.4),
         ),
         sir=SIRConfig(num_blocks=3, hidden=64),
-        head=HeadConfig(shared=(128, 128), yaw_loss="flip_min", direction_weight=0.2, activation="gelu"),
+        head=HeadConfig(
+            shared=(128, 128), yaw_loss="flip_min", direction_weight=0.2, activation="gelu", nms_iou=0.7
+        ),
         gc=GroupCorrectionConfig(
             max_points_per_roi=64,
             sir=SIRConfig(num_blocks=3, hidden=64),
