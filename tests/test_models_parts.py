@@ -12,7 +12,6 @@ import torch
 
 from fsd.data.transforms import points_in_boxes as np_points_in_boxes
 from fsd.models.box_coding import (
-    box_corners,
     decode_group,
     decode_residual,
     encode_group,
@@ -30,6 +29,7 @@ from fsd.models.heads import SparseHead, assign_groups_to_gt
 from fsd.models.losses import paper_iou_label, release_iou_label
 from fsd.models.segmentation import BACKGROUND, IGNORE, SegVoteHead, decode_votes, encode_votes, point_targets
 from fsd.models.sir import SIRBlock
+from fsd.ops.iou3d import box_corners
 from fsd.ops.scatter import Groups
 from fsd.structures import Boxes3D
 

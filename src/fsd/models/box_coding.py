@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import torch
 
+from fsd.ops.iou3d import box_corners
+
 CODE_SIZE = 8
 _MIN_SIZE = 1e-3
 
@@ -74,18 +76,6 @@ def flip_min_l1(pred_sincos: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
     same = (pred_sincos - t).abs().sum(dim=1)
     flipped = (pred_sincos + t).abs().sum(dim=1)
     return torch.minimum(same, flipped)
-
-
-def box_corners(boxes: torch.Tensor) -> torch.Tensor:
-    """(M, >=7) boxes -> (M, 8, 3) corners (differentiable): bottom face then top face."""
-    sx = boxes.new_tensor([0.5, -0.5, -0.5, 0.5, 0.5, -0.5, -0.5, 0.5])
-    sy = boxes.new_tensor([0.5, 0.5, -0.5, -0.5, 0.5, 0.5, -0.5, -0.5])
-    sz = boxes.new_tensor([-0.5, -0.5, -0.5, -0.5, 0.5, 0.5, 0.5, 0.5])
-    local = torch.stack([boxes[:, 3:4] * sx, boxes[:, 4:5] * sy, boxes[:, 5:6] * sz], dim=-1)  # (M, 8, 3)
-    c, s = boxes[:, 6].cos()[:, None], boxes[:, 6].sin()[:, None]
-    x = c * local[..., 0] - s * local[..., 1]
-    y = s * local[..., 0] + c * local[..., 1]
-    return torch.stack([x, y, local[..., 2]], dim=-1) + boxes[:, None, :3]
 
 
 def flip_min_corner_loss(pred: torch.Tensor, target: torch.Tensor, delta: float = 1.0) -> torch.Tensor:

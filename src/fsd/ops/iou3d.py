@@ -56,6 +56,15 @@ def bev_corners(boxes: Tensor) -> Tensor:
     return _corners(boxes[:, 0:2], boxes[:, 3], boxes[:, 4], boxes[:, 6])
 
 
+def box_corners(boxes: Tensor) -> Tensor:
+    """3D corners ``(N, 8, 3)`` of boxes ``(N, >=7)``: the BEV corners of :func:`bev_corners` at the bottom
+    (0-3) then at the top (4-7). Not validated and differentiable, for losses on predicted boxes."""
+    bev = _corners(boxes[:, 0:2], boxes[:, 3], boxes[:, 4], boxes[:, 6])  # (N, 4, 2)
+    half_h = boxes[:, 5:6, None].expand(-1, 4, 1) / 2
+    z = boxes[:, 2:3, None].expand(-1, 4, 1)
+    return torch.cat([torch.cat([bev, z - half_h], dim=-1), torch.cat([bev, z + half_h], dim=-1)], dim=1)
+
+
 def _corners(center: Tensor, length: Tensor, width: Tensor, yaw: Tensor) -> Tensor:
     # Unit square corners in CCW order, scaled then rotated.
     sx = torch.tensor([0.5, -0.5, -0.5, 0.5], dtype=center.dtype, device=center.device)
