@@ -1,14 +1,20 @@
 """Shared pieces of the FSD-vs-dense benchmarks (range_scaling, large_vehicles, sir_granularity).
 
-Synthetic frames are simulated once and cached; models are trained with one fixed CPU budget (AdamW, one-
-cycle by step count, batch 1, the engine's augmentation off) and their weights cached, so that range_scaling
-can time trained detectors (an untrained FSD selects no foreground and would be artificially fast).
+Synthetic frames are simulated once and cached; every detector is trained with the recipe of ``fsd demo``:
+the packaged ``small`` run config's data and train sections (copy-paste, flips / small rotation / scaling,
+AdamW, one-cycle with peak lr 1e-2, batch 2, gradient clip 10, copy-paste off in the last epoch) through the
+engine's own training loop (``fsd.engine.train.train``), with ``train.max_steps`` steps. FSD variants are the
+small preset (SST encoder over 0.4 m pillars, flip-aware yaw, GELU heads, 256 group-correction RoIs per
+sample) with only ``model.variant`` changed; the dense baseline is ``dense_small`` (CenterPoint-Voxel: the
+sparse U-Net's encoder half at 0.3 m voxels, 1.2 m BEV cells) with the same data / train sections. Weights are
+cached with their run config, so range_scaling can time trained detectors (an untrained FSD selects no
+foreground and would be artificially fast) and a changed recipe retrains instead of loading stale weights.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
+import io
 import pickle
 import time
 from collections.abc import Sequence
@@ -16,18 +22,73 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import yaml
 from torch import nn
 
+from fsd.config import to_dict
 from fsd.data.dataset import ClassMap, DetectionDataset, collate
 from fsd.data.synthetic import WorldConfig, simulate_log
-from fsd.models.config import EncoderConfig, FSDConfig, UNetConfig, VFEConfig, small_config
-from fsd.models.dense import DenseConfig, small_dense_config
+from fsd.engine.config import RunConfig, load_run_config
+from fsd.models.config import FSDConfig
+from fsd.models.dense import DenseConfig
+from fsd.models.dense.model import DenseDetector
 from fsd.structures import Detections, Frame
+from fsd.structures.batch import PointBatch
 
 CACHE = Path("/tmp/fsd_bench_cache")
 CLASSES = ("Vehicle", "Pedestrian", "Cyclist")
 SMALL_RANGE = (-51.2, -51.2, -3.0, 51.2, 51.2, 3.0)
 MODEL_NAMES = ("FSD", "FSD_nogc", "FSD_plain", "CenterPoint")
+DENSE_NAMES = {"CenterPoint": "centerpoint", "SST_center": "sst_center"}
+FSD_VARIANTS = {"FSD": "fsd", "FSD_nogc": "nogc", "FSD_plain": "plain"}
+DEFAULT_STEPS = 400  # the demo's budget: ~400 steps of batch 2 reach Vehicle L1 AP@0.7 ~0.34 there
+
+
+def large_vehicle_world() -> WorldConfig:
+    """The demo's world (32 beams, 40 m sensor range) with about half of the vehicles 8-18 m long."""
+    return WorldConfig.large_vehicles_rich(WorldConfig.cpu_demo(40.0))
+
+
+def run_config(
+    name: str,
+    point_range: tuple[float, ...] = SMALL_RANGE,
+    steps: int = DEFAULT_STEPS,
+    pre_voxel_size: float | None | str = "default",
+) -> RunConfig:
+    """The run config a benchmark detector is trained with (see the module docstring).
+
+    name: FSD / FSD_nogc / FSD_plain (``small`` with ``model.variant``) or CenterPoint / SST_center (the
+    ``dense_small`` model with ``small``'s data and train sections). steps: ``train.max_steps``.
+    pre_voxel_size: FSD's SIR-input voxelization (``grouping.pre_voxel_size``; None = raw points).
+    """
+    pr = [float(v) for v in point_range]
+    common = [
+        f"data.point_range={pr}",
+        f"train.max_steps={int(steps)}",
+        "train.device=cpu",
+        "train.log_every=25",
+        "train.ckpt_every=100",
+        "data.cache=true",
+        "data.num_workers=0",  # one process per run (the CPU is shared)
+    ]
+    small = load_run_config("small", common + [f"model.point_range={pr}"])
+    if name in FSD_VARIANTS:
+        over = [f"model.point_range={pr}", f"model.variant={FSD_VARIANTS[name]}"]
+        cfg = load_run_config("small", common + over)
+        if pre_voxel_size != "default":
+            g = dataclasses.replace(cfg.model.grouping, pre_voxel_size=pre_voxel_size)  # type: ignore[arg-type]
+            cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, grouping=g))
+        return cfg
+    if name not in DENSE_NAMES:
+        raise ValueError(f"model name {name!r} is not one of {', '.join([*FSD_VARIANTS, *DENSE_NAMES])}")
+    variant = DENSE_NAMES[name]
+    over = [f"architecture={variant}", f"dense.variant={variant}", f"dense.point_range={pr}"]
+    if variant == "sst_center":
+        # FSD's encoder exactly: the small preset's SST over 0.4 m pillars, densified at stride 1.
+        over += ["dense.voxel_size=[0.4, 0.4, 6.0]", "dense.bev_stride=1"]
+    dense = load_run_config("dense_small", over)
+    # The demo's data and train sections (augmentation, copy-paste, lr 1e-2 one-cycle, batch 2), as for FSD.
+    return dataclasses.replace(dense, data=small.data, train=small.train)
 
 
 def model_config(
@@ -36,39 +97,38 @@ def model_config(
     steps: int | None = None,
     pre_voxel_size: float | None | str = "default",
 ) -> FSDConfig | DenseConfig:
-    """The benchmark's detectors, all with the small preset's widths (VFE 16/32, sparse stages 16/32/64 at
-    0.3 m voxels); FSD variants differ only in ``variant``; CenterPoint is :func:`small_dense_config`.
+    """The model section of :func:`run_config` (``steps`` does not change the model; kept for callers)."""
+    cfg = run_config(name, point_range, steps or DEFAULT_STEPS, pre_voxel_size)
+    return cfg.model if cfg.architecture == "fsd" else cfg.dense
 
-    steps: the training length; FSD's foreground warm-up (top-k selection) and score-buffer decay are
-    shortened to a quarter / half of it (the small preset's 100 / 200 steps would outlast a short run).
-    pre_voxel_size: FSD's SIR-input voxelization (``grouping.pre_voxel_size``; None = raw points).
-    """
-    pr = tuple(float(v) for v in point_range)
-    if name == "CenterPoint":
-        return small_dense_config("centerpoint", point_range=pr)
-    variant = {"FSD": "fsd", "FSD_nogc": "nogc", "FSD_plain": "plain"}[name]
-    # Pinned to the sparse U-Net at 0.3 m (the dense baseline shares its encoder stages and widths), whatever
-    # the small preset's default encoder is.
-    enc = EncoderConfig(kind="unet", voxel_size=(0.3, 0.3, 0.3), vfe=VFEConfig(channels=(16, 32)),
-                        unet=UNetConfig(stage_channels=(16, 32, 64), stage_blocks=(1, 2, 2), out_channels=32))
-    cfg = small_config(point_range=pr, variant=variant, encoder=enc)
-    g = cfg.grouping
-    if steps is not None:
-        g = dataclasses.replace(
-            g,
-            warmup_iters=min(g.warmup_iters, steps // 4),
-            buffer_decay_iters=min(g.buffer_decay_iters, steps // 2),
-        )
-    if pre_voxel_size != "default":
-        g = dataclasses.replace(g, pre_voxel_size=pre_voxel_size)
-    return dataclasses.replace(cfg, grouping=g)
+
+class AxisYawDense(DenseDetector):
+    """The dense baseline with an axis-only yaw, the dense counterpart of FSD's flip-aware yaw
+    (``head.yaw_loss=flip_min``): the synthetic vehicles look the same from the front and the back, so an L1
+    on (sin yaw, cos yaw) learns their average, ~0, and a random box axis. Here the regression channels 6:8
+    learn (sin 2 yaw, cos 2 yaw), which is the same for yaw and yaw + pi, and decoding halves the angle. The
+    3D IoU (and so AP) of a box does not change under yaw + pi. Same parameters as :class:`DenseDetector`, so
+    its weights load into either class."""
+
+    def targets(self, batch: PointBatch, bev_shape: tuple[int, int]):  # type: ignore[no-untyped-def]
+        doubled = []
+        for b in batch.gt_boxes:
+            b = b.clone()
+            b[:, 6] = 2.0 * b[:, 6]
+            doubled.append(b)
+        return super().targets(dataclasses.replace(batch, gt_boxes=doubled), bev_shape)
+
+    def forward_maps(self, batch: PointBatch) -> tuple[torch.Tensor, torch.Tensor]:
+        hm, reg = super().forward_maps(batch)
+        if self.training:
+            return hm, reg
+        half = 0.5 * torch.atan2(reg[:, 6], reg[:, 7])
+        return hm, torch.cat([reg[:, :6], torch.sin(half)[:, None], torch.cos(half)[:, None], reg[:, 8:]], 1)
 
 
 def build(cfg: FSDConfig | DenseConfig) -> nn.Module:
     if isinstance(cfg, DenseConfig):
-        from fsd.models.dense.model import DenseDetector
-
-        return DenseDetector(cfg)
+        return AxisYawDense(cfg)
     from fsd.models.fsd import FSD
 
     return FSD(cfg)
@@ -92,51 +152,36 @@ def synthetic_logs(
     return out
 
 
-def train_model(
-    model: nn.Module,
-    logs: list[list[Frame]],
-    cfg: FSDConfig | DenseConfig,
-    steps: int,
-    lr: float = 3e-3,
-    seed: int = 0,
-    log_every: int = 25,
-) -> dict[str, float]:
-    """``steps`` AdamW steps of batch 1 with a one-cycle schedule (10 % warm-up, cosine down to 1 %)."""
-    torch.manual_seed(seed)
-    cmap = ClassMap(cfg.class_names)
-    ds = DetectionDataset(logs, cmap, cfg.point_range)
-    model.train()
-    decay = [p for p in model.parameters() if p.ndim > 1]
-    no_decay = [p for p in model.parameters() if p.ndim <= 1]
-    opt = torch.optim.AdamW(
-        [{"params": decay, "weight_decay": 0.01}, {"params": no_decay, "weight_decay": 0.0}],
-        lr=lr,
-        betas=(0.9, 0.99),
-    )
-    rng = np.random.default_rng(seed)
+def train_model(model: nn.Module, logs: list[list[Frame]], cfg: RunConfig, out_dir: Path) -> dict[str, float]:
+    """``cfg.train.max_steps`` steps of the engine's training loop on ``logs`` (augmented, copy-paste)."""
+    from fsd.engine.data import train_dataset
+    from fsd.engine.distributed import DistInfo
+    from fsd.engine.train import seed_everything, train
+
+    seed_everything(cfg.train.seed)
+    ds = train_dataset(cfg, logs)  # type: ignore[arg-type]
+    stream = io.StringIO()
+
+    class Tee(io.TextIOBase):
+        def write(self, s: str) -> int:
+            print(s, end="", flush=True)
+            return stream.write(s)
+
+    # A killed run continues from its last checkpoint (every 100 steps), if it was this same recipe.
+    saved = out_dir / "config.yaml"
+    resume = saved.exists() and saved.read_text() == yaml.safe_dump(to_dict(cfg), sort_keys=False)
     t0 = time.time()
-    hist: list[float] = []
-    for step in range(steps):
-        frac = step / max(steps, 1)
-        f = (
-            lr * (0.1 + 0.9 * frac / 0.1)
-            if frac < 0.1
-            else lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * (frac - 0.1) / 0.9)))
-        )
-        for g in opt.param_groups:
-            g["lr"] = f
-        batch = collate([ds[int(rng.integers(len(ds)))]], cmap, cfg.point_channels)
-        losses = model(batch, step)
-        opt.zero_grad(set_to_none=True)
-        losses["loss"].backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
-        opt.step()
-        hist.append(float(losses["loss"].detach()))
-        if log_every and (step % log_every == 0 or step == steps - 1):
-            print(
-                f"  step {step} t={time.time() - t0:.0f}s loss={np.mean(hist[-log_every:]):.3f}", flush=True
-            )
-    return {"steps": steps, "train_s": time.time() - t0, "final_loss": float(np.mean(hist[-20:]))}
+    res = train(cfg, model, ds, out_dir, info=DistInfo(), resume=resume, progress_stream=Tee())
+    hist = res.history
+    return {
+        "steps": float(res.step),
+        "batch_size": float(cfg.train.batch_size),
+        "lr": float(cfg.train.lr),
+        "train_s": time.time() - t0,
+        "first_loss": float(hist[0]["loss"]) if hist else float("nan"),
+        "final_loss": float(hist[-1]["loss"]) if hist else float("nan"),
+        "train_samples": float(len(ds)),
+    }
 
 
 def predict_frames(model: nn.Module, frames: list[Frame], cfg: FSDConfig | DenseConfig) -> list[Detections]:
@@ -169,17 +214,25 @@ def weights_path(name: str, tag: str) -> Path:
 
 
 def trained(
-    name: str, tag: str, logs: list[list[Frame]], steps: int, pre_voxel_size: float | None | str = "default"
+    name: str,
+    tag: str,
+    logs: list[list[Frame]],
+    steps: int = DEFAULT_STEPS,
+    pre_voxel_size: float | None | str = "default",
 ) -> tuple[nn.Module, dict]:
-    """The named detector trained ``steps`` steps on ``logs`` (weights cached per tag / name / steps)."""
-    cfg = model_config(name, steps=steps, pre_voxel_size=pre_voxel_size)
-    model = build(cfg)
+    """The named detector trained ``steps`` steps on ``logs``; weights cached per tag / name / steps /
+    SIR input, and retrained when the cached run config differs from the current recipe."""
+    cfg = run_config(name, steps=steps, pre_voxel_size=pre_voxel_size)
+    model = build(cfg.model if cfg.architecture == "fsd" else cfg.dense)
     path = weights_path(f"{name}_{steps}_pv{pre_voxel_size}", tag)
+    want = to_dict(cfg)
     if path.exists():
         state = torch.load(path, weights_only=True)
-        model.load_state_dict(state["model"])
-        return model, state["info"]
-    info = train_model(model, logs, cfg, steps)
+        if state.get("run_config") == want:
+            model.load_state_dict(state["model"])
+            return model, state["info"]
+        print(f"  {path.name}: cached weights come from another recipe; retraining", flush=True)
+    info = train_model(model, logs, cfg, CACHE / "runs" / f"{tag}_{name}_{steps}_pv{pre_voxel_size}")
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"model": model.state_dict(), "info": info, "config": dataclasses.asdict(cfg)}, path)
+    torch.save({"model": model.state_dict(), "info": info, "run_config": want}, path)
     return model, info

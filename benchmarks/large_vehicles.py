@@ -1,19 +1,20 @@
 """Large vehicles (paper Table 3): FSD, FSD_nogc, FSD_plain and the dense CenterPoint baseline trained with
-the same small CPU budget on a synthetic split rich in large vehicles (about half of the vehicles 8-18 m),
-evaluated with the vehicle length breakdown (Waymo AP at 3D IoU 0.7, LEVEL_2) and, because a few-minute CPU
-run rarely reaches IoU 0.7, also recall of vehicle centres (a detection within 2 m of the GT centre, BEV) per
-length bin.
+the same budget and recipe (``fsd demo``'s: the small run config, batch 2, peak lr 1e-2, see
+benchmarks/_detectors.py) on a synthetic split rich in large vehicles (about half of the vehicles 8-18 m),
+evaluated with the vehicle length breakdown (Waymo AP at 3D IoU 0.7, LEVEL_2) and the recall of vehicle
+centres (a detection within 2 m of the GT centre, BEV) per length bin.
 
-    .venv/bin/python benchmarks/large_vehicles.py --steps 60
+    .venv/bin/python benchmarks/large_vehicles.py --steps 400 --out /tmp/lv.json
 
-Writes the "large_vehicles" section of docs/benchmarks.md. Weights are cached (see benchmarks/_detectors.py)
-and reused by benchmarks/range_scaling.py and benchmarks/sir_granularity.py.
+Writes the "large_vehicles" section of docs/benchmarks.md. Weights are cached (see benchmarks/_detectors.py):
+a rerun only evaluates, and the FSD weights are shared with benchmarks/sir_granularity.py (0.2 m).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -22,10 +23,22 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _detectors import MODEL_NAMES, SMALL_RANGE, cropped_frames, predict_frames, synthetic_logs, trained  # noqa: E402
-from _report import markdown_table, write_section  # noqa: E402
-from fsd.data.synthetic import WorldConfig  # noqa: E402
+from _detectors import (  # noqa: E402
+    DEFAULT_STEPS,
+    MODEL_NAMES,
+    SMALL_RANGE,
+    cropped_frames,
+    large_vehicle_world,
+    model_config,
+    predict_frames,
+    run_config,
+    synthetic_logs,
+    trained,
+)
+from _report import machine_description, markdown_table, write_section  # noqa: E402
 from fsd.eval.breakdowns import LENGTH_BINS_M, bin_name, vehicle_length_breakdown  # noqa: E402
+from fsd.eval.io import waymo_tables_from_frames  # noqa: E402
+from fsd.eval.waymo import evaluate_waymo  # noqa: E402
 from fsd.structures import Detections, Frame  # noqa: E402
 
 
@@ -50,79 +63,113 @@ def centre_recall(
     }
 
 
+def overall(frames: list[Frame], dets: list[Detections]) -> dict[str, float]:
+    """Waymo AP (IoU 0.7 vehicles, 0.5 pedestrians / cyclists) of every class at LEVEL_1 / LEVEL_2."""
+    g, p = waymo_tables_from_frames(frames, dets)
+    m = evaluate_waymo(g, p)
+    return {k: float(v.to_json()["AP"]) for k, v in m.items() if k.startswith("OBJECT_TYPE")}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=60, help="training steps (batch 1) per model")
-    ap.add_argument("--train-logs", type=int, default=4)
-    ap.add_argument("--val-logs", type=int, default=2)
-    ap.add_argument("--frames", type=int, default=5, help="frames per log")
+    ap.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="training steps (batch 2) per model")
+    ap.add_argument("--train-logs", type=int, default=16)
+    ap.add_argument("--val-logs", type=int, default=6)
+    ap.add_argument("--frames", type=int, default=5, help="frames per log (every 5th sweep)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--recall-score", type=float, default=0.1, help="score threshold of the centre recall")
     ap.add_argument("--models", nargs="*", default=list(MODEL_NAMES))
-    ap.add_argument("--out", type=Path, default=None, help="also write the raw results as JSON here")
+    ap.add_argument("--out", type=Path, default=None, help="raw results as JSON, rewritten after every model")
+    ap.add_argument("--no-section", action="store_true", help="do not write docs/benchmarks.md")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    world = WorldConfig.large_vehicles_rich(WorldConfig.cpu_demo())
+    world = large_vehicle_world()
     t0 = time.time()
-    train_logs = synthetic_logs(world, "large", range(args.train_logs), args.frames, 5)
-    val_logs = synthetic_logs(world, "large", range(1000, 1000 + args.val_logs), args.frames, 5)
+    train_logs = synthetic_logs(world, "large40", range(args.train_logs), args.frames, 5)
+    val_logs = synthetic_logs(world, "large40", range(1000, 1000 + args.val_logs), args.frames, 5)
     val = [f for log in val_logs for f in log]
     gt = cropped_frames(val, SMALL_RANGE)
     print(f"data ready in {time.time() - t0:.0f}s", flush=True)
     results: dict[str, dict[str, object]] = {}
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout
     for name in args.models:
         print(f"{name}: training {args.steps} steps", flush=True)
-        model, info = trained(name, "large", train_logs, args.steps)
-        from _detectors import model_config
-
-        t1 = time.time()
+        model, info = trained(name, "large40", train_logs, args.steps)
+        t1 = time.process_time()
         dets = predict_frames(model, val, model_config(name, steps=args.steps))
-        pred_s = (time.time() - t1) / len(val)
-        lengths = vehicle_length_breakdown(gt, dets)
+        pred_s = (time.process_time() - t1) / len(val)
         results[name] = {
             "train": info,
-            "predict_s_per_frame": pred_s,
-            "length_ap": lengths,
+            "predict_cpu_s_per_frame": pred_s,
+            "length_ap": vehicle_length_breakdown(gt, dets),
+            "overall_ap": overall(gt, dets),
             "centre_recall": centre_recall(gt, dets, min_score=args.recall_score),
             "num_dets": sum(len(d) for d in dets),
+            "commit": commit.strip(),
         }
-        print(json.dumps(results[name])[:600], flush=True)
-    if args.out:
-        args.out.write_text(json.dumps(results, indent=1))
+        print(json.dumps(results[name])[:900], flush=True)
+        if args.out:
+            args.out.write_text(json.dumps(results, indent=1))
+    if not args.no_section:
+        write_section("large_vehicles", section(results, args, len(val), commit.strip()))
 
+
+def section(results: dict[str, dict[str, object]], args: argparse.Namespace, n_val: int, commit: str) -> str:
     bins = [bin_name(lo, hi) for lo, hi in LENGTH_BINS_M]
     rows = []
     for name, r in results.items():
-        la = r["length_ap"]
-        cr = r["centre_recall"]
-        assert isinstance(la, dict) and isinstance(cr, dict)
+        la, cr, ov, tr = r["length_ap"], r["centre_recall"], r["overall_ap"], r["train"]
+        assert isinstance(la, dict) and isinstance(cr, dict) and isinstance(ov, dict) and isinstance(tr, dict)
         ap_cells = [la.get(f"VEHICLE_LENGTH_{b}_LEVEL_2", {}).get("AP", float("nan")) for b in bins]
-        rows.append([name, *ap_cells, *[cr[b] for b in bins], r["num_dets"], r["train"]["train_s"]])  # type: ignore[index]
+        rows.append([
+            name,
+            *[round(v, 3) for v in ap_cells],
+            round(ov.get("OBJECT_TYPE_TYPE_VEHICLE_LEVEL_2", float("nan")), 3),
+            round(ov.get("OBJECT_TYPE_TYPE_VEHICLE_LEVEL_1", float("nan")), 3),
+            *[round(cr[b], 2) for b in bins],
+            r["num_dets"],
+            round(tr["train_s"] / 60.0, 1),
+            round(1000 * float(r["predict_cpu_s_per_frame"]), 0),  # type: ignore[arg-type]
+        ])
     n_gt = results[next(iter(results))]["centre_recall"]
     assert isinstance(n_gt, dict)
     headers = [
         "model",
         *[f"AP L2 {b}" for b in bins],
+        "AP L2 all",
+        "AP L1 all",
         *[f"recall@2m {b}" for b in bins],
         "detections",
-        "train s",
+        "train min",
+        "predict ms (CPU)",
     ]
-    md = (
-        f"Synthetic split rich in large vehicles (`WorldConfig.large_vehicles_rich(cpu_demo())`, 32 beams): "
-        f"{args.train_logs} training logs x {args.frames} frames, {args.val_logs} held-out logs x "
-        f"{args.frames} frames ({len(val)} frames; vehicle GT with > 5 points per bin: "
+    cfg = run_config("FSD", steps=args.steps)
+    tc = cfg.train
+    return (
+        f"Machine: {machine_description()}. Commit {commit}. Command: `python benchmarks/large_vehicles.py "
+        f"--steps {args.steps} --models {' '.join(args.models)}"
+        + (f" --out {args.out}`" if args.out else "`")
+        + ".\n\n"
+        f"Synthetic split rich in large vehicles (`WorldConfig.large_vehicles_rich(cpu_demo(40.0))`: the "
+        f"demo's 32-beam, 40 m world with about half of the vehicles 8-18 m long): {args.train_logs} "
+        f"training logs x {args.frames} sweeps, {args.val_logs} held-out logs x {args.frames} sweeps "
+        f"({n_val} frames; vehicle GT with > 5 points per bin: "
         + ", ".join(f"{b}: {int(n_gt['n_' + b])}" for b in bins)
-        + f"). Budget: **{args.steps} AdamW steps of batch 1 per model** (one-cycle, lr 3e-3, torch threads "
-        f"{args.threads}), FSD warm-up shortened to steps/4. All models use the small preset's widths (VFE "
-        "16/32, sparse stages 16/32/64, 0.3 m voxels, +-51.2 m). AP: Waymo vehicle AP at 3D IoU 0.7, "
-        "LEVEL_2, per GT length bin (`fsd.eval.breakdowns.vehicle_length_breakdown`); recall@2m: share of "
-        f"vehicle GT with a vehicle detection (score > {args.recall_score}) whose BEV centre is within 2 m."
+        + f"). Budget and recipe: **{args.steps} steps of batch {tc.batch_size} per model**, `fsd demo`'s "
+        "recipe (the `small` run config's data and train sections through `fsd.engine.train`: copy-paste, "
+        f"flips, rotation +-0.1 rad, scaling; AdamW, one-cycle to peak lr {tc.lr:g}, clip {tc.grad_clip:g}; "
+        f"torch threads {args.threads}). FSD / FSD_nogc / FSD_plain: the small preset (SST over 0.4 m "
+        "pillars, flip-aware yaw, GELU heads, 256 group-correction RoIs per sample, stage-1 NMS 0.7), only "
+        "`model.variant` changed. CenterPoint: `dense_small` (the sparse U-Net's encoder half at 0.3 m "
+        "voxels, 1.2 m BEV cells, SECOND neck, centre heads) with an axis-only yaw target (sin / cos of 2 "
+        "yaw, the dense counterpart of FSD's flip-aware yaw; AP does not depend on yaw vs yaw + pi). AP: "
+        "Waymo vehicle AP at 3D IoU 0.7 per GT length bin at LEVEL_2 (`fsd.eval.breakdowns."
+        "vehicle_length_breakdown`) and over all vehicles; recall@2m: share of vehicle GT (> 5 points) "
+        f"with a vehicle detection (score > {args.recall_score}) whose BEV centre is within 2 m. 'train min' "
+        "is wall time on the shared machine."
         "\n\n"
         + markdown_table(headers, rows)
-        + "\n\nThis budget is far below convergence (the paper trains 12-24 epochs on GPUs); read the "
-        "numbers as a smoke test of the comparison, not as a reproduction of Table 3."
     )
-    write_section("large_vehicles", md)
 
 
 if __name__ == "__main__":
