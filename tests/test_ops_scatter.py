@@ -184,3 +184,104 @@ def test_cuda_matches_cpu() -> None:
         assert torch.allclose(fn(x.cuda(), g_gpu).cpu(), fn(x, g_cpu))
     pooled, arg = scatter_max(x.cuda(), g_gpu)
     assert torch.equal(arg.cpu(), scatter_max(x, g_cpu)[1])
+
+
+# ---------------------------------------------------------------- grouped rows: the sorted-segment block path
+def _segment_max_reference(values: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
+    out = torch.zeros(counts.numel(), *values.shape[1:], dtype=values.dtype)
+    start = 0
+    for g, k in enumerate(counts.tolist()):
+        if k:
+            out[g] = values[start : start + k].amax(0)
+        start += k
+    return out
+
+
+@pytest.mark.parametrize(
+    ("sizes", "c", "ties"),
+    [
+        ("balanced", 64, False),
+        ("imbalanced", 64, True),
+        ("with_empty", 16, False),
+        ("equal", 64, True),  # one block per group: the block maxima are the output
+        ("balanced", 3, True),
+        ("balanced", 200, False),  # wide rows take the segment kernel
+    ],
+)
+def test_grouped_rows_block_path_matches_reference(sizes: str, c: int, ties: bool) -> None:
+    import fsd.ops.scatter as sc
+
+    g = torch.Generator().manual_seed(c)
+    m = 60
+    if sizes == "equal":
+        counts = torch.full((m,), 96)
+    else:
+        counts = torch.randint(80, 300, (m,), generator=g)
+        if sizes == "imbalanced":
+            counts[::7] *= 10
+        if sizes == "with_empty":
+            counts[[0, 5, 59]] = 0
+    ids = torch.repeat_interleave(torch.arange(m), counts)
+    values = torch.randn(ids.numel(), c, generator=g, dtype=torch.float64)
+    if ties:
+        values = (values * 2).round()
+    groups = Groups.from_ids(ids, m)
+    assert groups.sorted_rows
+    plan = sc._block_plan(groups)
+    assert plan is not None  # used for c <= _BLOCK_MAX_CHANNELS; wider rows take the segment kernel
+    if sizes == "equal":
+        assert plan is not None and plan.identity
+    ref = _segment_max_reference(values, counts)
+    assert torch.equal(scatter_amax(values, groups), ref)
+    assert torch.equal(scatter_max(values, groups)[0], ref)
+    # with autograd: the same values, and PyTorch's gradient rule (ties share it evenly)
+    x = values.clone().requires_grad_()
+    x_ref = values.clone().requires_grad_()
+    up = torch.randn(m, c, generator=g, dtype=torch.float64)
+    out = scatter_amax(x, groups)
+    assert torch.equal(out, ref)
+    out.backward(up)
+    start = torch.full((m, c), float("nan"), dtype=torch.float64)
+    idx = ids[:, None].expand(-1, c)
+    ref_out = start.scatter_reduce(0, idx, x_ref, "amax", include_self=False)
+    ref_out.backward(up)
+    assert torch.allclose(x.grad, x_ref.grad, rtol=1e-12, atol=0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    counts=st.lists(st.integers(0, 12), min_size=1, max_size=10),
+    c=st.integers(1, 3),
+    seed=st.integers(0, 2**16),
+    ties=st.booleans(),
+)
+def test_block_path_on_small_inputs(counts: list[int], c: int, seed: int, ties: bool) -> None:
+    # Force the block path (blocks of 2 and 4 rows, any share of edge rows) on tiny inputs.
+    import fsd.ops.scatter as sc
+
+    old = (sc._BLOCK_SIZES, sc._BLOCK_MIN_ROWS, sc._BLOCK_MAX_EDGE)
+    sc._BLOCK_SIZES, sc._BLOCK_MIN_ROWS, sc._BLOCK_MAX_EDGE = {4: 1.0, 2: 1.1}, 1, 1.0
+    try:
+        cnt = torch.tensor(counts)
+        ids = torch.repeat_interleave(torch.arange(len(counts)), cnt)
+        g = torch.Generator().manual_seed(seed)
+        values = torch.randn(ids.numel(), c, generator=g, dtype=torch.float64)
+        if ties:
+            values = values.round()
+        groups = Groups.from_ids(ids, len(counts))
+        if ids.numel() >= 2:
+            assert sc._block_plan(groups) is not None
+        ref = _segment_max_reference(values, cnt)
+        assert torch.equal(scatter_amax(values, groups), ref)
+        if ids.numel() and not ties:
+            x = values.clone().requires_grad_()
+            assert torch.autograd.gradcheck(lambda v: scatter_amax(v, groups), (x,))
+    finally:
+        sc._BLOCK_SIZES, sc._BLOCK_MIN_ROWS, sc._BLOCK_MAX_EDGE = old
+
+
+def test_amax_gradient_with_ties_is_shared() -> None:
+    ids = torch.tensor([0, 0, 0, 1, 1])
+    x = torch.tensor([[2.0], [2.0], [1.0], [0.0], [0.0]], requires_grad=True)
+    scatter_amax(x, Groups.from_ids(ids, 2)).sum().backward()
+    assert x.grad.flatten().tolist() == [0.5, 0.5, 0.0, 0.5, 0.5]

@@ -46,6 +46,8 @@ class Groups:
     counts: Tensor
     # Expanded (N, C) views of ``ids`` by channel count, built on first use (views: no memory).
     _expanded: dict[int, Tensor] = field(default_factory=dict, repr=False, compare=False)
+    # The block split of grouped rows used by max pooling, built on first use (``_block_plan``).
+    _plan: list[_BlockPlan | None] = field(default_factory=list, repr=False, compare=False)
     sorted_rows: bool = False
     all_nonempty: bool = False  # every group has a row (then max pooling needs no zero fill)
 
@@ -206,42 +208,187 @@ def scatter_mean(values: Tensor, groups: Groups) -> Tensor:
     return total / (denom.unsqueeze(1) if values.dim() == 2 else denom)
 
 
+# Sorted-segment max over grouped rows (``Groups.sorted_rows``): blocks of B consecutive rows that lie inside
+# one group are reduced through a strided (nb, B, C) view, ``amax(1)``, which runs near the speed of
+# ``x.sum()`` at C <= 128, where ``scatter_reduce``'s segment kernel (and torch's own ``x.amax(0)``) takes
+# about twice that; the block maxima (N / B rows) and the few rows of blocks that straddle a group boundary
+# are then scatter-reduced. Measured on CPU only (docs/ops.md): the block path is taken on CPU, for at most
+# ``_BLOCK_MAX_CHANNELS`` channels, from ``_BLOCK_MIN_ROWS`` rows, and when straddling blocks hold at most
+# ``_BLOCK_MAX_EDGE`` of the rows; everything else is the plain segment kernel.
+# Block sizes tried, with the measured cost of the (nb, B, C) reduction relative to ``x.sum()`` at C = 64;
+# a row of a straddling block costs about ``_EDGE_COST`` (a gather and a scatter).
+_BLOCK_SIZES = {64: 1.1, 32: 1.17, 16: 1.3}
+_EDGE_COST = 6.0
+_BLOCK_MAX_CHANNELS = 128
+_BLOCK_MIN_ROWS = 4096
+_BLOCK_MAX_EDGE = 0.125
+
+
+@dataclass(frozen=True)
+class _BlockPlan:
+    """How grouped rows split into whole blocks and edge rows (computed once per Groups)."""
+
+    size: int  # B rows per block
+    num_blocks: int  # nb = N // B
+    block_ids: Tensor  # (nb,) group of each block, ``num_groups`` (a spill row) for straddling blocks
+    edge_rows: Tensor  # (E,) rows of straddling blocks and the last N % B rows
+    edge_ids: Tensor  # (E,) their groups
+    identity: bool  # every group is exactly one block (equal group sizes B): the block maxima are the output
+    _expanded: dict[int, tuple[Tensor, Tensor]] = field(default_factory=dict, repr=False, compare=False)
+
+    def expanded(self, c: int) -> tuple[Tensor, Tensor]:
+        e = self._expanded.get(c)
+        if e is None:
+            e = self._expanded[c] = (
+                self.block_ids.unsqueeze(1).expand(-1, c),
+                self.edge_ids.unsqueeze(1).expand(-1, c),
+            )
+        return e
+
+
+def _block_plan(groups: Groups) -> _BlockPlan | None:
+    """The cheapest block split of grouped rows, or None where the plain segment kernel is the better one."""
+    if groups._plan:
+        return groups._plan[0]
+    plan: _BlockPlan | None = None
+    n, m, ids = groups.num_rows, groups.num_groups, groups.ids
+    if groups.sorted_rows and n and ids.device.type == "cpu":
+        counts = groups.counts
+        lo, hi = int(counts.min()), int(counts.max())
+        sizes = dict(_BLOCK_SIZES) if n >= _BLOCK_MIN_ROWS else {}
+        if lo == hi and hi > 1:
+            sizes[hi] = 1.1  # equal group sizes: one block per group, no edges, no scatter (any N)
+        best = float("inf")
+        for b, cost in sizes.items():
+            nb = n // b
+            if nb == 0:
+                continue
+            first, last = ids[0 : nb * b : b], ids[b - 1 : nb * b : b]
+            inside = first == last
+            straddle = (~inside).nonzero().flatten()
+            edge = straddle.numel() * b + (n - nb * b)
+            total = cost * n + _EDGE_COST * edge
+            if edge > n * _BLOCK_MAX_EDGE or total >= best:
+                continue
+            rows = (straddle.unsqueeze(1) * b + torch.arange(b, device=ids.device)).flatten()
+            rows = torch.cat([rows, torch.arange(nb * b, n, device=ids.device)])
+            plan = _BlockPlan(
+                size=b,
+                num_blocks=nb,
+                block_ids=torch.where(inside, first, m),
+                edge_rows=rows,
+                edge_ids=ids[rows],
+                identity=lo == hi == b and nb == m,
+            )
+            best = total
+    groups._plan.append(plan)
+    return plan
+
+
+def _amax_values(values: Tensor, groups: Groups) -> Tensor:
+    """The per-group max without autograd: (N, C) -> (M, C) or (N,) -> (M,), 0 for empty groups."""
+    shape = values.shape
+    m = groups.num_groups
+    if len(shape) == 2:
+        c = shape[1]
+        if c <= _BLOCK_MAX_CHANNELS and groups.sorted_rows:
+            plan = _block_plan(groups)
+            if plan is not None:
+                return _block_amax(values, groups, plan)
+        idx = groups._expanded.get(c)
+        if idx is None:
+            idx = groups._expanded[c] = groups.ids.unsqueeze(1).expand(-1, c)
+        # Every scattered row is overwritten, so only empty groups need the zero start.
+        # (Sizes unpacked: a tuple argument costs about 1.5 us more, a tenth of the smallest calls.)
+        out = values.new_empty(m, c) if groups.all_nonempty else values.new_zeros(m, c)
+        return out.scatter_reduce_(0, idx, values, "amax", include_self=False)
+    out = values.new_empty(m) if groups.all_nonempty else values.new_zeros(m)
+    return out.scatter_reduce_(0, groups.ids, values, "amax", include_self=False)
+
+
+def _block_amax(values: Tensor, groups: Groups, plan: _BlockPlan) -> Tensor:
+    b, nb, c, m = plan.size, plan.num_blocks, values.shape[1], groups.num_groups
+    if not values.is_contiguous():
+        values = values.contiguous()
+    blocks = values[: nb * b].view(nb, b, c).amax(1)
+    if plan.identity:
+        return blocks
+    block_idx, edge_idx = plan.expanded(c)
+    out = values.new_full((m + 1, c), float("-inf"))  # row m collects the straddling blocks
+    out.scatter_reduce_(0, block_idx, blocks, "amax", include_self=True)
+    if plan.edge_rows.numel():
+        edge = torch.index_select(values, 0, plan.edge_rows)
+        out.scatter_reduce_(0, edge_idx, edge, "amax", include_self=True)
+    out = out[:m]
+    if not groups.all_nonempty:
+        out = out.masked_fill((groups.counts == 0).unsqueeze(1), 0.0)
+    return out
+
+
+class _Amax(torch.autograd.Function):
+    """Per-group max with PyTorch's gradient rule (shared evenly by the rows attaining the maximum).
+
+    ``scatter_reduce``'s own backward takes 30-60x its forward on CPU (a full ``scatter`` and four
+    comparisons over (N, C)); this one is a gather, one comparison, one count and a masked gather.
+    """
+
+    @staticmethod
+    def forward(ctx, values: Tensor, groups: Groups) -> Tensor:
+        out = _amax_values(values, groups)
+        ctx.groups = groups
+        ctx.save_for_backward(values, out)
+        return out
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> tuple[Tensor, None]:
+        values, out = ctx.saved_tensors
+        groups: Groups = ctx.groups
+        # Float arithmetic in one (N, C) buffer: on CPU the boolean ops (==, where, masked_fill) run 3-15x
+        # slower than an in-place comparison, and every fresh (N, C) tensor costs page faults.
+        hit = torch.index_select(out, 0, groups.ids).eq_(values)  # 1.0 where a row attains the max, else 0
+        # Ties share the gradient. Without ties (the generic case) each (group, channel) of a non-empty group
+        # has exactly one hit, which one count shows (column sums in float32 are exact below 2**24 rows; a
+        # NaN maximum has no hit and fails it).
+        width = values.shape[1] if values.dim() == 2 else 1
+        nonempty = groups.num_groups if groups.all_nonempty else int((groups.counts > 0).sum())
+        n = hit.shape[0]
+        hits = int(hit.sum(0).sum(dtype=torch.float64)) if n < 2**24 else int(torch.count_nonzero(hit))
+        if hits != nonempty * width:
+            grad = grad / scatter_sum(hit, groups).clamp(min=1)
+        return hit.mul_(torch.index_select(grad, 0, groups.ids)), None
+
+
 def scatter_amax(values: Tensor, groups: Groups) -> Tensor:
     """Per-group maximum without the argmax (the fast path SIR layers use): (N, C) -> (M, C).
 
     Empty groups give 0. Gradient (PyTorch's ``scatter_reduce`` rule): the upstream gradient is shared evenly
-    by the rows that attain the maximum (one row in the generic, tie-free case).
+    by the rows that attain the maximum (one row in the generic, tie-free case). Grouped rows
+    (``groups.sorted_rows``) take the sorted-segment path (block maxima over strided views).
     """
     # The common case checked inline (this runs in every SIR layer, and small inputs are overhead-bound):
     # (N, C) floating point with N == len(ids); anything else takes the full check, which raises clearly.
     if not isinstance(values, Tensor):
         _check(values, groups, "scatter_amax")
     shape = values.shape
-    if len(shape) == 2 and shape[0] == groups.ids.shape[0] and values.is_floating_point():
-        idx = groups._expanded.get(shape[1])
-        if idx is None:
-            idx = groups._expanded[shape[1]] = groups.ids.unsqueeze(1).expand(-1, shape[1])
-        out_shape: tuple[int, ...] = (groups.num_groups, shape[1])
-    else:
+    if not (len(shape) == 2 and shape[0] == groups.ids.shape[0] and values.is_floating_point()):
         _check(values, groups, "scatter_amax")
-        idx, out_shape = groups.ids, (groups.num_groups,)
     if shape[0] == 0:
+        out_shape = (groups.num_groups, shape[1]) if len(shape) == 2 else (groups.num_groups,)
         return values.new_zeros(out_shape) + values.sum() * 0  # keeps the autograd graph for empty inputs
     if values.requires_grad and torch.is_grad_enabled():
-        # PyTorch's backward counts an output start value equal to the maximum as one more tie even with
-        # include_self=False (a group whose maximum is 0 got half its gradient from a zero start): start
-        # from NaN, which equals nothing, and zero the empty groups afterwards.
-        out = values.new_full(out_shape, float("nan")).scatter_reduce_(
-            0, idx, values, "amax", include_self=False
-        )
-        if not groups.all_nonempty:
-            empty = groups.counts == 0
-            out = out.masked_fill(empty.unsqueeze(1) if len(out_shape) == 2 else empty, 0.0)
+        out: Tensor = _Amax.apply(values, groups)
         return out
-    # No gradient: every scattered row is overwritten, so only empty groups need the zero start.
-    # (Sizes unpacked: a tuple argument costs about 1.5 us more, a tenth of the smallest calls.)
-    out = values.new_empty(*out_shape) if groups.all_nonempty else values.new_zeros(*out_shape)
-    return out.scatter_reduce_(0, idx, values, "amax", include_self=False)
+    if len(shape) == 2 and (shape[1] > _BLOCK_MAX_CHANNELS or not groups.sorted_rows):
+        # The plain segment kernel inline (the small shuffled inputs are overhead-bound).
+        c = shape[1]
+        idx = groups._expanded.get(c)
+        if idx is None:
+            idx = groups._expanded[c] = groups.ids.unsqueeze(1).expand(-1, c)
+        out = values.new_empty(groups.num_groups, c) if groups.all_nonempty else values.new_zeros(
+            groups.num_groups, c
+        )
+        return out.scatter_reduce_(0, idx, values, "amax", include_self=False)
+    return _amax_values(values, groups)
 
 
 def _argmax_of(values: Tensor, pooled: Tensor, groups: Groups) -> Tensor:
