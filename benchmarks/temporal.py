@@ -5,11 +5,12 @@ and on the real AV2 pair, with the dynamic / static keep rates from the AV2 flow
 (residual points, max age 2, plus skeleton points of 6 previous frames cropped with the GT boxes as seeds)
 against the 6-frame concatenation.
 
-Part ``models``: trains single-frame FSD, FSD++ (offline predictions of that FSD as seeds) and FSD_6f with the
-same step budget on synthetic logs, then measures accuracy on held-out logs (FSD++ runs as the online stream),
-per-frame latency, input sizes, and recall of emerging objects for max age 1, 2, 3.
+Part ``models``: trains single-frame FSD (as ``fsd demo`` does), FSD++ (offline predictions of that FSD as
+seeds) and FSD_6f with the same step budget on synthetic logs, then runs the three side by side on held-out
+logs (FSD++ as the online stream): accuracy, per-frame latency, input sizes, and recall of emerging objects
+for max age 1, 2, 3. Trained models stay in ``--workdir`` and are reused by a later run.
 
-    python benchmarks/temporal.py [--part residual|models|all] [--steps 300]
+    python benchmarks/temporal.py [--part residual|models|all] [--steps 400] [--workdir DIR]
 """
 
 from __future__ import annotations
@@ -121,28 +122,6 @@ def residual_part(num_logs: int, num_frames: int) -> str:
     )
 
 
-def _evaluate_stream(cfg, model, seed_model, sequences, max_age):  # type: ignore[no-untyped-def]
-    """Run the online stream over every held-out log; -> frames, detections, per-frame stats."""
-    from dataclasses import replace
-
-    from fsd.data.dataset import ClassMap, keep_mapped_boxes
-    from fsd.data.transforms import range_crop
-    from fsd.temporal.stream import Stream
-
-    cmap = ClassMap(cfg.model.class_names, cfg.data.class_map)
-    stream = Stream(model, seed_model, replace(cfg.temporal.stream, max_age=max_age))
-    frames, dets, stats = [], [], []
-    for seq in sequences:
-        for i in range(len(seq)):
-            frame = keep_mapped_boxes(range_crop(seq[i], cfg.data.point_range), cmap)
-            out = stream.step(frame)
-            names = np.array([cmap.model_class(str(c)) for c in frame.class_names], dtype=str).reshape(-1)
-            frames.append(replace(frame, class_names=names))
-            dets.append(out.detections)
-            stats.append(out)
-    return frames, dets, stats
-
-
 def _emerging(frames, dets):  # type: ignore[no-untyped-def]
     from fsd.engine.evaluate import rename_classes, waymo_name
     from fsd.eval.breakdowns import emerging_recall
@@ -157,129 +136,187 @@ def _emerging(frames, dets):  # type: ignore[no-untyped-def]
     return r["EMERGING_TYPE_VEHICLE"].recall, r["EXISTING_TYPE_VEHICLE"].recall
 
 
-def models_part(steps: int, workdir: Path) -> str:
-    from dataclasses import replace
+# The data and the seed FSD are those of `fsd demo --steps STEPS --threads 1` with logs long enough for a
+# temporal model: 16 training logs x 10 sweeps (the demo's 16 worlds, seed 0) and 3 held-out logs x 20 sweeps
+# (seed 1000).
+DEMO_ARGS = ["--frames", "10", "--val-logs", "3", "--val-frames", "20", "--workers", "1", "--keep-data"]
+STEADY_FROM = (
+    6  # sweeps of a log before every model has its full history (N = 6 skeleton sweeps, 5 + 1 concat)
+)
+
+
+def _train_models(steps: int, threads: int, workdir: Path) -> dict[str, float]:
+    """Train (or reuse from ``workdir``) FSD, FSD++ and FSD_6f; -> training minutes per model."""
+    import json
 
     from fsd.cli import main
-    from fsd.data.synthetic import write_dataset
+
+    minutes: dict[str, float] = {}
+    fsd_dir = workdir / "fsd"
+    data = fsd_dir / "data"
+    if not (fsd_dir / "train/last.pt").exists():
+        args = ["demo", "--out", str(fsd_dir), "--steps", str(steps), "--threads", str(threads)]
+        assert main([*args, *DEMO_ARGS, "--budget-minutes", "600"]) == 0
+    minutes["fsd"] = json.loads((fsd_dir / "demo.json").read_text())["timings"]["train_s"] / 60
+    offline = workdir / "offline_train.feather"
+    if not offline.exists():
+        ckpt = str(fsd_dir / "train/last.pt")
+        cmd = [
+            "predict",
+            "small",
+            "--ckpt",
+            ckpt,
+            "--data",
+            str(data),
+            "--split",
+            "train",
+            "--out",
+            str(offline),
+        ]
+        assert main(cmd) == 0
+    # The demo's training settings (fsd.cli.demo: seed, cached sweeps, one loader process) and the same steps.
+    common = [
+        "--data",
+        str(data),
+        "--set",
+        f"train.max_steps={steps}",
+        "--set",
+        "train.device=cpu",
+        "--set",
+        "train.seed=0",
+        "--set",
+        "data.cache=true",
+        "--set",
+        "data.num_workers=1",
+        "--set",
+        "model.point_channels=[x, y, z, intensity, time]",
+    ]
+    runs = {
+        "fsdpp": ["--set", "temporal.input=fsdpp", "--set", f"temporal.offline_predictions={offline}"],
+        "fsd6f": ["--set", "temporal.input=concat", "--set", "temporal.concat_frames=6"],
+    }
+    for name, extra in runs.items():
+        out = workdir / name
+        stamp = out / "train_minutes.txt"
+        if not (out / "last.pt").exists():
+            t0 = time.monotonic()
+            assert main(["train", "small", *common, *extra, "--out", str(out)]) == 0
+            stamp.write_text(f"{(time.monotonic() - t0) / 60:.2f}\n")
+        minutes[name] = float(stamp.read_text()) if stamp.exists() else float("nan")
+    return minutes
+
+
+def models_part(steps: int, threads: int, workdir: Path) -> str:
+    from collections import deque
+    from dataclasses import replace
+
+    from fsd.data.dataset import ClassMap, keep_mapped_boxes
+    from fsd.data.transforms import range_crop
     from fsd.engine.checkpoint import model_from_checkpoint
     from fsd.engine.config import load_run_config
-    from fsd.engine.data import eval_dataset, open_split
-    from fsd.engine.evaluate import run_inference, waymo_metrics
+    from fsd.engine.data import open_split
+    from fsd.engine.evaluate import waymo_metrics
+    from fsd.structures import PointBatch
+    from fsd.temporal.skeleton import select_seed_boxes
+    from fsd.temporal.stream import TIME_CHANNEL, Stream
 
-    data = workdir / "data"
-    world = WorldConfig.cpu_demo(40.0)
-    write_dataset(data, "train", 6, 20, seed=0, config=world, progress=print)
-    write_dataset(data, "val", 2, 20, seed=1000, config=world, progress=print)
-    common = ["--data", str(data), "--set", f"train.max_steps={steps}", "--set", "train.device=cpu"]
-    temporal = ["--set", "model.point_channels=[x, y, z, intensity, time]"]
-    t0 = time.monotonic()
-    assert main(["train", "small", *common, "--out", str(workdir / "fsd")]) == 0
-    offline = workdir / "offline_train.feather"
-    assert (
-        main(
-            [
-                "predict",
-                "small",
-                "--ckpt",
-                str(workdir / "fsd/last.pt"),
-                "--data",
-                str(data),
-                "--split",
-                "train",
-                "--out",
-                str(offline),
-            ]
-        )
-        == 0
-    )
-    assert (
-        main(
-            [
-                "train",
-                "small",
-                *common,
-                *temporal,
-                "--out",
-                str(workdir / "fsdpp"),
-                "--set",
-                "temporal.input=fsdpp",
-                "--set",
-                f"temporal.offline_predictions={offline}",
-            ]
-        )
-        == 0
-    )
-    assert (
-        main(
-            [
-                "train",
-                "small",
-                *common,
-                *temporal,
-                "--out",
-                str(workdir / "fsd6f"),
-                "--set",
-                "temporal.input=concat",
-                "--set",
-                "temporal.concat_frames=6",
-            ]
-        )
-        == 0
-    )
-    train_s = time.monotonic() - t0
+    minutes = _train_models(steps, threads, workdir)
+    data = workdir / "fsd/data"
+    fsd, fsd_ck = model_from_checkpoint(workdir / "fsd/train/last.pt")
+    fsd6f, f6_ck = model_from_checkpoint(workdir / "fsd6f/last.pt")
+    fsdpp, pp_ck = model_from_checkpoint(workdir / "fsdpp/last.pt")
+    cfg = load_run_config("small", [f"data.root={data}"])
+    cmap = ClassMap(fsd_ck.model.class_names, cfg.data.class_map)
+    channels = tuple(fsd_ck.model.point_channels)
+    stream_cfg = pp_ck.temporal.stream
+    ages = (1, 2, 3)
+    names = ["FSD (single sweep)", "FSD_6f (6-sweep concat)"] + [f"FSD++ stream (max age {a})" for a in ages]
 
-    val = open_split(data, "val")
-    rows = []
+    def batch(points: torch.Tensor, chans: tuple[str, ...]) -> PointBatch:
+        return PointBatch(points, torch.zeros(points.shape[0], dtype=torch.long), 1, chans)
+
+    frames: list[Frame] = []
+    dets: dict[str, list] = {n: [] for n in names}  # type: ignore[type-arg]
+    latency: dict[str, list[float]] = {n: [] for n in names}
+    points: dict[str, list[int]] = {n: [] for n in names}
+    stages: dict[int, list[dict[str, float]]] = {a: [] for a in ages}
+    parts: dict[int, list[tuple[int, int, int, int, int]]] = {a: [] for a in ages}
+    for seq in open_split(data, "val"):
+        streams = {a: Stream(fsdpp, fsd, replace(stream_cfg, max_age=a), keep_inputs=True) for a in ages}
+        previous: deque[TimedPoints] = deque(maxlen=5)
+        for i in range(len(seq)):
+            frame = keep_mapped_boxes(range_crop(seq[i], cfg.data.point_range), cmap)
+            gt_names = np.array([cmap.model_class(str(c)) for c in frame.class_names], dtype=str).reshape(-1)
+            frames.append(replace(frame, class_names=gt_names))
+            cols = [frame.channels.index(c) for c in channels]
+            current = TimedPoints(
+                torch.from_numpy(np.ascontiguousarray(frame.points[:, cols])),
+                frame.city_T_ego,
+                frame.timestamp_ns,
+            )
+            steady = i >= STEADY_FROM
+            # One sweep, all models back to back (same machine state); each timed from the sweep in memory.
+            with torch.no_grad():
+                t0 = time.perf_counter()
+                d = fsd.predict(batch(current.points, channels))[0]
+                ms = (time.perf_counter() - t0) * 1e3
+                dets[names[0]].append(d)
+                if steady:
+                    latency[names[0]].append(ms)
+                    points[names[0]].append(int(current.points.shape[0]))
+                t0 = time.perf_counter()
+                concat = concat_frames(current, list(previous)[::-1])
+                d = fsd6f.predict(batch(concat, (*channels, TIME_CHANNEL)))[0]
+                ms = (time.perf_counter() - t0) * 1e3
+                dets[names[1]].append(d)
+                if steady:
+                    latency[names[1]].append(ms)
+                    points[names[1]].append(int(concat.shape[0]))
+            previous.append(current)
+            for a, name in zip(ages, names[2:]):
+                out = streams[a].step(frame)
+                dets[name].append(out.detections)
+                if steady:
+                    latency[name].append(out.latency_ms["total"])
+                    points[name].append(out.num_input_points)
+                    stages[a].append(out.latency_ms)
+                    inp = out.super_sparse
+                    assert inp is not None
+                    d = out.detections
+                    seeds = select_seed_boxes(
+                        d.boxes,
+                        d.scores,
+                        d.labels,
+                        stream_cfg.skeleton_score_threshold,
+                        stream_cfg.skeleton_nms_iou,
+                    )
+                    parts[a].append(
+                        (
+                            inp.num_residual,
+                            inp.num_past_residual,
+                            inp.num_skeleton,
+                            inp.num_padding,
+                            int(seeds.shape[0]),
+                        )
+                    )
+
     ap_key = "OBJECT_TYPE_TYPE_VEHICLE_LEVEL_1"
-
-    def timed_inference(name: str, ckpt: Path, overrides: list[str]) -> None:
-        model, ck = model_from_checkpoint(ckpt)
-        cfg = replace(load_run_config("small", [f"data.root={data}", *overrides]), model=ck.model)
-        ds = eval_dataset(cfg, val)
-        times: list[float] = []
-        sizes: list[int] = []
-
-        def progress(done: int, total: int) -> None:
-            times.append(time.perf_counter())
-
-        start = time.perf_counter()
-        frames, dets = run_inference(model, ds, cfg.model.point_channels, "cpu", 1, progress)
-        lat = np.diff([start, *times]) * 1e3
-        sizes = [f.num_points for f in frames]
-        m = waymo_metrics(frames, dets) or {}
-        emerging, existing = _emerging(frames, dets)
+    med = {n: float(np.median(latency[n])) for n in names}
+    concat_pts = float(np.median(points[names[1]]))
+    rows = []
+    for n in names:
+        m = waymo_metrics(frames, dets[n]) or {}
+        emerging, existing = _emerging(frames, dets[n])
+        p = float(np.median(points[n]))
         rows.append(
             [
-                name,
+                n,
                 f"{m.get(ap_key, {}).get('AP', 0.0):.3f}",
-                f"{np.median(lat):.0f}",
-                int(np.median(sizes)),
-                f"{emerging:.3f}",
-                f"{existing:.3f}",
-            ]
-        )
-
-    timed_inference("FSD (single sweep)", workdir / "fsd/last.pt", [])
-    timed_inference(
-        "FSD_6f (6-sweep concat)",
-        workdir / "fsd6f/last.pt",
-        ["temporal.input=concat", "temporal.concat_frames=6", "model.point_channels=[x,y,z,intensity,time]"],
-    )
-    model, ck = model_from_checkpoint(workdir / "fsdpp/last.pt")
-    seed_model, _ = model_from_checkpoint(workdir / "fsd/last.pt")
-    cfg = replace(load_run_config("small", [f"data.root={data}"]), model=ck.model, temporal=ck.temporal)
-    for age in (1, 2, 3):
-        frames, dets, stats = _evaluate_stream(cfg, model, seed_model, val, age)
-        steady = [s for s in stats if not s.is_seed]
-        m = waymo_metrics(frames, dets) or {}
-        emerging, existing = _emerging(frames, dets)
-        rows.append(
-            [
-                f"FSD++ stream (max age {age})",
-                f"{m.get(ap_key, {}).get('AP', 0.0):.3f}",
-                f"{np.median([s.latency_ms['total'] for s in steady]):.0f}",
-                int(np.median([s.num_input_points for s in steady])),
+                f"{med[n]:.0f}",
+                f"{med[n] / med[names[0]]:.2f}",
+                f"{med[n] / med[names[1]]:.2f}",
+                int(p),
+                f"{p / concat_pts:.2f}",
                 f"{emerging:.3f}",
                 f"{existing:.3f}",
             ]
@@ -289,35 +326,103 @@ def models_part(steps: int, workdir: Path) -> str:
             "model",
             "Vehicle L1 AP (IoU 0.7)",
             "median latency (ms)",
+            "vs FSD",
+            "vs FSD_6f",
             "median input points",
+            "vs 6f input",
             "emerging recall (first 3 sweeps)",
             "existing recall",
         ],
         rows,
     )
+    stage_rows = []
+    for a in ages:
+        st = {
+            k: float(np.median([s.get(k, 0.0) for s in stages[a]])) for k in ("input", "detector", "skeleton")
+        }
+        pr = np.median(np.array(parts[a]), axis=0)
+        stage_rows.append(
+            [
+                f"max age {a}",
+                f"{st['input']:.0f}",
+                f"{st['detector']:.0f}",
+                f"{st['skeleton']:.0f}",
+                *(int(x) for x in pr),
+            ]
+        )
+    stage_table = markdown_table(
+        [
+            "FSD++ stream",
+            "input building ms",
+            "detector ms",
+            "skeleton sampling ms",
+            "residual pts",
+            "past residual pts",
+            "skeleton pts",
+            "padding pts",
+            "seed boxes",
+        ],
+        stage_rows,
+    )
+    n_steady = len(latency[names[0]])
+    sc = stream_cfg
+    demo_cmd = f"fsd demo --steps {steps} --threads {threads} {' '.join(DEMO_ARGS)}"
+    training = " ".join(
+        [
+            f"Training: the packaged small preset (`src/fsd/configs/small.yaml`), {steps} steps of batch 2",
+            f"per model, 1 torch thread. FSD is `{demo_cmd}` (16 synthetic logs x 10 sweeps, 40 m range,",
+            f"copy-paste on); FSD++ (max age {sc.max_age}, trained on offline predictions of that FSD on the",
+            "training split) and FSD_6f (6 sweeps concatenated) train on the same sweeps with the demo's",
+            "settings and copy-paste off (multi-sweep inputs). Training minutes:",
+            f"FSD {minutes['fsd']:.1f}, FSD++ {minutes['fsdpp']:.1f}, FSD_6f {minutes['fsd6f']:.1f}",
+            "(shared machine). Evaluation: 3 held-out logs x 20 sweeps (seed 1000), every sweep (the",
+            "FSD++ stream is seeded by the FSD on the first sweep of a log); Waymo matching; recall at score",
+            "0.3, an object is emerging in the first 3 sweeps of its track when the track starts after the",
+            f"log's first sweep. The max-age rows run one FSD++ model (trained at max age {sc.max_age}; the",
+            "paper trains one per age).",
+        ]
+    )
+    timing = " ".join(
+        [
+            f"Latency and input points: medians over the {n_steady} sweeps with full history (index >=",
+            f"{STEADY_FROM} in each log). All models run one after the other on each sweep in one process",
+            "(1 torch thread), each timed from the sweep in memory to its detections: FSD_6f includes moving",
+            "and concatenating the 5 cached previous sweeps, FSD++ the whole stream step (residual points,",
+            "input assembly, detector, skeleton sampling for the next steps). Stream settings:",
+            f"B = {sc.base_frames}, N = {sc.skeleton_frames}, s = {sc.cell_size}, skeleton points",
+            f"{sc.skeleton.mode} with N_T = {sc.skeleton.max_points_per_box} in seed boxes enlarged by",
+            f"{sc.skeleton.enlarge:g} m per side; seed boxes: score > {sc.skeleton_score_threshold:g},",
+            f"class-wise rotated NMS {sc.skeleton_nms_iou} (the release's seeds are its FSD's final",
+            "detections: NMS 0.25, score > 0.1). Targets: FSD++ input <= 0.25x the 6-frame concatenation,",
+            "latency <= 1.2x FSD and <= 0.65x FSD_6f, AP >= FSD.",
+        ]
+    )
     return (
-        f"Small CPU config, {steps} training steps per model on 6 synthetic logs x 20 sweeps (40 m range), "
-        f"held-out 2 logs x 20 sweeps; training took {train_s / 60:.1f} min in all. FSD++ is trained with "
-        f"max age 2 on offline predictions of the FSD above and run as the online stream seeded by it; the "
-        f"max-age rows reuse one FSD++ model (the paper trains one per age). Recall at score 0.3, Waymo "
-        f"matching; an object is emerging in the first 3 sweeps of its track when the track starts after the "
-        f"log's first sweep.\n\n{table}"
+        f"{training}\n\n{timing}\n\n{table}\n\n"
+        f"FSD++ stream per stage and input parts (medians over the same sweeps):\n\n{stage_table}"
     )
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--part", choices=("residual", "models", "all"), default="residual")
-    ap.add_argument("--steps", type=int, default=300, help="training steps per model (part models)")
+    ap.add_argument("--steps", type=int, default=400, help="training steps per model (part models)")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    ap.add_argument(
+        "--workdir",
+        type=Path,
+        default=Path(tempfile.gettempdir()) / "fsd_temporal_bench",
+        help="data and trained models (part models); existing checkpoints are reused",
+    )
     ap.add_argument("--logs", type=int, default=3, help="synthetic logs for part residual")
     ap.add_argument("--frames", type=int, default=12, help="sweeps per synthetic log for part residual")
     args = ap.parse_args()
+    torch.set_num_threads(args.threads)
     if args.part in ("residual", "all"):
         text = residual_part(args.logs, args.frames)
         print(text)
         write_section("FSD++ residual points and input size", text)
     if args.part in ("models", "all"):
-        with tempfile.TemporaryDirectory() as tmp:
-            text = models_part(args.steps, Path(tmp))
+        text = models_part(args.steps, args.threads, args.workdir)
         print(text)
         write_section("FSD++ accuracy, latency and max age", text)

@@ -57,10 +57,11 @@ def test_stream_keep_inputs_splits_the_super_sparse_input() -> None:
         assert (a.num_input_points, a.num_residual_points) == (b.num_input_points, b.num_residual_points)
         assert a.super_sparse is None and a.skeleton_points is None
         assert b.skeleton_points is not None
-        # Skeleton points sampled this step: raw points (own frame) inside the box enlarged by 1 m, <= 128.
+        # Skeleton points sampled this step: raw points (own frame) inside the box enlarged by 1 m on every
+        # side (the release's enlarged_box(1.0)), at most 128.
         sk = b.skeleton_points.numpy()
         assert 0 < len(sk) <= 128
-        assert (np.abs(sk[:, :2] - CAR[0, :2]) <= CAR[0, 3:5] / 2 + 0.5 + 1e-5).all()
+        assert (np.abs(sk[:, :2] - CAR[0, :2]) <= CAR[0, 3:5] / 2 + 1.0 + 1e-5).all()
         if i == 0:
             assert b.is_seed and b.super_sparse is None
             with pytest.raises(ValueError, match="no FSD\\+\\+ input"):

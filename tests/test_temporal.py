@@ -32,8 +32,11 @@ def _av2_pose(log, ts):
 def _set_difference_reference(cur, bases, cell, lo):
     """Slow reference: a current point is residual when its cell key is in no base frame (np.isin on keys)."""
 
+    inv = (1.0 / np.asarray(cell, dtype=np.float64)).astype(np.float32)
+
     def keys(p):
-        q = np.floor((p - lo) / cell).astype(np.int64)
+        # As fsd.ops.rpp.cell_keys: float32 (p - lo) times the inverse cell size, then floor.
+        q = np.floor((p - lo) * inv).astype(np.int64)
         return q[:, 0] * 10_000_000_000 + q[:, 1] * 100_000 + q[:, 2]
 
     base_keys = np.concatenate([keys(b) for b in bases])
@@ -56,13 +59,16 @@ def test_residual_points_on_real_av2_pair(av2_log):
     print(f"residual rate: dynamic {dyn_rate:.3f}, static {static_rate:.3f}, overall {keep.mean():.3f}")
     assert static_rate < 0.25  # most static points are removed
     assert dyn_rate > 3 * static_rate  # moving points are kept at a far higher rate
-    # Exactly the set-difference on quantized keys (same cell origin as residual_mask's default range).
-    allp = np.concatenate([p0, base.numpy()])
-    lo = allp.min(0) - np.array(cell, dtype=np.float32)
+    # Exactly the set-difference on quantized keys (same cell origin as residual_mask's default range: the
+    # current sweep's bounding box padded by one cell).
+    lo = p0.min(0) - np.array(cell, dtype=np.float32)
     ref = _set_difference_reference(p0, [base.numpy()], np.array(cell, dtype=np.float32), lo)
     assert (
         ref != keep
     ).mean() < 1e-4  # float32 rounding of the cell origin may move a handful of boundary points
+    # The dense occupancy array and the hash table of fsd.ops.rpp give the same mask.
+    hashed = residual_mask(torch.from_numpy(p0), [base], cell, method="hash").numpy()
+    assert np.array_equal(hashed, keep)
 
 
 def test_skeleton_sampling_modes():
@@ -204,3 +210,54 @@ def test_stream_rejects_missing_channel(bad):
     stream = Stream(_OracleDetector(None), _OracleDetector(None))
     with pytest.raises(KeyError, match="intensity"):
         stream.step(f)
+
+
+def test_skeleton_crop_matches_dense_reference_and_first_box_caps():
+    from fsd.ops.points_in_boxes import points_in_boxes_first
+
+    g = torch.Generator().manual_seed(1)
+    pts = torch.cat(
+        [torch.rand(20000, 3, generator=g) * torch.tensor([120.0, 120.0, 4.0]) - 60, torch.rand(20000, 1)], 1
+    )
+    k = 40
+    boxes = torch.cat(
+        [
+            torch.rand(k, 2, generator=g) * 100 - 50,
+            torch.zeros(k, 1),
+            torch.rand(k, 3, generator=g) * torch.tensor([10.0, 3.0, 2.0]) + 0.5,
+            torch.rand(k, 1, generator=g) * 6.3,
+        ],
+        1,
+    )
+    boxes[1] = boxes[0]  # a duplicate: its points belong to box 0 only
+    cfg = SkeletonConfig("none", enlarge=0.5)
+    enlarged = boxes.clone()
+    enlarged[:, 3:6] += 1.0  # 0.5 m on every side
+    ref_first = points_in_boxes_first(pts[:, :3], enlarged)
+    everything = sample_skeleton_points(pts, boxes, cfg)
+    assert torch.equal(everything, pts[ref_first >= 0])  # the BEV pre-filter loses no point
+    rnd = sample_skeleton_points(pts, boxes, SkeletonConfig("random", 16, enlarge=0.5), g)
+    per_box = torch.bincount(points_in_boxes_first(rnd[:, :3], enlarged), minlength=k)
+    full = torch.bincount(ref_first[ref_first >= 0], minlength=k)
+    assert torch.equal(per_box, torch.clamp(full, max=16))
+    assert per_box[1] == 0 and full[1] == 0
+
+
+def test_select_seed_boxes_threshold_and_nms():
+    from fsd.temporal.skeleton import select_seed_boxes
+
+    boxes = torch.tensor(
+        [
+            [0.0, 0, 0, 4, 2, 1.5, 0],
+            [0.2, 0, 0, 4, 2, 1.5, 0],  # overlaps the first (same class): suppressed
+            [0.2, 0, 0, 4, 2, 1.5, 0],  # same place, another class: kept
+            [10.0, 0, 0, 4, 2, 1.5, 0],
+            [20.0, 0, 0, 4, 2, 1.5, 0],  # below the score threshold
+        ]
+    )
+    scores = torch.tensor([0.9, 0.8, 0.7, 0.5, 0.05])
+    labels = torch.tensor([0, 0, 1, 0, 0])
+    out = select_seed_boxes(boxes, scores, labels, 0.1, 0.25)
+    assert torch.equal(out, boxes[[0, 2, 3]])
+    assert torch.equal(select_seed_boxes(boxes, scores, labels, 0.1, None), boxes[:4])
+    assert select_seed_boxes(boxes[:0], scores[:0], labels[:0], 0.1, 0.25).shape == (0, 7)

@@ -1,8 +1,13 @@
 """Skeleton point sampling (paper Sec. 4.2): keep a few points inside previously predicted boxes.
 
-Points inside the boxes (enlarged by ``enlarge`` metres in total per dimension) are reduced per box by random
-sampling or farthest point sampling with a cap of ``max_points_per_box`` points, or by voxel sampling (dynamic
-voxelization then the mean point per voxel).
+Points inside the boxes (enlarged by ``enlarge`` metres on every side, as the release's ``enlarged_box``)
+are reduced per box by random sampling or farthest point sampling with a cap of ``max_points_per_box``
+points, or by voxel sampling (dynamic voxelization then the mean point per voxel). A point inside several
+boxes belongs to the first of them (as the release's ``points_in_boxes``): it counts against one box's cap.
+
+Which predictions seed the crops is :func:`select_seed_boxes`: the release crops with its detector's final
+output (class-wise rotated NMS at IoU 0.25, score > 0.1); a detector that outputs without that NMS (our small
+preset) gets it here, so that duplicates of one object do not each add ``max_points_per_box`` points.
 """
 
 from __future__ import annotations
@@ -12,7 +17,7 @@ from typing import Literal
 
 import torch
 
-from fsd.ops.points_in_boxes import points_in_boxes_pairs
+from fsd.ops.iou3d import batched_nms_rotated
 
 SamplingMode = Literal["random", "fps", "voxel", "none"]
 
@@ -23,7 +28,8 @@ class SkeletonConfig:
 
     mode:               random (paper default), fps, voxel, or none (all points in the boxes).
     max_points_per_box: N_T, the cap for random and fps (paper: 128).
-    enlarge:            metres added to each box's length, width and height before cropping (paper: 1.0).
+    enlarge:            metres added on every side of a box before cropping (release: 1.0, so a box grows
+                        by 2 m in length, width and height).
     voxel_size:         metres, for voxel sampling.
     """
 
@@ -33,10 +39,84 @@ class SkeletonConfig:
     voxel_size: tuple[float, float, float] = (0.2, 0.2, 0.2)
 
 
+def select_seed_boxes(
+    boxes: torch.Tensor,
+    scores: torch.Tensor,
+    labels: torch.Tensor | None,
+    score_threshold: float,
+    nms_iou: float | None,
+) -> torch.Tensor:
+    """The predictions that seed skeleton points: score > ``score_threshold``, then class-wise rotated BEV NMS
+    at ``nms_iou`` (None: no NMS). boxes (K, 7+) float, scores (K,), labels (K,) int or None (one class).
+
+    Returns (K', 7) float boxes, highest score first. The release's seeds are its FSD's final detections
+    (rotated NMS 0.25, score > 0.1); its optional ``pre_score_thr`` must equal that test threshold.
+    """
+    keep = scores > score_threshold
+    boxes, scores = boxes[keep, :7], scores[keep]
+    if nms_iou is None or boxes.shape[0] < 2:
+        return boxes[torch.argsort(scores, descending=True, stable=True)]
+    labels = torch.zeros_like(scores, dtype=torch.long) if labels is None else labels[keep].long()
+    return boxes[batched_nms_rotated(boxes, scores, labels, nms_iou)]
+
+
 def _enlarged(boxes: torch.Tensor, enlarge: float) -> torch.Tensor:
     out = boxes[:, :7].clone()
-    out[:, 3:6] += enlarge
+    out[:, 3:6] += 2 * enlarge
     return out
+
+
+def _first_box(xyz: torch.Tensor, boxes: torch.Tensor, cell: float = 1.0) -> torch.Tensor:
+    """(N,) int64: index of the first box containing each point (-1: none), the convention of
+    ``fsd.ops.points_in_boxes.points_in_boxes_first`` (boundaries inside).
+
+    xyz (N, 3) metres, boxes (K, 7+). Only (point, box) pairs that share a BEV cell of the square around the
+    box's bounding circle are tested, so the cost follows the points near boxes, not N x K: a sweep has ~35k
+    points and an under-trained detector hundreds of boxes, of which the dense test spent ~0.1 s per sweep.
+    """
+    n, k = xyz.shape[0], boxes.shape[0]
+    out = torch.full((n,), -1, dtype=torch.long, device=xyz.device)
+    if n == 0 or k == 0:
+        return out
+    r = 0.5 * torch.hypot(boxes[:, 3], boxes[:, 4])
+    lo = boxes[:, :2] - r[:, None]
+    hi = boxes[:, :2] + r[:, None]
+    origin = lo.min(0).values
+    # Coarser cells when the boxes are spread far apart: the grid stays below ~4M cells.
+    cell = max(cell, float((hi.max(0).values - origin).max()) / 2048.0)
+    ilo = torch.floor((lo - origin) / cell).long()
+    span = torch.floor((hi - origin) / cell).long() - ilo + 1
+    dims_y = int((ilo[:, 1] + span[:, 1]).max())
+    dims_x = int((ilo[:, 0] + span[:, 0]).max())
+    # (cell, box) entries, sorted by cell.
+    counts = span[:, 0] * span[:, 1]
+    box_of = torch.repeat_interleave(torch.arange(k, device=xyz.device), counts)
+    local = torch.arange(int(counts.sum()), device=xyz.device) - (torch.cumsum(counts, 0) - counts)[box_of]
+    entry_cell = (
+        (ilo[box_of, 0] + local % span[box_of, 0]) * dims_y + ilo[box_of, 1] + local // span[box_of, 0]
+    )
+    entry_cell, order = torch.sort(entry_cell, stable=True)
+    entry_box = box_of[order]
+    # Points -> their cell's range of entries -> candidate pairs.
+    p = torch.floor((xyz[:, :2] - origin) / cell).long()
+    on_grid = (p[:, 0] >= 0) & (p[:, 0] < dims_x) & (p[:, 1] >= 0) & (p[:, 1] < dims_y)
+    pidx = torch.nonzero(on_grid).flatten()
+    pcell = p[pidx, 0] * dims_y + p[pidx, 1]
+    first = torch.searchsorted(entry_cell, pcell)
+    num = torch.searchsorted(entry_cell, pcell, right=True) - first
+    pair_point = torch.repeat_interleave(pidx, num)
+    start = torch.repeat_interleave(first - (torch.cumsum(num, 0) - num), num)
+    pair_box = entry_box[start + torch.arange(pair_point.shape[0], device=xyz.device)]
+    # The exact test on the candidate pairs: the point in the box frame (rotated by -yaw about the centre).
+    b = boxes[pair_box]
+    d = xyz[pair_point] - b[:, :3]
+    c, s = torch.cos(b[:, 6]), torch.sin(b[:, 6])
+    inside = (d[:, 0] * c + d[:, 1] * s).abs() <= b[:, 3] / 2
+    inside &= (d[:, 1] * c - d[:, 0] * s).abs() <= b[:, 4] / 2
+    inside &= d[:, 2].abs() <= b[:, 5] / 2
+    big = torch.full((n,), k, dtype=torch.long, device=xyz.device)
+    big.scatter_reduce_(0, pair_point[inside], pair_box[inside], reduce="amin")
+    return torch.where(big < k, big, out)
 
 
 def _rank_within_group(group: torch.Tensor, key: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -86,18 +166,20 @@ def sample_skeleton_points(
     """Skeleton points of one sweep.
 
     points: (N, 3 + C) float, x/y/z in metres first, in the frame of ``boxes``.
-    boxes:  (K, 7+) predicted boxes (x, y, z, l, w, h, yaw).
-    Returns (S, 3 + C): a point inside several boxes is kept at most once (voxel mode returns voxel means).
+    boxes:  (K, 7+) predicted boxes (x, y, z, l, w, h, yaw), already selected (:func:`select_seed_boxes`).
+    Returns (S, 3 + C) in the order of ``points``; each point at most once (voxel mode returns voxel means).
     """
     if points.shape[0] == 0 or boxes.shape[0] == 0:
         return points[:0]
-    point_idx, box_idx = points_in_boxes_pairs(points[:, :3], _enlarged(boxes, config.enlarge))
+    first_box = _first_box(points[:, :3], _enlarged(boxes, config.enlarge))
+    point_idx = torch.nonzero(first_box >= 0).flatten()
+    box_idx = first_box[point_idx]
     if point_idx.numel() == 0:
         return points[:0]
     if config.mode == "none":
-        return points[torch.unique(point_idx)]
+        return points[point_idx]
     if config.mode == "voxel":
-        inside = points[torch.unique(point_idx)]
+        inside = points[point_idx]
         size = torch.tensor(config.voxel_size, dtype=inside.dtype, device=inside.device)
         cells = torch.floor(inside[:, :3] / size).long()
         _, voxel = torch.unique(cells, dim=0, return_inverse=True)
@@ -111,8 +193,8 @@ def sample_skeleton_points(
         key = torch.rand(point_idx.shape[0], generator=generator, device="cpu").to(points.device)
         order, rank = _rank_within_group(box_idx, key)
         keep = order[rank < config.max_points_per_box]
-        return points[torch.unique(point_idx[keep])]
+        return points[torch.sort(point_idx[keep]).values]
     if config.mode == "fps":
         picked = _farthest_point_sampling(points[point_idx, :3], box_idx, config.max_points_per_box)
-        return points[torch.unique(point_idx[picked])]
+        return points[torch.sort(point_idx[picked]).values]
     raise ValueError(f"unknown skeleton sampling mode {config.mode!r}; use random, fps, voxel or none")

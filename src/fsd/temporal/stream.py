@@ -17,7 +17,7 @@ import torch
 
 from fsd.structures.batch import Detections, PointBatch
 from fsd.structures.frame import Frame
-from fsd.temporal.skeleton import SkeletonConfig, sample_skeleton_points
+from fsd.temporal.skeleton import SkeletonConfig, sample_skeleton_points, select_seed_boxes
 from fsd.temporal.super_sparse import SuperSparseInput, TimedPoints, build_super_sparse_input
 
 TIME_CHANNEL = "time"
@@ -38,7 +38,10 @@ class StreamConfig:
     max_age:            M, steps whose residual points are fed in (the current one included).
     cell_size:          RPP quantization s, metres.
     point_channels:     channels taken from each frame (the FSD++ model gets these plus "time").
-    skeleton_score_threshold: predictions below it do not seed skeleton points.
+    skeleton_score_threshold: only predictions scoring above it seed skeleton points (release: its FSD's test
+                        score threshold 0.1, i.e. every box it outputs).
+    skeleton_nms_iou:   class-wise rotated NMS on those seeds (release: its detector's output NMS, 0.25; None:
+                        off). A detector whose output already went through that NMS loses nothing here.
     keyframe_interval:  run the seed detector every K sweeps (None: only at the start of a log).
     max_gap_s:          a larger gap between consecutive sweeps resets the state.
     seed_drop_fraction / seed_insert_fraction: perturb seed boxes (the paper's seed robustness study).
@@ -52,6 +55,7 @@ class StreamConfig:
     point_channels: tuple[str, ...] = ("x", "y", "z", "intensity")
     skeleton: SkeletonConfig = field(default_factory=SkeletonConfig)
     skeleton_score_threshold: float = 0.1
+    skeleton_nms_iou: float | None = 0.25
     keyframe_interval: int | None = None
     max_gap_s: float = 0.5
     seed_drop_fraction: float = 0.0
@@ -219,8 +223,10 @@ class Stream:
                 latency["detector"] = (time.perf_counter() - t1) * 1e3
                 residual, num_input, num_residual = inp.residual, int(inp.points.shape[0]), inp.num_residual
             t1 = time.perf_counter()
-            confident = dets.boxes[dets.scores >= c.skeleton_score_threshold]
-            skeleton = sample_skeleton_points(points, confident, c.skeleton, self._gen)
+            seeds = select_seed_boxes(
+                dets.boxes, dets.scores, dets.labels, c.skeleton_score_threshold, c.skeleton_nms_iou
+            )
+            skeleton = sample_skeleton_points(points, seeds, c.skeleton, self._gen)
             latency["skeleton"] = (time.perf_counter() - t1) * 1e3
         self._raw.append(TimedPoints(points[:, :3], frame.city_T_ego, frame.timestamp_ns))
         self._skeletons.append(TimedPoints(skeleton, frame.city_T_ego, frame.timestamp_ns))

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from fsd.structures.se3 import inverse_se3
 from fsd.temporal.residual import residual_mask, to_current_frame
 
 
@@ -46,12 +47,25 @@ class SuperSparseInput:
 
 
 def _moved(part: TimedPoints, city_T_current: NDArray[np.float64], now_ns: int) -> torch.Tensor:
-    pts = part.points
-    xyz = to_current_frame(pts[:, :3], part.city_T_ego, city_T_current)
-    dt = torch.full(
-        (pts.shape[0], 1), (part.timestamp_ns - now_ns) * 1e-9, dtype=pts.dtype, device=pts.device
+    out = torch.empty(
+        (part.points.shape[0], part.points.shape[1] + 1), dtype=part.points.dtype, device=part.points.device
     )
-    return torch.cat([xyz, pts[:, 3:], dt], dim=1)
+    _move_into(out, part, city_T_current, inverse_se3(city_T_current), now_ns)
+    return out
+
+
+def _move_into(
+    out: torch.Tensor,
+    part: TimedPoints,
+    city_T_current: NDArray[np.float64],
+    current_T_city: NDArray[np.float64],
+    now_ns: int,
+) -> None:
+    """Write ``part`` moved into the current frame, its other channels and its time offset into ``out``."""
+    pts = part.points
+    out[:, :3] = to_current_frame(pts[:, :3], part.city_T_ego, city_T_current, current_T_city)
+    out[:, 3:-1] = pts[:, 3:]
+    out[:, -1] = (part.timestamp_ns - now_ns) * 1e-9
 
 
 def build_super_sparse_input(
@@ -71,36 +85,54 @@ def build_super_sparse_input(
                      (the release does this: sparse convolution on a nearly empty input is degenerate).
     """
     pose, now = current.city_T_ego, current.timestamp_ns
+    cur_T_city = inverse_se3(pose)
     cur = current.points
-    bases = [to_current_frame(b.points[:, :3], b.city_T_ego, pose) for b in base_frames]
+    bases = [to_current_frame(b.points[:, :3], b.city_T_ego, pose, cur_T_city) for b in base_frames]
     keep = residual_mask(cur[:, :3], bases, cell_size)
     residual = cur[keep]
-    zeros = torch.zeros((residual.shape[0], 1), dtype=cur.dtype, device=cur.device)
-    parts = [torch.cat([residual, zeros], dim=1)]
-    past_res = [_moved(p, pose, now) for p in past_residuals]
-    skel = [_moved(p, pose, now) for p in past_skeletons]
-    parts += past_res + skel
-    total = sum(int(p.shape[0]) for p in parts)
-    padding = 0
+    num_res = int(residual.shape[0])
+    num_past = sum(int(p.points.shape[0]) for p in past_residuals)
+    num_skel = sum(int(p.points.shape[0]) for p in past_skeletons)
+    total = num_res + num_past + num_skel
+    extra = cur[:0]
     if total < min_points and cur.shape[0] > 0:
         extra = cur[~keep][: min_points - total]
-        padding = int(extra.shape[0])
-        parts.append(torch.cat([extra, torch.zeros((padding, 1), dtype=cur.dtype, device=cur.device)], dim=1))
+    # One output tensor, each part written in place (no per-part concatenation).
+    out = torch.empty((total + extra.shape[0], cur.shape[1] + 1), dtype=cur.dtype, device=cur.device)
+    out[:num_res, :-1] = residual
+    out[:num_res, -1] = 0.0
+    row = num_res
+    for part in (*past_residuals, *past_skeletons):
+        n = int(part.points.shape[0])
+        _move_into(out[row : row + n], part, pose, cur_T_city, now)
+        row += n
+    out[row:, :-1] = extra
+    out[row:, -1] = 0.0
     return SuperSparseInput(
-        points=torch.cat(parts, dim=0),
+        points=out,
         residual=residual,
-        num_residual=int(residual.shape[0]),
-        num_skeleton=sum(int(p.shape[0]) for p in skel),
-        num_past_residual=sum(int(p.shape[0]) for p in past_res),
-        num_padding=padding,
+        num_residual=num_res,
+        num_skeleton=num_skel,
+        num_past_residual=num_past,
+        num_padding=int(extra.shape[0]),
     )
 
 
 def concat_frames(current: TimedPoints, previous: SequenceABC[TimedPoints]) -> torch.Tensor:
     """The multi-frame FSD baseline input (FSD_6f): all points of the previous sweeps moved into the current
     frame and concatenated with the current sweep; (P, 3 + C + 1) with the time offset (s) as last column."""
-    return torch.cat(
-        [_moved(current, current.city_T_ego, current.timestamp_ns)]
-        + [_moved(p, current.city_T_ego, current.timestamp_ns) for p in previous],
-        dim=0,
+    parts = [current, *previous]
+    pose, now = current.city_T_ego, current.timestamp_ns
+    cur_T_city = inverse_se3(pose)
+    width = current.points.shape[1] + 1
+    out = torch.empty(
+        (sum(int(p.points.shape[0]) for p in parts), width),
+        dtype=current.points.dtype,
+        device=current.points.device,
     )
+    row = 0
+    for part in parts:
+        n = int(part.points.shape[0])
+        _move_into(out[row : row + n], part, pose, cur_T_city, now)
+        row += n
+    return out

@@ -16,23 +16,27 @@ import torch
 
 from fsd.data.av2 import read_predictions
 from fsd.structures.frame import Frame, Sequence
-from fsd.temporal.skeleton import sample_skeleton_points
+from fsd.temporal.skeleton import sample_skeleton_points, select_seed_boxes
 from fsd.temporal.stream import TIME_CHANNEL, StreamConfig
 from fsd.temporal.super_sparse import TimedPoints, build_super_sparse_input, concat_frames
 
 
 @dataclass(frozen=True)
 class OfflinePredictions:
-    """Boxes (K, 7) float32 and scores (K,) per (log_id, timestamp_ns) from an AV2 predictions file."""
+    """Boxes (K, 7) float32, scores (K,) float32 and labels (K,) int64 (an index per category, for class-wise
+    NMS) per (log_id, timestamp_ns) from an AV2 predictions file."""
 
-    by_sweep: dict[tuple[str, int], tuple[torch.Tensor, torch.Tensor]]
+    by_sweep: dict[tuple[str, int], tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
 
     @staticmethod
     def read(path: str | Path) -> OfflinePredictions:
         preds = read_predictions(path)
         boxes = torch.from_numpy(preds.boxes.tensor[:, :7].astype(np.float32))
         scores = torch.from_numpy(preds.scores.astype(np.float32))
-        out: dict[tuple[str, int], tuple[torch.Tensor, torch.Tensor]] = {}
+        labels = torch.from_numpy(
+            np.unique(preds.categories.astype(str), return_inverse=True)[1].astype(np.int64)
+        )
+        out: dict[tuple[str, int], tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
         keys = np.char.add(np.char.add(preds.log_ids.astype(str), "/"), preds.timestamps_ns.astype(str))
         uniq, inverse = np.unique(keys, return_inverse=True)
         order = np.argsort(inverse, kind="stable")
@@ -40,11 +44,13 @@ class OfflinePredictions:
         for key, members in zip(uniq, groups):
             idx = torch.from_numpy(members)
             log_id, ts = str(key).rsplit("/", 1)
-            out[(log_id, int(ts))] = (boxes[idx], scores[idx])
+            out[(log_id, int(ts))] = (boxes[idx], scores[idx], labels[idx])
         return OfflinePredictions(out)
 
-    def get(self, log_id: str, timestamp_ns: int) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.by_sweep.get((log_id, timestamp_ns), (torch.zeros(0, 7), torch.zeros(0)))
+    def get(self, log_id: str, timestamp_ns: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(boxes (K, 7), scores (K,), labels (K,)) of one sweep; empty when it has no predictions."""
+        empty = (torch.zeros(0, 7), torch.zeros(0), torch.zeros(0, dtype=torch.long))
+        return self.by_sweep.get((log_id, timestamp_ns), empty)
 
 
 def temporal_training_frame(
@@ -85,10 +91,11 @@ def temporal_training_frame(
     skeletons = []
     for k in range(1, config.skeleton_frames + 1):
         f, pts = load(index - k)
-        boxes, scores = predictions.get(f.log_id or sequence.log_id, f.timestamp_ns)
-        skel = sample_skeleton_points(
-            pts, boxes[scores >= config.skeleton_score_threshold], config.skeleton, generator
+        boxes, scores, labels = predictions.get(f.log_id or sequence.log_id, f.timestamp_ns)
+        seeds = select_seed_boxes(
+            boxes, scores, labels, config.skeleton_score_threshold, config.skeleton_nms_iou
         )
+        skel = sample_skeleton_points(pts, seeds, config.skeleton, generator)
         skeletons.append(TimedPoints(skel, f.city_T_ego, f.timestamp_ns))
     past_residuals = [residual_of(index - a) for a in range(1, config.max_age)]
     inp = build_super_sparse_input(
