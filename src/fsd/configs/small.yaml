@@ -53,6 +53,11 @@ model:
     add_gt_rois: true
     flip_residual: true
     activation: gelu
+    # Test time: two rounds of group correction (the second re-gathers the points inside the first round's
+    # boxes) and a score that keeps some of stage 1's ranking. Same weights, held-out logs of another seed:
+    # Vehicle AP@0.7 0.373 -> 0.557 (docs/training.md). Paper and release: 1 round, weight 0.
+    refine_rounds: 2
+    stage1_score_weight: 0.3
 train:
   epochs: 4
   batch_size: 2

@@ -148,6 +148,13 @@ class GroupCorrectionConfig:
     add_gt_rois: bool = False
     gt_roi_copies: int = 2  # jittered copies of each GT box added as RoIs when add_gt_rois
     final_nms_iou: float | None = None
+    # Test time: run group correction this many times, each round re-gathering the points inside the previous
+    # round's boxes (iterative refinement; paper and release: 1). A refined box sits nearer its object, so the
+    # second round starts from points the first round's RoI cut off or wrongly included.
+    refine_rounds: int = 1
+    # Test time: the reported score is s2^(1 - w) * s1^w with s1 the stage-1 and s2 the group-correction score
+    # (paper and release: w = 0, the group-correction score alone).
+    stage1_score_weight: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -198,6 +205,11 @@ class FSDConfig:
             raise ValueError(
                 "FSDConfig.encoder.unet: stage_channels and stage_blocks must have the same length"
             )
+        if self.gc.refine_rounds < 1:
+            raise ValueError(f"FSDConfig.gc.refine_rounds must be >= 1, got {self.gc.refine_rounds}")
+        if not 0.0 <= self.gc.stage1_score_weight <= 1.0:
+            w = self.gc.stage1_score_weight
+            raise ValueError(f"FSDConfig.gc.stage1_score_weight must lie in [0, 1], got {w}")
 
 
 def waymo_config() -> FSDConfig:
@@ -252,6 +264,8 @@ def small_config(**overrides: object) -> FSDConfig:
             add_gt_rois=True,
             flip_residual=True,
             activation="gelu",
+            refine_rounds=2,
+            stage1_score_weight=0.3,
         ),
     )
     return dataclasses.replace(cfg, **overrides)  # type: ignore[arg-type]
