@@ -291,3 +291,47 @@ def test_small_config_equals_the_packaged_small_yaml():
     from fsd.engine.config import load_run_config
 
     assert load_run_config("small", []).model == small_config()
+
+
+def test_group_correction_refine_rounds_and_stage1_score_weight():
+    base = tiny_config("fsd")
+    # keep every proposal of the barely trained model
+    cfg = dataclasses.replace(
+        base,
+        grouping=dataclasses.replace(base.grouping, score_thresholds=(0.0, 0.0)),
+        head=dataclasses.replace(base.head, score_threshold=0.0),
+    )
+    model = FSD(cfg).train()
+    batch = scene()
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    for step in range(3):
+        losses = model(batch, step)
+        opt.zero_grad()
+        losses["loss"].backward()
+        opt.step()
+    model.eval()
+
+    def run(rounds: int, weight: float) -> tuple[Detections, torch.Tensor]:
+        model.config = dataclasses.replace(
+            cfg, gc=dataclasses.replace(cfg.gc, refine_rounds=rounds, stage1_score_weight=weight)
+        )
+        dets, inter = model.predict(batch, return_intermediate=True)  # type: ignore[misc]
+        return dets[0], inter.proposal_scores
+
+    one, s1 = run(1, 0.0)
+    two, _ = run(2, 0.0)
+    check_detections([two], 1, 2)
+    assert len(one) > 0 and len(two) == len(one)  # the second round drops nothing the first kept
+    assert not torch.equal(one.boxes, two.boxes)  # it moved the boxes
+    # weight 1: the reported scores are the stage-1 scores of the RoIs
+    stage1, _ = run(1, 1.0)
+    assert len(stage1) == len(one)
+    assert (stage1.scores[:, None] - s1[None, :]).abs().min(dim=1).values.max() < 1e-6
+    # with a correction that changes nothing, a second round reproduces the first exactly
+    model.gc.decode = lambda codes, rois: rois  # type: ignore[method-assign, union-attr]
+    a, _ = run(1, 0.0)
+    b, _ = run(2, 0.0)
+    torch.testing.assert_close(a.boxes, b.boxes)
+    torch.testing.assert_close(a.scores, b.scores)
+    with pytest.raises(ValueError, match="refine_rounds"):
+        dataclasses.replace(cfg, gc=dataclasses.replace(cfg.gc, refine_rounds=0))
