@@ -117,8 +117,8 @@ class Grouping:
     """Groups of (point, class) copies.
 
     point_idx (S,) into the pre-voxelized points; class_idx (S,); centres (S, 3) voted centres; group_ids (S,)
-    in 0..M-1; groups: the Groups of group_ids; group_class (M,), group_batch (M,); group_centre (M, 3) mean
-    voted centre.
+    in 0..M-1, non-decreasing (the copies are in group order); groups: the Groups of group_ids
+    (``sorted_rows``); group_class (M,), group_batch (M,); group_centre (M, 3) mean voted centre.
     """
 
     point_idx: torch.Tensor
@@ -196,9 +196,22 @@ def finish_groups(
     batch_idx: torch.Tensor,
     gid: torch.Tensor,
 ) -> Grouping:
-    """Compact group ids (S,) to 0..M-1 and compute per-group class, sample and mean voted centre."""
+    """Compact group ids (S,) to 0..M-1, put the copies in group order and compute per-group class, sample
+    and mean voted centre.
+
+    The copies are permuted once here, every per-copy tensor with them (a stable sort by group: the copies
+    of a group keep their order, and as ``make_groups`` numbers groups class by class, the copies of a point
+    keep their class order). Every later per-point feature (SIR) is then born grouped, and each pooling over
+    ``groups`` (``sorted_rows``) reads contiguous segments instead of shuffled rows (docs/ops.md). Only the
+    order of the copies changes, not the groups or their numbering.
+    """
     uniq, gid = torch.unique(gid, return_inverse=True)
     m = int(uniq.shape[0])
+    if gid.numel() > 1 and not bool((gid[1:] >= gid[:-1]).all()):
+        perm = torch.argsort(gid, stable=True)
+        point_idx, class_idx, centres, batch_idx, gid = (
+            t[perm] for t in (point_idx, class_idx, centres, batch_idx, gid)
+        )
     groups = Groups.from_ids(gid, m)
     group_class = torch.zeros(m, dtype=torch.long, device=gid.device)
     group_batch = torch.zeros(m, dtype=torch.long, device=gid.device)

@@ -57,9 +57,11 @@ class SIRBlock(nn.Module):
         if self.rel_mlp is not None:
             x = x * self.rel_mlp(rel / 10.0)
         f1 = self.lin1(x)
-        # Values only: the argmax pass of scatter_max costs 5-40x more and SIR never uses it.
+        # Values only: SIR never uses the argmax. Grouped rows (``groups.sorted_rows``, as the grouping gives
+        # them) pool over contiguous segments; broadcast by index_select (advanced indexing ``g1[ids]`` and
+        # its backward take 3-4x longer).
         g1 = scatter_amax(f1, groups)
-        f2 = self.lin2(torch.cat([f1, g1[ids]], dim=1))
+        f2 = self.lin2(torch.cat([f1, groups.broadcast(g1)], dim=1))
         g2 = scatter_amax(f2, groups)
         return f2, torch.cat([g1, g2], dim=1)
 
@@ -92,7 +94,8 @@ class SIRBlock(nn.Module):
         g1 = scatter_amax(f1, groups)
         f2 = f1.new_empty(f1.shape[0], self.hidden)
         for a in range(0, f1.shape[0], _ROWS):
-            f2[a : a + _ROWS] = self.lin2(torch.cat([f1[a : a + _ROWS], g1[ids[a : a + _ROWS]]], dim=1))
+            g1_rows = torch.index_select(g1, 0, ids[a : a + _ROWS])
+            f2[a : a + _ROWS] = self.lin2(torch.cat([f1[a : a + _ROWS], g1_rows], dim=1))
         g2 = scatter_amax(f2, groups)
         return f2, torch.cat([g1, g2], dim=1)
 
@@ -101,7 +104,9 @@ class SIR(nn.Module):
     """A stack of ``cfg.num_blocks`` SIR blocks.
 
     forward(feats (S, C), rel (S, R), ids (S,), groups) -> (point features (S, hidden),
-    group features (M, 2 * hidden * num_blocks)).
+    group features (M, 2 * hidden * num_blocks)). ``ids`` is ``groups.ids``; the rows should be in group order
+    (``groups.sorted_rows``, as ``fsd.models.grouping`` gives them and group correction's RoI points are):
+    every pooling then reads contiguous segments. Any order gives the same values.
     """
 
     def __init__(self, in_channels: int, rel_channels: int, cfg: SIRConfig) -> None:

@@ -107,10 +107,13 @@ class Groups:
         return int(self.ids.numel())
 
     def broadcast(self, pooled: Tensor) -> Tensor:
-        """(M, ...) per-group values -> (N, ...) per-row values (``pooled[ids]``; differentiable)."""
+        """(M, ...) per-group values -> (N, ...) per-row values (``pooled[ids]``; differentiable).
+
+        ``index_select``: with its backward 3-4x faster than advanced indexing on CPU.
+        """
         if pooled.shape[0] != self.num_groups:
             raise ValueError(f"broadcast: pooled has {pooled.shape[0]} rows, groups has {self.num_groups}")
-        return pooled[self.ids]
+        return torch.index_select(pooled, 0, self.ids)
 
     def sort_rows(self, *rows: Tensor) -> tuple[Tensor, ...]:
         """Per-row tensors (N, ...) permuted into group order (``t[order]``; differentiable).
@@ -384,8 +387,10 @@ def scatter_amax(values: Tensor, groups: Groups) -> Tensor:
         idx = groups._expanded.get(c)
         if idx is None:
             idx = groups._expanded[c] = groups.ids.unsqueeze(1).expand(-1, c)
-        out = values.new_empty(groups.num_groups, c) if groups.all_nonempty else values.new_zeros(
-            groups.num_groups, c
+        out = (
+            values.new_empty(groups.num_groups, c)
+            if groups.all_nonempty
+            else values.new_zeros(groups.num_groups, c)
         )
         return out.scatter_reduce_(0, idx, values, "amax", include_self=False)
     return _amax_values(values, groups)
