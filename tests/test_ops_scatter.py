@@ -188,13 +188,23 @@ def test_cuda_matches_cpu() -> None:
 
 # ---------------------------------------------------------------- grouped rows: the sorted-segment block path
 def _segment_max_reference(values: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
+    return _segment_argmax_reference(values, counts)[0]
+
+
+def _segment_argmax_reference(
+    values: torch.Tensor, counts: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Max and first row attaining it (-1 for empty groups) of each contiguous segment."""
     out = torch.zeros(counts.numel(), *values.shape[1:], dtype=values.dtype)
+    arg = torch.full(out.shape, -1, dtype=torch.int64)
     start = 0
     for g, k in enumerate(counts.tolist()):
         if k:
-            out[g] = values[start : start + k].amax(0)
+            seg = values[start : start + k]
+            out[g] = seg.amax(0)
+            arg[g] = start + (seg == out[g]).to(torch.int64).argmax(0)  # argmax: the first maximal row
         start += k
-    return out
+    return out, arg
 
 
 @pytest.mark.parametrize(
@@ -231,9 +241,10 @@ def test_grouped_rows_block_path_matches_reference(sizes: str, c: int, ties: boo
     assert plan is not None  # used for c <= _BLOCK_MAX_CHANNELS; wider rows take the segment kernel
     if sizes == "equal":
         assert plan is not None and plan.identity
-    ref = _segment_max_reference(values, counts)
+    ref, ref_arg = _segment_argmax_reference(values, counts)
     assert torch.equal(scatter_amax(values, groups), ref)
-    assert torch.equal(scatter_max(values, groups)[0], ref)
+    pooled, arg = scatter_max(values, groups)
+    assert torch.equal(pooled, ref) and torch.equal(arg, ref_arg)
     # with autograd: the same values, and PyTorch's gradient rule (ties share it evenly)
     x = values.clone().requires_grad_()
     x_ref = values.clone().requires_grad_()
@@ -271,8 +282,10 @@ def test_block_path_on_small_inputs(counts: list[int], c: int, seed: int, ties: 
         groups = Groups.from_ids(ids, len(counts))
         if ids.numel() >= 2:
             assert sc._block_plan(groups) is not None
-        ref = _segment_max_reference(values, cnt)
+        ref, ref_arg = _segment_argmax_reference(values, cnt)
         assert torch.equal(scatter_amax(values, groups), ref)
+        pooled, arg = scatter_max(values, groups)
+        assert torch.equal(pooled, ref) and torch.equal(arg, ref_arg)
         if ids.numel() and not ties:
             x = values.clone().requires_grad_()
             assert torch.autograd.gradcheck(lambda v: scatter_amax(v, groups), (x,))

@@ -164,17 +164,6 @@ def _check(values: Tensor, groups: Groups, op: str) -> None:
         raise ValueError(f"{op}: values has {values.shape[0]} rows but groups has {groups.num_rows} ids")
 
 
-def _index(values: Tensor, groups: Groups) -> Tensor:
-    # An expanded (stride-0) index is what selects PyTorch's sorted-segment CPU kernel.
-    if values.dim() == 1:
-        return groups.ids
-    c = values.shape[1]
-    idx = groups._expanded.get(c)
-    if idx is None:
-        idx = groups._expanded[c] = groups.ids.unsqueeze(1).expand(-1, c)
-    return idx
-
-
 def _zeros(values: Tensor, m: int) -> Tensor:
     # new_zeros with plain ints: a shape tuple built from torch.Size costs several microseconds more.
     return values.new_zeros(m, values.shape[1]) if values.dim() == 2 else values.new_zeros(m)
@@ -397,27 +386,29 @@ def scatter_amax(values: Tensor, groups: Groups) -> Tensor:
 
 
 def _argmax_of(values: Tensor, pooled: Tensor, groups: Groups) -> Tensor:
-    """(M, C) int64 row index of the first maximum per group and channel, -1 for empty groups."""
+    """(M, C) int64 row index of the first maximum per group and channel, -1 for empty groups.
+
+    One more max pooling, over hits weighted ``n - row``: its group maximum is ``n - first hit row``. Float
+    arithmetic throughout (on CPU the boolean ops ``==`` / ``where`` take 3-15x longer), in float32 when that
+    holds the row indices and the values exactly, else float64.
+    """
     n = values.shape[0]
-    hit = values == torch.index_select(pooled, 0, groups.ids)
-    # Row indices as floats (exact below 2**24 in float32, 2**53 in float64): the floating-point min-scatter
-    # takes PyTorch's fast sorted-segment path, the int64 one does not (about 10x slower).
-    fdtype = torch.float32 if n < 2**24 else torch.float64
-    rows = torch.arange(n, device=values.device, dtype=fdtype).view(-1, *([1] * (values.dim() - 1)))
-    cand = torch.where(hit, rows, float(n))
-    arg = torch.full(pooled.shape, float(n), dtype=fdtype, device=values.device)
-    arg.scatter_reduce_(0, _index(values, groups), cand, "amin", include_self=False)
-    arg_i = arg.to(torch.int64)
-    return torch.where(arg_i == n, -1, arg_i)
+    if n == 0:
+        return torch.full(pooled.shape, -1, dtype=torch.int64, device=values.device)
+    exact32 = n < 2**24 and values.dtype in (torch.float32, torch.float16, torch.bfloat16)
+    fdtype = torch.float32 if exact32 else torch.float64
+    hit = torch.index_select(pooled, 0, groups.ids).to(fdtype).eq_(values)  # 1.0 at the maximum, else 0
+    weight = torch.arange(n, 0, -1, device=values.device, dtype=fdtype)
+    hit.mul_(weight.view(-1, *([1] * (values.dim() - 1))))
+    best = _amax_values(hit, groups)  # 0: no hit (empty group, NaN maximum)
+    return (n - best.to(torch.int64)).masked_fill_(best == 0, -1)
 
 
 class _ScatterMax(torch.autograd.Function):
     @staticmethod
     def forward(ctx, values: Tensor, groups: Groups) -> tuple[Tensor, Tensor]:
         with torch.no_grad():
-            pooled = _zeros(values, groups.num_groups)
-            if values.numel():
-                pooled.scatter_reduce_(0, _index(values, groups), values, "amax", include_self=False)
+            pooled = _amax_values(values, groups) if values.numel() else _zeros(values, groups.num_groups)
             argmax = _argmax_of(values, pooled, groups)
         ctx.save_for_backward(argmax)
         ctx.n = values.shape[0]
