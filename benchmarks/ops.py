@@ -22,7 +22,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import markdown_table, write_section  # noqa: E402
 from fsd.ops.ccl import connected_components  # noqa: E402
 from fsd.ops.rpp import cell_keys, residual_points_with_info  # noqa: E402
-from fsd.ops.scatter import Groups, scatter_amax, scatter_max  # noqa: E402
+from fsd.ops.scatter import (  # noqa: E402
+    _BLOCK_MAX_CHANNELS,
+    Groups,
+    _block_plan,
+    scatter_amax,
+    scatter_max,
+)
 
 try:  # optional: never installed by this project
     import torch_scatter  # type: ignore[import-not-found]
@@ -52,8 +58,13 @@ def timings_ms(
 
 # --------------------------------------------------------------------------------------------- dynamic
 # pooling
+# fwd+bwd timed up to this N * C (scatter_reduce's backward takes 30-60x its forward).
+_BACKWARD_MAX_ELEMS = 1 << 23
+
+
 def _pool_case(x: torch.Tensor, ids: torch.Tensor, repeat: int) -> dict[str, tuple[float, float]]:
-    """(median, min) ms: read once, scatter_amax, scatter_max, torch.scatter_reduce, torch_scatter, Groups."""
+    """(median, min) ms: read once, scatter_amax, scatter_max, torch.scatter_reduce, torch_scatter, Groups,
+    and forward + backward of scatter_amax and of torch.scatter_reduce."""
     n, c = x.shape
     groups = Groups.from_ids(ids, 100)
     xin = x[:, :8].contiguous()  # stands for SIR's per-point inputs (coordinates and a few fields)
@@ -65,12 +76,36 @@ def _pool_case(x: torch.Tensor, ids: torch.Tensor, repeat: int) -> dict[str, tup
         "arg": lambda: scatter_max(x, groups),
         "sr": lambda: torch.zeros(100, c).scatter_reduce_(0, idx, x, "amax", include_self=False),
         "groups": lambda: Groups.from_ids(ids, 100),
+        "groups_plan": lambda: _block_plan(Groups.from_ids(ids, 100)),
         "sort_rows": lambda: groups.sort_rows(x),
         "sort_inputs": lambda: groups.sort_rows(xin),
     }
+    if n * c <= _BACKWARD_MAX_ELEMS:
+        xa, xb = x.clone().requires_grad_(), x.clone().requires_grad_()
+        up = torch.randn(100, c)
+
+        def ours_fb() -> None:
+            xa.grad = None
+            scatter_amax(xa, groups).backward(up)
+
+        def sr_fb() -> None:
+            xb.grad = None
+            torch.zeros(100, c).scatter_reduce(0, idx, xb, "amax", include_self=False).backward(up)
+
+        fns["ours_fb"], fns["sr_fb"] = ours_fb, sr_fb
     if torch_scatter is not None:
         fns["ts"] = lambda: torch_scatter.scatter_max(x, ids, 0, dim_size=100)
     return timings_ms(fns, repeat)
+
+
+def _path(groups: Groups, c: int) -> str:
+    """Which kernel scatter_amax takes for these groups and C (see fsd.ops.scatter)."""
+    plan = _block_plan(groups) if groups.sorted_rows and c <= _BLOCK_MAX_CHANNELS else None
+    if plan is None:
+        return "segment kernel"
+    if plan.identity:
+        return "blocks (one per group)"
+    return f"blocks of {plan.size} + {plan.edge_rows.numel() / groups.num_rows:.0%} edge rows"
 
 
 def pooling(quick: bool) -> str:
@@ -78,7 +113,7 @@ def pooling(quick: bool) -> str:
     ranges = [(1, 10), (10, 100), (100, 1000)] + ([] if quick else [(1000, 10000)])
     max_elems = 1 << 27 if quick else 1 << 28  # skip inputs over 0.5 / 1 GiB (shared machine)
     rows = []
-    t_groups = t_sort = t_sort_in = float("nan")
+    t_groups = t_plan = t_sort = t_sort_in = float("nan")
     gen = torch.Generator().manual_seed(0)
     for c in dims:
         for lo, hi in ranges:
@@ -89,17 +124,19 @@ def pooling(quick: bool) -> str:
                 n = int(counts.sum())
                 label = f"[{lo}, {hi})"
                 if n * c > max_elems:
-                    rows.append([c, label, balance, "", n, "skipped (memory)"] + [""] * 8)
+                    rows.append([c, label, balance, "", n, "skipped (memory)"] + [""] * 13)
                     continue
                 ids = torch.repeat_interleave(torch.arange(100), counts)[torch.randperm(n, generator=gen)]
                 x = torch.randn(n, c, generator=gen)
                 repeat = 5 if n * c > 1 << 24 else (15 if n * c > 1 << 18 else 51)
-                # The same rows twice: shuffled (ids in random order), and grouped (permuted once into group
-                # order, what Groups.sort_rows gives; every method then reads the grouped rows).
+                # The same rows twice: grouped (ids in group order: what SIR pools since the grouping sorts
+                # its copies once) and shuffled (ids in random order: what SIR pooled before).
                 order = torch.argsort(ids, stable=True)
-                for layout, xi, ii in (("shuffled", x, ids), ("grouped", x[order], ids[order])):
+                for layout, xi, ii in (("grouped (SIR)", x[order], ids[order]), ("shuffled", x, ids)):
                     tm = _pool_case(xi, ii, repeat)
-                    if layout == "shuffled":
+                    if layout == "grouped (SIR)":
+                        t_plan = tm["groups_plan"][0] - tm["groups"][0]
+                    else:
                         t_groups, t_sort, t_sort_in = (
                             tm[k][0] for k in ("groups", "sort_rows", "sort_inputs")
                         )
@@ -109,10 +146,16 @@ def pooling(quick: bool) -> str:
                     # The read-once bound: the faster of two full reads of x.
                     med["read"] = min(med.pop("amax0"), med.pop("sum"))
                     best["read"] = min(best.pop("amax0"), best.pop("sum"))
+                    if "ours_fb" in med:
+                        fb: list[object] = [med["ours_fb"], med["sr_fb"], best["ours_fb"] / best["sr_fb"]]
+                    else:
+                        fb = ["not run", "", ""]
                     rows.append(
-                        [c, label, balance, layout, n, med["read"], med["ours"], med["arg"], med["sr"], ts]
+                        [c, label, balance, layout, n, _path(Groups.from_ids(ii, 100), c), med["read"]]
+                        + [med["ours"], med["arg"], med["sr"], ts]
                         + [med["ours"] / med["read"], best["ours"] / best["read"]]
                         + [med["ours"] / med["sr"], best["ours"] / best["sr"]]
+                        + fb
                     )
                     print("pooling", rows[-1], flush=True)
     table = markdown_table(
@@ -122,6 +165,7 @@ def pooling(quick: bool) -> str:
             "balance",
             "rows",
             "N",
+            "ours: path",
             "read once ms",
             "ours scatter_amax ms",
             "ours scatter_max (+argmax) ms",
@@ -131,23 +175,28 @@ def pooling(quick: bool) -> str:
             "(min)",
             "ours / scatter_reduce (median)",
             "(min)",
+            "fwd+bwd ours ms",
+            "fwd+bwd scatter_reduce ms",
+            "fwd+bwd ours / scatter_reduce (min)",
         ],
         rows,
     )
     note = (
-        "100 groups per case, float32 features. Each case twice: rows `shuffled` (ids in random order) and "
-        "`grouped` (the same rows permuted once into group order, as `Groups.sort_rows` gives; "
-        "every method then reads grouped rows). What SIR feeds today: shuffled rows (`fsd.models.sir` pools "
-        "the points in their input order; docs/ops.md gives the change that would feed grouped rows). "
-        "Read once = the faster "
-        "of `x.sum()` and `x.amax(0)`. `scatter_amax` is the "
-        "pooling SIR uses (value + gradient); `scatter_max` also returns the argmax (a second pass). "
-        "torch_scatter is not installed here (column n/a). `Groups.from_ids` (sort + counts, done once per "
-        "grouping and shared by all pooling layers) is not included; it costs "
-        f"{t_groups:.3g} ms for the last shuffled row. Permuting that row's (N, C) features into group order "
-        f"(`sort_rows`) costs {t_sort:.3g} ms, more than a pooling: grouped rows pay off when the *inputs* "
-        f"are permuted once per grouping ((N, 8) here: {t_sort_in:.3g} ms) and every later per-point "
-        "feature is computed in that order."
+        "100 groups per case, float32 features. Each case twice, the same rows: `grouped (SIR)` (ids in "
+        "group order; **what SIR pools now**: `fsd.models.grouping.finish_groups` puts the copies in group "
+        "order once per grouping, group correction's RoI points come sorted by RoI) and `shuffled` (ids in "
+        "random order, what SIR pooled before). Every method reads the same layout. Read once = the faster "
+        "of `x.sum()` and `x.amax(0)`. `scatter_amax` is the pooling SIR uses (value + gradient); its path "
+        "on grouped rows with C <= 128 is the sorted-segment block path (strided (N/B, B, C) `amax(1)` of "
+        "the blocks inside one group, then a scatter of the block maxima and of the edge rows), else "
+        "PyTorch's segment kernel (`scatter_reduce`). `scatter_max` also returns the argmax (one more max "
+        "pooling). fwd+bwd: forward and backward of `scatter_amax` (its own backward) and of "
+        "`torch.scatter_reduce` (PyTorch's backward), timed up to N x C = 2^23. torch_scatter is not "
+        "installed here (column n/a). Once per grouping, not included above: `Groups.from_ids` (sort + "
+        f"counts) costs {t_groups:.3g} ms for the last shuffled row, and the block plan, built on the first "
+        f"pooling of a grouped `Groups`, {t_plan:.3g} ms for the last grouped row. Permuting that row's "
+        f"(N, C) features into group order (`sort_rows`) costs {t_sort:.3g} ms, its (N, 8) inputs "
+        f"{t_sort_in:.3g} ms: permute the inputs once per grouping, as the grouping does, not features."
     )
     return note + "\n\n" + table
 

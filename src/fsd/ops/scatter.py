@@ -370,17 +370,18 @@ def scatter_amax(values: Tensor, groups: Groups) -> Tensor:
     if values.requires_grad and torch.is_grad_enabled():
         out: Tensor = _Amax.apply(values, groups)
         return out
-    if len(shape) == 2 and (shape[1] > _BLOCK_MAX_CHANNELS or not groups.sorted_rows):
-        # The plain segment kernel inline (the small shuffled inputs are overhead-bound).
+    if len(shape) == 2:
+        # _amax_values inline (the small inputs are overhead-bound).
         c = shape[1]
+        if groups.sorted_rows and c <= _BLOCK_MAX_CHANNELS:
+            plan = groups._plan[0] if groups._plan else _block_plan(groups)
+            if plan is not None:
+                return _block_amax(values, groups, plan)
         idx = groups._expanded.get(c)
         if idx is None:
             idx = groups._expanded[c] = groups.ids.unsqueeze(1).expand(-1, c)
-        out = (
-            values.new_empty(groups.num_groups, c)
-            if groups.all_nonempty
-            else values.new_zeros(groups.num_groups, c)
-        )
+        m = groups.num_groups
+        out = values.new_empty(m, c) if groups.all_nonempty else values.new_zeros(m, c)
         return out.scatter_reduce_(0, idx, values, "amax", include_self=False)
     return _amax_values(values, groups)
 
