@@ -13,6 +13,7 @@ foreground and would be artificially fast) and a changed recipe retrains instead
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import io
 import pickle
@@ -209,6 +210,24 @@ def cropped_frames(frames: list[Frame], point_range: tuple[float, ...]) -> list[
     return out
 
 
+# Settings that only change inference (same weights): weights trained before they existed stay valid.
+TEST_TIME_KEYS = (("model", "gc", "refine_rounds"), ("model", "gc", "stage1_score_weight"))
+
+
+def _training_part(run_cfg: object) -> object:
+    """A run config dict without :data:`TEST_TIME_KEYS` (the part that decides the trained weights)."""
+    if not isinstance(run_cfg, dict):
+        return run_cfg
+    out = copy.deepcopy(run_cfg)
+    for path in TEST_TIME_KEYS:
+        d = out
+        for k in path[:-1]:
+            d = d.get(k, {}) if isinstance(d, dict) else {}
+        if isinstance(d, dict):
+            d.pop(path[-1], None)
+    return out
+
+
 def weights_path(name: str, tag: str) -> Path:
     return CACHE / "weights" / f"{tag}_{name}.pt"
 
@@ -228,7 +247,7 @@ def trained(
     want = to_dict(cfg)
     if path.exists():
         state = torch.load(path, weights_only=True)
-        if state.get("run_config") == want:
+        if _training_part(state.get("run_config")) == _training_part(want):
             model.load_state_dict(state["model"])
             return model, state["info"]
         print(f"  {path.name}: cached weights come from another recipe; retraining", flush=True)
