@@ -298,3 +298,23 @@ def test_amax_gradient_with_ties_is_shared() -> None:
     x = torch.tensor([[2.0], [2.0], [1.0], [0.0], [0.0]], requires_grad=True)
     scatter_amax(x, Groups.from_ids(ids, 2)).sum().backward()
     assert x.grad.flatten().tolist() == [0.5, 0.5, 0.0, 0.5, 0.5]
+
+
+@pytest.mark.parametrize("chunk", [1, 5, 64])
+def test_argmax_in_row_chunks(monkeypatch: pytest.MonkeyPatch, chunk: int) -> None:
+    # The argmax pass runs chunk by chunk of rows; tiny chunks split groups and channels across many of them.
+    import fsd.ops.scatter as sc
+
+    monkeypatch.setattr(sc, "_ARGMAX_CHUNK_ELEMS", chunk)
+    g = torch.Generator().manual_seed(chunk)
+    for n, m, c in ((0, 3, 2), (1, 1, 1), (37, 6, 3), (50, 4, 1)):
+        ids = torch.randint(0, m, (n,), generator=g)
+        values = torch.randn(n, c, generator=g, dtype=torch.float64).round()  # ties: first row wins
+        ref = _loop_reference(values, ids, m)
+        for v, grp in ((values, Groups.from_ids(ids, m)), (values[:, 0], Groups.from_ids(ids, m))):
+            pooled, arg = scatter_max(v, grp)
+            want = ref["argmax"] if v.dim() == 2 else ref["argmax"][:, 0]
+            assert torch.equal(arg, want)
+        sv, sid = Groups.from_ids(ids, m).sort_rows(values, ids)
+        pooled, arg = scatter_max(sv, Groups.from_ids(sid, m))
+        assert torch.equal(pooled, ref["max"])

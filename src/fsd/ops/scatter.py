@@ -386,22 +386,38 @@ def scatter_amax(values: Tensor, groups: Groups) -> Tensor:
     return _amax_values(values, groups)
 
 
+# Rows per chunk of the argmax pass: (chunk, C) temporaries of about 1 MB stay in cache (measured 2-3x faster
+# than whole-tensor passes, which also pay page faults on every fresh (N, C) buffer).
+_ARGMAX_CHUNK_ELEMS = 1 << 18
+
+
 def _argmax_of(values: Tensor, pooled: Tensor, groups: Groups) -> Tensor:
     """(M, C) int64 row index of the first maximum per group and channel, -1 for empty groups.
 
     One more max pooling, over hits weighted ``n - row``: its group maximum is ``n - first hit row``. Float
     arithmetic throughout (on CPU the boolean ops ``==`` / ``where`` take 3-15x longer), in float32 when that
-    holds the row indices and the values exactly, else float64.
+    holds the row indices and the values exactly, else float64; row chunk by row chunk, each chunk's
+    weighted hits max-scattered into one output.
     """
     n = values.shape[0]
     if n == 0:
         return torch.full(pooled.shape, -1, dtype=torch.int64, device=values.device)
     exact32 = n < 2**24 and values.dtype in (torch.float32, torch.float16, torch.bfloat16)
     fdtype = torch.float32 if exact32 else torch.float64
-    hit = torch.index_select(pooled, 0, groups.ids).to(fdtype).eq_(values)  # 1.0 at the maximum, else 0
+    two_d = values.dim() == 2
+    width = values.shape[1] if two_d else 1
     weight = torch.arange(n, 0, -1, device=values.device, dtype=fdtype)
-    hit.mul_(weight.view(-1, *([1] * (values.dim() - 1))))
-    best = _amax_values(hit, groups)  # 0: no hit (empty group, NaN maximum)
+    if two_d:
+        weight = weight.unsqueeze(1)
+    best = torch.zeros(pooled.shape, dtype=fdtype, device=values.device)  # 0: no hit (empty, NaN maximum)
+    rows = max(1, _ARGMAX_CHUNK_ELEMS // max(width, 1))
+    ids = groups.ids
+    for a in range(0, n, rows):
+        idc = ids[a : a + rows]
+        hit = torch.index_select(pooled, 0, idc).to(fdtype).eq_(values[a : a + rows])  # 1.0 at the max
+        hit.mul_(weight[a : a + rows])
+        index = idc.unsqueeze(1).expand(-1, width) if two_d else idc
+        best.scatter_reduce_(0, index, hit, "amax", include_self=True)
     return (n - best.to(torch.int64)).masked_fill_(best == 0, -1)
 
 
