@@ -39,28 +39,45 @@ from _report import machine_description, markdown_table, write_section  # noqa: 
 from fsd.eval.breakdowns import LENGTH_BINS_M, bin_name, vehicle_length_breakdown  # noqa: E402
 from fsd.eval.io import waymo_tables_from_frames  # noqa: E402
 from fsd.eval.waymo import evaluate_waymo  # noqa: E402
+from fsd.ops.iou3d import iou_3d_aligned  # noqa: E402
 from fsd.structures import Detections, Frame  # noqa: E402
 
 
 def centre_recall(
     frames: list[Frame], dets: list[Detections], radius: float = 2.0, min_score: float = 0.1
 ) -> dict[str, float]:
-    """Per length bin: share of Vehicle GT (> 5 points) with a Vehicle detection (score > ``min_score``)
-    within ``radius`` metres of its BEV centre."""
-    hit = {bin_name(lo, hi): [0, 0] for lo, hi in LENGTH_BINS_M}
+    """Per length bin, over Vehicle GT with > 5 points and Vehicle detections with score > ``min_score``:
+    ``<bin>`` share of GT with a detection within ``radius`` metres of its BEV centre; ``iou_med_<bin>``
+    median over those GT of the best 3D IoU among the detections within ``radius``; ``iou70_<bin>`` share of
+    all GT with a detection at 3D IoU >= 0.7 (the recall that AP at IoU 0.7 can reach); ``n_<bin>`` GT."""
+    names = [bin_name(lo, hi) for lo, hi in LENGTH_BINS_M]
+    hit = {k: 0 for k in names}
+    n = {k: 0 for k in names}
+    ious: dict[str, list[float]] = {k: [] for k in names}
+    tight = {k: 0 for k in names}
     for f, d in zip(frames, dets):
-        g = f.boxes.tensor[:, :7]
         keep = (f.class_names == "Vehicle") & (f.num_interior_pts > 5)
-        g = g[keep]
-        p = d.boxes[(d.names() == "Vehicle") & (d.scores.numpy() > min_score)].numpy()
+        g = torch.as_tensor(f.boxes.tensor[keep][:, :7], dtype=torch.float32)
+        sel = torch.as_tensor((d.names() == "Vehicle") & (d.scores.numpy() > min_score))
+        p = d.boxes[sel][:, :7].float()
         for box in g:
-            name = next(bin_name(lo, hi) for lo, hi in LENGTH_BINS_M if lo <= box[3] < hi)
-            hit[name][1] += 1
-            if len(p) and float(np.min(np.linalg.norm(p[:, :2] - box[None, :2], axis=1))) < radius:
-                hit[name][0] += 1
-    return {k: (h / n if n else float("nan")) for k, (h, n) in hit.items()} | {
-        f"n_{k}": float(n) for k, (_, n) in hit.items()
-    }
+            name = next(bin_name(lo, hi) for lo, hi in LENGTH_BINS_M if lo <= float(box[3]) < hi)
+            n[name] += 1
+            if not len(p):
+                continue
+            iou = iou_3d_aligned(p, box[None].expand(len(p), 7))
+            near = torch.linalg.norm(p[:, :2] - box[None, :2], dim=1) < radius
+            if bool(near.any()):
+                hit[name] += 1
+                ious[name].append(float(iou[near].max()))
+            tight[name] += int(bool((iou >= 0.7).any()))
+    out: dict[str, float] = {}
+    for k in names:
+        out[k] = hit[k] / n[k] if n[k] else float("nan")
+        out[f"iou_med_{k}"] = float(np.median(ious[k])) if ious[k] else float("nan")
+        out[f"iou70_{k}"] = tight[k] / n[k] if n[k] else float("nan")
+        out[f"n_{k}"] = float(n[k])
+    return out
 
 
 def overall(frames: list[Frame], dets: list[Detections]) -> dict[str, float]:
@@ -116,7 +133,7 @@ def main() -> None:
 
 def section(results: dict[str, dict[str, object]], args: argparse.Namespace, n_val: int, commit: str) -> str:
     bins = [bin_name(lo, hi) for lo, hi in LENGTH_BINS_M]
-    rows = []
+    rows, loc_rows = [], []
     for name, r in results.items():
         la, cr, ov, tr = r["length_ap"], r["centre_recall"], r["overall_ap"], r["train"]
         assert isinstance(la, dict) and isinstance(cr, dict) and isinstance(ov, dict) and isinstance(tr, dict)
@@ -126,22 +143,36 @@ def section(results: dict[str, dict[str, object]], args: argparse.Namespace, n_v
             *[round(v, 3) for v in ap_cells],
             round(ov.get("OBJECT_TYPE_TYPE_VEHICLE_LEVEL_2", float("nan")), 3),
             round(ov.get("OBJECT_TYPE_TYPE_VEHICLE_LEVEL_1", float("nan")), 3),
-            *[round(cr[b], 2) for b in bins],
+            round(ov.get("OBJECT_TYPE_TYPE_PEDESTRIAN_LEVEL_2", float("nan")), 3),
+            round(ov.get("OBJECT_TYPE_TYPE_CYCLIST_LEVEL_2", float("nan")), 3),
             r["num_dets"],
             round(tr["train_s"] / 60.0, 1),
             round(1000 * float(r["predict_cpu_s_per_frame"]), 0),  # type: ignore[arg-type]
+        ])
+        loc_rows.append([
+            name,
+            *[round(cr[b], 2) for b in bins],
+            *[round(cr.get(f"iou_med_{b}", float("nan")), 2) for b in bins],
+            *[round(cr.get(f"iou70_{b}", float("nan")), 2) for b in bins],
         ])
     n_gt = results[next(iter(results))]["centre_recall"]
     assert isinstance(n_gt, dict)
     headers = [
         "model",
-        *[f"AP L2 {b}" for b in bins],
-        "AP L2 all",
-        "AP L1 all",
-        *[f"recall@2m {b}" for b in bins],
+        *[f"Vehicle AP L2 {b}" for b in bins],
+        "Vehicle AP L2 all",
+        "Vehicle AP L1 all",
+        "Ped. AP L2",
+        "Cyc. AP L2",
         "detections",
         "train min",
         "predict ms (CPU)",
+    ]
+    loc_headers = [
+        "model",
+        *[f"recall@2m {b}" for b in bins],
+        *[f"median IoU {b}" for b in bins],
+        *[f"IoU>=0.7 {b}" for b in bins],
     ]
     cfg = run_config("FSD", steps=args.steps)
     tc = cfg.train
@@ -167,8 +198,12 @@ def section(results: dict[str, dict[str, object]], args: argparse.Namespace, n_v
         "vehicle_length_breakdown`) and over all vehicles; recall@2m: share of vehicle GT (> 5 points) "
         f"with a vehicle detection (score > {args.recall_score}) whose BEV centre is within 2 m. 'train min' "
         "is wall time on the shared machine."
+        " 'median IoU': median over the centre-matched GT of the best 3D IoU of a detection within 2 m; "
+        "'IoU>=0.7': share of the bin's GT with a detection at 3D IoU >= 0.7 (what AP at 0.7 can recall)."
         "\n\n"
         + markdown_table(headers, rows)
+        + "\n\n"
+        + markdown_table(loc_headers, loc_rows)
     )
 
 

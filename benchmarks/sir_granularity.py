@@ -1,21 +1,24 @@
 """SIR granularity (paper Table 9): SIR latency and AP when SIR's input is voxelized at 0.3 / 0.2 / 0.1 m
 against raw points.
 
-    .venv/bin/python benchmarks/sir_granularity.py --steps 60
+    .venv/bin/python benchmarks/sir_granularity.py --steps 400 --out /tmp/sir.json
 
 The switch is FSDConfig's own ``grouping.pre_voxel_size`` (the pre-voxelization of the points that grouping,
 SIR and group correction see; None = raw points), so no model code is changed. One FSD per setting is
-trained with the budget of benchmarks/large_vehicles.py on the same synthetic split (the 0.2 m model is the
-small preset, shared with that benchmark). SIR time: process CPU time inside ``model.sir`` (stage 1) and
-``model.gc`` (group correction, SIR2), measured with forward hooks, one torch thread, per frame, median over
-the held-out frames; AP: Waymo AP at LEVEL_2 (IoU 0.7 vehicles, 0.5 pedestrians / cyclists) on the held-out
-logs. Writes the "sir_granularity" section of docs/benchmarks.md.
+trained with the budget and recipe of benchmarks/large_vehicles.py (``fsd demo``'s) on the same synthetic
+split (the 0.2 m model is the small preset, shared with that benchmark). SIR time: process CPU time inside
+``model.sir`` (stage 1) and ``model.gc`` (group correction, SIR2), measured with forward hooks, one torch
+thread, per frame, median over the held-out frames; AP: Waymo AP at LEVEL_2 (IoU 0.7 vehicles, 0.5
+pedestrians / cyclists) on the held-out logs. ``--settings`` runs a subset; with ``--out`` the results of
+earlier invocations in that file are kept and the section shows all of them. Writes the "sir_granularity"
+section of docs/benchmarks.md.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -24,10 +27,18 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _detectors import SMALL_RANGE, cropped_frames, model_config, synthetic_logs, trained  # noqa: E402
-from _report import markdown_table, write_section  # noqa: E402
+from _detectors import (  # noqa: E402
+    DEFAULT_STEPS,
+    SMALL_RANGE,
+    cropped_frames,
+    large_vehicle_world,
+    model_config,
+    synthetic_logs,
+    trained,
+)
+from _report import machine_description, markdown_table, write_section  # noqa: E402
 from fsd.data.dataset import ClassMap, DetectionDataset, collate  # noqa: E402
-from fsd.data.synthetic import WorldConfig  # noqa: E402
+from fsd.eval.breakdowns import vehicle_length_breakdown  # noqa: E402
 from fsd.eval.io import waymo_tables_from_frames  # noqa: E402
 from fsd.eval.waymo import evaluate_waymo  # noqa: E402
 
@@ -59,26 +70,39 @@ class CpuTimer:
         return out
 
 
+def setting_name(pv: float | None) -> str:
+    return "raw" if pv is None else f"{pv:g}"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=60, help="training steps (batch 1) per setting")
-    ap.add_argument("--train-logs", type=int, default=4)
-    ap.add_argument("--val-logs", type=int, default=2)
+    ap.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="training steps (batch 2) per setting")
+    ap.add_argument("--train-logs", type=int, default=16)
+    ap.add_argument("--val-logs", type=int, default=6)
     ap.add_argument("--frames", type=int, default=5)
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument(
+        "--settings", nargs="*", default=[setting_name(v) for v in SETTINGS], help="0.3 0.2 0.1 raw"
+    )
+    ap.add_argument("--out", type=Path, default=None, help="raw results as JSON, merged, after every setting")
+    ap.add_argument("--no-section", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    world = WorldConfig.large_vehicles_rich(WorldConfig.cpu_demo())
-    train_logs = synthetic_logs(world, "large", range(args.train_logs), args.frames, 5)
-    val = [f for log in synthetic_logs(world, "large", range(1000, 1000 + args.val_logs), args.frames, 5)
+    world = large_vehicle_world()
+    train_logs = synthetic_logs(world, "large40", range(args.train_logs), args.frames, 5)
+    val = [f for log in synthetic_logs(world, "large40", range(1000, 1000 + args.val_logs), args.frames, 5)
            for f in log]
     gt = cropped_frames(val, SMALL_RANGE)
-    rows, raw = [], {}
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout
+    raw: dict[str, dict[str, object]] = {}
+    if args.out and args.out.exists():
+        raw = json.loads(args.out.read_text())
     for pv in SETTINGS:
+        if setting_name(pv) not in args.settings:
+            continue
         key: float | None | str = "default" if pv == 0.2 else pv  # 0.2 m is the small preset's own setting
         print(f"pre_voxel_size={pv}: training {args.steps} steps", flush=True)
-        model, info = trained("FSD", "large", train_logs, args.steps, pre_voxel_size=key)
+        model, info = trained("FSD", "large40", train_logs, args.steps, pre_voxel_size=key)
         cfg = model_config("FSD", steps=args.steps, pre_voxel_size=key)
         assert model.sir is not None and model.gc is not None  # type: ignore[union-attr]
         t_sir, t_gc = CpuTimer(model.sir), CpuTimer(model.gc)  # type: ignore[union-attr,arg-type]
@@ -98,41 +122,73 @@ def main() -> None:
             n_in.append(n)
         g_tab, p_tab = waymo_tables_from_frames(gt, dets)
         metrics = {k: v.to_json() for k, v in evaluate_waymo(g_tab, p_tab).items()}
-        raw[str(pv)] = {"train": info, "metrics": metrics, "sir_ms": sir_ms, "gc_ms": gc_ms,
-                        "total_ms": tot_ms, "sir_points": n_in}
+        raw[setting_name(pv)] = {
+            "train": info,
+            "metrics": metrics,
+            "length_ap": vehicle_length_breakdown(gt, dets),
+            "sir_ms": sir_ms,
+            "gc_ms": gc_ms,
+            "total_ms": tot_ms,
+            "sir_points": n_in,
+            "steps": args.steps,
+            "commit": commit.strip(),
+        }
+        brief = {k: v for k, v in raw[setting_name(pv)].items() if k != "metrics"}
+        print(json.dumps(brief)[:800], flush=True)
+        if args.out:
+            args.out.write_text(json.dumps(raw, indent=1))
+    if not args.no_section:
+        write_section("sir_granularity", section(raw, args, len(val), commit.strip()))
+
+
+def section(raw: dict[str, dict[str, object]], args: argparse.Namespace, n_val: int, commit: str) -> str:
+    rows = []
+    for pv in SETTINGS:
+        r = raw.get(setting_name(pv))
+        if r is None:
+            continue
+        metrics, la, tr = r["metrics"], r["length_ap"], r["train"]
+        assert isinstance(metrics, dict) and isinstance(la, dict) and isinstance(tr, dict)
 
         def ap_of(name: str, metrics: dict[str, dict[str, float]] = metrics) -> float:
             m = metrics.get(name)
-            return float(m["AP"]) if m else float("nan")
+            return round(float(m["AP"]), 3) if m else float("nan")
+
+        def med(k: str, r: dict[str, object] = r) -> float:
+            return round(float(np.median(r[k])), 1)  # type: ignore[arg-type]
 
         rows.append([
             "raw points" if pv is None else f"{pv} m",
-            float(np.median(n_in)),
-            float(np.median(sir_ms)),
-            float(np.median(gc_ms)),
-            float(np.median(tot_ms)),
+            med("sir_points"),
+            med("sir_ms"),
+            med("gc_ms"),
+            med("total_ms"),
+            ap_of("OBJECT_TYPE_TYPE_VEHICLE_LEVEL_1"),
             ap_of("OBJECT_TYPE_TYPE_VEHICLE_LEVEL_2"),
+            round(la.get("VEHICLE_LENGTH_[8, 12)_LEVEL_2", {}).get("AP", float("nan")), 3),
+            round(la.get("VEHICLE_LENGTH_[12, +inf)_LEVEL_2", {}).get("AP", float("nan")), 3),
             ap_of("OBJECT_TYPE_TYPE_PEDESTRIAN_LEVEL_2"),
             ap_of("OBJECT_TYPE_TYPE_CYCLIST_LEVEL_2"),
+            int(r["steps"]),  # type: ignore[call-overload]
+            round(float(tr["train_s"]) / 60.0, 1),
         ])
-        print(json.dumps(rows[-1]), sorted(metrics)[:8], flush=True)
-    if args.out:
-        args.out.write_text(json.dumps(raw, indent=1))
     headers = ["SIR input", "SIR points / frame", "SIR ms", "group correction ms", "FSD total ms",
-               "Vehicle AP L2", "Pedestrian AP L2", "Cyclist AP L2"]
-    md = (
+               "Vehicle AP L1", "Vehicle AP L2", "Vehicle AP L2 [8, 12)", "Vehicle AP L2 [12, +inf)",
+               "Pedestrian AP L2", "Cyclist AP L2", "steps", "train min"]
+    return (
+        f"Machine: {machine_description()}. Commit {commit}. Command: `python benchmarks/sir_granularity.py "
+        f"--steps {args.steps} --settings {' '.join(args.settings)}"
+        + (f" --out {args.out}`" if args.out else "`")
+        + " (rows of earlier invocations merged from the same --out file).\n\n"
         "SIR's input voxelized at 0.3 / 0.2 / 0.1 m vs raw points (`FSDConfig.grouping.pre_voxel_size`, None "
-        f"= raw). Small FSD preset, one model per setting trained **{args.steps} AdamW steps of batch 1** on "
-        f"the large-vehicle synthetic split ({args.train_logs} logs x {args.frames} frames), evaluated on "
-        f"{len(val)} held-out frames. Times are medians per frame of process CPU time (one torch thread) "
-        "inside `model.sir` (stage 1) and `model.gc` (group correction), via forward hooks; 'SIR points' "
-        "counts the points fed to stage-1 SIR. AP: Waymo LEVEL_2.\n\n"
+        "= raw). Small FSD preset, one model per setting trained with `fsd demo`'s recipe (batch 2, peak lr "
+        "1e-2, copy-paste; benchmarks/large_vehicles.py's split and budget: "
+        f"{args.train_logs} logs x {args.frames} sweeps of the 40 m large-vehicle world), evaluated on "
+        f"{n_val} held-out frames. Times are medians per frame of process CPU time (one torch thread) inside "
+        "`model.sir` (stage 1) and `model.gc` (group correction), via forward hooks; 'SIR points' counts the "
+        "points fed to stage-1 SIR. AP: Waymo AP (IoU 0.7 vehicles, 0.5 pedestrians / cyclists).\n\n"
         + markdown_table(headers, rows)
-        + "\n\nAt this budget AP is near zero for every setting, so only the cost column is informative; the "
-        "paper's Table 9 finding (0.2 m and finer equal raw points in AP, coarser loses AP) needs a real "
-        "training run."
     )
-    write_section("sir_granularity", md)
 
 
 if __name__ == "__main__":
