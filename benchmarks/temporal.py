@@ -145,7 +145,7 @@ STEADY_FROM = (
 )
 
 
-def _train_models(steps: int, threads: int, workdir: Path) -> dict[str, float]:
+def _train_models(steps: int, steps_6f: int, threads: int, workdir: Path) -> dict[str, float]:
     """Train (or reuse from ``workdir``) FSD, FSD++ and FSD_6f; -> training minutes per model."""
     import json
 
@@ -154,7 +154,7 @@ def _train_models(steps: int, threads: int, workdir: Path) -> dict[str, float]:
     minutes: dict[str, float] = {}
     fsd_dir = workdir / "fsd"
     data = fsd_dir / "data"
-    if not (fsd_dir / "train/last.pt").exists():
+    if not (fsd_dir / "demo.json").exists():  # written when the demo has finished
         args = ["demo", "--out", str(fsd_dir), "--steps", str(steps), "--threads", str(threads)]
         assert main([*args, *DEMO_ARGS, "--budget-minutes", "600"]) == 0
     minutes["fsd"] = json.loads((fsd_dir / "demo.json").read_text())["timings"]["train_s"] / 60
@@ -174,39 +174,38 @@ def _train_models(steps: int, threads: int, workdir: Path) -> dict[str, float]:
             str(offline),
         ]
         assert main(cmd) == 0
-    # The demo's training settings (fsd.cli.demo: seed, cached sweeps, one loader process) and the same steps.
-    common = [
-        "--data",
-        str(data),
-        "--set",
-        f"train.max_steps={steps}",
-        "--set",
+    # The demo's training settings (fsd.cli.demo: seed, cached sweeps, one loader process).
+    sets = [
         "train.device=cpu",
-        "--set",
         "train.seed=0",
-        "--set",
         "data.cache=true",
-        "--set",
         "data.num_workers=1",
-        "--set",
         "model.point_channels=[x, y, z, intensity, time]",
     ]
     runs = {
-        "fsdpp": ["--set", "temporal.input=fsdpp", "--set", f"temporal.offline_predictions={offline}"],
-        "fsd6f": ["--set", "temporal.input=concat", "--set", "temporal.concat_frames=6"],
+        "fsdpp": [
+            "temporal.input=fsdpp",
+            f"temporal.offline_predictions={offline}",
+            f"train.max_steps={steps}",
+        ],
+        "fsd6f": ["temporal.input=concat", "temporal.concat_frames=6", f"train.max_steps={steps_6f}"],
     }
+    common = ["--data", str(data)] + [x for kv in sets for x in ("--set", kv)]
     for name, extra in runs.items():
         out = workdir / name
-        stamp = out / "train_minutes.txt"
-        if not (out / "last.pt").exists():
+        stamp = out / "train_minutes.txt"  # written when the training run has finished
+        if not stamp.exists():
             t0 = time.monotonic()
-            assert main(["train", "small", *common, *extra, "--out", str(out)]) == 0
+            flags = [x for kv in extra for x in ("--set", kv)]
+            assert main(["train", "small", *common, *flags, "--out", str(out)]) == 0
             stamp.write_text(f"{(time.monotonic() - t0) / 60:.2f}\n")
-        minutes[name] = float(stamp.read_text()) if stamp.exists() else float("nan")
+        minutes[name] = float(stamp.read_text())
     return minutes
 
 
-def models_part(steps: int, threads: int, workdir: Path) -> str:
+def models_part(
+    steps: int, steps_6f: int, threads: int, workdir: Path, eval_sweeps: int | None = None
+) -> str:
     from collections import deque
     from dataclasses import replace
 
@@ -220,7 +219,7 @@ def models_part(steps: int, threads: int, workdir: Path) -> str:
     from fsd.temporal.skeleton import select_seed_boxes
     from fsd.temporal.stream import TIME_CHANNEL, Stream
 
-    minutes = _train_models(steps, threads, workdir)
+    minutes = _train_models(steps, steps_6f, threads, workdir)
     data = workdir / "fsd/data"
     fsd, fsd_ck = model_from_checkpoint(workdir / "fsd/train/last.pt")
     fsd6f, f6_ck = model_from_checkpoint(workdir / "fsd6f/last.pt")
@@ -241,10 +240,12 @@ def models_part(steps: int, threads: int, workdir: Path) -> str:
     points: dict[str, list[int]] = {n: [] for n in names}
     stages: dict[int, list[dict[str, float]]] = {a: [] for a in ages}
     parts: dict[int, list[tuple[int, int, int, int, int]]] = {a: [] for a in ages}
-    for seq in open_split(data, "val"):
+    val = open_split(data, "val")
+    eval_lens = [min(len(q), eval_sweeps or len(q)) for q in val]
+    for seq in val:
         streams = {a: Stream(fsdpp, fsd, replace(stream_cfg, max_age=a), keep_inputs=True) for a in ages}
         previous: deque[TimedPoints] = deque(maxlen=5)
-        for i in range(len(seq)):
+        for i in range(min(len(seq), eval_sweeps or len(seq))):
             frame = keep_mapped_boxes(range_crop(seq[i], cfg.data.point_range), cmap)
             gt_names = np.array([cmap.model_class(str(c)) for c in frame.class_names], dtype=str).reshape(-1)
             frames.append(replace(frame, class_names=gt_names))
@@ -369,13 +370,16 @@ def models_part(steps: int, threads: int, workdir: Path) -> str:
     demo_cmd = f"fsd demo --steps {steps} --threads {threads} {' '.join(DEMO_ARGS)}"
     training = " ".join(
         [
-            f"Training: the packaged small preset (`src/fsd/configs/small.yaml`), {steps} steps of batch 2",
-            f"per model, 1 torch thread. FSD is `{demo_cmd}` (16 synthetic logs x 10 sweeps, 40 m range,",
+            "Training: the packaged small preset (`src/fsd/configs/small.yaml`), batch 2, 1 torch thread;",
+            f"{steps} steps for FSD and FSD++, {steps_6f} for FSD_6f"
+            + (" (each of its steps costs ~3x: 6 sweeps per sample)." if steps_6f != steps else "."),
+            f"FSD is `{demo_cmd}` (16 synthetic logs x 10 sweeps, 40 m range,",
             f"copy-paste on); FSD++ (max age {sc.max_age}, trained on offline predictions of that FSD on the",
             "training split) and FSD_6f (6 sweeps concatenated) train on the same sweeps with the demo's",
             "settings and copy-paste off (multi-sweep inputs). Training minutes:",
             f"FSD {minutes['fsd']:.1f}, FSD++ {minutes['fsdpp']:.1f}, FSD_6f {minutes['fsd6f']:.1f}",
-            "(shared machine). Evaluation: 3 held-out logs x 20 sweeps (seed 1000), every sweep (the",
+            f"(shared machine). Evaluation: {len(val)} held-out logs, {sum(eval_lens)} sweeps in all (seed",
+            "1000), every sweep (the",
             "FSD++ stream is seeded by the FSD on the first sweep of a log); Waymo matching; recall at score",
             "0.3, an object is emerging in the first 3 sweeps of its track when the track starts after the",
             f"log's first sweep. The max-age rows run one FSD++ model (trained at max age {sc.max_age}; the",
@@ -407,7 +411,11 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--part", choices=("residual", "models", "all"), default="residual")
     ap.add_argument("--steps", type=int, default=400, help="training steps per model (part models)")
+    ap.add_argument("--steps-6f", type=int, default=None, help="training steps of FSD_6f (default: --steps)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    ap.add_argument(
+        "--eval-sweeps", type=int, default=None, help="first sweeps of each held-out log (smoke runs)"
+    )
     ap.add_argument(
         "--workdir",
         type=Path,
@@ -423,6 +431,8 @@ if __name__ == "__main__":
         print(text)
         write_section("FSD++ residual points and input size", text)
     if args.part in ("models", "all"):
-        text = models_part(args.steps, args.threads, args.workdir)
+        text = models_part(
+            args.steps, args.steps_6f or args.steps, args.threads, args.workdir, args.eval_sweeps
+        )
         print(text)
         write_section("FSD++ accuracy, latency and max age", text)

@@ -579,7 +579,22 @@ def run(args: argparse.Namespace) -> int:
         f"{_median([r['fsd_confident_detections'] for r in steady]):.0f}",
     }
     gt_boxes = sum(len(f.boxes) for f in frames)
-    seeds = _median([int((o.detections.scores >= sc.skeleton_score_threshold).sum()) for o in outputs])
+    from fsd.temporal.skeleton import select_seed_boxes
+
+    seeds = _median(
+        [
+            int(
+                select_seed_boxes(
+                    o.detections.boxes,
+                    o.detections.scores,
+                    o.detections.labels,
+                    sc.skeleton_score_threshold,
+                    sc.skeleton_nms_iou,
+                ).shape[0]
+            )
+            for o in outputs
+        ]
+    )
     summary["median_skeleton_seed_boxes"] = seeds
     settings = [
         f"held-out log: 1 synthetic log x {len(frames)} sweeps (seed {held_out_seed}: a world no training "
@@ -589,11 +604,12 @@ def run(args: argparse.Namespace) -> int:
         f"FSD++ detector: {detector_note}",
         f"stream: B = {sc.base_frames} base sweeps, N = {sc.skeleton_frames} skeleton sweeps, max age M = "
         f"{sc.max_age}, s = {tuple(sc.cell_size)} m, skeleton sampling {sc.skeleton.mode} (cap "
-        f"{sc.skeleton.max_points_per_box} per box, boxes + {sc.skeleton.enlarge} m, seeds at score >= "
-        f"{sc.skeleton_score_threshold:g}), min points {sc.min_points}, keyframes "
-        f"{sc.keyframe_interval or 'off'}; median {seeds:.0f} boxes per sweep seed skeleton points (an "
-        "under-trained FSD predicts many low-score boxes, and their skeleton points then dominate the input; "
-        "`--set skeleton_score_threshold=0.3` raises the bar)",
+        f"{sc.skeleton.max_points_per_box} per box, boxes + {sc.skeleton.enlarge} m per side, seeds: score > "
+        f"{sc.skeleton_score_threshold:g} then rotated NMS {sc.skeleton_nms_iou}, as the release's final "
+        f"detections), min points {sc.min_points}, keyframes {sc.keyframe_interval or 'off'}; median "
+        f"{seeds:.0f} boxes per sweep seed skeleton points (an under-trained FSD predicts many low-score "
+        "boxes, and their skeleton points then dominate the input; `--set skeleton_score_threshold=0.3` "
+        "raises the bar)",
         "latency: single-frame FSD runs on each sweep right after the stream step on it (same machine load); "
         "wall time on this CPU",
         "timings (s): " + ", ".join(f"{k[:-2]} {v:.0f}" for k, v in timings.items()),

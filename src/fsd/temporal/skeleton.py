@@ -17,7 +17,7 @@ from typing import Literal
 
 import torch
 
-from fsd.ops.iou3d import batched_nms_rotated
+from fsd.ops.iou3d import nms_rotated
 
 SamplingMode = Literal["random", "fps", "voxel", "none"]
 
@@ -56,8 +56,15 @@ def select_seed_boxes(
     boxes, scores = boxes[keep, :7], scores[keep]
     if nms_iou is None or boxes.shape[0] < 2:
         return boxes[torch.argsort(scores, descending=True, stable=True)]
-    labels = torch.zeros_like(scores, dtype=torch.long) if labels is None else labels[keep].long()
-    return boxes[batched_nms_rotated(boxes, scores, labels, nms_iou)]
+    if labels is None or bool((labels[keep] == labels[keep][0]).all()):
+        return boxes[nms_rotated(boxes, scores, nms_iou)]
+    # Class-wise NMS in one call: each class moved far from the others in BEV, so boxes of different classes
+    # never overlap (one pass of the exact rotated IoU instead of one per class).
+    lab = labels[keep].long()
+    reach = float(boxes[:, :2].abs().max() + boxes[:, 3:5].max()) + 10.0
+    shifted = boxes.clone()
+    shifted[:, 0] += (lab - lab.min()).to(boxes.dtype) * (2.0 * reach)
+    return boxes[nms_rotated(shifted, scores, nms_iou)]
 
 
 def _enlarged(boxes: torch.Tensor, enlarge: float) -> torch.Tensor:
@@ -97,13 +104,14 @@ def _first_box(xyz: torch.Tensor, boxes: torch.Tensor, cell: float = 1.0) -> tor
     )
     entry_cell, order = torch.sort(entry_cell, stable=True)
     entry_box = box_of[order]
+    per_cell = torch.bincount(entry_cell, minlength=dims_x * dims_y)
+    cell_start = torch.cumsum(per_cell, 0) - per_cell
     # Points -> their cell's range of entries -> candidate pairs.
     p = torch.floor((xyz[:, :2] - origin) / cell).long()
     on_grid = (p[:, 0] >= 0) & (p[:, 0] < dims_x) & (p[:, 1] >= 0) & (p[:, 1] < dims_y)
     pidx = torch.nonzero(on_grid).flatten()
     pcell = p[pidx, 0] * dims_y + p[pidx, 1]
-    first = torch.searchsorted(entry_cell, pcell)
-    num = torch.searchsorted(entry_cell, pcell, right=True) - first
+    first, num = cell_start[pcell], per_cell[pcell]
     pair_point = torch.repeat_interleave(pidx, num)
     start = torch.repeat_interleave(first - (torch.cumsum(num, 0) - num), num)
     pair_box = entry_box[start + torch.arange(pair_point.shape[0], device=xyz.device)]
