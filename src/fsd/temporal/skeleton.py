@@ -73,18 +73,21 @@ def _enlarged(boxes: torch.Tensor, enlarge: float) -> torch.Tensor:
     return out
 
 
-def _first_box(xyz: torch.Tensor, boxes: torch.Tensor, cell: float = 1.0) -> torch.Tensor:
-    """(N,) int64: index of the first box containing each point (-1: none), the convention of
-    ``fsd.ops.points_in_boxes.points_in_boxes_first`` (boundaries inside).
+def cell_join_pairs(
+    xyz: torch.Tensor, boxes: torch.Tensor, cell: float = 1.0
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every (point, box) pair with the point inside the box, as ``fsd.ops.points_in_boxes_pairs`` (boundaries
+    inside; the same pairs), found through a BEV cell table instead of the dense N x K test.
 
-    xyz (N, 3) metres, boxes (K, 7+). Only (point, box) pairs that share a BEV cell of the square around the
-    box's bounding circle are tested, so the cost follows the points near boxes, not N x K: a sweep has ~35k
-    points and an under-trained detector hundreds of boxes, of which the dense test spent ~0.1 s per sweep.
+    xyz (N, 3) metres, boxes (K, 7+). Only pairs whose point shares a cell of the square around the box's
+    bounding circle are tested, so the cost follows the points near boxes: a sweep has ~35k points and a
+    detector hundreds of boxes, for which the dense test spent ~0.1-0.4 s per sweep on one CPU thread.
+    Returns (point_idx (P,), box_idx (P,)) int64, in no particular order.
     """
     n, k = xyz.shape[0], boxes.shape[0]
-    out = torch.full((n,), -1, dtype=torch.long, device=xyz.device)
+    empty = torch.zeros(0, dtype=torch.long, device=xyz.device)
     if n == 0 or k == 0:
-        return out
+        return empty, empty.clone()
     r = 0.5 * torch.hypot(boxes[:, 3], boxes[:, 4])
     lo = boxes[:, :2] - r[:, None]
     hi = boxes[:, :2] + r[:, None]
@@ -95,18 +98,17 @@ def _first_box(xyz: torch.Tensor, boxes: torch.Tensor, cell: float = 1.0) -> tor
     span = torch.floor((hi - origin) / cell).long() - ilo + 1
     dims_y = int((ilo[:, 1] + span[:, 1]).max())
     dims_x = int((ilo[:, 0] + span[:, 0]).max())
-    # (cell, box) entries, sorted by cell.
+    # (cell, box) entries sorted by cell, and each cell's first entry and count.
     counts = span[:, 0] * span[:, 1]
     box_of = torch.repeat_interleave(torch.arange(k, device=xyz.device), counts)
     local = torch.arange(int(counts.sum()), device=xyz.device) - (torch.cumsum(counts, 0) - counts)[box_of]
-    entry_cell = (
-        (ilo[box_of, 0] + local % span[box_of, 0]) * dims_y + ilo[box_of, 1] + local // span[box_of, 0]
-    )
+    ex = ilo[box_of, 0] + local % span[box_of, 0]
+    entry_cell = ex * dims_y + ilo[box_of, 1] + local // span[box_of, 0]
     entry_cell, order = torch.sort(entry_cell, stable=True)
     entry_box = box_of[order]
     per_cell = torch.bincount(entry_cell, minlength=dims_x * dims_y)
     cell_start = torch.cumsum(per_cell, 0) - per_cell
-    # Points -> their cell's range of entries -> candidate pairs.
+    # Points -> their cell's entries -> candidate pairs.
     p = torch.floor((xyz[:, :2] - origin) / cell).long()
     on_grid = (p[:, 0] >= 0) & (p[:, 0] < dims_x) & (p[:, 1] >= 0) & (p[:, 1] < dims_y)
     pidx = torch.nonzero(on_grid).flatten()
@@ -115,16 +117,24 @@ def _first_box(xyz: torch.Tensor, boxes: torch.Tensor, cell: float = 1.0) -> tor
     pair_point = torch.repeat_interleave(pidx, num)
     start = torch.repeat_interleave(first - (torch.cumsum(num, 0) - num), num)
     pair_box = entry_box[start + torch.arange(pair_point.shape[0], device=xyz.device)]
-    # The exact test on the candidate pairs: the point in the box frame (rotated by -yaw about the centre).
+    # The exact test on the candidates: the point in the box frame (rotated by -yaw about the centre).
     b = boxes[pair_box]
     d = xyz[pair_point] - b[:, :3]
     c, s = torch.cos(b[:, 6]), torch.sin(b[:, 6])
     inside = (d[:, 0] * c + d[:, 1] * s).abs() <= b[:, 3] / 2
     inside &= (d[:, 1] * c - d[:, 0] * s).abs() <= b[:, 4] / 2
     inside &= d[:, 2].abs() <= b[:, 5] / 2
-    big = torch.full((n,), k, dtype=torch.long, device=xyz.device)
-    big.scatter_reduce_(0, pair_point[inside], pair_box[inside], reduce="amin")
-    return torch.where(big < k, big, out)
+    return pair_point[inside], pair_box[inside]
+
+
+def _first_box(xyz: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+    """(N,) int64: the first (lowest-index) box containing each point, -1 when none (as
+    ``fsd.ops.points_in_boxes.points_in_boxes_first`` and the release's ``points_in_boxes``)."""
+    k = boxes.shape[0]
+    point_idx, box_idx = cell_join_pairs(xyz, boxes)
+    first = torch.full((xyz.shape[0],), k, dtype=torch.long, device=xyz.device)
+    first.scatter_reduce_(0, point_idx, box_idx, reduce="amin")
+    return torch.where(first < k, first, -1)
 
 
 def _rank_within_group(group: torch.Tensor, key: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
