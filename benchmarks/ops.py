@@ -69,17 +69,7 @@ def _pool_case(x: torch.Tensor, ids: torch.Tensor, repeat: int) -> dict[str, tup
     groups = Groups.from_ids(ids, 100)
     xin = x[:, :8].contiguous()  # stands for SIR's per-point inputs (coordinates and a few fields)
     idx = ids[:, None].expand(n, c)
-    fns: dict[str, Callable[[], object]] = {
-        "amax0": lambda: x.amax(0),
-        "sum": lambda: x.sum(),
-        "ours": lambda: scatter_amax(x, groups),
-        "arg": lambda: scatter_max(x, groups),
-        "sr": lambda: torch.zeros(100, c).scatter_reduce_(0, idx, x, "amax", include_self=False),
-        "groups": lambda: Groups.from_ids(ids, 100),
-        "groups_plan": lambda: _block_plan(Groups.from_ids(ids, 100)),
-        "sort_rows": lambda: groups.sort_rows(x),
-        "sort_inputs": lambda: groups.sort_rows(xin),
-    }
+    fns: dict[str, Callable[[], object]] = {}
     if n * c <= _BACKWARD_MAX_ELEMS:
         xa, xb = x.clone().requires_grad_(), x.clone().requires_grad_()
         up = torch.randn(100, c)
@@ -93,6 +83,21 @@ def _pool_case(x: torch.Tensor, ids: torch.Tensor, repeat: int) -> dict[str, tup
             torch.zeros(100, c).scatter_reduce(0, idx, xb, "amax", include_self=False).backward(up)
 
         fns["ours_fb"], fns["sr_fb"] = ours_fb, sr_fb
+    # Order matters for the small inputs: each pooling runs right after a full read of x, so that all of them
+    # find x in cache as a layer's fresh output would be (after the fwd+bwd copies, x is evicted from L2).
+    fns.update(
+        {
+            "amax0": lambda: x.amax(0),
+            "sum": lambda: x.sum(),
+            "ours": lambda: scatter_amax(x, groups),
+            "arg": lambda: scatter_max(x, groups),
+            "sr": lambda: torch.zeros(100, c).scatter_reduce_(0, idx, x, "amax", include_self=False),
+            "groups": lambda: Groups.from_ids(ids, 100),
+            "groups_plan": lambda: _block_plan(Groups.from_ids(ids, 100)),
+            "sort_rows": lambda: groups.sort_rows(x),
+            "sort_inputs": lambda: groups.sort_rows(xin),
+        }
+    )
     if torch_scatter is not None:
         fns["ts"] = lambda: torch_scatter.scatter_max(x, ids, 0, dim_size=100)
     return timings_ms(fns, repeat)
