@@ -37,19 +37,22 @@ except ImportError:
 
 
 def timings_ms(
-    fns: dict[str, Callable[[], object]], repeat: int, warmup: int = 1
+    fns: dict[str, Callable[[], object]], repeat: int, warmup: int = 1, alternate: bool = False
 ) -> dict[str, tuple[float, float]]:
     """(median, min) milliseconds per function, the functions interleaved round by round.
 
     Interleaving gives every method the same share of the shared machine's load; the minimum is what a run
     without preemption costs (single-threaded runs of a few ms are often preempted for a whole time slice).
+    ``alternate``: every other round in reverse order, so that each function runs as often after each
+    neighbour (a call of tens of microseconds depends by 10-20 % on what ran just before it).
     """
     for fn in fns.values():
         for _ in range(warmup):
             fn()
     times: dict[str, list[float]] = {k: [] for k in fns}
-    for _ in range(repeat):
-        for k, fn in fns.items():
+    items = list(fns.items())
+    for r in range(repeat):
+        for k, fn in reversed(items) if alternate and r % 2 else items:
             t0 = time.perf_counter()
             fn()
             times[k].append((time.perf_counter() - t0) * 1e3)
@@ -69,7 +72,23 @@ def _pool_case(x: torch.Tensor, ids: torch.Tensor, repeat: int) -> dict[str, tup
     groups = Groups.from_ids(ids, 100)
     xin = x[:, :8].contiguous()  # stands for SIR's per-point inputs (coordinates and a few fields)
     idx = ids[:, None].expand(n, c)
-    fns: dict[str, Callable[[], object]] = {}
+    # A small pooling's time depends by 10-30 % on what ran just before it (the first scatter after other
+    # work is ~3 us slower, after a backward pass ~15 us): the order alternates round by round, and the
+    # forward-and-backward runs are timed separately.
+    fns: dict[str, Callable[[], object]] = {
+        "amax0": lambda: x.amax(0),
+        "sum": lambda: x.sum(),
+        "ours": lambda: scatter_amax(x, groups),
+        "sr": lambda: torch.zeros(100, c).scatter_reduce_(0, idx, x, "amax", include_self=False),
+        "arg": lambda: scatter_max(x, groups),
+        "groups": lambda: Groups.from_ids(ids, 100),
+        "groups_plan": lambda: _block_plan(Groups.from_ids(ids, 100)),
+        "sort_rows": lambda: groups.sort_rows(x),
+        "sort_inputs": lambda: groups.sort_rows(xin),
+    }
+    if torch_scatter is not None:
+        fns["ts"] = lambda: torch_scatter.scatter_max(x, ids, 0, dim_size=100)
+    out = timings_ms(fns, repeat, alternate=True)
     if n * c <= _BACKWARD_MAX_ELEMS:
         xa, xb = x.clone().requires_grad_(), x.clone().requires_grad_()
         up = torch.randn(100, c)
@@ -82,25 +101,8 @@ def _pool_case(x: torch.Tensor, ids: torch.Tensor, repeat: int) -> dict[str, tup
             xb.grad = None
             torch.zeros(100, c).scatter_reduce(0, idx, xb, "amax", include_self=False).backward(up)
 
-        fns["ours_fb"], fns["sr_fb"] = ours_fb, sr_fb
-    # Order matters for the small inputs: each pooling runs right after a full read of x, so that all of them
-    # find x in cache as a layer's fresh output would be (after the fwd+bwd copies, x is evicted from L2).
-    fns.update(
-        {
-            "amax0": lambda: x.amax(0),
-            "sum": lambda: x.sum(),
-            "ours": lambda: scatter_amax(x, groups),
-            "arg": lambda: scatter_max(x, groups),
-            "sr": lambda: torch.zeros(100, c).scatter_reduce_(0, idx, x, "amax", include_self=False),
-            "groups": lambda: Groups.from_ids(ids, 100),
-            "groups_plan": lambda: _block_plan(Groups.from_ids(ids, 100)),
-            "sort_rows": lambda: groups.sort_rows(x),
-            "sort_inputs": lambda: groups.sort_rows(xin),
-        }
-    )
-    if torch_scatter is not None:
-        fns["ts"] = lambda: torch_scatter.scatter_max(x, ids, 0, dim_size=100)
-    return timings_ms(fns, repeat)
+        out.update(timings_ms({"ours_fb": ours_fb, "sr_fb": sr_fb}, repeat, alternate=True))
+    return out
 
 
 def _path(groups: Groups, c: int) -> str:
