@@ -4,27 +4,33 @@ VENV := .venv
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip --disable-pip-version-check -q
 STAMP := $(VENV)/.installed
+RUN_STAMP := $(VENV)/.installed-run
 
 .PHONY: install demo demo-temporal test lint bench waymo-env clean
 
-$(STAMP): pyproject.toml Makefile
+# What `fsd` needs to run (the demo): torch first and pinned (the CPU wheel on this disk; a loose range would
+# pull a CUDA build), then the package with its base dependencies.
+$(RUN_STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install --upgrade pip
-	# torch first and pinned: the CPU wheel on this disk; a loose range would pull a CUDA build.
 	$(PIP) install torch==2.13.0
+	$(PIP) install -e .
+	touch $(RUN_STAMP)
+
+# Tests and lint add the dev tools, and av2 for the agreement tests: its evaluator's imports first, then av2
+# itself with --no-deps so that its torch requirement cannot pull a CUDA build.
+$(STAMP): $(RUN_STAMP)
 	$(PIP) install -e '.[dev]'
-	# av2 for the agreement tests only: its evaluator's imports first, then av2 itself with --no-deps so that its
-	# torch requirement cannot pull a CUDA build.
 	$(PIP) install pandas polars joblib tqdm universal_pathlib opencv-python-headless numba
 	$(PIP) install --no-deps av2==0.3.6
 	touch $(STAMP)
 
 install: $(STAMP)
 
-demo: $(STAMP)
+demo: $(RUN_STAMP)
 	$(VENV)/bin/fsd demo --out runs/demo
 
-demo-temporal: $(STAMP)
+demo-temporal: $(RUN_STAMP)
 	$(VENV)/bin/fsd demo-temporal --out runs/demo_temporal
 
 test: $(STAMP)
