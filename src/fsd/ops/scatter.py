@@ -317,6 +317,17 @@ def _block_amax(values: Tensor, groups: Groups, plan: _BlockPlan) -> Tensor:
     return out
 
 
+def _hit_count(hit: Tensor) -> int:
+    """Exact number of ones in a 0/1 float tensor (column sums in float32 are exact below 2**24 rows)."""
+    if hit.shape[0] < 2**24:
+        return int(hit.sum(0).sum(dtype=torch.float64))
+    return int(torch.count_nonzero(hit))
+
+
+def _nonempty(groups: Groups) -> int:
+    return groups.num_groups if groups.all_nonempty else int((groups.counts > 0).sum())
+
+
 class _Amax(torch.autograd.Function):
     """Per-group max with PyTorch's gradient rule (shared evenly by the rows attaining the maximum).
 
@@ -339,14 +350,12 @@ class _Amax(torch.autograd.Function):
         # slower than an in-place comparison, and every fresh (N, C) tensor costs page faults.
         hit = torch.index_select(out, 0, groups.ids).eq_(values)  # 1.0 where a row attains the max, else 0
         # Ties share the gradient. Without ties (the generic case) each (group, channel) of a non-empty group
-        # has exactly one hit, which one count shows (column sums in float32 are exact below 2**24 rows; a
-        # NaN maximum has no hit and fails it).
-        width = values.shape[1] if values.dim() == 2 else 1
-        nonempty = groups.num_groups if groups.all_nonempty else int((groups.counts > 0).sum())
-        n = hit.shape[0]
-        hits = int(hit.sum(0).sum(dtype=torch.float64)) if n < 2**24 else int(torch.count_nonzero(hit))
-        if hits != nonempty * width:
-            grad = grad / scatter_sum(hit, groups).clamp(min=1)
+        # has exactly one hit, which one exact count shows on CPU (a NaN maximum has no hit and fails it);
+        # elsewhere always divide, as the count would cost a host synchronisation. Tie counts in float32 at
+        # least (float16 counts are exact only to 2048).
+        if values.device.type != "cpu" or _hit_count(hit) != _nonempty(groups) * hit[0].numel():
+            ties = scatter_sum(hit if hit.element_size() >= 4 else hit.float(), groups).clamp(min=1)
+            grad = grad / ties.to(grad.dtype)
         return hit.mul_(torch.index_select(grad, 0, groups.ids)), None
 
 
@@ -410,7 +419,8 @@ def _argmax_of(values: Tensor, pooled: Tensor, groups: Groups) -> Tensor:
     if two_d:
         weight = weight.unsqueeze(1)
     best = torch.zeros(pooled.shape, dtype=fdtype, device=values.device)  # 0: no hit (empty, NaN maximum)
-    rows = max(1, _ARGMAX_CHUNK_ELEMS // max(width, 1))
+    # Chunks for the CPU's caches; elsewhere one pass (each chunk is several kernel launches).
+    rows = max(1, _ARGMAX_CHUNK_ELEMS // max(width, 1)) if values.device.type == "cpu" else n
     ids = groups.ids
     for a in range(0, n, rows):
         idc = ids[a : a + rows]
