@@ -85,7 +85,9 @@ def child(name: str, ckpt: str | None, repeats: int, fraction: float, threads: i
 
         state = torch.load(ckpt, map_location="cpu")
         if name == "ckpt":
-            cfg = from_dict(FSDConfig, state["config"])
+            # `fsd train` / `fsd demo` store the whole run config, benchmarks/train_small.py the model's only
+            model_cfg = state["config"].get("model", state["config"])
+            cfg = from_dict(FSDConfig, model_cfg)
     model = FSD(cfg)
     if state is not None and name == "ckpt":
         model.load_state_dict(state["model"])
@@ -158,9 +160,7 @@ def train_throughput(cfg, threads: int, device: str, steps: int = 3) -> float:  
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--configs", nargs="*", default=["small-unet", "small-sst"])
-    ap.add_argument(
-        "--ckpt", default=None, help="state dict {'model': ...} to load instead of random weights"
-    )
+    ap.add_argument("--ckpt", default=None, help="checkpoint of fsd train / fsd demo / train_small.py")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--fg-fraction", type=float, default=0.05)
     ap.add_argument("--threads", type=int, default=1)
@@ -218,7 +218,8 @@ def main() -> None:
     note = (
         f"One AV2 val sweep, batch 1, device {args.device}, torch threads {args.threads}, median of "
         f"{args.repeats} runs after one warm-up. "
-        + "Config `ckpt`: the weights and config of `--ckpt` (trained by benchmarks/train_small.py). Other "
+        + "Config `ckpt`: the weights and config of `--ckpt` (of `fsd train` / `fsd demo` / train_small.py). "
+        "Other "
         f"configs: random weights, segmentation bias calibrated so that {args.fg_fraction:.0%} of the points "
         "are foreground per class."
         + " Peak MB: process peak RSS on CPU (includes the interpreter and torch, about 400 MB), peak "
