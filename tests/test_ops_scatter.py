@@ -318,3 +318,28 @@ def test_argmax_in_row_chunks(monkeypatch: pytest.MonkeyPatch, chunk: int) -> No
         sv, sid = Groups.from_ids(ids, m).sort_rows(values, ids)
         pooled, arg = scatter_max(sv, Groups.from_ids(sid, m))
         assert torch.equal(pooled, ref["max"])
+
+
+@pytest.mark.parametrize("ties", [False, True])
+def test_chunked_amax_backward(monkeypatch: pytest.MonkeyPatch, ties: bool) -> None:
+    # The CPU backward of large inputs runs in row chunks; force it on a small input with tiny chunks.
+    import fsd.ops.scatter as sc
+
+    monkeypatch.setattr(sc, "_BACKWARD_CHUNKED_FROM", 1)
+    monkeypatch.setattr(sc, "_ARGMAX_CHUNK_ELEMS", 64)
+    g = torch.Generator().manual_seed(int(ties))
+    m, n, c = 7, 300, 32
+    for ids in (
+        torch.randint(0, m, (n,), generator=g),
+        torch.sort(torch.randint(0, m - 1, (n,), generator=g))[0],
+    ):
+        values = torch.randn(n, c, generator=g, dtype=torch.float64)
+        if ties:
+            values = values.round()
+        x = values.clone().requires_grad_()
+        x_ref = values.clone().requires_grad_()
+        up = torch.randn(m, c, generator=g, dtype=torch.float64)
+        scatter_amax(x, Groups.from_ids(ids, m)).backward(up)
+        start = torch.full((m, c), float("nan"), dtype=torch.float64)
+        start.scatter_reduce(0, ids[:, None].expand(-1, c), x_ref, "amax", include_self=False).backward(up)
+        assert torch.allclose(x.grad, x_ref.grad, rtol=1e-12, atol=0)

@@ -328,6 +328,28 @@ def _nonempty(groups: Groups) -> int:
     return groups.num_groups if groups.all_nonempty else int((groups.counts > 0).sum())
 
 
+# From this many elements (and C >= 32) the CPU backward runs in row chunks (measured 1.5-2x faster there,
+# slower on small or narrow inputs).
+_BACKWARD_CHUNKED_FROM = 1 << 21
+
+
+def _amax_backward_chunked(values: Tensor, out: Tensor, grad: Tensor, groups: Groups) -> Tensor | None:
+    """The tie-free gradient written chunk by chunk of rows (the chunk's temporaries stay in cache, one
+    (N, C) buffer in all); None when there are ties or NaN maxima (the caller then takes the general path)."""
+    n, c = values.shape
+    gin = values.new_empty(n, c)
+    rows = max(1, _ARGMAX_CHUNK_ELEMS // c)
+    ids = groups.ids
+    hits = 0
+    for a in range(0, n, rows):
+        chunk, idc = gin[a : a + rows], ids[a : a + rows]
+        torch.index_select(out, 0, idc, out=chunk)
+        chunk.eq_(values[a : a + rows])
+        hits += _hit_count(chunk)
+        chunk.mul_(torch.index_select(grad, 0, idc))
+    return gin if hits == _nonempty(groups) * c else None
+
+
 class _Amax(torch.autograd.Function):
     """Per-group max with PyTorch's gradient rule (shared evenly by the rows attaining the maximum).
 
@@ -346,6 +368,15 @@ class _Amax(torch.autograd.Function):
     def backward(ctx, grad: Tensor) -> tuple[Tensor, None]:
         values, out = ctx.saved_tensors
         groups: Groups = ctx.groups
+        if (
+            values.device.type == "cpu"
+            and values.dim() == 2
+            and values.shape[1] >= 32
+            and values.numel() >= _BACKWARD_CHUNKED_FROM
+        ):
+            chunked = _amax_backward_chunked(values, out, grad, groups)
+            if chunked is not None:
+                return chunked, None
         # Float arithmetic in one (N, C) buffer: on CPU the boolean ops (==, where, masked_fill) run 3-15x
         # slower than an in-place comparison, and every fresh (N, C) tensor costs page faults.
         hit = torch.index_select(out, 0, groups.ids).eq_(values)  # 1.0 where a row attains the max, else 0
