@@ -372,7 +372,7 @@ def models_part(
         [
             "Training: the packaged small preset (`src/fsd/configs/small.yaml`), batch 2, 1 torch thread;",
             f"{steps} steps for FSD and FSD++, {steps_6f} for FSD_6f"
-            + (" (each of its steps costs ~3x: 6 sweeps per sample)." if steps_6f != steps else "."),
+            + (" (a smaller budget)." if steps_6f != steps else "."),
             f"FSD is `{demo_cmd}` (16 synthetic logs x 10 sweeps, 40 m range,",
             f"copy-paste on); FSD++ (max age {sc.max_age}, trained on offline predictions of that FSD on the",
             "training split) and FSD_6f (6 sweeps concatenated) train on the same sweeps with the demo's",
