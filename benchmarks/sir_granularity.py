@@ -97,9 +97,11 @@ def main() -> None:
     raw: dict[str, dict[str, object]] = {}
     if args.out and args.out.exists():
         raw = json.loads(args.out.read_text())
-    for pv in SETTINGS:
-        if setting_name(pv) not in args.settings:
-            continue
+    by_name = {setting_name(v): v for v in SETTINGS}
+    unknown = [s for s in args.settings if s not in by_name]
+    if unknown:
+        raise ValueError(f"--settings: unknown {unknown}; choose from {list(by_name)}")
+    for pv in [by_name[s] for s in args.settings]:  # in the order given (a cut-short run keeps the first)
         key: float | None | str = "default" if pv == 0.2 else pv  # 0.2 m is the small preset's own setting
         print(f"pre_voxel_size={pv}: training {args.steps} steps", flush=True)
         model, info = trained("FSD", "large40", train_logs, args.steps, pre_voxel_size=key)
