@@ -200,7 +200,8 @@ class FSD(nn.Module):
         else:
             vfeat = self.encoder(vfeat, grid.coords, bsz)
         p2v = grid.point2voxel
-        pfeat = torch.cat([vfeat[p2v], xyz - grid.centres[p2v]], dim=1)
+        # index_select: 3-4x faster than advanced indexing forward + backward on CPU (docs/ops.md)
+        pfeat = torch.cat([vfeat.index_select(0, p2v), xyz - grid.centres[p2v]], dim=1)
         timer.mark("voxelize+encoder")
 
         # 2. segmentation and voting
@@ -236,7 +237,7 @@ class FSD(nn.Module):
 
         # 4. group features (SIR / pooling / per voxel) and stage-1 boxes
         g = grouping
-        gfields = pre.fields[g.point_idx]
+        gfields = pre.fields.index_select(0, g.point_idx)
         sir_points: torch.Tensor | None = None
         if cfg.variant == "plain":
             gfeat = gfields

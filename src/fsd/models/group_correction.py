@@ -193,7 +193,7 @@ class GroupCorrection(nn.Module):
         pi, ri = points_in_rois(xyz, batch_idx, big, roi_batch, self.cfg.max_points_per_roi, self.training)
         has_points = torch.bincount(ri, minlength=r) > 0
         geo = roi_geometry(xyz[pi], rois[ri])
-        feats = torch.cat([point_feats[pi], geo / 10.0], dim=1)
+        feats = torch.cat([point_feats.index_select(0, pi), geo / 10.0], dim=1)
         groups = Groups.from_ids(ri, r)
         _, g = self.sir(feats, geo, ri, groups)
         return self.cls(g).squeeze(1), self.reg(g), has_points

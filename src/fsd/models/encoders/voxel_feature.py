@@ -92,5 +92,5 @@ class DynamicVFE(nn.Module):
             feats = layer(feats)
             pooled = scatter_amax(feats, grid.groups)  # values only: no argmax pass
             if i < len(self.layers) - 1:
-                feats = torch.cat([feats, pooled[p2v]], dim=1)
+                feats = torch.cat([feats, pooled.index_select(0, p2v)], dim=1)  # faster than pooled[p2v]
         return pooled
