@@ -323,6 +323,13 @@ def test_group_correction_refine_rounds_and_stage1_score_weight():
     check_detections([two], 1, 2)
     assert len(one) > 0 and len(two) == len(one)  # the second round drops nothing the first kept
     assert not torch.equal(one.boxes, two.boxes)  # it moved the boxes
+    # a second round for class 1 only leaves the class-0 boxes of one round untouched
+    model.config = dataclasses.replace(
+        cfg, gc=dataclasses.replace(cfg.gc, refine_rounds=2, refine_classes=(1,), stage1_score_weight=0.0)
+    )
+    only1 = model.predict(batch)[0]  # type: ignore[index]
+    torch.testing.assert_close(only1.boxes[only1.labels == 0], one.boxes[one.labels == 0])
+    torch.testing.assert_close(only1.boxes[only1.labels == 1], two.boxes[two.labels == 1])
     # weight 1: the reported scores are the stage-1 scores of the RoIs
     stage1, _ = run(1, 1.0)
     assert len(stage1) == len(one)
@@ -335,3 +342,5 @@ def test_group_correction_refine_rounds_and_stage1_score_weight():
     torch.testing.assert_close(a.scores, b.scores)
     with pytest.raises(ValueError, match="refine_rounds"):
         dataclasses.replace(cfg, gc=dataclasses.replace(cfg.gc, refine_rounds=0))
+    with pytest.raises(ValueError, match="refine_classes"):
+        dataclasses.replace(cfg, gc=dataclasses.replace(cfg.gc, refine_classes=(2,)))

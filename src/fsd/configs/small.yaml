@@ -57,6 +57,7 @@ model:
     # boxes) and a score that keeps some of stage 1's ranking. Same weights, held-out logs of another seed:
     # Vehicle AP@0.7 0.373 -> 0.557 (docs/training.md). Paper and release: 1 round, weight 0.
     refine_rounds: 2
+    refine_classes: [0, 2]  # Vehicle, Cyclist: a second round cost pedestrians AP (0.41 -> 0.22)
     stage1_score_weight: 0.3
 train:
   epochs: 4

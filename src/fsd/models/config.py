@@ -152,6 +152,9 @@ class GroupCorrectionConfig:
     # round's boxes (iterative refinement; paper and release: 1). A refined box sits nearer its object, so the
     # second round starts from points the first round's RoI cut off or wrongly included.
     refine_rounds: int = 1
+    # The classes (indices into class_names) that get the rounds after the first; None: all. In the small
+    # preset a second round helps vehicles and cyclists and hurts pedestrians (docs/training.md).
+    refine_classes: tuple[int, ...] | None = None
     # Test time: the reported score is s2^(1 - w) * s1^w with s1 the stage-1 and s2 the group-correction score
     # (paper and release: w = 0, the group-correction score alone).
     stage1_score_weight: float = 0.0
@@ -207,6 +210,8 @@ class FSDConfig:
             )
         if self.gc.refine_rounds < 1:
             raise ValueError(f"FSDConfig.gc.refine_rounds must be >= 1, got {self.gc.refine_rounds}")
+        if self.gc.refine_classes is not None and any(not 0 <= c < k for c in self.gc.refine_classes):
+            raise ValueError(f"FSDConfig.gc.refine_classes {self.gc.refine_classes} must index class_names")
         if not 0.0 <= self.gc.stage1_score_weight <= 1.0:
             w = self.gc.stage1_score_weight
             raise ValueError(f"FSDConfig.gc.stage1_score_weight must lie in [0, 1], got {w}")
@@ -265,6 +270,7 @@ def small_config(**overrides: object) -> FSDConfig:
             flip_residual=True,
             activation="gelu",
             refine_rounds=2,
+            refine_classes=(0, 2),
             stage1_score_weight=0.3,
         ),
     )

@@ -377,18 +377,23 @@ class FSD(nn.Module):
         inter.proposals, inter.proposal_scores = rois, s1_scores[keep]
         inter.proposal_labels, inter.proposal_batch = rc, rb
         timer.mark("nms")
-        boxes, logits, has_points = rois, s1_logits[keep], None
-        for _ in range(cfg.gc.refine_rounds):
-            round_logits, codes, has = self.gc(boxes, rb, pxyz, pbatch, gc_feats)
-            # A box that lost its points in a later round keeps its earlier refinement and score.
-            boxes = torch.where(has[:, None], self.gc.decode(codes, boxes), boxes)
-            logits = torch.where(has, round_logits, logits)
-            has_points = has if has_points is None else has_points  # RoIs empty from the start are dropped
+        logits, codes, has_points = self.gc(rois, rb, pxyz, pbatch, gc_feats)
+        boxes = self.gc.decode(codes, rois)  # RoIs without points are dropped below
+        if cfg.gc.refine_rounds > 1:
+            again = has_points.clone()
+            if cfg.gc.refine_classes is not None:
+                again &= torch.isin(rc, torch.tensor(cfg.gc.refine_classes, device=rc.device))
+            idx = again.nonzero().squeeze(1)
+            for _ in range(cfg.gc.refine_rounds - 1):
+                r_logits, r_codes, r_has = self.gc(boxes[idx], rb[idx], pxyz, pbatch, gc_feats)
+                # A box that lost its points in a later round keeps its earlier refinement and score.
+                idx = idx[r_has]
+                boxes[idx] = self.gc.decode(r_codes[r_has], boxes[idx])
+                logits[idx] = r_logits[r_has]
         scores = torch.sigmoid(logits)
         w = cfg.gc.stage1_score_weight
         if w > 0.0:
             scores = scores ** (1.0 - w) * inter.proposal_scores**w
-        assert has_points is not None
         boxes, scores, rc, rb = boxes[has_points], scores[has_points], rc[has_points], rb[has_points]
         timer.mark("group_correction")
         if cfg.gc.final_nms_iou is not None:
