@@ -100,3 +100,7 @@ def test_config_overrides_and_errors():
         from_dict(Outer, {"stepz": 1})
     with pytest.raises(ConfigError, match="integer"):
         from_dict(Outer, {"steps": "many"})
+    # YAML reads "2e-2" as a string: a float field still takes it; words stay an error
+    assert from_dict(Outer, apply_overrides({}, ["inner.size=[2e-2, 1e1]"])).inner.size == (0.02, 10.0)
+    with pytest.raises(ConfigError, match="number"):
+        from_dict(Outer, {"inner": {"size": ["small", 1.0]}})
