@@ -98,6 +98,7 @@ def main() -> None:
     ap.add_argument("--models", nargs="*", default=list(MODEL_NAMES))
     ap.add_argument("--out", type=Path, default=None, help="raw results as JSON, rewritten after every model")
     ap.add_argument("--no-section", action="store_true", help="do not write docs/benchmarks.md")
+    ap.add_argument("--note", default="", help="a paragraph appended to the section (e.g. what was not run)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     world = large_vehicle_world()
@@ -204,6 +205,7 @@ def section(results: dict[str, dict[str, object]], args: argparse.Namespace, n_v
         + markdown_table(headers, rows)
         + "\n\n"
         + markdown_table(loc_headers, loc_rows)
+        + (f"\n\n{args.note}" if args.note else "")
     )
 
 

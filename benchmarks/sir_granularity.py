@@ -30,6 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _detectors import (  # noqa: E402
     DEFAULT_STEPS,
     SMALL_RANGE,
+    build,
     cropped_frames,
     large_vehicle_world,
     model_config,
@@ -85,6 +86,12 @@ def main() -> None:
         "--settings", nargs="*", default=[setting_name(v) for v in SETTINGS], help="0.3 0.2 0.1 raw"
     )
     ap.add_argument("--out", type=Path, default=None, help="raw results as JSON, merged, after every setting")
+    ap.add_argument(
+        "--test-time",
+        nargs="*",
+        default=[],
+        help="settings also evaluated with the 0.2 m model's weights (switched at test time, no training)",
+    )
     ap.add_argument("--no-section", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -101,11 +108,21 @@ def main() -> None:
     unknown = [s for s in args.settings if s not in by_name]
     if unknown:
         raise ValueError(f"--settings: unknown {unknown}; choose from {list(by_name)}")
-    for pv in [by_name[s] for s in args.settings]:  # in the order given (a cut-short run keeps the first)
+    unknown = [s for s in args.test_time if s not in by_name]
+    if unknown:
+        raise ValueError(f"--test-time: unknown {unknown}; choose from {list(by_name)}")
+    runs = [(by_name[s], False) for s in args.settings] + [(by_name[s], True) for s in args.test_time]
+    for pv, test_time in runs:  # in the order given (a cut-short run keeps the first)
         key: float | None | str = "default" if pv == 0.2 else pv  # 0.2 m is the small preset's own setting
-        print(f"pre_voxel_size={pv}: training {args.steps} steps", flush=True)
-        model, info = trained("FSD", "large40", train_logs, args.steps, pre_voxel_size=key)
+        what = "0.2 m weights" if test_time else f"training {args.steps} steps"
+        print(f"pre_voxel_size={pv}: {what}", flush=True)
+        trained_key = "default" if test_time else key
+        model, info = trained("FSD", "large40", train_logs, args.steps, pre_voxel_size=trained_key)
         cfg = model_config("FSD", steps=args.steps, pre_voxel_size=key)
+        if test_time:
+            state = model.state_dict()
+            model = build(cfg)
+            model.load_state_dict(state)
         assert model.sir is not None and model.gc is not None  # type: ignore[union-attr]
         t_sir, t_gc = CpuTimer(model.sir), CpuTimer(model.gc)  # type: ignore[union-attr,arg-type]
         cmap = ClassMap(cfg.class_names)
@@ -124,7 +141,8 @@ def main() -> None:
             n_in.append(n)
         g_tab, p_tab = waymo_tables_from_frames(gt, dets)
         metrics = {k: v.to_json() for k, v in evaluate_waymo(g_tab, p_tab).items()}
-        raw[setting_name(pv)] = {
+        name = setting_name(pv) + ("@0.2w" if test_time else "")
+        raw[name] = {
             "train": info,
             "metrics": metrics,
             "length_ap": vehicle_length_breakdown(gt, dets),
@@ -135,7 +153,7 @@ def main() -> None:
             "steps": args.steps,
             "commit": commit.strip(),
         }
-        brief = {k: v for k, v in raw[setting_name(pv)].items() if k != "metrics"}
+        brief = {k: v for k, v in raw[name].items() if k != "metrics"}
         print(json.dumps(brief)[:800], flush=True)
         if args.out:
             args.out.write_text(json.dumps(raw, indent=1))
@@ -145,9 +163,9 @@ def main() -> None:
 
 def section(raw: dict[str, dict[str, object]], args: argparse.Namespace, n_val: int, commit: str) -> str:
     rows = []
-    for pv in SETTINGS:
-        r = raw.get(setting_name(pv))
-        if r is None:
+    for pv, suffix in [(v, sfx) for sfx in ("", "@0.2w") for v in SETTINGS]:
+        r = raw.get(setting_name(pv) + suffix)
+        if r is None or (suffix and pv == 0.2):
             continue
         metrics, la, tr = r["metrics"], r["length_ap"], r["train"]
         assert isinstance(metrics, dict) and isinstance(la, dict) and isinstance(tr, dict)
@@ -160,7 +178,7 @@ def section(raw: dict[str, dict[str, object]], args: argparse.Namespace, n_val: 
             return round(float(np.median(r[k])), 1)  # type: ignore[arg-type]
 
         rows.append([
-            "raw points" if pv is None else f"{pv} m",
+            ("raw points" if pv is None else f"{pv} m") + (" (0.2 m weights)" if suffix else ""),
             med("sir_points"),
             med("sir_ms"),
             med("gc_ms"),
@@ -180,6 +198,7 @@ def section(raw: dict[str, dict[str, object]], args: argparse.Namespace, n_val: 
     return (
         f"Machine: {machine_description()}. Commit {commit}. Command: `python benchmarks/sir_granularity.py "
         f"--steps {args.steps} --settings {' '.join(args.settings)}"
+        + (f" --test-time {' '.join(args.test_time)}" if args.test_time else "")
         + (f" --out {args.out}`" if args.out else "`")
         + " (rows of earlier invocations merged from the same --out file).\n\n"
         "SIR's input voxelized at 0.3 / 0.2 / 0.1 m vs raw points (`FSDConfig.grouping.pre_voxel_size`, None "
@@ -188,7 +207,9 @@ def section(raw: dict[str, dict[str, object]], args: argparse.Namespace, n_val: 
         f"{args.train_logs} logs x {args.frames} sweeps of the 40 m large-vehicle world), evaluated on "
         f"{n_val} held-out frames. Times are medians per frame of process CPU time (one torch thread) inside "
         "`model.sir` (stage 1) and `model.gc` (group correction), via forward hooks; 'SIR points' counts the "
-        "points fed to stage-1 SIR. AP: Waymo AP (IoU 0.7 vehicles, 0.5 pedestrians / cyclists).\n\n"
+        "points fed to stage-1 SIR; group correction runs `gc.refine_rounds` = 2 rounds (the small preset). "
+        "Rows marked '(0.2 m weights)' switch the SIR input at test time only, on the 0.2 m model. AP: "
+        "Waymo AP (IoU 0.7 vehicles, 0.5 pedestrians / cyclists).\n\n"
         + markdown_table(headers, rows)
     )
 
