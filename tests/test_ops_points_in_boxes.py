@@ -113,3 +113,25 @@ def test_cuda_matches_cpu() -> None:
         np.c_[rng.uniform(-3, 3, (20, 3)), rng.uniform(0.5, 4, (20, 3)), rng.uniform(-np.pi, np.pi, 20)]
     )
     assert torch.equal(points_in_boxes_mask(p.cuda(), boxes.cuda()).cpu(), points_in_boxes_mask(p, boxes))
+
+
+def test_pairs_through_the_cell_table_equal_the_dense_mask() -> None:
+    """Many boxes spread over 3 km (coarser cells), one 60 m box, boxes sharing cells, points on box faces."""
+    rng = np.random.default_rng(3)
+    n, m = 4000, 300
+    p = rng.uniform(-1500, 1500, (n, 3))
+    p[:2000] = rng.uniform(-20, 20, (2000, 3))
+    boxes = np.c_[rng.uniform(-20, 20, (m, 3)), rng.uniform(0.3, 6, (m, 3)), rng.uniform(-np.pi, np.pi, m)]
+    boxes[0, 3:6] = 60.0
+    boxes[1, :2] = 1400.0
+    p[2000] = [
+        boxes[2, 0] + boxes[2, 3] / 2 * np.cos(boxes[2, 6]),
+        boxes[2, 1] + boxes[2, 3] / 2 * np.sin(boxes[2, 6]),
+        boxes[2, 2],
+    ]
+    pt, bt = torch.from_numpy(p), torch.from_numpy(boxes)
+    for margin in (0.0, 0.25, (0.1, 0.2, 0.3)):
+        pi, bi = points_in_boxes_pairs(pt, bt, margin)
+        ref = np.argwhere(points_in_boxes_mask(pt, bt, margin).numpy())
+        assert len(ref) > 1500 and (ref[:, 1] > 0).sum() > 100
+        assert np.array_equal(np.stack([pi.numpy(), bi.numpy()], 1), ref)

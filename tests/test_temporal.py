@@ -236,13 +236,6 @@ def test_skeleton_crop_matches_dense_reference_and_first_box_caps():
     ref_first = points_in_boxes_first(pts[:, :3], enlarged)
     everything = sample_skeleton_points(pts, boxes, cfg)
     assert torch.equal(everything, pts[ref_first >= 0])  # the BEV pre-filter loses no point
-    # The cell join finds exactly the pairs of the dense op.
-    from fsd.ops.points_in_boxes import points_in_boxes_pairs
-    from fsd.temporal.skeleton import cell_join_pairs
-
-    ref_p, ref_b = points_in_boxes_pairs(pts[:, :3], enlarged)
-    got_p, got_b = cell_join_pairs(pts[:, :3], enlarged)
-    assert torch.equal(torch.sort(got_p * k + got_b).values, torch.sort(ref_p * k + ref_b).values)
     rnd = sample_skeleton_points(pts, boxes, SkeletonConfig("random", 16, enlarge=0.5), g)
     per_box = torch.bincount(points_in_boxes_first(rnd[:, :3], enlarged), minlength=k)
     full = torch.bincount(ref_first[ref_first >= 0], minlength=k)

@@ -18,6 +18,7 @@ from typing import Literal
 import torch
 
 from fsd.ops.iou3d import nms_rotated
+from fsd.ops.points_in_boxes import points_in_boxes_pairs
 
 SamplingMode = Literal["random", "fps", "voxel", "none"]
 
@@ -73,65 +74,11 @@ def _enlarged(boxes: torch.Tensor, enlarge: float) -> torch.Tensor:
     return out
 
 
-def cell_join_pairs(
-    xyz: torch.Tensor, boxes: torch.Tensor, cell: float = 1.0
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Every (point, box) pair with the point inside the box, as ``fsd.ops.points_in_boxes_pairs`` (boundaries
-    inside; the same pairs), found through a BEV cell table instead of the dense N x K test.
-
-    xyz (N, 3) metres, boxes (K, 7+). Only pairs whose point shares a cell of the square around the box's
-    bounding circle are tested, so the cost follows the points near boxes: a sweep has ~35k points and a
-    detector hundreds of boxes, for which the dense test spent ~0.1-0.4 s per sweep on one CPU thread.
-    Returns (point_idx (P,), box_idx (P,)) int64, in no particular order.
-    """
-    n, k = xyz.shape[0], boxes.shape[0]
-    empty = torch.zeros(0, dtype=torch.long, device=xyz.device)
-    if n == 0 or k == 0:
-        return empty, empty.clone()
-    r = 0.5 * torch.hypot(boxes[:, 3], boxes[:, 4])
-    lo = boxes[:, :2] - r[:, None]
-    hi = boxes[:, :2] + r[:, None]
-    origin = lo.min(0).values
-    # Coarser cells when the boxes are spread far apart: the grid stays below ~4M cells.
-    cell = max(cell, float((hi.max(0).values - origin).max()) / 2048.0)
-    ilo = torch.floor((lo - origin) / cell).long()
-    span = torch.floor((hi - origin) / cell).long() - ilo + 1
-    dims_y = int((ilo[:, 1] + span[:, 1]).max())
-    dims_x = int((ilo[:, 0] + span[:, 0]).max())
-    # (cell, box) entries sorted by cell, and each cell's first entry and count.
-    counts = span[:, 0] * span[:, 1]
-    box_of = torch.repeat_interleave(torch.arange(k, device=xyz.device), counts)
-    local = torch.arange(int(counts.sum()), device=xyz.device) - (torch.cumsum(counts, 0) - counts)[box_of]
-    ex = ilo[box_of, 0] + local % span[box_of, 0]
-    entry_cell = ex * dims_y + ilo[box_of, 1] + local // span[box_of, 0]
-    entry_cell, order = torch.sort(entry_cell, stable=True)
-    entry_box = box_of[order]
-    per_cell = torch.bincount(entry_cell, minlength=dims_x * dims_y)
-    cell_start = torch.cumsum(per_cell, 0) - per_cell
-    # Points -> their cell's entries -> candidate pairs.
-    p = torch.floor((xyz[:, :2] - origin) / cell).long()
-    on_grid = (p[:, 0] >= 0) & (p[:, 0] < dims_x) & (p[:, 1] >= 0) & (p[:, 1] < dims_y)
-    pidx = torch.nonzero(on_grid).flatten()
-    pcell = p[pidx, 0] * dims_y + p[pidx, 1]
-    first, num = cell_start[pcell], per_cell[pcell]
-    pair_point = torch.repeat_interleave(pidx, num)
-    start = torch.repeat_interleave(first - (torch.cumsum(num, 0) - num), num)
-    pair_box = entry_box[start + torch.arange(pair_point.shape[0], device=xyz.device)]
-    # The exact test on the candidates: the point in the box frame (rotated by -yaw about the centre).
-    b = boxes[pair_box]
-    d = xyz[pair_point] - b[:, :3]
-    c, s = torch.cos(b[:, 6]), torch.sin(b[:, 6])
-    inside = (d[:, 0] * c + d[:, 1] * s).abs() <= b[:, 3] / 2
-    inside &= (d[:, 1] * c - d[:, 0] * s).abs() <= b[:, 4] / 2
-    inside &= d[:, 2].abs() <= b[:, 5] / 2
-    return pair_point[inside], pair_box[inside]
-
-
 def _first_box(xyz: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
     """(N,) int64: the first (lowest-index) box containing each point, -1 when none (as
     ``fsd.ops.points_in_boxes.points_in_boxes_first`` and the release's ``points_in_boxes``)."""
     k = boxes.shape[0]
-    point_idx, box_idx = cell_join_pairs(xyz, boxes)
+    point_idx, box_idx = points_in_boxes_pairs(xyz, boxes)  # BEV cell table: cost follows points near boxes
     first = torch.full((xyz.shape[0],), k, dtype=torch.long, device=xyz.device)
     first.scatter_reduce_(0, point_idx, box_idx, reduce="amin")
     return torch.where(first < k, first, -1)
