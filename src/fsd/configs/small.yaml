@@ -50,6 +50,11 @@ model:
     dropout: 0.0
     rois_per_sample: 256
     gt_roi_copies: 8
+    # Twice the release's weights (2, 1) on the residual L1 and the IoU-score BCE: group correction makes the
+    # final boxes and scores, and in a few hundred steps it is what lags. Train seed 1, 400 steps: Vehicle
+    # AP@0.7 0.402 -> 0.509 on the demo's held-out logs; 0.375 -> 0.533 on 40 sweeps of another seed.
+    reg_weight: 4.0
+    iou_weight: 2.0
     add_gt_rois: true
     flip_residual: true
     activation: gelu

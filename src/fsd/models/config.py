@@ -266,6 +266,8 @@ def small_config(**overrides: object) -> FSDConfig:
             dropout=0.0,
             rois_per_sample=256,
             gt_roi_copies=8,
+            reg_weight=4.0,
+            iou_weight=2.0,
             add_gt_rois=True,
             flip_residual=True,
             activation="gelu",
