@@ -235,16 +235,22 @@ def test_empty_sweep_no_gt_and_out_of_range():
         model.predict(bad)
 
 
-def test_state_dict_round_trip_predicts_identically():
-    cfg = tiny_config("fsd")
+def _briefly_trained(cfg: FSDConfig, steps: int = 3) -> tuple[FSD, PointBatch]:
+    """A model after a few AdamW steps on the default scene (weights no longer at their initial values)."""
     model = FSD(cfg).train()
     batch = scene()
     opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
-    for step in range(3):
+    for step in range(steps):
         losses = model(batch, step)
         opt.zero_grad()
         losses["loss"].backward()
         opt.step()
+    return model, batch
+
+
+def test_state_dict_round_trip_predicts_identically():
+    cfg = tiny_config("fsd")
+    model, batch = _briefly_trained(cfg)
     a = model.predict(batch)[0]  # type: ignore[index]
     cfg2 = from_dict(FSDConfig, to_dict(cfg))
     assert cfg2 == cfg
@@ -301,14 +307,7 @@ def test_group_correction_refine_rounds_and_stage1_score_weight():
         grouping=dataclasses.replace(base.grouping, score_thresholds=(0.0, 0.0)),
         head=dataclasses.replace(base.head, score_threshold=0.0),
     )
-    model = FSD(cfg).train()
-    batch = scene()
-    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
-    for step in range(3):
-        losses = model(batch, step)
-        opt.zero_grad()
-        losses["loss"].backward()
-        opt.step()
+    model, batch = _briefly_trained(cfg)
     model.eval()
 
     def run(rounds: int, weight: float) -> tuple[Detections, torch.Tensor]:
