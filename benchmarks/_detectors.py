@@ -23,7 +23,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
 from torch import nn
 
 from fsd.config import to_dict
@@ -169,8 +168,8 @@ def train_model(model: nn.Module, logs: list[list[Frame]], cfg: RunConfig, out_d
             return stream.write(s)
 
     # A killed run continues from its last checkpoint (every 100 steps), if it was this same recipe.
-    saved = out_dir / "config.yaml"
-    resume = saved.exists() and saved.read_text() == yaml.safe_dump(to_dict(cfg), sort_keys=False)
+    last = out_dir / "last.pt"
+    resume = last.exists() and torch.load(last, weights_only=True).get("config") == to_dict(cfg)
     t0 = time.time()
     res = train(cfg, model, ds, out_dir, info=DistInfo(), resume=resume, progress_stream=Tee())
     hist = res.history
@@ -211,7 +210,21 @@ def cropped_frames(frames: list[Frame], point_range: tuple[float, ...]) -> list[
 
 
 # Settings that only change inference (same weights): weights trained before they existed stay valid.
-TEST_TIME_KEYS = (("model", "gc", "refine_rounds"), ("model", "gc", "stage1_score_weight"))
+TEST_TIME_KEYS = (
+    ("model", "gc", "refine_rounds"),
+    ("model", "gc", "stage1_score_weight"),
+    ("model", "gc", "refine_classes"),
+)
+
+
+def recipe_diff(cached: object, current: object, where: str = "") -> list[str]:
+    """``key: cached -> current`` for every training-relevant entry where two run config dicts differ."""
+    if isinstance(cached, dict) and isinstance(current, dict):
+        out = []
+        for k in sorted(set(cached) | set(current)):
+            out += recipe_diff(cached.get(k), current.get(k), f"{where}.{k}" if where else k)
+        return out
+    return [] if cached == current else [f"{where}: {cached} -> {current}"]
 
 
 def _training_part(run_cfg: object) -> object:
@@ -238,18 +251,21 @@ def trained(
     logs: list[list[Frame]],
     steps: int = DEFAULT_STEPS,
     pre_voxel_size: float | None | str = "default",
+    any_recipe: bool = False,
 ) -> tuple[nn.Module, dict]:
     """The named detector trained ``steps`` steps on ``logs``; weights cached per tag / name / steps /
-    SIR input, and retrained when the cached run config differs from the current recipe."""
+    SIR input, and retrained when the cached run config differs from the current recipe, unless
+    ``any_recipe``: then the cached weights are used and ``info["recipe_diff"]`` lists the differences."""
     cfg = run_config(name, steps=steps, pre_voxel_size=pre_voxel_size)
     model = build(cfg.model if cfg.architecture == "fsd" else cfg.dense)
     path = weights_path(f"{name}_{steps}_pv{pre_voxel_size}", tag)
     want = to_dict(cfg)
     if path.exists():
         state = torch.load(path, weights_only=True)
-        if _training_part(state.get("run_config")) == _training_part(want):
+        diff = recipe_diff(_training_part(state.get("run_config")), _training_part(want))
+        if not diff or any_recipe:
             model.load_state_dict(state["model"])
-            return model, state["info"]
+            return model, {**state["info"], "recipe_diff": diff}
         print(f"  {path.name}: cached weights come from another recipe; retraining", flush=True)
     info = train_model(model, logs, cfg, CACHE / "runs" / f"{tag}_{name}_{steps}_pv{pre_voxel_size}")
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -97,6 +97,7 @@ def main() -> None:
     ap.add_argument("--recall-score", type=float, default=0.1, help="score threshold of the centre recall")
     ap.add_argument("--models", nargs="*", default=list(MODEL_NAMES))
     ap.add_argument("--out", type=Path, default=None, help="raw results as JSON, rewritten after every model")
+    ap.add_argument("--any-recipe", action="store_true", help="use cached weights of an older recipe (noted)")
     ap.add_argument("--no-section", action="store_true", help="do not write docs/benchmarks.md")
     ap.add_argument("--note", default="", help="a paragraph appended to the section (e.g. what was not run)")
     args = ap.parse_args()
@@ -112,7 +113,7 @@ def main() -> None:
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout
     for name in args.models:
         print(f"{name}: training {args.steps} steps", flush=True)
-        model, info = trained(name, "large40", train_logs, args.steps)
+        model, info = trained(name, "large40", train_logs, args.steps, any_recipe=args.any_recipe)
         t1 = time.process_time()
         dets = predict_frames(model, val, model_config(name, steps=args.steps))
         pred_s = (time.process_time() - t1) / len(val)
@@ -205,6 +206,11 @@ def section(results: dict[str, dict[str, object]], args: argparse.Namespace, n_v
         + markdown_table(headers, rows)
         + "\n\n"
         + markdown_table(loc_headers, loc_rows)
+        + "".join(
+            f"\n\n{name} weights come from an earlier recipe: " + "; ".join(r["train"]["recipe_diff"])  # type: ignore[index]
+            for name, r in results.items()
+            if isinstance(r["train"], dict) and r["train"].get("recipe_diff")
+        )
         + (f"\n\n{args.note}" if args.note else "")
     )
 

@@ -92,6 +92,7 @@ def main() -> None:
         default=[],
         help="settings also evaluated with the 0.2 m model's weights (switched at test time, no training)",
     )
+    ap.add_argument("--any-recipe", action="store_true", help="use cached weights of an older recipe (noted)")
     ap.add_argument("--no-section", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -117,7 +118,8 @@ def main() -> None:
         what = "0.2 m weights" if test_time else f"training {args.steps} steps"
         print(f"pre_voxel_size={pv}: {what}", flush=True)
         trained_key = "default" if test_time else key
-        model, info = trained("FSD", "large40", train_logs, args.steps, pre_voxel_size=trained_key)
+        model, info = trained("FSD", "large40", train_logs, args.steps, pre_voxel_size=trained_key,
+                              any_recipe=args.any_recipe)
         cfg = model_config("FSD", steps=args.steps, pre_voxel_size=key)
         if test_time:
             state = model.state_dict()
@@ -191,10 +193,12 @@ def section(raw: dict[str, dict[str, object]], args: argparse.Namespace, n_val: 
             ap_of("OBJECT_TYPE_TYPE_CYCLIST_LEVEL_2"),
             int(r["steps"]),  # type: ignore[call-overload]
             round(float(tr["train_s"]) / 60.0, 1),
+            "; ".join(tr.get("recipe_diff", [])) or "-",
         ])
     headers = ["SIR input", "SIR points / frame", "SIR ms", "group correction ms", "FSD total ms",
                "Vehicle AP L1", "Vehicle AP L2", "Vehicle AP L2 [8, 12)", "Vehicle AP L2 [12, +inf)",
-               "Pedestrian AP L2", "Cyclist AP L2", "steps", "train min"]
+               "Pedestrian AP L2", "Cyclist AP L2", "steps", "train min",
+               "trained with (cached -> current recipe)"]
     return (
         f"Machine: {machine_description()}. Commit {commit}. Command: `python benchmarks/sir_granularity.py "
         f"--steps {args.steps} --settings {' '.join(args.settings)}"
