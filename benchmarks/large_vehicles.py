@@ -35,7 +35,7 @@ from _detectors import (  # noqa: E402
     synthetic_logs,
     trained,
 )
-from _report import machine_description, markdown_table, write_section  # noqa: E402
+from _report import markdown_table, write_section  # noqa: E402
 from fsd.eval.breakdowns import LENGTH_BINS_M, bin_name, vehicle_length_breakdown  # noqa: E402
 from fsd.eval.io import waymo_tables_from_frames  # noqa: E402
 from fsd.eval.waymo import evaluate_waymo  # noqa: E402
@@ -179,10 +179,6 @@ def section(results: dict[str, dict[str, object]], args: argparse.Namespace, n_v
     cfg = run_config("FSD", steps=args.steps)
     tc = cfg.train
     return (
-        f"Machine: {machine_description()}. Commit {commit}. Command: `python benchmarks/large_vehicles.py "
-        f"--steps {args.steps} --models {' '.join(args.models)}"
-        + (f" --out {args.out}`" if args.out else "`")
-        + ".\n\n"
         f"Synthetic split rich in large vehicles (`WorldConfig.large_vehicles_rich(cpu_demo(40.0))`: the "
         f"demo's 32-beam, 40 m world with about half of the vehicles 8-18 m long): {args.train_logs} "
         f"training logs x {args.frames} sweeps, {args.val_logs} held-out logs x {args.frames} sweeps "

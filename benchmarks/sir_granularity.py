@@ -37,7 +37,7 @@ from _detectors import (  # noqa: E402
     synthetic_logs,
     trained,
 )
-from _report import machine_description, markdown_table, write_section  # noqa: E402
+from _report import markdown_table, write_section  # noqa: E402
 from fsd.data.dataset import ClassMap, DetectionDataset, collate  # noqa: E402
 from fsd.eval.breakdowns import vehicle_length_breakdown  # noqa: E402
 from fsd.eval.io import waymo_tables_from_frames  # noqa: E402
@@ -200,11 +200,7 @@ def section(raw: dict[str, dict[str, object]], args: argparse.Namespace, n_val: 
                "Pedestrian AP L2", "Cyclist AP L2", "steps", "train min",
                "trained with (cached -> current recipe)"]
     return (
-        f"Machine: {machine_description()}. Commit {commit}. Command: `python benchmarks/sir_granularity.py "
-        f"--steps {args.steps} --settings {' '.join(args.settings)}"
-        + (f" --test-time {' '.join(args.test_time)}" if args.test_time else "")
-        + (f" --out {args.out}`" if args.out else "`")
-        + " (rows of earlier invocations merged from the same --out file).\n\n"
+        "Rows of earlier invocations with the same --out file are merged in.\n\n"
         "SIR's input voxelized at 0.3 / 0.2 / 0.1 m vs raw points (`FSDConfig.grouping.pre_voxel_size`, None "
         "= raw). Small FSD preset, one model per setting trained with `fsd demo`'s recipe (batch 2, peak lr "
         "1e-2, copy-paste; benchmarks/large_vehicles.py's split and budget: "
