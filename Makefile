@@ -27,8 +27,9 @@ $(STAMP): $(RUN_STAMP)
 
 install: $(STAMP)
 
+# 9 minutes for the demo itself: with the installation on a fresh machine (about 1 min) `make demo` stays within 10.
 demo: $(RUN_STAMP)
-	$(VENV)/bin/fsd demo --out runs/demo
+	$(VENV)/bin/fsd demo --out runs/demo --budget-minutes 9
 
 demo-temporal: $(RUN_STAMP)
 	$(VENV)/bin/fsd demo-temporal --out runs/demo_temporal
