@@ -106,6 +106,14 @@ class Groups:
     def num_rows(self) -> int:
         return int(self.ids.numel())
 
+    def expanded_ids(self, channels: int) -> Tensor:
+        """(N, channels) stride-0 view of ``ids``, cached per channel count: the index that selects PyTorch's
+        sorted-segment CPU kernel of ``scatter_reduce``."""
+        idx = self._expanded.get(channels)
+        if idx is None:
+            idx = self._expanded[channels] = self.ids.unsqueeze(1).expand(-1, channels)
+        return idx
+
     def broadcast(self, pooled: Tensor) -> Tensor:
         """(M, ...) per-group values -> (N, ...) per-row values (``pooled[ids]``; differentiable).
 
@@ -287,9 +295,7 @@ def _amax_values(values: Tensor, groups: Groups) -> Tensor:
             plan = _block_plan(groups)
             if plan is not None:
                 return _block_amax(values, groups, plan)
-        idx = groups._expanded.get(c)
-        if idx is None:
-            idx = groups._expanded[c] = groups.ids.unsqueeze(1).expand(-1, c)
+        idx = groups.expanded_ids(c)
         # Every scattered row is overwritten, so only empty groups need the zero start.
         # (Sizes unpacked: a tuple argument costs about 1.5 us more, a tenth of the smallest calls.)
         out = values.new_empty(m, c) if groups.all_nonempty else values.new_zeros(m, c)
@@ -410,19 +416,6 @@ def scatter_amax(values: Tensor, groups: Groups) -> Tensor:
     if values.requires_grad and torch.is_grad_enabled():
         out: Tensor = _Amax.apply(values, groups)
         return out
-    if len(shape) == 2:
-        # _amax_values inline (the small inputs are overhead-bound).
-        c = shape[1]
-        if groups.sorted_rows and c <= _BLOCK_MAX_CHANNELS:
-            plan = groups._plan[0] if groups._plan else _block_plan(groups)
-            if plan is not None:
-                return _block_amax(values, groups, plan)
-        idx = groups._expanded.get(c)
-        if idx is None:
-            idx = groups._expanded[c] = groups.ids.unsqueeze(1).expand(-1, c)
-        m = groups.num_groups
-        out = values.new_empty(m, c) if groups.all_nonempty else values.new_zeros(m, c)
-        return out.scatter_reduce_(0, idx, values, "amax", include_self=False)
     return _amax_values(values, groups)
 
 
