@@ -46,14 +46,6 @@ class SuperSparseInput:
     num_padding: int
 
 
-def _moved(part: TimedPoints, city_T_current: NDArray[np.float64], now_ns: int) -> torch.Tensor:
-    out = torch.empty(
-        (part.points.shape[0], part.points.shape[1] + 1), dtype=part.points.dtype, device=part.points.device
-    )
-    _move_into(out, part, city_T_current, inverse_se3(city_T_current), now_ns)
-    return out
-
-
 def _move_into(
     out: torch.Tensor,
     part: TimedPoints,
@@ -66,6 +58,23 @@ def _move_into(
     out[:, :3] = to_current_frame(pts[:, :3], part.city_T_ego, city_T_current, current_T_city)
     out[:, 3:-1] = pts[:, 3:]
     out[:, -1] = (part.timestamp_ns - now_ns) * 1e-9
+
+
+def _move_all_into(
+    out: torch.Tensor,
+    parts: SequenceABC[TimedPoints],
+    city_T_current: NDArray[np.float64],
+    current_T_city: NDArray[np.float64],
+    now_ns: int,
+) -> int:
+    """Write the parts one after another from the first row of ``out`` (see :func:`_move_into`); returns the
+    number of rows written."""
+    row = 0
+    for part in parts:
+        n = int(part.points.shape[0])
+        _move_into(out[row : row + n], part, city_T_current, current_T_city, now_ns)
+        row += n
+    return row
 
 
 def build_super_sparse_input(
@@ -101,11 +110,7 @@ def build_super_sparse_input(
     out = torch.empty((total + extra.shape[0], cur.shape[1] + 1), dtype=cur.dtype, device=cur.device)
     out[:num_res, :-1] = residual
     out[:num_res, -1] = 0.0
-    row = num_res
-    for part in (*past_residuals, *past_skeletons):
-        n = int(part.points.shape[0])
-        _move_into(out[row : row + n], part, pose, cur_T_city, now)
-        row += n
+    row = num_res + _move_all_into(out[num_res:], [*past_residuals, *past_skeletons], pose, cur_T_city, now)
     out[row:, :-1] = extra
     out[row:, -1] = 0.0
     return SuperSparseInput(
@@ -130,9 +135,5 @@ def concat_frames(current: TimedPoints, previous: SequenceABC[TimedPoints]) -> t
         dtype=current.points.dtype,
         device=current.points.device,
     )
-    row = 0
-    for part in parts:
-        n = int(part.points.shape[0])
-        _move_into(out[row : row + n], part, pose, cur_T_city, now)
-        row += n
+    _move_all_into(out, parts, pose, cur_T_city, now)
     return out
