@@ -39,7 +39,7 @@ def set_difference(cur: torch.Tensor, base: list[torch.Tensor], outside: str = "
     n=st.integers(0, 300),
     frames=st.integers(0, 4),
     seed=st.integers(0, 2**16),
-    method=st.sampled_from(["hash", "bitset"]),
+    method=st.sampled_from(["hash", "bitset", "dense"]),
     outside=st.sampled_from(["drop", "keep"]),
     load=st.sampled_from([0.3, 0.5, 0.9]),
 )

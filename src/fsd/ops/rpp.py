@@ -5,8 +5,8 @@ Cells are quantized over ``point_range`` with ``cell_size``; a cell's key is ``x
 the actual number of base keys and a load factor (the release sizes it from a fixed 100,000 regardless of
 input). Build and probe are vectorised: every pending key tries one slot per round, claims of empty slots are
 resolved by a scatter (one writer wins, the others retry), so the number of rounds is the longest probe
-sequence. For small bounded grids a bit-packed occupancy (one bit per cell) is an alternative
-(``method="bitset"``).
+sequence. For small bounded grids an occupancy array is an alternative: bit-packed (``method="bitset"``, one
+bit per cell) or one byte per cell (``method="dense"``).
 
 Out-of-range policy: only points inside ``[min, max)`` on every axis have a cell. Base points outside are
 ignored; current points outside are dropped (``outside="drop"``, mask False) or kept as residual
@@ -158,6 +158,12 @@ def _grid(
     return size, rng, shape
 
 
+def grid_cells(cell_size: Sequence[float] | Tensor, point_range: Sequence[float] | Tensor) -> int:
+    """Number of cells of the grid that :func:`cell_keys` quantizes ``point_range`` into."""
+    _, _, (nx, ny, nz) = _grid(cell_size, point_range)
+    return nx * ny * nz
+
+
 def _finite(v: float) -> bool:
     return v == v and abs(v) != float("inf")
 
@@ -193,7 +199,7 @@ def cell_keys(
     return key, ok
 
 
-Method = Literal["hash", "bitset"]
+Method = Literal["hash", "bitset", "dense"]
 
 
 def residual_points(
@@ -213,7 +219,8 @@ def residual_points(
         cell_size: (sx, sy, sz) metres (release: 0.25, 0.25, 0.4).
         point_range: (xmin, ymin, zmin, xmax, ymax, zmax) metres.
         load_factor: hash table fill target (slots = next power of two >= base keys / load_factor).
-        method: "hash" (open addressing, double hashing) or "bitset" (one bit per grid cell).
+        method: "hash" (open addressing, double hashing), "bitset" (one bit per grid cell) or "dense" (one
+            byte per grid cell).
         outside: policy for current points outside the range: "drop" (False) or "keep" (True).
 
     Returns:
@@ -232,8 +239,8 @@ def residual_points_with_info(
     outside: Literal["drop", "keep"] = "drop",
 ) -> tuple[Tensor, ProbeInfo]:
     """:func:`residual_points` plus a :class:`ProbeInfo` (method, memory bytes, keys, slots, probe rounds)."""
-    if method not in ("hash", "bitset"):
-        raise ValueError(f"residual_points: method must be 'hash' or 'bitset', got {method!r}")
+    if method not in ("hash", "bitset", "dense"):
+        raise ValueError(f"residual_points: method must be 'hash', 'bitset' or 'dense', got {method!r}")
     if outside not in ("drop", "keep"):
         raise ValueError(f"residual_points: outside must be 'drop' or 'keep', got {outside!r}")
     cur_key, cur_ok = cell_keys(current, cell_size, point_range)
@@ -259,6 +266,12 @@ def residual_points_with_info(
         info = ProbeInfo(
             "hash", table.memory_bytes, table.num_keys, int(table.slots.numel()), table.max_probes
         )
+    elif method == "dense":
+        cells = grid_cells(cell_size, point_range)
+        grid = torch.zeros(cells, dtype=torch.bool, device=current.device)
+        grid[keys] = True
+        occupied = grid[cur_key]
+        info = ProbeInfo("dense", cells, int(grid.sum()), cells, 1)
     else:
         _, _, (nx, ny, nz) = _grid(cell_size, point_range)
         words = bitset_build(keys, nx * ny * nz)

@@ -3,8 +3,8 @@
 The B base frames are moved into the current ego frame with the poses, then residual point probing (RPP) runs
 over the cells of the current sweep's bounding box: a base point outside it cannot share a cell with any
 current point. That grid is small (a 40 m sweep at s = 0.25 m: ~2M cells), so a dense occupancy array (one
-byte per cell) replaces the hash table there; the hash table of ``fsd.ops.rpp`` takes over for grids above
-``DENSE_MAX_CELLS``. Both give the same mask (the set difference on cell keys).
+byte per cell, ``fsd.ops.rpp``'s ``method="dense"``) replaces the hash table there; the hash table takes
+over for grids above ``DENSE_MAX_CELLS``. Both give the same mask (the set difference on cell keys).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from fsd.ops.rpp import cell_keys, residual_points
+from fsd.ops.rpp import grid_cells, residual_points
 from fsd.structures.se3 import inverse_se3
 
 # Paper defaults: quantization s = (0.25, 0.25, 0.4) m and B = 5 base frames.
@@ -62,17 +62,9 @@ def residual_mask(
         pad = torch.tensor(cell_size, dtype=current_xyz.dtype, device=current_xyz.device)
         lo, hi = (lo_t - pad).tolist(), (hi_t + pad).tolist()
         point_range = (lo[0], lo[1], lo[2], hi[0], hi[1], hi[2])
-    # The grid shape of fsd.ops.rpp.cell_keys (rounded extent / cell size).
-    dims = [max(1, round((point_range[3 + a] - point_range[a]) / cell_size[a])) for a in range(3)]
-    cells = dims[0] * dims[1] * dims[2]
-    if method == "hash" or (method == "auto" and cells > DENSE_MAX_CELLS):
-        return residual_points(current_xyz, list(base_xyz), cell_size, point_range)
-    if method not in ("auto", "dense"):
+    if method not in ("auto", "dense", "hash"):
         raise ValueError(f"residual_mask: method must be 'auto', 'dense' or 'hash', got {method!r}")
-    base = torch.cat([b[:, :3] for b in base_xyz]) if len(base_xyz) > 1 else base_xyz[0][:, :3]
-    base_key, base_ok = cell_keys(base, cell_size, point_range)
-    cur_key, cur_ok = cell_keys(current_xyz, cell_size, point_range)
-    occupied = torch.zeros(cells, dtype=torch.bool, device=current_xyz.device)
-    occupied[base_key[base_ok]] = True
+    if method == "auto":
+        method = "dense" if grid_cells(cell_size, point_range) <= DENSE_MAX_CELLS else "hash"
     # Out-of-range current points are dropped (the ops' default policy); the default range has none.
-    return cur_ok & ~occupied[cur_key.clamp(min=0)]
+    return residual_points(current_xyz, list(base_xyz), cell_size, point_range, method=method)
