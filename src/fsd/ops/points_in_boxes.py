@@ -155,16 +155,14 @@ def _bev_candidates(xyz: Tensor, centres: Tensor, radius: Tensor, cell: float = 
 
 
 def points_in_boxes_first(xyz: Tensor, boxes: Tensor, margin: float | Sequence[float] = 0.0) -> Tensor:
-    """(N,) int64: index of the first (lowest-index) box containing each point, -1 when none."""
+    """(N,) int64: index of the first (lowest-index) box containing each point, -1 when none (from the pairs
+    of :func:`points_in_boxes_pairs`, so the cost follows the points near boxes)."""
     xyz, boxes = _check(xyz, boxes, "points_in_boxes_first")
-    out = torch.full((xyz.shape[0],), -1, dtype=torch.int64, device=xyz.device)
-    if xyz.shape[0] == 0 or boxes.shape[0] == 0:
-        return out
-    for lo, inside in _chunks(xyz, boxes, margin):
-        hit = inside.any(1)
-        first = torch.argmax(inside.to(torch.uint8), dim=1)  # first True (argmax returns the first maximum)
-        out[lo : lo + inside.shape[0]] = torch.where(hit, first, -1)
-    return out
+    k = boxes.shape[0]
+    point_idx, box_idx = points_in_boxes_pairs(xyz, boxes, margin)
+    first = torch.full((xyz.shape[0],), k, dtype=torch.int64, device=xyz.device)
+    first.scatter_reduce_(0, point_idx, box_idx, reduce="amin")
+    return torch.where(first < k, first, -1)
 
 
 def count_points_in_boxes(xyz: Tensor, boxes: Tensor, margin: float | Sequence[float] = 0.0) -> Tensor:

@@ -18,7 +18,7 @@ from typing import Literal
 import torch
 
 from fsd.ops.iou3d import nms_rotated
-from fsd.ops.points_in_boxes import points_in_boxes_pairs
+from fsd.ops.points_in_boxes import points_in_boxes_first
 
 SamplingMode = Literal["random", "fps", "voxel", "none"]
 
@@ -74,16 +74,6 @@ def _enlarged(boxes: torch.Tensor, enlarge: float) -> torch.Tensor:
     return out
 
 
-def _first_box(xyz: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
-    """(N,) int64: the first (lowest-index) box containing each point, -1 when none (as
-    ``fsd.ops.points_in_boxes.points_in_boxes_first`` and the release's ``points_in_boxes``)."""
-    k = boxes.shape[0]
-    point_idx, box_idx = points_in_boxes_pairs(xyz, boxes)  # BEV cell table: cost follows points near boxes
-    first = torch.full((xyz.shape[0],), k, dtype=torch.long, device=xyz.device)
-    first.scatter_reduce_(0, point_idx, box_idx, reduce="amin")
-    return torch.where(first < k, first, -1)
-
-
 def _rank_within_group(group: torch.Tensor, key: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Sort (P,) entries by (group, key); returns the order and each sorted entry's rank inside its group."""
     order = torch.argsort(key, stable=True)
@@ -136,7 +126,7 @@ def sample_skeleton_points(
     """
     if points.shape[0] == 0 or boxes.shape[0] == 0:
         return points[:0]
-    first_box = _first_box(points[:, :3], _enlarged(boxes, config.enlarge))
+    first_box = points_in_boxes_first(points[:, :3], _enlarged(boxes, config.enlarge))
     point_idx = torch.nonzero(first_box >= 0).flatten()
     box_idx = first_box[point_idx]
     if point_idx.numel() == 0:
