@@ -402,3 +402,24 @@ def test_group_correction_forward_loss_and_gradients(soft_label: str):
     assert all(torch.isfinite(v) for v in loss.values())
     sum(loss.values()).backward()
     assert feats.grad is not None and feats.grad.abs().sum() > 0
+
+
+def test_select_boxes_pre_nms_top_k_equals_nms_of_the_top_boxes() -> None:
+    from fsd.models.postprocess import select_boxes
+    from fsd.ops.iou3d import batched_nms_rotated
+
+    gen = torch.Generator().manual_seed(0)
+    n = 300
+    xy, yaw = torch.rand(n, 2, generator=gen) * 20, torch.rand(n, 1, generator=gen)
+    boxes = torch.cat([xy, torch.zeros(n, 1), torch.full((n, 3), 2.0), yaw], 1)
+    scores = torch.rand(n, generator=gen)
+    labels = torch.randint(0, 3, (n,), generator=gen)
+    batch = torch.randint(0, 2, (n,), generator=gen)
+    kept = select_boxes(boxes, scores, labels, batch, 0.25, 0.0, 1000, pre_nms_top_k=50)
+    for b in (0, 1):
+        idx = (batch == b).nonzero().flatten()
+        top = idx[torch.topk(scores[idx], 50).indices]
+        ref = top[batched_nms_rotated(boxes[top], scores[top], labels[top], 0.25)]
+        assert torch.equal(kept[batch[kept] == b], ref)
+    # without the cap every box is a candidate
+    assert select_boxes(boxes, scores, labels, batch, 0.25, 0.0, 1000).numel() > kept.numel()

@@ -116,6 +116,9 @@ class HeadConfig:
     nms_iou: float = 0.25
     score_threshold: float = 0.1
     max_proposals: int = 500
+    # Highest-scoring stage-1 boxes per sample that enter NMS (None: all). The release's FSD has no such cap;
+    # a per-voxel head (variant "plain") needs one, since its NMS is quadratic in the foreground voxels.
+    pre_nms_top_k: int | None = None
 
 
 @dataclass(frozen=True)

@@ -293,6 +293,7 @@ class FSD(nn.Module):
             cfg.head.nms_iou,
             cfg.head.score_threshold,
             cfg.head.max_proposals,
+            cfg.head.pre_nms_top_k,
         )
         dets = to_detections(
             s1_boxes[keep], scores[keep], g.group_class[keep], g.group_batch[keep], bsz, cfg.class_names
@@ -372,6 +373,7 @@ class FSD(nn.Module):
             cfg.head.nms_iou,
             cfg.head.score_threshold,
             cfg.head.max_proposals,
+            cfg.head.pre_nms_top_k,
         )
         rois, rb, rc = s1_boxes[keep], g.group_batch[keep], g.group_class[keep]
         inter.proposals, inter.proposal_scores = rois, s1_scores[keep]

@@ -16,18 +16,24 @@ def select_boxes(
     iou_threshold: float | None,
     score_threshold: float,
     max_per_sample: int,
+    pre_nms_top_k: int | None = None,
 ) -> torch.Tensor:
     """Indices (K,) of boxes kept by score threshold, per-sample class-wise rotated BEV NMS and a per-sample
     cap.
 
-    boxes (R, 7), scores / labels / batch_idx (R,). ``iou_threshold`` None skips NMS. Kept indices are grouped
-    by sample and sorted by score within each sample.
+    boxes (R, 7), scores / labels / batch_idx (R,). ``iou_threshold`` None skips NMS. ``pre_nms_top_k`` keeps
+    only that many highest-scoring boxes of a sample before NMS (None: all), which bounds the NMS's quadratic
+    cost when every voxel proposes a box (FSD_plain). Kept indices are grouped by sample and sorted by score
+    within each sample.
     """
     keep_all = []
     for b in torch.unique(batch_idx).tolist():
         idx = ((batch_idx == b) & (scores > score_threshold)).nonzero().flatten()
         if idx.numel() == 0:
             continue
+        if pre_nms_top_k is not None and idx.numel() > pre_nms_top_k:
+            top = torch.topk(scores[idx], pre_nms_top_k, sorted=False).indices
+            idx = idx[torch.sort(top).values]  # original order, so that NMS ties resolve as without the cap
         if iou_threshold is None:
             order = torch.sort(scores[idx], descending=True, stable=True).indices
             kept = idx[order]
