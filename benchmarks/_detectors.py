@@ -42,6 +42,10 @@ MODEL_NAMES = ("FSD", "FSD_nogc", "FSD_plain", "CenterPoint")
 DENSE_NAMES = {"CenterPoint": "centerpoint", "SST_center": "sst_center"}
 FSD_VARIANTS = {"FSD": "fsd", "FSD_nogc": "nogc", "FSD_plain": "plain"}
 DEFAULT_STEPS = 400  # the demo's budget: ~400 steps of batch 2 reach Vehicle L1 AP@0.7 ~0.34 there
+# FSD_plain's stage-1 boxes per sample that enter NMS (``head.pre_nms_top_k``, a test-time setting): every
+# foreground voxel proposes a box and the rotated NMS is quadratic in them (30 held-out frames took > 14 min
+# uncapped); the score-sorted top 1000 are far more than the ~15-40 objects of a frame.
+PLAIN_PRE_NMS_TOP_K = 1000
 
 
 def large_vehicle_world() -> WorldConfig:
@@ -74,6 +78,8 @@ def run_config(
     small = load_run_config("small", common + [f"model.point_range={pr}"])
     if name in FSD_VARIANTS:
         over = [f"model.point_range={pr}", f"model.variant={FSD_VARIANTS[name]}"]
+        if name == "FSD_plain":
+            over.append(f"model.head.pre_nms_top_k={PLAIN_PRE_NMS_TOP_K}")
         cfg = load_run_config("small", common + over)
         if pre_voxel_size != "default":
             g = dataclasses.replace(cfg.model.grouping, pre_voxel_size=pre_voxel_size)  # type: ignore[arg-type]
@@ -214,7 +220,11 @@ TEST_TIME_KEYS = (
     ("model", "gc", "refine_rounds"),
     ("model", "gc", "stage1_score_weight"),
     ("model", "gc", "refine_classes"),
+    ("model", "head", "pre_nms_top_k"),  # select_boxes at prediction only; training has no NMS
 )
+# Model sections a variant does not build (fsd.models.fsd.FSD: no GroupCorrection without variant "fsd", no
+# SIR for "plain" / "agg"): their settings cannot change that variant's weights, so they are no recipe change.
+UNBUILT_SECTIONS = {"nogc": ("gc",), "plain": ("gc", "sir"), "agg": ("gc", "sir")}
 
 
 def recipe_diff(cached: object, current: object, where: str = "") -> list[str]:
@@ -227,11 +237,16 @@ def recipe_diff(cached: object, current: object, where: str = "") -> list[str]:
     return [] if cached == current else [f"{where}: {cached} -> {current}"]
 
 
-def _training_part(run_cfg: object) -> object:
-    """A run config dict without :data:`TEST_TIME_KEYS` (the part that decides the trained weights)."""
+def _training_part(run_cfg: object, drop_unbuilt: bool = True) -> object:
+    """A run config dict without :data:`TEST_TIME_KEYS` and without the model sections its FSD variant does
+    not build (:data:`UNBUILT_SECTIONS`): the part that decides the trained weights."""
     if not isinstance(run_cfg, dict):
         return run_cfg
     out = copy.deepcopy(run_cfg)
+    model = out.get("model")
+    if drop_unbuilt and out.get("architecture", "fsd") == "fsd" and isinstance(model, dict):
+        for section in UNBUILT_SECTIONS.get(str(model.get("variant")), ()):
+            model.pop(section, None)
     for path in TEST_TIME_KEYS:
         d = out
         for k in path[:-1]:
@@ -255,7 +270,9 @@ def trained(
 ) -> tuple[nn.Module, dict]:
     """The named detector trained ``steps`` steps on ``logs``; weights cached per tag / name / steps /
     SIR input, and retrained when the cached run config differs from the current recipe, unless
-    ``any_recipe``: then the cached weights are used and ``info["recipe_diff"]`` lists the differences."""
+    ``any_recipe``: then the cached weights are used and ``info["recipe_diff"]`` lists the differences.
+    ``info["unbuilt_diff"]`` lists the differences in sections the variant does not build (not a recipe
+    change, see :data:`UNBUILT_SECTIONS`)."""
     cfg = run_config(name, steps=steps, pre_voxel_size=pre_voxel_size)
     model = build(cfg.model if cfg.architecture == "fsd" else cfg.dense)
     path = weights_path(f"{name}_{steps}_pv{pre_voxel_size}", tag)
@@ -263,9 +280,17 @@ def trained(
     if path.exists():
         state = torch.load(path, weights_only=True)
         diff = recipe_diff(_training_part(state.get("run_config")), _training_part(want))
+        unbuilt = recipe_diff(
+            _training_part(state.get("run_config"), drop_unbuilt=False),
+            _training_part(want, drop_unbuilt=False),
+        )
         if not diff or any_recipe:
             model.load_state_dict(state["model"])
-            return model, {**state["info"], "recipe_diff": diff}
+            return model, {
+                **state["info"],
+                "recipe_diff": diff,
+                "unbuilt_diff": [d for d in unbuilt if d not in diff],
+            }
         print(f"  {path.name}: cached weights come from another recipe; retraining", flush=True)
     info = train_model(model, logs, cfg, CACHE / "runs" / f"{tag}_{name}_{steps}_pv{pre_voxel_size}")
     path.parent.mkdir(parents=True, exist_ok=True)

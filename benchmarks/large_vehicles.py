@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _detectors import (  # noqa: E402
     DEFAULT_STEPS,
     MODEL_NAMES,
+    PLAIN_PRE_NMS_TOP_K,
     SMALL_RANGE,
     cropped_frames,
     large_vehicle_world,
@@ -189,7 +190,10 @@ def section(results: dict[str, dict[str, object]], args: argparse.Namespace, n_v
         f"flips, rotation +-0.1 rad, scaling; AdamW, one-cycle to peak lr {tc.lr:g}, clip {tc.grad_clip:g}; "
         f"torch threads {args.threads}). FSD / FSD_nogc / FSD_plain: the small preset (SST over 0.4 m "
         "pillars, flip-aware yaw, GELU heads, 256 group-correction RoIs per sample, stage-1 NMS 0.7), only "
-        "`model.variant` changed. CenterPoint: `dense_small` (the sparse U-Net's encoder half at 0.3 m "
+        "`model.variant` changed; FSD_plain (a box per foreground voxel) predicts with "
+        f"`head.pre_nms_top_k` = {PLAIN_PRE_NMS_TOP_K} (the sample's best stage-1 boxes that enter NMS; "
+        "a test-time setting, uncapped its rotated NMS over all foreground voxels took > 14 min for the "
+        "held-out frames). CenterPoint: `dense_small` (the sparse U-Net's encoder half at 0.3 m "
         "voxels, 1.2 m BEV cells, SECOND neck, centre heads) with an axis-only yaw target (sin / cos of 2 "
         "yaw, the dense counterpart of FSD's flip-aware yaw; AP does not depend on yaw vs yaw + pi). AP: "
         "Waymo vehicle AP at 3D IoU 0.7 per GT length bin at LEVEL_2 (`fsd.eval.breakdowns."
@@ -206,6 +210,13 @@ def section(results: dict[str, dict[str, object]], args: argparse.Namespace, n_v
             f"\n\n{name} weights come from an earlier recipe: " + "; ".join(r["train"]["recipe_diff"])  # type: ignore[index]
             for name, r in results.items()
             if isinstance(r["train"], dict) and r["train"].get("recipe_diff")
+        )
+        + "".join(
+            f"\n\n{name} weights were trained before a change of settings of a part the variant does not "
+            "build (no recipe change for it, the weights are the current recipe's): "
+            + "; ".join(r["train"]["unbuilt_diff"])  # type: ignore[index]
+            for name, r in results.items()
+            if isinstance(r["train"], dict) and r["train"].get("unbuilt_diff")
         )
         + (f"\n\n{args.note}" if args.note else "")
     )

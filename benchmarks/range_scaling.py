@@ -17,12 +17,12 @@ history (the dense model's grew 376 -> 415 -> 456 MB over three identical runs) 
 detector's memory. With the fixed threshold a freed tensor goes back to the OS and the peak RSS is the peak
 of live tensors plus some 20 MB. That threshold costs page faults, so latency is measured in a separate
 worker with glibc's defaults (whose peak RSS is reported too). ``--malloc default``: one worker per setting,
-everything with glibc's defaults. Both detectors have the small
-preset's widths (VFE 16/32, sparse stages 16/32/64 at 0.3 m voxels; FSD: full sparse U-Net + SIR 64 + group
-correction; CenterPoint: the sparse encoder half, BEV stride 4 = 1.2 m cells, SECOND neck 64/128, heads
-32). Weights: the ones trained by benchmarks/large_vehicles.py when cached (both models are range-independent
-convolutions / point MLPs, so weights trained at 51.2 m run at any range), else a short training run here, so
-that FSD's foreground selection is that of a trained model.
+everything with glibc's defaults. Models: FSD is the ``small`` preset (SST encoder over 0.4 m pillars,
+SIR over points pre-voxelized at 0.2 m, group correction), CenterPoint is ``dense_small`` (VFE 16/32, sparse
+stages 16/32/64 at 0.3 m voxels, BEV stride 4 = 1.2 m cells, SECOND neck 64/128, heads 32). Weights: the
+ones trained by benchmarks/large_vehicles.py (``--tag large40 --steps 400``, its split and recipe; trained
+here with them when not cached); both models are range-independent convolutions / attention / point MLPs, so
+weights trained at 51.2 m run at any range, and FSD's foreground selection is that of a trained model.
 """
 
 from __future__ import annotations
@@ -85,7 +85,7 @@ def worker(args: argparse.Namespace) -> None:
     pr = (-r, -r, -3.0, r, r, 3.0)
     cfg = model_config(args.model, point_range=pr, steps=args.steps)
     model = build(cfg)
-    wp = weights_path(f"{args.model}_{args.steps}_pvdefault", "large")
+    wp = weights_path(f"{args.model}_{args.steps}_pvdefault", args.tag)
     missing: list[str] = []
     if wp.exists():
         # strict=False: the model code moves on in parallel; parameters added since the weights were trained
@@ -166,19 +166,29 @@ def fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
     return float(a), float(b), 1.0 - float(((y - pred) ** 2).sum()) / ss if ss > 0 else 1.0
 
 
-def ensure_weights(steps: int) -> None:
-    from _detectors import trained, weights_path
+def ensure_weights(steps: int, tag: str) -> dict[str, str]:
+    """Train the missing weights (benchmarks/large_vehicles.py's split and recipe when ``tag`` is its
+    ``large40``) and return, per model, how the cached weights' run config differs from the current recipe
+    ("" when it does not)."""
+    import torch
 
-    missing = [m for m in MODELS if not weights_path(f"{m}_{steps}_pvdefault", "large").exists()]
-    if not missing:
-        return
-    from _detectors import synthetic_logs
-    from fsd.data.synthetic import WorldConfig
+    from _detectors import _training_part, recipe_diff, run_config, trained, weights_path
+    from fsd.config import to_dict
 
-    logs = synthetic_logs(WorldConfig.large_vehicles_rich(WorldConfig.cpu_demo()), "large", range(4), 5, 5)
-    for m in missing:
-        print(f"training {m} for {steps} steps (no cached weights)", flush=True)
-        trained(m, "large", logs, steps)
+    missing = [m for m in MODELS if not weights_path(f"{m}_{steps}_pvdefault", tag).exists()]
+    if missing:
+        from _detectors import large_vehicle_world, synthetic_logs
+
+        logs = synthetic_logs(large_vehicle_world(), tag, range(16), 5, 5)
+        for m in missing:
+            print(f"training {m} for {steps} steps (no cached weights)", flush=True)
+            trained(m, tag, logs, steps)
+    out = {}
+    for m in MODELS:
+        state = torch.load(weights_path(f"{m}_{steps}_pvdefault", tag), weights_only=True)
+        want = _training_part(to_dict(run_config(m, steps=steps)))
+        out[m] = "; ".join(recipe_diff(_training_part(state.get("run_config")), want))
+    return out
 
 
 def main() -> None:
@@ -193,7 +203,12 @@ def main() -> None:
         default="cpu",
         help="cuda: wall time after synchronize, memory = torch.cuda.max_memory_allocated",
     )
-    ap.add_argument("--steps", type=int, default=60, help="training steps of the cached weights")
+    ap.add_argument("--steps", type=int, default=400, help="training steps of the cached weights")
+    ap.add_argument(
+        "--tag",
+        default="large40",
+        help="cache tag of the weights (large40: benchmarks/large_vehicles.py's; trained there if missing)",
+    )
     ap.add_argument(
         "--malloc",
         choices=["fixed", "default"],
@@ -219,7 +234,7 @@ def main() -> None:
     if "av2" in args.sources and not AV2_LOG.exists():
         print(f"{AV2_LOG} not found: skipping the AV2 sweep", flush=True)
         args.sources = [s for s in args.sources if s != "av2"]
-    ensure_weights(args.steps)
+    recipe = ensure_weights(args.steps, args.tag)
     _frame("synthetic")  # simulate (and cache) the long-range scene once, outside the timed workers
     rows: list[dict[str, object]] = []
     mem_keys = ("base_mb", "peak_mb", "delta_mb", "train_peak_mb", "train_delta_mb", "train_peak_above_infer")
@@ -237,6 +252,7 @@ def main() -> None:
                     res.update({k: mem[k] for k in mem_keys if k in mem})
                     res["malloc"] = mem["malloc"]
                 res.update({"source": source, "range": r, "model": m, "code": args.code})
+                res.update({"tag": args.tag, "steps": args.steps, "recipe_diff": recipe[m]})
                 rows.append(res)
                 print(json.dumps(res), flush=True)
     if args.out:
@@ -278,6 +294,8 @@ def _run_worker(
         str(args.repeats),
         "--steps",
         str(args.steps),
+        "--tag",
+        args.tag,
         "--device",
         args.device,
     ]
@@ -425,6 +443,16 @@ def report(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
         if all(x.get("trained") for x in rows)
         else "UNTRAINED weights for some runs (no cached weights)"
     )
+    steps = rows[0].get("steps", args.steps) if rows else args.steps
+    tag = rows[0].get("tag", "large") if rows else args.tag
+    diffs = sorted({f"{x['model']}: {x['recipe_diff']}" for x in rows if x.get("recipe_diff")})
+    recipe_note = (
+        "cached weights of an earlier recipe: " + "; ".join(diffs)
+        if diffs
+        else "trained with the current recipe"
+        if all("recipe_diff" in x for x in rows)
+        else "recipe not checked"
+    )
     code = rows[0].get("code") if rows else None
     md = (
         (f"Workers ran the code of {code}.\n\n" if code else "")
@@ -435,10 +463,13 @@ def report(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
         "RSS increment over the RSS just before the first run (model and input loaded), via "
         f"`resource.getrusage` (absolute max RSS also listed){malloc_note}. Training = one forward + "
         "backward step measured after the inference runs in the same process (its peak increment is over "
-        "the same baseline). Same widths for both models (small preset: VFE 16/32, sparse stages 16/32/64, "
-        "0.3 m voxels; FSD: sparse U-Net + SIR 64 + group correction; CenterPoint: sparse encoder half, BEV "
-        f"stride 4 = 1.2 m cells, SECOND neck 64/128, heads 32); {trained_note} ({args.steps} steps, "
-        "benchmarks/large_vehicles.py). Synthetic scene: `cpu_demo(max_range_m=200)` (32 beams), open street "
+        "the same baseline). Models: FSD = the `small` preset (VFE 16/32, SST encoder of 2 layers of "
+        "d_model 32 in 8 x 8 windows over 0.4 m pillars, SIR 64 over points pre-voxelized at 0.2 m, group "
+        "correction, 2 rounds at test time); CenterPoint = `dense_small` (VFE 16/32, sparse stages "
+        "16/32/64 at 0.3 m voxels, BEV stride 4 = 1.2 m cells, SECOND neck 64/128, heads 32); "
+        f"{trained_note}: {steps} steps of batch 2 on benchmarks/large_vehicles.py's split with its recipe "
+        f"(cache tag `{tag}`; {recipe_note}). Synthetic scene: `cpu_demo(max_range_m=200)` (32 beams), "
+        "open street "
         "(building density 0.3), 60 vehicles; AV2: the first sweep of log 7fab2350 (two 32-beam lidars).\n\n"
         f"**Headline** ({headline}).\n\n"
         + markdown_table(headers, table)
