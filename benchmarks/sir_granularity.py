@@ -94,6 +94,7 @@ def main() -> None:
     )
     ap.add_argument("--any-recipe", action="store_true", help="use cached weights of an older recipe (noted)")
     ap.add_argument("--no-section", action="store_true")
+    ap.add_argument("--note", default="", help="a paragraph appended to the section (e.g. provenance)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     world = large_vehicle_world()
@@ -211,6 +212,7 @@ def section(raw: dict[str, dict[str, object]], args: argparse.Namespace, n_val: 
         "Rows marked '(0.2 m weights)' switch the SIR input at test time only, on the 0.2 m model. AP: "
         "Waymo AP (IoU 0.7 vehicles, 0.5 pedestrians / cyclists).\n\n"
         + markdown_table(headers, rows)
+        + (f"\n\n{args.note}" if args.note else "")
     )
 
 
