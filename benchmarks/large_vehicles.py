@@ -101,7 +101,13 @@ def main() -> None:
     ap.add_argument("--any-recipe", action="store_true", help="use cached weights of an older recipe (noted)")
     ap.add_argument("--no-section", action="store_true", help="do not write docs/benchmarks.md")
     ap.add_argument("--note", default="", help="a paragraph appended to the section (e.g. what was not run)")
+    ap.add_argument("--from-json", type=Path, default=None, help="rewrite the section from a saved --out")
     args = ap.parse_args()
+    if args.from_json:
+        saved = json.loads(args.from_json.read_text())
+        commit = str(next(iter(saved.values()))["commit"])
+        write_section("large_vehicles", section(saved, args, args.val_logs * args.frames, commit))
+        return
     torch.set_num_threads(args.threads)
     world = large_vehicle_world()
     t0 = time.time()
