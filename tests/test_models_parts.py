@@ -423,3 +423,22 @@ def test_select_boxes_pre_nms_top_k_equals_nms_of_the_top_boxes() -> None:
         assert torch.equal(kept[batch[kept] == b], ref)
     # without the cap every box is a candidate
     assert select_boxes(boxes, scores, labels, batch, 0.25, 0.0, 1000).numel() > kept.numel()
+
+
+def test_soft_bce_excess_is_the_kl_divergence_with_the_cross_entropys_gradient() -> None:
+    from fsd.models.losses import soft_bce_excess_sum, soft_bce_sum
+
+    q = torch.tensor([0.0, 0.2, 0.5, 0.9, 1.0], dtype=torch.float64)
+    logits = torch.randn(5, dtype=torch.float64, requires_grad=True)
+    p = torch.sigmoid(logits.detach())
+    pos_term = q * torch.log(torch.where(q > 0, q / p, 1.0))
+    neg_term = (1 - q) * torch.log(torch.where(q < 1, (1 - q) / (1 - p), 1.0))
+    kl = pos_term + neg_term
+    excess = soft_bce_excess_sum(logits, q)
+    assert torch.allclose(excess, kl.sum())
+    (g_excess,) = torch.autograd.grad(excess, logits)
+    (g_bce,) = torch.autograd.grad(soft_bce_sum(logits, q), logits)
+    assert torch.allclose(g_excess, g_bce)
+    # zero at the label (the interior labels; 0 and 1 are reached only in the limit)
+    inner = q[1:4]
+    assert abs(float(soft_bce_excess_sum(torch.logit(inner), inner))) < 1e-12

@@ -24,7 +24,7 @@ from fsd.models.box_coding import (
     rotate_z,
 )
 from fsd.models.config import GroupCorrectionConfig
-from fsd.models.losses import l1_sum, paper_iou_label, release_iou_label, soft_bce_sum
+from fsd.models.losses import l1_sum, paper_iou_label, release_iou_label, soft_bce_excess_sum
 from fsd.models.segmentation import mlp
 from fsd.models.sir import SIR
 from fsd.ops.iou3d import iou_3d
@@ -219,7 +219,7 @@ class GroupCorrection(nn.Module):
             neg = torch.tensor(cfg.release_neg_iou, dtype=rois.dtype, device=rois.device)[roi_class]
             q = release_iou_label(targets.iou, pos, neg)
         n = max(int(logits.shape[0]), 1)
-        iou_loss = soft_bce_sum(logits, q.detach()) / n
+        iou_loss = soft_bce_excess_sum(logits, q.detach()) / n
         p = targets.positive
         num_pos = p.sum().clamp(min=1).to(codes.dtype)
         gt, r = targets.gt[p], rois[p].detach()

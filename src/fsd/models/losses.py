@@ -45,6 +45,19 @@ def soft_bce_sum(logits: torch.Tensor, soft_targets: torch.Tensor) -> torch.Tens
     return F.binary_cross_entropy_with_logits(logits, soft_targets, reduction="sum")
 
 
+def soft_bce_excess_sum(logits: torch.Tensor, soft_targets: torch.Tensor) -> torch.Tensor:
+    """:func:`soft_bce_sum` minus the labels' own entropy: the KL divergence from the soft labels, (N,) each.
+
+    The same gradient as the cross entropy (the entropy does not depend on the logits), but zero when the
+    prediction equals the label, so a logged loss of 0 means a perfect fit (the cross entropy against a label
+    of 0.5 cannot fall below log 2).
+    """
+    q = soft_targets.detach()
+    # -(q log q + (1 - q) log(1 - q)): 0 at q = 0 or 1 (the log is clamped)
+    entropy = F.binary_cross_entropy(q, q, reduction="sum")
+    return soft_bce_sum(logits, soft_targets) - entropy
+
+
 def paper_iou_label(iou: torch.Tensor) -> torch.Tensor:
     """The paper's soft label q = min(1, max(0, 2 IoU - 0.5)) (Sec. 3.4)."""
     return (2 * iou - 0.5).clamp(0.0, 1.0)
