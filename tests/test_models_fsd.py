@@ -99,18 +99,15 @@ def box_surface_points(box: torch.Tensor, n: int, gen: torch.Generator) -> torch
     return torch.stack([x, y, loc[:, 2] + box[2]], 1)
 
 
+CARS = torch.tensor([[6.0, 3.0, -0.9, 4.5, 1.9, 1.6, 0.4], [-8.0, -5.0, -0.9, 4.0, 1.8, 1.5, -1.2]])
+
+
 def scene(seed: int = 0, batch: int = 1) -> PointBatch:
     """Ground plane with clutter and two cars (+ a pedestrian) per sample."""
     gen = torch.Generator().manual_seed(seed)
     pts, bidx, boxes, labels = [], [], [], []
     for b in range(batch):
-        bx = torch.tensor(
-            [
-                [6.0, 3.0, -0.9, 4.5, 1.9, 1.6, 0.4],
-                [-8.0, -5.0, -0.9, 4.0, 1.8, 1.5, -1.2],
-                [2.0, -9.0, -0.8, 0.7, 0.7, 1.8, 0.0],
-            ]
-        )
+        bx = torch.cat([CARS, torch.tensor([[2.0, -9.0, -0.8, 0.7, 0.7, 1.8, 0.0]])])
         bx[:, :2] += b * 1.5
         obj = [box_surface_points(bx[i], 400 if i < 2 else 120, gen) for i in range(3)]
         ground = torch.cat([torch.rand(3000, 2, generator=gen) * 38 - 19, torch.full((3000, 1), -1.7)], 1)
@@ -160,33 +157,46 @@ def test_unet_variant_trains_a_step():
     assert torch.isfinite(losses["loss"]) and all(p.grad is not None for p in model.parameters())
 
 
-def test_tiny_scene_overfits_and_boxes_are_recovered():
+def test_tiny_scene_overfits_loss_near_zero_and_boxes_are_recovered():
+    # The small preset's GELU heads (ReLU units of the regression branches die at this learning rate, and the
+    # box outputs become constants); group correction on every proposal with all its points and no jittered
+    # GT RoIs, so that nothing but the model changes between steps; the pedestrian's points stay as clutter
+    # (its 0.1 m connection distance splits it into fragments whose membership keeps changing).
     cfg = tiny_config("fsd")
+    cfg = dataclasses.replace(
+        cfg,
+        head=dataclasses.replace(cfg.head, activation="gelu"),
+        gc=dataclasses.replace(
+            cfg.gc, activation="gelu", add_gt_rois=False, max_points_per_roi=2048, rois_per_sample=128
+        ),
+    )
     model = FSD(cfg).train()
-    batch = scene(seed=1)
+    batch = dataclasses.replace(scene(seed=1), gt_boxes=[CARS], gt_labels=[torch.tensor([0, 0])])
+    steps = 300
     opt = torch.optim.AdamW(model.parameters(), lr=1e-2)
-    stage1 = ("loss_seg", "loss_vote", "loss_center", "loss_size", "loss_rot")
+    schedule = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=1e-2, total_steps=steps, pct_start=0.3)
     history = []
-    for step in range(80):
+    for step in range(steps):
         losses = model(batch, step)
         opt.zero_grad()
         losses["loss"].backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
         opt.step()
+        schedule.step()
         history.append({k: float(v.detach()) for k, v in losses.items()})
-    # Segmentation, voting and stage-1 regression fall far below their start (the soft-label BCE of group
-    # correction has an entropy floor, so the total cannot reach zero).
-    start = sum(history[1][k] for k in stage1)
-    end = float(np.mean([sum(h[k] for k in stage1) for h in history[-5:]]))
-    assert end < 0.5 * start, (start, end)
-    assert np.mean([h["loss_seg"] for h in history[-5:]]) < 0.1
+    final = {k: float(np.mean([h[k] for h in history[-10:]])) for k in history[-1]}
+    first = float(np.mean([h["loss"] for h in history[:10]]))
+    assert final["loss"] < 0.2 * first, (first, final)
+    # every classification and stage-1 term near zero (the IoU term is the KL divergence: 0 at a perfect fit)
+    for k in ("loss_seg", "loss_vote", "loss_cls", "loss_center", "loss_size", "loss_rot", "loss_iou"):
+        assert final[k] < 0.1, (k, final)
+    # the residual L1 (weight 2, summed over 8 code channels, offsets in RoI diagonals) at < 0.4: a few
+    # centimetres per channel on these 5 m cars
+    assert final["loss_res"] < 0.4, final
     det = model.predict(batch)[0]  # type: ignore[index]
-    cars = batch.gt_boxes[0][:2]
     vehicle = det.labels == 0
-    assert int(vehicle.sum()) >= 2
-    iou = iou_3d(det.boxes[vehicle].double(), cars.double())
-    # each car is found by a box of IoU > 0.3 (80 CPU steps; localisation keeps improving with more)
-    best = iou.max(dim=0).values
-    assert (best > 0.3).all(), best
+    best = iou_3d(det.boxes[vehicle].double(), CARS.double()).max(dim=0).values
+    assert (best > 0.9).all(), best
 
 
 def _zero_losses(losses: dict[str, torch.Tensor], model: FSD) -> None:
