@@ -13,6 +13,7 @@ a rerun only evaluates, and the FSD weights are shared with benchmarks/sir_granu
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import subprocess
 import sys
@@ -28,6 +29,7 @@ from _detectors import (  # noqa: E402
     MODEL_NAMES,
     PLAIN_PRE_NMS_TOP_K,
     SMALL_RANGE,
+    build,
     cropped_frames,
     large_vehicle_world,
     model_config,
@@ -40,6 +42,7 @@ from _report import markdown_table, write_section  # noqa: E402
 from fsd.eval.breakdowns import LENGTH_BINS_M, bin_name, vehicle_length_breakdown  # noqa: E402
 from fsd.eval.io import waymo_tables_from_frames  # noqa: E402
 from fsd.eval.waymo import evaluate_waymo  # noqa: E402
+from fsd.models.config import FSDConfig  # noqa: E402
 from fsd.ops.iou3d import iou_3d_aligned  # noqa: E402
 from fsd.structures import Detections, Frame  # noqa: E402
 
@@ -102,6 +105,12 @@ def main() -> None:
     ap.add_argument("--no-section", action="store_true", help="do not write docs/benchmarks.md")
     ap.add_argument("--note", default="", help="a paragraph appended to the section (e.g. what was not run)")
     ap.add_argument("--from-json", type=Path, default=None, help="rewrite the section from a saved --out")
+    ap.add_argument(
+        "--plain-top-k",
+        type=int,
+        default=PLAIN_PRE_NMS_TOP_K,
+        help="FSD_plain's head.pre_nms_top_k at prediction (test-time: the cached weights are used)",
+    )
     args = ap.parse_args()
     if args.from_json:
         saved = json.loads(args.from_json.read_text())
@@ -121,8 +130,15 @@ def main() -> None:
     for name in args.models:
         print(f"{name}: training {args.steps} steps", flush=True)
         model, info = trained(name, "large40", train_logs, args.steps, any_recipe=args.any_recipe)
+        cfg = model_config(name, steps=args.steps)
+        if name == "FSD_plain" and args.plain_top_k != PLAIN_PRE_NMS_TOP_K:
+            assert isinstance(cfg, FSDConfig)
+            cfg = dataclasses.replace(cfg, head=dataclasses.replace(cfg.head, pre_nms_top_k=args.plain_top_k))
+            state = model.state_dict()
+            model = build(cfg)
+            model.load_state_dict(state)
         t1 = time.process_time()
-        dets = predict_frames(model, val, model_config(name, steps=args.steps))
+        dets = predict_frames(model, val, cfg)
         pred_s = (time.process_time() - t1) / len(val)
         results[name] = {
             "train": info,
@@ -132,6 +148,7 @@ def main() -> None:
             "centre_recall": centre_recall(gt, dets, min_score=args.recall_score),
             "num_dets": sum(len(d) for d in dets),
             "commit": commit.strip(),
+            "pre_nms_top_k": cfg.head.pre_nms_top_k if isinstance(cfg, FSDConfig) else None,
         }
         print(json.dumps(results[name])[:900], flush=True)
         if args.out:
