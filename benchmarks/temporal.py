@@ -30,7 +30,7 @@ import pyarrow.feather as feather  # noqa: E402
 from _report import markdown_table, write_section  # noqa: E402
 from fsd.data.loading import open_log  # noqa: E402
 from fsd.data.synthetic import WorldConfig, simulate_log  # noqa: E402
-from fsd.structures import Frame  # noqa: E402
+from fsd.structures import Detections, Frame, PointBatch  # noqa: E402
 from fsd.temporal.residual import residual_mask, to_current_frame  # noqa: E402
 from fsd.temporal.skeleton import SkeletonConfig, sample_skeleton_points  # noqa: E402
 from fsd.temporal.super_sparse import TimedPoints, build_super_sparse_input, concat_frames  # noqa: E402
@@ -145,8 +145,39 @@ STEADY_FROM = (
 )
 
 
-def _train_models(steps: int, steps_6f: int, threads: int, workdir: Path) -> dict[str, float]:
-    """Train (or reuse from ``workdir``) FSD, FSD++ and FSD_6f; -> training minutes per model."""
+def _train_one(overrides: list[str], out: Path, init: Path | None) -> None:
+    """``fsd train small --set ...`` (what fsd.cli.train does), optionally initialised from a single-frame
+    FSD checkpoint (:func:`fsd.temporal.training.init_from_single_frame`)."""
+    from fsd.engine.checkpoint import build_model, model_from_checkpoint
+    from fsd.engine.config import load_run_config
+    from fsd.engine.data import open_split, train_dataset
+    from fsd.engine.train import seed_everything, train
+    from fsd.temporal.training import init_from_single_frame
+
+    cfg = load_run_config("small", overrides)
+    seed_everything(cfg.train.seed)
+    model = build_model(cfg)
+    if init is not None:
+        single, single_cfg = model_from_checkpoint(init)
+        left = init_from_single_frame(
+            model,
+            single.state_dict(),
+            tuple(single_cfg.model.point_channels),
+            tuple(cfg.model.point_channels),
+        )
+        assert not left, f"not initialised from {init}: {left}"
+    dataset = train_dataset(cfg, open_split(cfg.data.root, cfg.data.train_split))
+    train(cfg, model, dataset, out)
+
+
+MODELS = ("fsdpp", "fsdpp_init", "fsd6f")
+
+
+def _train_models(
+    steps: int, steps_6f: int, threads: int, workdir: Path, models: tuple[str, ...] = MODELS
+) -> dict[str, float]:
+    """Train (or reuse from ``workdir``) FSD and the multi-sweep ``models`` (FSD++ from scratch, FSD++
+    initialised from the FSD, FSD_6f); -> training minutes per model."""
     import json
 
     from fsd.cli import main
@@ -190,22 +221,59 @@ def _train_models(steps: int, steps_6f: int, threads: int, workdir: Path) -> dic
         ],
         "fsd6f": ["temporal.input=concat", "temporal.concat_frames=6", f"train.max_steps={steps_6f}"],
     }
-    common = ["--data", str(data)] + [x for kv in sets for x in ("--set", kv)]
-    for name, extra in runs.items():
+    # FSD++ initialised from the trained FSD's weights (not in the paper), then the same schedule as "fsdpp":
+    # its weights have seen the FSD's steps plus its own.
+    runs["fsdpp_init"] = runs["fsdpp"]
+    common = [f"data.root={data}", *sets]
+    for name in models:
+        extra = runs[name]
         out = workdir / name
         stamp = out / "train_minutes.txt"  # written when the training run has finished
         if not stamp.exists():
             t0 = time.monotonic()
-            flags = [x for kv in extra for x in ("--set", kv)]
-            assert main(["train", "small", *common, *flags, "--out", str(out)]) == 0
+            _train_one(
+                [*common, *extra], out, init=fsd_dir / "train/last.pt" if name == "fsdpp_init" else None
+            )
             stamp.write_text(f"{(time.monotonic() - t0) / 60:.2f}\n")
         minutes[name] = float(stamp.read_text())
     return minutes
 
 
+class _Probe:
+    """A detector for the stream and the benchmark: ``predict`` as the model's, also keeping the detector's
+    per-stage seconds, stage-1 proposals and foreground (grouped) points of the last call."""
+
+    def __init__(self, model: torch.nn.Module) -> None:
+        self.model = model
+        self.last: dict[str, float] = {}
+
+    def predict(self, batch: PointBatch) -> list[Detections]:
+        dets, inter = self.model.predict(batch, return_intermediate=True)  # type: ignore[operator]
+        g = inter.grouping
+        self.last = {k: v * 1e3 for k, v in inter.timings.items()}
+        self.last["proposals"] = float(-1 if inter.proposals is None else inter.proposals.shape[0])
+        self.last["foreground"] = float(0 if g is None else g.point_idx.shape[0])
+        return dets
+
+
+DETECTOR_STAGES = ("voxelize+encoder", "seg+vote", "grouping", "sir", "nms", "group_correction")
+LABELS = {"fsdpp": "FSD++ from scratch", "fsdpp_init": "FSD++ init from FSD"}
+
+
 def models_part(
-    steps: int, steps_6f: int, threads: int, workdir: Path, eval_sweeps: int | None = None
+    steps: int,
+    steps_6f: int,
+    threads: int,
+    workdir: Path,
+    eval_sweeps: int | None = None,
+    models: tuple[str, ...] = MODELS,
+    seed_thresholds: tuple[float, ...] = (),
 ) -> str:
+    """Train (or reuse) the models, run them side by side on the held-out logs -> the markdown section.
+
+    The first FSD++ of ``models`` is the main one: it runs at max age 1, 2, 3 and, at its trained max age,
+    with every test-time seed threshold of ``seed_thresholds``; any other FSD++ runs at its trained settings.
+    """
     from collections import deque
     from dataclasses import replace
 
@@ -215,21 +283,39 @@ def models_part(
     from fsd.engine.config import load_run_config
     from fsd.engine.data import open_split
     from fsd.engine.evaluate import waymo_metrics
-    from fsd.structures import PointBatch
     from fsd.temporal.skeleton import select_seed_boxes
-    from fsd.temporal.stream import TIME_CHANNEL, Stream
+    from fsd.temporal.stream import TIME_CHANNEL, Stream, StreamConfig
+    from fsd.temporal.training import OfflinePredictions
 
-    minutes = _train_models(steps, steps_6f, threads, workdir)
+    minutes = _train_models(steps, steps_6f, threads, workdir, models)
     data = workdir / "fsd/data"
-    fsd, fsd_ck = model_from_checkpoint(workdir / "fsd/train/last.pt")
-    fsd6f, f6_ck = model_from_checkpoint(workdir / "fsd6f/last.pt")
-    fsdpp, pp_ck = model_from_checkpoint(workdir / "fsdpp/last.pt")
+    fsd_model, fsd_ck = model_from_checkpoint(workdir / "fsd/train/last.pt")
+    fsd = _Probe(fsd_model)
+    fsd6f = _Probe(model_from_checkpoint(workdir / "fsd6f/last.pt")[0]) if "fsd6f" in models else None
     cfg = load_run_config("small", [f"data.root={data}"])
     cmap = ClassMap(fsd_ck.model.class_names, cfg.data.class_map)
     channels = tuple(fsd_ck.model.point_channels)
-    stream_cfg = pp_ck.temporal.stream
-    ages = (1, 2, 3)
-    names = ["FSD (single sweep)", "FSD_6f (6-sweep concat)"] + [f"FSD++ stream (max age {a})" for a in ages]
+    n_fsd, n_6f = "FSD (single sweep)", "FSD_6f (6-sweep concat)"
+    # (row name, FSD++ detector, stream settings)
+    runs: list[tuple[str, _Probe, StreamConfig]] = []
+    trained: dict[str, StreamConfig] = {}
+    for k, name in enumerate(m for m in models if m in LABELS):
+        model, ck = model_from_checkpoint(workdir / name / "last.pt")
+        probe, sc = _Probe(model), ck.temporal.stream
+        trained[name] = sc
+        if k == 0:
+            runs += [(f"{LABELS[name]} (max age {a})", probe, replace(sc, max_age=a)) for a in (1, 2, 3)]
+            runs += [
+                (
+                    f"{LABELS[name]} (max age {sc.max_age}, seeds score > {t:g})",
+                    probe,
+                    replace(sc, skeleton_score_threshold=t),
+                )
+                for t in seed_thresholds
+            ]
+        else:
+            runs.append((f"{LABELS[name]} (max age {sc.max_age})", probe, sc))
+    names = [n_fsd] + ([n_6f] if fsd6f is not None else []) + [r[0] for r in runs]
 
     def batch(points: torch.Tensor, chans: tuple[str, ...]) -> PointBatch:
         return PointBatch(points, torch.zeros(points.shape[0], dtype=torch.long), 1, chans)
@@ -238,12 +324,14 @@ def models_part(
     dets: dict[str, list] = {n: [] for n in names}  # type: ignore[type-arg]
     latency: dict[str, list[float]] = {n: [] for n in names}
     points: dict[str, list[int]] = {n: [] for n in names}
-    stages: dict[int, list[dict[str, float]]] = {a: [] for a in ages}
-    parts: dict[int, list[tuple[int, int, int, int, int]]] = {a: [] for a in ages}
+    detector: dict[str, list[dict[str, float]]] = {n: [] for n in names}
+    stages: dict[str, list[dict[str, float]]] = {r[0]: [] for r in runs}
+    parts: dict[str, list[tuple[int, int, int, int, int]]] = {r[0]: [] for r in runs}
+    fsd_seeds: list[int] = []  # the release's selection (score > 0.1, NMS 0.25) of the FSD's boxes
     val = open_split(data, "val")
     eval_lens = [min(len(q), eval_sweeps or len(q)) for q in val]
     for seq in val:
-        streams = {a: Stream(fsdpp, fsd, replace(stream_cfg, max_age=a), keep_inputs=True) for a in ages}
+        streams = {n: Stream(probe, fsd, sc, keep_inputs=True) for n, probe, sc in runs}
         previous: deque[TimedPoints] = deque(maxlen=5)
         for i in range(min(len(seq), eval_sweeps or len(seq))):
             frame = keep_mapped_boxes(range_crop(seq[i], cfg.data.point_range), cmap)
@@ -261,37 +349,38 @@ def models_part(
                 t0 = time.perf_counter()
                 d = fsd.predict(batch(current.points, channels))[0]
                 ms = (time.perf_counter() - t0) * 1e3
-                dets[names[0]].append(d)
+                dets[n_fsd].append(d)
                 if steady:
-                    latency[names[0]].append(ms)
-                    points[names[0]].append(int(current.points.shape[0]))
-                t0 = time.perf_counter()
-                concat = concat_frames(current, list(previous)[::-1])
-                d = fsd6f.predict(batch(concat, (*channels, TIME_CHANNEL)))[0]
-                ms = (time.perf_counter() - t0) * 1e3
-                dets[names[1]].append(d)
-                if steady:
-                    latency[names[1]].append(ms)
-                    points[names[1]].append(int(concat.shape[0]))
+                    fsd_seeds.append(int(select_seed_boxes(d.boxes, d.scores, d.labels, 0.1, 0.25).shape[0]))
+                    latency[n_fsd].append(ms)
+                    points[n_fsd].append(int(current.points.shape[0]))
+                    detector[n_fsd].append(fsd.last)
+                if fsd6f is not None:
+                    t0 = time.perf_counter()
+                    concat = concat_frames(current, list(previous)[::-1])
+                    d = fsd6f.predict(batch(concat, (*channels, TIME_CHANNEL)))[0]
+                    ms = (time.perf_counter() - t0) * 1e3
+                    dets[n_6f].append(d)
+                    if steady:
+                        latency[n_6f].append(ms)
+                        points[n_6f].append(int(concat.shape[0]))
+                        detector[n_6f].append(fsd6f.last)
             previous.append(current)
-            for a, name in zip(ages, names[2:]):
-                out = streams[a].step(frame)
+            for name, probe, sc in runs:
+                out = streams[name].step(frame)
                 dets[name].append(out.detections)
                 if steady:
                     latency[name].append(out.latency_ms["total"])
                     points[name].append(out.num_input_points)
-                    stages[a].append(out.latency_ms)
+                    stages[name].append(out.latency_ms)
+                    detector[name].append(probe.last)
                     inp = out.super_sparse
                     assert inp is not None
                     d = out.detections
                     seeds = select_seed_boxes(
-                        d.boxes,
-                        d.scores,
-                        d.labels,
-                        stream_cfg.skeleton_score_threshold,
-                        stream_cfg.skeleton_nms_iou,
+                        d.boxes, d.scores, d.labels, sc.skeleton_score_threshold, sc.skeleton_nms_iou
                     )
-                    parts[a].append(
+                    parts[name].append(
                         (
                             inp.num_residual,
                             inp.num_past_residual,
@@ -301,9 +390,11 @@ def models_part(
                         )
                     )
 
-    ap_key = "OBJECT_TYPE_TYPE_VEHICLE_LEVEL_1"
+    vehicle = "OBJECT_TYPE_TYPE_VEHICLE_LEVEL_1"
+    others = ("OBJECT_TYPE_TYPE_PEDESTRIAN_LEVEL_1", "OBJECT_TYPE_TYPE_CYCLIST_LEVEL_1")
     med = {n: float(np.median(latency[n])) for n in names}
-    concat_pts = float(np.median(points[names[1]]))
+    ref_6f = n_6f if fsd6f is not None else None
+    concat_pts = float(np.median(points[n_6f])) if ref_6f else float("nan")
     rows = []
     for n in names:
         m = waymo_metrics(frames, dets[n]) or {}
@@ -312,12 +403,13 @@ def models_part(
         rows.append(
             [
                 n,
-                f"{m.get(ap_key, {}).get('AP', 0.0):.3f}",
+                f"{m.get(vehicle, {}).get('AP', 0.0):.3f}",
+                " / ".join(f"{m.get(k, {}).get('AP', 0.0):.3f}" for k in others),
                 f"{med[n]:.0f}",
-                f"{med[n] / med[names[0]]:.2f}",
-                f"{med[n] / med[names[1]]:.2f}",
+                f"{med[n] / med[n_fsd]:.2f}",
+                f"{med[n] / med[ref_6f]:.2f}" if ref_6f else "",
                 int(p),
-                f"{p / concat_pts:.2f}",
+                f"{p / concat_pts:.2f}" if ref_6f else "",
                 f"{emerging:.3f}",
                 f"{existing:.3f}",
             ]
@@ -326,6 +418,7 @@ def models_part(
         [
             "model",
             "Vehicle L1 AP (IoU 0.7)",
+            "Ped / Cyc L1 AP (IoU 0.5)",
             "median latency (ms)",
             "vs FSD",
             "vs FSD_6f",
@@ -337,14 +430,15 @@ def models_part(
         rows,
     )
     stage_rows = []
-    for a in ages:
+    for name, _, _ in runs:
         st = {
-            k: float(np.median([s.get(k, 0.0) for s in stages[a]])) for k in ("input", "detector", "skeleton")
+            k: float(np.median([s.get(k, 0.0) for s in stages[name]]))
+            for k in ("input", "detector", "skeleton")
         }
-        pr = np.median(np.array(parts[a]), axis=0)
+        pr = np.median(np.array(parts[name]), axis=0)
         stage_rows.append(
             [
-                f"max age {a}",
+                name,
                 f"{st['input']:.0f}",
                 f"{st['detector']:.0f}",
                 f"{st['skeleton']:.0f}",
@@ -365,34 +459,81 @@ def models_part(
         ],
         stage_rows,
     )
-    n_steady = len(latency[names[0]])
-    sc = stream_cfg
+    det_rows = []
+    for n in names:
+        vals = {k: float(np.median([s.get(k, 0.0) for s in detector[n]])) for k in detector[n][0]}
+        det_rows.append(
+            [
+                n,
+                *(f"{vals.get(k, 0.0):.0f}" for k in DETECTOR_STAGES),
+                int(vals["proposals"]),
+                int(vals["foreground"]),
+            ]
+        )
+    det_table = markdown_table(
+        ["model", *(f"{k} ms" for k in DETECTOR_STAGES), "stage-1 proposals", "foreground points"], det_rows
+    )
+    n_steady = len(latency[n_fsd])
+    offline = OfflinePredictions.read(workdir / "offline_train.feather")
+    train_seeds = [
+        int(select_seed_boxes(bx, sc_, lb, 0.1, 0.25).shape[0]) for bx, sc_, lb in offline.by_sweep.values()
+    ]
+    seeds_text = " ".join(
+        [
+            "Seeds (score > 0.1, class-wise NMS 0.25), medians per sweep: FSD++ trains on the FSD's offline",
+            f"predictions of its own training sweeps, {np.median(train_seeds):.0f}; the FSD on the held-out",
+            f"sweeps gives {np.median(fsd_seeds):.0f}; the FSD++ stream seeds itself with its own boxes",
+            '(column "seed boxes" below).',
+        ]
+    )
+    main_name = next((m for m in models if m in LABELS), None)
+    sc = trained[main_name] if main_name else StreamConfig()
     demo_cmd = f"fsd demo --steps {steps} --threads {threads} {' '.join(DEMO_ARGS)}"
+    budgets = [f"FSD {steps} steps ({minutes['fsd']:.1f} min)"]
+    if "fsdpp" in models:
+        budgets.append(f"FSD++ from scratch {steps} steps ({minutes['fsdpp']:.1f} min)")
+    if "fsdpp_init" in models:
+        budgets.append(
+            f"FSD++ init from FSD: the FSD's {steps} steps, then {steps} FSD++ steps with the same schedule "
+            f"({minutes['fsdpp_init']:.1f} min; its weights have seen {2 * steps} steps in all)"
+        )
+    if "fsd6f" in models:
+        budgets.append(
+            f"FSD_6f {steps_6f} steps ({minutes['fsd6f']:.1f} min"
+            + (
+                ", a smaller budget: a latency and input-size reference, not an accuracy one)"
+                if steps_6f != steps
+                else ")"
+            )
+        )
     training = " ".join(
         [
-            "Training: the packaged small preset (`src/fsd/configs/small.yaml`), batch 2, 1 torch thread;",
-            f"{steps} steps for FSD and FSD++, {steps_6f} for FSD_6f"
-            + (" (a smaller budget)." if steps_6f != steps else "."),
+            "Training: the packaged small preset (`src/fsd/configs/small.yaml`), batch 2, 1 torch thread,",
+            "shared machine. Budgets:",
+            "; ".join(budgets) + ".",
             f"FSD is `{demo_cmd}` (16 synthetic logs x 10 sweeps, 40 m range,",
             f"copy-paste on); FSD++ (max age {sc.max_age}, trained on offline predictions of that FSD on the",
             "training split) and FSD_6f (6 sweeps concatenated) train on the same sweeps with the demo's",
-            "settings and copy-paste off (multi-sweep inputs). Training minutes:",
-            f"FSD {minutes['fsd']:.1f}, FSD++ {minutes['fsdpp']:.1f}, FSD_6f {minutes['fsd6f']:.1f}",
-            f"(shared machine). Evaluation: {len(val)} held-out logs, {sum(eval_lens)} sweeps in all (seed",
-            "1000), every sweep (the",
-            "FSD++ stream is seeded by the FSD on the first sweep of a log); Waymo matching; recall at score",
-            "0.3, an object is emerging in the first 3 sweeps of its track when the track starts after the",
+            "settings and copy-paste off (multi-sweep inputs). 'Init from FSD' copies the FSD's weights",
+            "into FSD++ (the time channel's input columns zero:",
+            "`fsd.temporal.training.init_from_single_frame`;",
+            f"not in the paper). Evaluation: {len(val)} held-out logs, {sum(eval_lens)} sweeps in all (seed",
+            "1000), every sweep (the FSD++ stream is seeded by the FSD on the first sweep of a log); Waymo",
+            "matching; recall at score 0.3, an object is emerging in the first 3 sweeps of its track when",
+            "the track starts after the",
             f"log's first sweep. The max-age rows run one FSD++ model (trained at max age {sc.max_age}; the",
-            "paper trains one per age).",
+            'paper trains one per age); a "seeds score >" row changes only the stream\'s test-time',
+            "`skeleton_score_threshold` (trained with the release's 0.1).",
         ]
     )
     timing = " ".join(
         [
             f"Latency and input points: medians over the {n_steady} sweeps with full history (index >=",
             f"{STEADY_FROM} in each log). All models run one after the other on each sweep in one process",
-            "(1 torch thread), each timed from the sweep in memory to its detections: FSD_6f includes moving",
-            "and concatenating the 5 cached previous sweeps, FSD++ the whole stream step (residual points,",
-            "input assembly, detector, skeleton sampling for the next steps). Stream settings:",
+            f"({threads} torch thread(s)), each timed from the sweep in memory to its detections: FSD_6f",
+            "includes moving and concatenating the 5 cached previous sweeps, FSD++ the whole stream step",
+            "(residual points, input assembly, detector, skeleton sampling for the next steps). Stream",
+            "settings:",
             f"B = {sc.base_frames}, N = {sc.skeleton_frames}, s = {sc.cell_size}, skeleton points",
             f"{sc.skeleton.mode} with N_T = {sc.skeleton.max_points_per_box} in seed boxes enlarged by",
             f"{sc.skeleton.enlarge:g} m per side; seed boxes: score > {sc.skeleton_score_threshold:g},",
@@ -402,8 +543,11 @@ def models_part(
         ]
     )
     return (
-        f"{training}\n\n{timing}\n\n{table}\n\n"
-        f"FSD++ stream per stage and input parts (medians over the same sweeps):\n\n{stage_table}"
+        f"{training}\n\n{timing}\n\n{table}\n\n{seeds_text}\n\n"
+        f"FSD++ stream per stage and input parts (medians over the same sweeps):\n\n{stage_table}\n\n"
+        "Inside the detector (`FSD.predict`'s stage timer; medians over the same sweeps; stage-1 proposals "
+        "are what group correction refines, at most `head.max_proposals` = 500; foreground points are the "
+        f"grouped pre-voxelized points):\n\n{det_table}"
     )
 
 
@@ -413,6 +557,17 @@ if __name__ == "__main__":
     ap.add_argument("--steps", type=int, default=400, help="training steps per model (part models)")
     ap.add_argument("--steps-6f", type=int, default=None, help="training steps of FSD_6f (default: --steps)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    ap.add_argument(
+        "--models",
+        default=",".join(MODELS),
+        help=f"multi-sweep models to train and evaluate (part models), in training order; of {MODELS}",
+    )
+    ap.add_argument(
+        "--seed-thresholds",
+        default="",
+        help="part models: extra rows of the main FSD++ with these test-time seed score thresholds (0.3,0.5)",
+    )
+    ap.add_argument("--train-only", action="store_true", help="part models: train, do not evaluate")
     ap.add_argument(
         "--eval-sweeps", type=int, default=None, help="first sweeps of each held-out log (smoke runs)"
     )
@@ -430,9 +585,21 @@ if __name__ == "__main__":
         text = residual_part(args.logs, args.frames)
         print(text)
         write_section("FSD++ residual points and input size", text)
-    if args.part in ("models", "all"):
+    models = tuple(m for m in args.models.split(",") if m)
+    unknown = [m for m in models if m not in MODELS]
+    if unknown:
+        ap.error(f"--models: unknown {unknown}; choose from {MODELS}")
+    if args.part in ("models", "all") and args.train_only:
+        print(_train_models(args.steps, args.steps_6f or args.steps, args.threads, args.workdir, models))
+    elif args.part in ("models", "all"):
         text = models_part(
-            args.steps, args.steps_6f or args.steps, args.threads, args.workdir, args.eval_sweeps
+            args.steps,
+            args.steps_6f or args.steps,
+            args.threads,
+            args.workdir,
+            args.eval_sweeps,
+            models,
+            tuple(float(t) for t in args.seed_thresholds.split(",") if t),
         )
         print(text)
         write_section("FSD++ accuracy, latency and max age", text)

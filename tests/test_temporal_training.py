@@ -148,3 +148,49 @@ def test_fsdpp_and_concat_train_and_stream(tiny_logs: Path, tmp_path: Path) -> N
     assert len(stats) == 4 and stats[0]["seed"] and not any(s["seed"] for s in stats[1:])
     # RPP removed part of each later sweep (this 16-beam toy world keeps ~50 %; real 64-beam data far less).
     assert all(0 < s["residual_ratio"] < 0.9 for s in stats[1:])
+
+
+def test_init_from_single_frame_reproduces_fsd_at_time_zero(tiny_logs: Path) -> None:
+    """An FSD++ initialised from a single-frame FSD gives that FSD's output when every time offset is 0, and
+    every one of its tensors comes from the FSD (none left at its fresh initialisation)."""
+    from dataclasses import replace
+
+    import torch
+
+    from fsd.engine.checkpoint import build_model
+    from fsd.engine.config import load_run_config
+    from fsd.structures import PointBatch
+    from fsd.temporal.training import init_from_single_frame
+
+    torch.manual_seed(0)
+    single, multi = ("x", "y", "z", "intensity"), ("x", "y", "z", "intensity", "time")
+    fsd = build_model(load_run_config("small", []))
+    fsdpp = build_model(load_run_config("small", ["model.point_channels=[x, y, z, intensity, time]"]))
+    # Non-trivial BatchNorm statistics, so that eval mode uses copied running stats.
+    for m in fsd.modules():
+        if isinstance(m, torch.nn.BatchNorm1d):
+            assert m.running_mean is not None
+            m.running_mean.normal_(0.0, 0.1)
+    assert init_from_single_frame(fsdpp, fsd.state_dict(), single, multi) == []
+    # Untrained: let every group through so that group correction runs on many boxes.
+    for m in (fsd, fsdpp):
+        cfg = m.config
+        m.config = replace(
+            cfg,
+            grouping=replace(cfg.grouping, score_thresholds=(0.0, 0.0, 0.0)),
+            head=replace(cfg.head, score_threshold=0.0),
+        )
+    pts = torch.from_numpy(np.ascontiguousarray(open_dataset(tiny_logs / "val")[0][0].points[:, :4]))
+    zeros = torch.zeros(len(pts), dtype=torch.long)
+    d4 = fsd.predict(PointBatch(pts, zeros, 1, single))[0]
+    d5 = fsdpp.predict(PointBatch(torch.cat([pts, torch.zeros(len(pts), 1)], 1), zeros, 1, multi))[0]
+    assert len(d4) > 10 and len(d4) == len(d5)
+    torch.testing.assert_close(d5.boxes, d4.boxes)
+    torch.testing.assert_close(d5.scores, d4.scores)
+    # At initialisation the time channel has no effect at all (its input columns are zero); training learns
+    # those columns (their gradient is the time offset times the upstream gradient).
+    late = torch.cat([pts, torch.full((len(pts), 1), -0.1)], 1)
+    d6 = fsdpp.predict(PointBatch(late, zeros, 1, multi))[0]
+    assert len(d6) == len(d4) and torch.equal(d6.scores, d4.scores)
+    with pytest.raises(ValueError, match="single-frame channels"):
+        init_from_single_frame(fsdpp, fsd.state_dict(), ("x", "y", "z", "intensity"), ("x", "y", "time", "z"))

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
 
 from fsd.data.av2 import read_predictions
 from fsd.structures.frame import Frame, Sequence
@@ -122,6 +123,59 @@ def temporal_sequence(sequence: Sequence, predictions: OfflinePredictions, confi
         return temporal_training_frame(sequence, sequence.index_of(timestamp_ns), predictions, config, gen)
 
     return Sequence(sequence.log_id, sequence.timestamps_ns, sequence.poses, load)
+
+
+def init_from_single_frame(
+    model: nn.Module,
+    single_frame_state: dict[str, torch.Tensor],
+    single_frame_channels: tuple[str, ...],
+    channels: tuple[str, ...],
+) -> list[str]:
+    """Initialise a multi-sweep FSD (FSD++ or FSD_Nf: the single-frame channels plus e.g. ``time``) from a
+    trained single-frame FSD's ``state_dict``, in place; returns the names of the tensors left as initialised.
+
+    Tensors of equal shape are copied. A tensor that differs from the single-frame one only in its input width
+    (dim 1 of a 2-D weight) or its output width (dim 0) by the number of new channels belongs to a layer whose
+    input or output starts with the raw point channels (the VFE's first linear; SIR's first layer and the
+    last layer of its relative-position MLP, whose output scales those inputs). The single-frame entries are
+    copied to the old channels' places; new input columns are set to zero (so that the model gives the
+    single-frame FSD's output on points whose new channels are 0, checked in tests/test_temporal_training.py)
+    and new output rows keep their fresh initialisation (zero rows there would never receive a gradient).
+    Not in the paper (its FSD++ trains from scratch); benchmarks/temporal.py states which budget each had.
+    """
+    missing = [c for c in single_frame_channels if c not in channels]
+    if missing or list(single_frame_channels) != [c for c in channels if c in single_frame_channels]:
+        raise ValueError(
+            f"channels {channels} must hold the single-frame channels {single_frame_channels} in their order"
+        )
+    extra = len(channels) - len(single_frame_channels)
+    old_idx = [i for i, c in enumerate(channels) if c in single_frame_channels]
+
+    def old_places(width: int) -> torch.Tensor:
+        """Where the single-frame entries 0..width-extra-1 go in a new axis of ``width`` entries."""
+        return torch.tensor(old_idx + list(range(len(channels), width)), dtype=torch.long)
+
+    left: list[str] = []
+    own = model.state_dict()
+    with torch.no_grad():
+        for name, target in own.items():
+            src = single_frame_state.get(name)
+            if src is None or src.dim() != target.dim():
+                left.append(name)
+            elif src.shape == target.shape:
+                target.copy_(src)
+            elif (
+                target.dim() == 2
+                and src.shape[0] == target.shape[0]
+                and target.shape[1] == src.shape[1] + extra
+            ):
+                target.zero_()
+                target[:, old_places(target.shape[1])] = src
+            elif target.shape[1:] == src.shape[1:] and target.shape[0] == src.shape[0] + extra:
+                target[old_places(target.shape[0])] = src
+            else:
+                left.append(name)
+    return left
 
 
 def concat_sequence(sequence: Sequence, num_frames: int, channels: tuple[str, ...]) -> Sequence:
