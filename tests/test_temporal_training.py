@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -153,8 +154,6 @@ def test_fsdpp_and_concat_train_and_stream(tiny_logs: Path, tmp_path: Path) -> N
 def test_init_from_single_frame_reproduces_fsd_at_time_zero(tiny_logs: Path) -> None:
     """An FSD++ initialised from a single-frame FSD gives that FSD's output when every time offset is 0, and
     every one of its tensors comes from the FSD (none left at its fresh initialisation)."""
-    from dataclasses import replace
-
     import torch
 
     from fsd.engine.checkpoint import build_model
@@ -194,3 +193,29 @@ def test_init_from_single_frame_reproduces_fsd_at_time_zero(tiny_logs: Path) -> 
     assert len(d6) == len(d4) and torch.equal(d6.scores, d4.scores)
     with pytest.raises(ValueError, match="single-frame channels"):
         init_from_single_frame(fsdpp, fsd.state_dict(), ("x", "y", "z", "intensity"), ("x", "y", "time", "z"))
+
+
+def test_train_seed_insertion_adds_false_seeds(tiny_logs: Path, tmp_path: Path) -> None:
+    import torch
+
+    from fsd.temporal.training import _with_false_seeds
+
+    seeds = torch.tensor([[0.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.3], [10.0, -3.0, 0.0, 0.8, 0.8, 1.8, 0.0]])
+    out = _with_false_seeds(seeds, 1.5, torch.Generator().manual_seed(0))
+    assert out.shape == (5, 7) and torch.equal(out[:2], seeds)
+    # Each false seed is a copy of a seed moved 5-30 m in BEV, its size, height and yaw unchanged.
+    d = torch.cdist(out[2:, :2], seeds[:, :2])
+    src = torch.tensor([int(torch.nonzero((out[i, 2:] == seeds[:, 2:]).all(1))[0]) for i in range(2, 5)])
+    moved = d[torch.arange(3), src]
+    assert bool(((moved >= 5 - 1e-4) & (moved <= 30 + 1e-4)).all())
+    # A training sample gets more skeleton points with false seeds than without (same generator seed).
+    preds = OfflinePredictions.read(_offline_predictions_from_gt(tiny_logs, tmp_path / "p.feather"))
+    seq = open_dataset(tiny_logs / "train")[0]
+    cfg = StreamConfig(base_frames=2, skeleton_frames=2, max_age=1)
+    plain = temporal_training_frame(seq, 3, preds, cfg, torch.Generator().manual_seed(1))
+    noisy = temporal_training_frame(
+        seq, 3, preds, replace(cfg, train_seed_insert_fraction=1.0), torch.Generator().manual_seed(1)
+    )
+    assert noisy.num_points > plain.num_points
+    with pytest.raises(ValueError, match="train_seed_insert_fraction"):
+        StreamConfig(train_seed_insert_fraction=-0.1)

@@ -45,6 +45,11 @@ class StreamConfig:
     keyframe_interval:  run the seed detector every K sweeps (None: only at the start of a log).
     max_gap_s:          a larger gap between consecutive sweeps resets the state.
     seed_drop_fraction / seed_insert_fraction: perturb seed boxes (the paper's seed robustness study).
+    train_seed_insert_fraction: training samples only (``fsd.temporal.training``): add this fraction of
+                        false seed boxes (copies of the offline seeds moved 5-30 m away, as
+                        ``seed_insert_fraction``) to each past sweep's seeds, so that skeleton points do not
+                        always mean an object, as they do not online where the model seeds itself (not in the
+                        paper or the release: 0).
     min_points:         pad the input with raw current points below this size (as the release does).
     """
 
@@ -60,12 +65,18 @@ class StreamConfig:
     max_gap_s: float = 0.5
     seed_drop_fraction: float = 0.0
     seed_insert_fraction: float = 0.0
+    train_seed_insert_fraction: float = 0.0
     min_points: int = 500
     seed: int = 0
 
     def __post_init__(self) -> None:
         if self.base_frames < 1 or self.skeleton_frames < 1 or self.max_age < 1:
             raise ValueError("base_frames, skeleton_frames and max_age must be >= 1")
+        fractions = (self.seed_drop_fraction, self.seed_insert_fraction, self.train_seed_insert_fraction)
+        if min(fractions) < 0.0 or self.seed_drop_fraction > 1.0:
+            raise ValueError(
+                "seed_drop_fraction must be in [0, 1]; seed_insert_fraction, train_seed_insert_fraction >= 0"
+            )
         if self.keyframe_interval is not None and self.keyframe_interval < 1:
             raise ValueError("keyframe_interval must be >= 1 or None")
 

@@ -54,6 +54,24 @@ class OfflinePredictions:
         return self.by_sweep.get((log_id, timestamp_ns), empty)
 
 
+def _with_false_seeds(
+    seeds: torch.Tensor, fraction: float, generator: torch.Generator | None
+) -> torch.Tensor:
+    """(K, 7) seed boxes plus round(fraction * K) false ones: copies moved 5-30 m away in a random direction
+    (:func:`fsd.temporal.stream.perturb_seed`'s insertion), drawn from ``generator``."""
+    k = int(seeds.shape[0])
+    n = int(round(fraction * k))
+    if n == 0:
+        return seeds
+    src = torch.randint(0, k, (n,), generator=generator)
+    u = torch.rand((n, 2), generator=generator, dtype=torch.float64)
+    angle, dist = (u[:, 0] * 2 - 1) * np.pi, 5 + 25 * u[:, 1]
+    fake = seeds[src].clone()
+    fake[:, 0] += (dist * torch.cos(angle)).to(fake.dtype)
+    fake[:, 1] += (dist * torch.sin(angle)).to(fake.dtype)
+    return torch.cat([seeds, fake])
+
+
 def temporal_training_frame(
     sequence: Sequence,
     index: int,
@@ -96,6 +114,8 @@ def temporal_training_frame(
         seeds = select_seed_boxes(
             boxes, scores, labels, config.skeleton_score_threshold, config.skeleton_nms_iou
         )
+        if config.train_seed_insert_fraction > 0.0 and seeds.shape[0]:
+            seeds = _with_false_seeds(seeds, config.train_seed_insert_fraction, generator)
         skel = sample_skeleton_points(pts, seeds, config.skeleton, generator)
         skeletons.append(TimedPoints(skel, f.city_T_ego, f.timestamp_ns))
     past_residuals = [residual_of(index - a) for a in range(1, config.max_age)]
