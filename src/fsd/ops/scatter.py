@@ -17,6 +17,7 @@ Broadcasting back is plain indexing: ``pooled[groups.ids]``. Validation on the p
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 import torch
@@ -48,6 +49,8 @@ class Groups:
     _expanded: dict[int, Tensor] = field(default_factory=dict, repr=False, compare=False)
     # The block split of grouped rows used by max pooling, built on first use (``_block_plan``).
     _plan: list[_BlockPlan | None] = field(default_factory=list, repr=False, compare=False)
+    # Other per-grouping plans built on first use, by key (the Triton kernel's chunks).
+    _cache: dict[object, object] = field(default_factory=dict, repr=False, compare=False)
     sorted_rows: bool = False
     all_nonempty: bool = False  # every group has a row (then max pooling needs no zero fill)
 
@@ -218,6 +221,8 @@ def scatter_mean(values: Tensor, groups: Groups) -> Tensor:
 # Block sizes tried, with the measured cost of the (nb, B, C) reduction relative to ``x.sum()`` at C = 64;
 # a row of a straddling block costs about ``_EDGE_COST`` (a gather and a scatter).
 _BLOCK_SIZES = {64: 1.1, 32: 1.17, 16: 1.3}
+# CPU inputs go to the Triton kernel only under its interpreter, for tests (fsd.ops.triton_pooling).
+_TRITON_ON_CPU = os.environ.get("FSD_TRITON_ON_CPU", "") == "1"
 _EDGE_COST = 6.0
 _BLOCK_MAX_CHANNELS = 128
 _BLOCK_MIN_ROWS = 4096
@@ -287,6 +292,12 @@ def _block_plan(groups: Groups) -> _BlockPlan | None:
 
 def _amax_values(values: Tensor, groups: Groups) -> Tensor:
     """The per-group max without autograd: (N, C) -> (M, C) or (N,) -> (M,), 0 for empty groups."""
+    if values.is_cuda or _TRITON_ON_CPU:
+        from fsd.ops.triton_pooling import try_triton_amax
+
+        pooled = try_triton_amax(values, groups)
+        if pooled is not None:
+            return pooled
     shape = values.shape
     m = groups.num_groups
     if len(shape) == 2:
