@@ -170,7 +170,8 @@ def _train_one(overrides: list[str], out: Path, init: Path | None) -> None:
     train(cfg, model, dataset, out)
 
 
-MODELS = ("fsdpp", "fsdpp_init", "fsd6f")
+MODELS = ("fsdpp", "fsdpp_init", "fsdpp_init_false_seeds", "fsd6f")
+FALSE_SEEDS = 0.5  # temporal.stream.train_seed_insert_fraction of "fsdpp_init_false_seeds"
 
 
 def _train_models(
@@ -224,6 +225,11 @@ def _train_models(
     # FSD++ initialised from the trained FSD's weights (not in the paper), then the same schedule as "fsdpp":
     # its weights have seen the FSD's steps plus its own.
     runs["fsdpp_init"] = runs["fsdpp"]
+    # ... and with false seeds added to the offline ones in training (not in the paper either).
+    runs["fsdpp_init_false_seeds"] = [
+        *runs["fsdpp"],
+        f"temporal.stream.train_seed_insert_fraction={FALSE_SEEDS}",
+    ]
     common = [f"data.root={data}", *sets]
     for name in models:
         extra = runs[name]
@@ -232,7 +238,9 @@ def _train_models(
         if not stamp.exists():
             t0 = time.monotonic()
             _train_one(
-                [*common, *extra], out, init=fsd_dir / "train/last.pt" if name == "fsdpp_init" else None
+                [*common, *extra],
+                out,
+                init=fsd_dir / "train/last.pt" if name.startswith("fsdpp_init") else None,
             )
             stamp.write_text(f"{(time.monotonic() - t0) / 60:.2f}\n")
         minutes[name] = float(stamp.read_text())
@@ -256,8 +264,36 @@ class _Probe:
         return dets
 
 
+class _GTSeeds:
+    """Diagnostic: runs ``inner`` (kept in ``real``) but hands the stream the current sweep's GT boxes, so
+    that every seed is a GT box (the stream's own boxes, good or bad, never seed it)."""
+
+    def __init__(self, inner: _Probe) -> None:
+        self.inner = inner
+        self.frame: Frame | None = None
+        self.real: Detections | None = None
+
+    @property
+    def last(self) -> dict[str, float]:
+        return self.inner.last
+
+    def predict(self, batch: PointBatch) -> list[Detections]:
+        self.real = self.inner.predict(batch)[0]
+        assert self.frame is not None
+        names = list(self.real.class_names)
+        labels = [names.index(str(c)) if str(c) in names else -1 for c in self.frame.class_names]
+        keep = torch.tensor([x >= 0 for x in labels], dtype=torch.bool)
+        boxes = torch.from_numpy(np.ascontiguousarray(self.frame.boxes.tensor[:, :7])).float()[keep]
+        lab = torch.tensor(labels, dtype=torch.long)[keep]
+        return [Detections(boxes, torch.ones(len(boxes)), lab, self.real.class_names)]
+
+
 DETECTOR_STAGES = ("voxelize+encoder", "seg+vote", "grouping", "sir", "nms", "group_correction")
-LABELS = {"fsdpp": "FSD++ from scratch", "fsdpp_init": "FSD++ init from FSD"}
+LABELS = {
+    "fsdpp": "FSD++ from scratch",
+    "fsdpp_init": "FSD++ init from FSD",
+    "fsdpp_init_false_seeds": f"FSD++ init from FSD, {FALSE_SEEDS:g} false training seeds",
+}
 
 
 def models_part(
@@ -268,11 +304,13 @@ def models_part(
     eval_sweeps: int | None = None,
     models: tuple[str, ...] = MODELS,
     seed_thresholds: tuple[float, ...] = (),
+    gt_seeds: bool = False,
 ) -> str:
     """Train (or reuse) the models, run them side by side on the held-out logs -> the markdown section.
 
     The first FSD++ of ``models`` is the main one: it runs at max age 1, 2, 3 and, at its trained max age,
-    with every test-time seed threshold of ``seed_thresholds``; any other FSD++ runs at its trained settings.
+    with every test-time seed threshold of ``seed_thresholds`` and (``gt_seeds``, a diagnostic) with the GT
+    boxes of every sweep as its seeds; any other FSD++ runs at its trained settings.
     """
     from collections import deque
     from dataclasses import replace
@@ -297,24 +335,31 @@ def models_part(
     channels = tuple(fsd_ck.model.point_channels)
     n_fsd, n_6f = "FSD (single sweep)", "FSD_6f (6-sweep concat)"
     # (row name, FSD++ detector, stream settings)
-    runs: list[tuple[str, _Probe, StreamConfig]] = []
+    runs: list[tuple[str, _Probe | _GTSeeds, StreamConfig]] = []
     trained: dict[str, StreamConfig] = {}
     for k, name in enumerate(m for m in models if m in LABELS):
         model, ck = model_from_checkpoint(workdir / name / "last.pt")
-        probe, sc = _Probe(model), ck.temporal.stream
+        model_probe = _Probe(model)
+        sc = ck.temporal.stream
         trained[name] = sc
         if k == 0:
-            runs += [(f"{LABELS[name]} (max age {a})", probe, replace(sc, max_age=a)) for a in (1, 2, 3)]
+            runs += [
+                (f"{LABELS[name]} (max age {a})", model_probe, replace(sc, max_age=a)) for a in (1, 2, 3)
+            ]
             runs += [
                 (
                     f"{LABELS[name]} (max age {sc.max_age}, seeds score > {t:g})",
-                    probe,
+                    model_probe,
                     replace(sc, skeleton_score_threshold=t),
                 )
                 for t in seed_thresholds
             ]
+            if gt_seeds:
+                runs.append(
+                    (f"{LABELS[name]} (max age {sc.max_age}, GT boxes as seeds)", _GTSeeds(model_probe), sc)
+                )
         else:
-            runs.append((f"{LABELS[name]} (max age {sc.max_age})", probe, sc))
+            runs.append((f"{LABELS[name]} (max age {sc.max_age})", model_probe, sc))
     names = [n_fsd] + ([n_6f] if fsd6f is not None else []) + [r[0] for r in runs]
 
     def batch(points: torch.Tensor, chans: tuple[str, ...]) -> PointBatch:
@@ -331,7 +376,8 @@ def models_part(
     val = open_split(data, "val")
     eval_lens = [min(len(q), eval_sweeps or len(q)) for q in val]
     for seq in val:
-        streams = {n: Stream(probe, fsd, sc, keep_inputs=True) for n, probe, sc in runs}
+        seeders = {n: _GTSeeds(fsd) if isinstance(p, _GTSeeds) else fsd for n, p, _ in runs}
+        streams = {n: Stream(probe, seeders[n], sc, keep_inputs=True) for n, probe, sc in runs}
         previous: deque[TimedPoints] = deque(maxlen=5)
         for i in range(min(len(seq), eval_sweeps or len(seq))):
             frame = keep_mapped_boxes(range_crop(seq[i], cfg.data.point_range), cmap)
@@ -367,8 +413,16 @@ def models_part(
                         detector[n_6f].append(fsd6f.last)
             previous.append(current)
             for name, probe, sc in runs:
+                seeder = seeders[name]
+                if isinstance(probe, _GTSeeds) and isinstance(seeder, _GTSeeds):
+                    probe.frame = seeder.frame = frames[-1]
                 out = streams[name].step(frame)
-                dets[name].append(out.detections)
+                if isinstance(probe, _GTSeeds) and isinstance(seeder, _GTSeeds):
+                    real = seeder.real if out.is_seed else probe.real
+                    assert real is not None
+                    dets[name].append(real)
+                else:
+                    dets[name].append(out.detections)
                 if steady:
                     latency[name].append(out.latency_ms["total"])
                     points[name].append(out.num_input_points)
@@ -497,6 +551,12 @@ def models_part(
             f"FSD++ init from FSD: the FSD's {steps} steps, then {steps} FSD++ steps with the same schedule "
             f"({minutes['fsdpp_init']:.1f} min; its weights have seen {2 * steps} steps in all)"
         )
+    if "fsdpp_init_false_seeds" in models:
+        budgets.append(
+            f"FSD++ init from FSD with false training seeds: the same, plus {FALSE_SEEDS:g} false seed boxes "
+            "per offline seed in training (`temporal.stream.train_seed_insert_fraction`) "
+            f"({minutes['fsdpp_init_false_seeds']:.1f} min)"
+        )
     if "fsd6f" in models:
         budgets.append(
             f"FSD_6f {steps_6f} steps ({minutes['fsd6f']:.1f} min"
@@ -523,7 +583,9 @@ def models_part(
             "the track starts after the",
             f"log's first sweep. The max-age rows run one FSD++ model (trained at max age {sc.max_age}; the",
             'paper trains one per age); a "seeds score >" row changes only the stream\'s test-time',
-            "`skeleton_score_threshold` (trained with the release's 0.1).",
+            '`skeleton_score_threshold` (trained with the release\'s 0.1); a "GT boxes as seeds" row is a',
+            "diagnostic: the stream is seeded with every sweep's GT boxes instead of its own (its latency",
+            "includes that), the detections scored are still the model's.",
         ]
     )
     timing = " ".join(
@@ -567,6 +629,11 @@ if __name__ == "__main__":
         default="",
         help="part models: extra rows of the main FSD++ with these test-time seed score thresholds (0.3,0.5)",
     )
+    ap.add_argument(
+        "--gt-seeds",
+        action="store_true",
+        help="part models: a diagnostic row of the main FSD++ with GT seeds",
+    )
     ap.add_argument("--train-only", action="store_true", help="part models: train, do not evaluate")
     ap.add_argument(
         "--eval-sweeps", type=int, default=None, help="first sweeps of each held-out log (smoke runs)"
@@ -600,6 +667,7 @@ if __name__ == "__main__":
             args.eval_sweeps,
             models,
             tuple(float(t) for t in args.seed_thresholds.split(",") if t),
+            args.gt_seeds,
         )
         print(text)
         write_section("FSD++ accuracy, latency and max age", text)
