@@ -17,6 +17,7 @@ import copy
 import dataclasses
 import io
 import pickle
+import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -46,6 +47,15 @@ DEFAULT_STEPS = 400  # the demo's budget: ~400 steps of batch 2 reach Vehicle L1
 # foreground voxel proposes a box and the rotated NMS is quadratic in them (30 held-out frames took > 14 min
 # uncapped); the score-sorted top 1000 are far more than the ~15-40 objects of a frame.
 PLAIN_PRE_NMS_TOP_K = 1000
+
+
+def shown_command() -> str:
+    """This script's command line for a section header, with a ``--note`` paragraph shown as ``...`` (the
+    note is printed in the section itself)."""
+    argv = list(sys.argv[1:])
+    if "--note" in argv and argv.index("--note") + 1 < len(argv):
+        argv[argv.index("--note") + 1] = "..."
+    return " ".join(["python", f"benchmarks/{Path(sys.argv[0]).name}", *argv])
 
 
 def large_vehicle_world() -> WorldConfig:

@@ -35,6 +35,7 @@ from _detectors import (  # noqa: E402
     model_config,
     predict_frames,
     run_config,
+    shown_command,
     synthetic_logs,
     trained,
 )
@@ -115,7 +116,9 @@ def main() -> None:
     if args.from_json:
         saved = json.loads(args.from_json.read_text())
         commit = str(next(iter(saved.values()))["commit"])
-        write_section("large_vehicles", section(saved, args, args.val_logs * args.frames, commit))
+        write_section(
+            "large_vehicles", section(saved, args, args.val_logs * args.frames, commit), shown_command()
+        )
         return
     torch.set_num_threads(args.threads)
     world = large_vehicle_world()
@@ -154,7 +157,7 @@ def main() -> None:
         if args.out:
             args.out.write_text(json.dumps(results, indent=1))
     if not args.no_section:
-        write_section("large_vehicles", section(results, args, len(val), commit.strip()))
+        write_section("large_vehicles", section(results, args, len(val), commit.strip()), shown_command())
 
 
 def section(results: dict[str, dict[str, object]], args: argparse.Namespace, n_val: int, commit: str) -> str:

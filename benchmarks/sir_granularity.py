@@ -34,6 +34,7 @@ from _detectors import (  # noqa: E402
     cropped_frames,
     large_vehicle_world,
     model_config,
+    shown_command,
     synthetic_logs,
     trained,
 )
@@ -161,7 +162,7 @@ def main() -> None:
         if args.out:
             args.out.write_text(json.dumps(raw, indent=1))
     if not args.no_section:
-        write_section("sir_granularity", section(raw, args, len(val), commit.strip()))
+        write_section("sir_granularity", section(raw, args, len(val), commit.strip()), shown_command())
 
 
 def section(raw: dict[str, dict[str, object]], args: argparse.Namespace, n_val: int, commit: str) -> str:
