@@ -248,11 +248,16 @@ def recipe_diff(cached: object, current: object, where: str = "") -> list[str]:
 
 
 def _training_part(run_cfg: object, drop_unbuilt: bool = True) -> object:
-    """A run config dict without :data:`TEST_TIME_KEYS` and without the model sections its FSD variant does
-    not build (:data:`UNBUILT_SECTIONS`): the part that decides the trained weights."""
+    """A run config dict without :data:`TEST_TIME_KEYS`, without the FSD++ settings of a single-sweep run
+    (``temporal.*`` but ``input``) and without the model sections its FSD variant does not build
+    (:data:`UNBUILT_SECTIONS`): the part that decides the trained weights."""
     if not isinstance(run_cfg, dict):
         return run_cfg
     out = copy.deepcopy(run_cfg)
+    temporal = out.get("temporal")
+    if isinstance(temporal, dict) and temporal.get("input", "single") == "single":
+        # Single-sweep training (fsd.engine.data.train_dataset) reads no other temporal (FSD++) setting.
+        out["temporal"] = {"input": "single"}
     model = out.get("model")
     if drop_unbuilt and out.get("architecture", "fsd") == "fsd" and isinstance(model, dict):
         for section in UNBUILT_SECTIONS.get(str(model.get("variant")), ()):

@@ -223,12 +223,19 @@ def main() -> None:
     ap.add_argument("--train", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--out", type=Path, default=None, help="also write raw results as JSON")
     ap.add_argument("--from-json", type=Path, default=None, help="rewrite the section from saved --out")
+    ap.add_argument("--note", default="", help="a paragraph appended to the section (e.g. provenance)")
     args = ap.parse_args()
     if args.worker:
         worker(args)
         return
     if args.from_json:
-        report(json.loads(args.from_json.read_text()), args)
+        rows = json.loads(args.from_json.read_text())
+        if rows and "tag" in rows[0]:
+            # The recipe check against the current code (the weights are the ones that were timed).
+            recipe = ensure_weights(int(rows[0]["steps"]), str(rows[0]["tag"]))
+            for x in rows:
+                x["recipe_diff"] = recipe[str(x["model"])]
+        report(rows, args)
         return
     args.code = _code_version()
     if "av2" in args.sources and not AV2_LOG.exists():
@@ -314,6 +321,7 @@ def _run_worker(
 
 
 def report(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
+    from _detectors import shown_command
     from _report import markdown_table, write_section
 
     def get(source: str, r: float, m: str) -> dict[str, float] | None:
@@ -483,6 +491,7 @@ def report(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
         )
         + "\n".join(f"- {s}" for s in alloc_lines)
         + f"\n\n![range scaling](img/range_scaling{'_cuda' if args.device == 'cuda' else ''}.png)\n"
+        + (f"\n{args.note}\n" if args.note else "")
     )
     if args.device == "cuda":
         md = (
@@ -490,7 +499,7 @@ def report(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
             "`torch.cuda.max_memory_allocated` increment over the loaded model and input (the CPU wording "
             "below does not apply).\n\n" + md
         )
-    write_section("range_scaling_cuda" if args.device == "cuda" else "range_scaling", md)
+    write_section("range_scaling_cuda" if args.device == "cuda" else "range_scaling", md, shown_command())
 
 
 def plot(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
@@ -517,6 +526,14 @@ def plot(rows: list[dict[str, object]], args: argparse.Namespace) -> None:
                 marker="o",
                 label=lab,
             )
+    fsd_rows = [x for x in rows if x["model"] == "FSD"]
+    if len(fsd_rows) >= 3:
+        # The linear fit of FSD's latency over the number of points (the same fit as in the section).
+        n = np.array([x["points"] for x in fsd_rows], float)
+        a, b, r2 = fit(n / 1e3, np.array([x["latency_ms"] for x in fsd_rows], float))
+        xs = np.linspace(0.0, float(n.max()) / 1e3 * 1.05, 50)
+        label = f"FSD fit {a:.3g} ms/1k pts + {b:.3g} ms, R^2 {r2:.3f}"
+        axes[3].plot(xs, a * xs + b, ":", color="tab:blue", label=label)
     axes[0].set(xlabel="perception range R (m)", ylabel="inference CPU time (ms)", title="latency")
     axes[1].set(xlabel="perception range R (m)", ylabel="peak RSS increment (MB)", title="inference memory")
     axes[2].set(
