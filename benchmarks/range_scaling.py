@@ -229,13 +229,13 @@ def main() -> None:
         worker(args)
         return
     if args.from_json:
-        rows = json.loads(args.from_json.read_text())
-        if rows and "tag" in rows[0]:
+        saved: list[dict[str, object]] = json.loads(args.from_json.read_text())
+        if saved and "tag" in saved[0]:
             # The recipe check against the current code (the weights are the ones that were timed).
-            recipe = ensure_weights(int(rows[0]["steps"]), str(rows[0]["tag"]))
-            for x in rows:
+            recipe = ensure_weights(int(str(saved[0]["steps"])), str(saved[0]["tag"]))
+            for x in saved:
                 x["recipe_diff"] = recipe[str(x["model"])]
-        report(rows, args)
+        report(saved, args)
         return
     args.code = _code_version()
     if "av2" in args.sources and not AV2_LOG.exists():
