@@ -68,12 +68,14 @@ def run_config(
     point_range: tuple[float, ...] = SMALL_RANGE,
     steps: int = DEFAULT_STEPS,
     pre_voxel_size: float | None | str = "default",
+    seed: int | None = None,
 ) -> RunConfig:
     """The run config a benchmark detector is trained with (see the module docstring).
 
     name: FSD / FSD_nogc / FSD_plain (``small`` with ``model.variant``) or CenterPoint / SST_center (the
     ``dense_small`` model with ``small``'s data and train sections). steps: ``train.max_steps``.
     pre_voxel_size: FSD's SIR-input voxelization (``grouping.pre_voxel_size``; None = raw points).
+    seed: ``train.seed`` (None: the config's, 0), for repeat runs of the same recipe.
     """
     pr = [float(v) for v in point_range]
     common = [
@@ -85,6 +87,8 @@ def run_config(
         "data.cache=true",
         "data.num_workers=0",  # one process per run (the CPU is shared)
     ]
+    if seed is not None:
+        common.append(f"train.seed={int(seed)}")
     small = load_run_config("small", common + [f"model.point_range={pr}"])
     if name in FSD_VARIANTS:
         over = [f"model.point_range={pr}", f"model.variant={FSD_VARIANTS[name]}"]
@@ -282,15 +286,19 @@ def trained(
     steps: int = DEFAULT_STEPS,
     pre_voxel_size: float | None | str = "default",
     any_recipe: bool = False,
+    seed: int | None = None,
 ) -> tuple[nn.Module, dict]:
     """The named detector trained ``steps`` steps on ``logs``; weights cached per tag / name / steps /
     SIR input, and retrained when the cached run config differs from the current recipe, unless
     ``any_recipe``: then the cached weights are used and ``info["recipe_diff"]`` lists the differences.
     ``info["unbuilt_diff"]`` lists the differences in sections the variant does not build (not a recipe
-    change, see :data:`UNBUILT_SECTIONS`)."""
-    cfg = run_config(name, steps=steps, pre_voxel_size=pre_voxel_size)
+    change, see :data:`UNBUILT_SECTIONS`). ``seed`` (``train.seed``) not None: a repeat run of the recipe,
+    cached apart.
+    """
+    cfg = run_config(name, steps=steps, pre_voxel_size=pre_voxel_size, seed=seed)
     model = build(cfg.model if cfg.architecture == "fsd" else cfg.dense)
-    path = weights_path(f"{name}_{steps}_pv{pre_voxel_size}", tag)
+    run = f"{name}_{steps}_pv{pre_voxel_size}" + (f"_seed{seed}" if seed is not None else "")
+    path = weights_path(run, tag)
     want = to_dict(cfg)
     if path.exists():
         state = torch.load(path, weights_only=True)
@@ -307,7 +315,7 @@ def trained(
                 "unbuilt_diff": [d for d in unbuilt if d not in diff],
             }
         print(f"  {path.name}: cached weights come from another recipe; retraining", flush=True)
-    info = train_model(model, logs, cfg, CACHE / "runs" / f"{tag}_{name}_{steps}_pv{pre_voxel_size}")
+    info = train_model(model, logs, cfg, CACHE / "runs" / f"{tag}_{run}")
     path.parent.mkdir(parents=True, exist_ok=True)
     torch.save({"model": model.state_dict(), "info": info, "run_config": want}, path)
     return model, info

@@ -106,6 +106,7 @@ def main() -> None:
     ap.add_argument("--no-section", action="store_true", help="do not write docs/benchmarks.md")
     ap.add_argument("--note", default="", help="a paragraph appended to the section (e.g. what was not run)")
     ap.add_argument("--from-json", type=Path, default=None, help="rewrite the section from a saved --out")
+    ap.add_argument("--seed", type=int, default=None, help="train.seed (weights cached apart; default: 0)")
     ap.add_argument(
         "--plain-top-k",
         type=int,
@@ -132,7 +133,9 @@ def main() -> None:
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout
     for name in args.models:
         print(f"{name}: training {args.steps} steps", flush=True)
-        model, info = trained(name, "large40", train_logs, args.steps, any_recipe=args.any_recipe)
+        model, info = trained(
+            name, "large40", train_logs, args.steps, any_recipe=args.any_recipe, seed=args.seed
+        )
         cfg = model_config(name, steps=args.steps)
         if name == "FSD_plain" and args.plain_top_k != PLAIN_PRE_NMS_TOP_K:
             assert isinstance(cfg, FSDConfig)
@@ -152,6 +155,7 @@ def main() -> None:
             "num_dets": sum(len(d) for d in dets),
             "commit": commit.strip(),
             "pre_nms_top_k": cfg.head.pre_nms_top_k if isinstance(cfg, FSDConfig) else None,
+            "seed": args.seed,
         }
         print(json.dumps(results[name])[:900], flush=True)
         if args.out:
