@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import hashlib
 import io
 import pickle
 import sys
@@ -69,13 +70,15 @@ def run_config(
     steps: int = DEFAULT_STEPS,
     pre_voxel_size: float | None | str = "default",
     seed: int | None = None,
+    extra: Sequence[str] = (),
 ) -> RunConfig:
     """The run config a benchmark detector is trained with (see the module docstring).
 
     name: FSD / FSD_nogc / FSD_plain (``small`` with ``model.variant``) or CenterPoint / SST_center (the
     ``dense_small`` model with ``small``'s data and train sections). steps: ``train.max_steps``.
     pre_voxel_size: FSD's SIR-input voxelization (``grouping.pre_voxel_size``; None = raw points).
-    seed: ``train.seed`` (None: the config's, 0), for repeat runs of the same recipe.
+    seed: ``train.seed`` (None: the config's, 0), for repeat runs of the same recipe. extra: further
+    ``key=value`` overrides of the FSD run config (e.g. ``model.gc.reg_weight=2.0``), for ablations.
     """
     pr = [float(v) for v in point_range]
     common = [
@@ -94,11 +97,13 @@ def run_config(
         over = [f"model.point_range={pr}", f"model.variant={FSD_VARIANTS[name]}"]
         if name == "FSD_plain":
             over.append(f"model.head.pre_nms_top_k={PLAIN_PRE_NMS_TOP_K}")
-        cfg = load_run_config("small", common + over)
+        cfg = load_run_config("small", common + over + list(extra))
         if pre_voxel_size != "default":
             g = dataclasses.replace(cfg.model.grouping, pre_voxel_size=pre_voxel_size)  # type: ignore[arg-type]
             cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, grouping=g))
         return cfg
+    if extra:
+        raise ValueError(f"extra overrides {list(extra)} apply to the FSD variants only, not {name!r}")
     if name not in DENSE_NAMES:
         raise ValueError(f"model name {name!r} is not one of {', '.join([*FSD_VARIANTS, *DENSE_NAMES])}")
     variant = DENSE_NAMES[name]
@@ -116,9 +121,10 @@ def model_config(
     point_range: tuple[float, ...] = SMALL_RANGE,
     steps: int | None = None,
     pre_voxel_size: float | None | str = "default",
+    extra: Sequence[str] = (),
 ) -> FSDConfig | DenseConfig:
     """The model section of :func:`run_config` (``steps`` does not change the model; kept for callers)."""
-    cfg = run_config(name, point_range, steps or DEFAULT_STEPS, pre_voxel_size)
+    cfg = run_config(name, point_range, steps or DEFAULT_STEPS, pre_voxel_size, extra=extra)
     return cfg.model if cfg.architecture == "fsd" else cfg.dense
 
 
@@ -287,17 +293,20 @@ def trained(
     pre_voxel_size: float | None | str = "default",
     any_recipe: bool = False,
     seed: int | None = None,
+    extra: Sequence[str] = (),
 ) -> tuple[nn.Module, dict]:
     """The named detector trained ``steps`` steps on ``logs``; weights cached per tag / name / steps /
     SIR input, and retrained when the cached run config differs from the current recipe, unless
     ``any_recipe``: then the cached weights are used and ``info["recipe_diff"]`` lists the differences.
     ``info["unbuilt_diff"]`` lists the differences in sections the variant does not build (not a recipe
     change, see :data:`UNBUILT_SECTIONS`). ``seed`` (``train.seed``) not None: a repeat run of the recipe,
-    cached apart.
+    cached apart; ``extra`` (see :func:`run_config`): an ablation, cached apart (by a hash of the overrides).
     """
-    cfg = run_config(name, steps=steps, pre_voxel_size=pre_voxel_size, seed=seed)
+    cfg = run_config(name, steps=steps, pre_voxel_size=pre_voxel_size, seed=seed, extra=extra)
     model = build(cfg.model if cfg.architecture == "fsd" else cfg.dense)
     run = f"{name}_{steps}_pv{pre_voxel_size}" + (f"_seed{seed}" if seed is not None else "")
+    if extra:
+        run += "_x" + hashlib.sha1(" ".join(extra).encode()).hexdigest()[:8]
     path = weights_path(run, tag)
     want = to_dict(cfg)
     if path.exists():

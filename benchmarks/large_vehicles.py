@@ -108,6 +108,13 @@ def main() -> None:
     ap.add_argument("--from-json", type=Path, default=None, help="rewrite the section from a saved --out")
     ap.add_argument("--seed", type=int, default=None, help="train.seed (weights cached apart; default: 0)")
     ap.add_argument(
+        "--set",
+        dest="extra",
+        action="append",
+        default=[],
+        help="KEY=VALUE override of the FSD variants' run config, an ablation (weights cached apart)",
+    )
+    ap.add_argument(
         "--plain-top-k",
         type=int,
         default=PLAIN_PRE_NMS_TOP_K,
@@ -134,9 +141,15 @@ def main() -> None:
     for name in args.models:
         print(f"{name}: training {args.steps} steps", flush=True)
         model, info = trained(
-            name, "large40", train_logs, args.steps, any_recipe=args.any_recipe, seed=args.seed
+            name,
+            "large40",
+            train_logs,
+            args.steps,
+            any_recipe=args.any_recipe,
+            seed=args.seed,
+            extra=args.extra,
         )
-        cfg = model_config(name, steps=args.steps)
+        cfg = model_config(name, steps=args.steps, extra=args.extra)
         if name == "FSD_plain" and args.plain_top_k != PLAIN_PRE_NMS_TOP_K:
             assert isinstance(cfg, FSDConfig)
             cfg = dataclasses.replace(cfg, head=dataclasses.replace(cfg.head, pre_nms_top_k=args.plain_top_k))
@@ -156,6 +169,7 @@ def main() -> None:
             "commit": commit.strip(),
             "pre_nms_top_k": cfg.head.pre_nms_top_k if isinstance(cfg, FSDConfig) else None,
             "seed": args.seed,
+            "extra": args.extra,
         }
         print(json.dumps(results[name])[:900], flush=True)
         if args.out:
