@@ -12,7 +12,7 @@ import argparse
 import statistics
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -115,6 +115,20 @@ def _path(groups: Groups, c: int) -> str:
     return f"blocks of {plan.size} + {plan.edge_rows.numel() / groups.num_rows:.0%} edge rows"
 
 
+def appendix_cases(
+    dims: list[int], ranges: list[tuple[int, int]], gen: torch.Generator
+) -> Iterator[tuple[int, tuple[int, int], str, torch.Tensor]]:
+    """The paper's appendix grid: (C, group-size range, balance, (100,) rows per group) for every feature dim,
+    range and balance, drawn from ``gen`` lazily (callers draw their inputs from it in between)."""
+    for c in dims:
+        for lo, hi in ranges:
+            for balance in ("balanced", "imbalanced"):
+                counts = torch.randint(lo, hi, (100,), generator=gen)
+                if balance == "imbalanced":
+                    counts[:10] *= 10  # one tenth of the groups ten times larger
+                yield c, (lo, hi), balance, counts
+
+
 def pooling(quick: bool) -> str:
     dims = [64, 256] if quick else [64, 256, 1024]
     ranges = [(1, 10), (10, 100), (100, 1000)] + ([] if quick else [(1000, 10000)])
@@ -122,49 +136,42 @@ def pooling(quick: bool) -> str:
     rows = []
     t_groups = t_plan = t_sort = t_sort_in = float("nan")
     gen = torch.Generator().manual_seed(0)
-    for c in dims:
-        for lo, hi in ranges:
-            for balance in ("balanced", "imbalanced"):
-                counts = torch.randint(lo, hi, (100,), generator=gen)
-                if balance == "imbalanced":
-                    counts[:10] *= 10  # one tenth of the groups ten times larger
-                n = int(counts.sum())
-                label = f"[{lo}, {hi})"
-                if n * c > max_elems:
-                    rows.append([c, label, balance, "", n, "skipped (memory)"] + [""] * 13)
-                    continue
-                ids = torch.repeat_interleave(torch.arange(100), counts)[torch.randperm(n, generator=gen)]
-                x = torch.randn(n, c, generator=gen)
-                repeat = 5 if n * c > 1 << 24 else (15 if n * c > 1 << 18 else 51)
-                # The same rows twice: grouped (ids in group order: what SIR pools since the grouping sorts
-                # its copies once) and shuffled (ids in random order: what SIR pooled before).
-                order = torch.argsort(ids, stable=True)
-                for layout, xi, ii in (("grouped (SIR)", x[order], ids[order]), ("shuffled", x, ids)):
-                    tm = _pool_case(xi, ii, repeat)
-                    if layout == "grouped (SIR)":
-                        t_plan = tm["groups_plan"][0] - tm["groups"][0]
-                    else:
-                        t_groups, t_sort, t_sort_in = (
-                            tm[k][0] for k in ("groups", "sort_rows", "sort_inputs")
-                        )
-                    ts = f"{tm['ts'][0]:.3g}" if "ts" in tm else "n/a"
-                    med = {k: v[0] for k, v in tm.items()}
-                    best = {k: v[1] for k, v in tm.items()}
-                    # The read-once bound: the faster of two full reads of x.
-                    med["read"] = min(med.pop("amax0"), med.pop("sum"))
-                    best["read"] = min(best.pop("amax0"), best.pop("sum"))
-                    if "ours_fb" in med:
-                        fb: list[object] = [med["ours_fb"], med["sr_fb"], best["ours_fb"] / best["sr_fb"]]
-                    else:
-                        fb = ["not run", "", ""]
-                    rows.append(
-                        [c, label, balance, layout, n, _path(Groups.from_ids(ii, 100), c), med["read"]]
-                        + [med["ours"], med["arg"], med["sr"], ts]
-                        + [med["ours"] / med["read"], best["ours"] / best["read"]]
-                        + [med["ours"] / med["sr"], best["ours"] / best["sr"]]
-                        + fb
-                    )
-                    print("pooling", rows[-1], flush=True)
+    for c, (lo, hi), balance, counts in appendix_cases(dims, ranges, gen):
+        n = int(counts.sum())
+        label = f"[{lo}, {hi})"
+        if n * c > max_elems:
+            rows.append([c, label, balance, "", n, "skipped (memory)"] + [""] * 13)
+            continue
+        ids = torch.repeat_interleave(torch.arange(100), counts)[torch.randperm(n, generator=gen)]
+        x = torch.randn(n, c, generator=gen)
+        repeat = 5 if n * c > 1 << 24 else (15 if n * c > 1 << 18 else 51)
+        # The same rows twice: grouped (ids in group order: what SIR pools since the grouping sorts
+        # its copies once) and shuffled (ids in random order: what SIR pooled before).
+        order = torch.argsort(ids, stable=True)
+        for layout, xi, ii in (("grouped (SIR)", x[order], ids[order]), ("shuffled", x, ids)):
+            tm = _pool_case(xi, ii, repeat)
+            if layout == "grouped (SIR)":
+                t_plan = tm["groups_plan"][0] - tm["groups"][0]
+            else:
+                t_groups, t_sort, t_sort_in = (tm[k][0] for k in ("groups", "sort_rows", "sort_inputs"))
+            ts = f"{tm['ts'][0]:.3g}" if "ts" in tm else "n/a"
+            med = {k: v[0] for k, v in tm.items()}
+            best = {k: v[1] for k, v in tm.items()}
+            # The read-once bound: the faster of two full reads of x.
+            med["read"] = min(med.pop("amax0"), med.pop("sum"))
+            best["read"] = min(best.pop("amax0"), best.pop("sum"))
+            if "ours_fb" in med:
+                fb: list[object] = [med["ours_fb"], med["sr_fb"], best["ours_fb"] / best["sr_fb"]]
+            else:
+                fb = ["not run", "", ""]
+            rows.append(
+                [c, label, balance, layout, n, _path(Groups.from_ids(ii, 100), c), med["read"]]
+                + [med["ours"], med["arg"], med["sr"], ts]
+                + [med["ours"] / med["read"], best["ours"] / best["read"]]
+                + [med["ours"] / med["sr"], best["ours"] / best["sr"]]
+                + fb
+            )
+            print("pooling", rows[-1], flush=True)
     table = markdown_table(
         [
             "C",

@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import markdown_table, write_section  # noqa: E402
 from fsd.ops import triton_pooling  # noqa: E402
 from fsd.ops.scatter import Groups, scatter_amax  # noqa: E402
+from ops import appendix_cases  # noqa: E402
 
 try:  # optional: never installed by this project
     import torch_scatter  # type: ignore[import-not-found]
@@ -92,25 +93,20 @@ def main() -> None:
     ranges = [(1, 10), (10, 100), (100, 1000)] + ([] if args.quick else [(1000, 10000)])
     gen = torch.Generator().manual_seed(0)
     rows = []
-    for c in dims:
-        for lo, hi in ranges:
-            for balance in ("balanced", "imbalanced"):
-                counts = torch.randint(lo, hi, (100,), generator=gen)
-                if balance == "imbalanced":
-                    counts[:10] *= 10  # one tenth of the groups ten times larger
-                n = int(counts.sum())
-                ids = torch.repeat_interleave(torch.arange(100), counts)[torch.randperm(n, generator=gen)]
-                x = torch.randn(n, c, generator=gen)
-                order = torch.argsort(ids, stable=True)
-                for layout, xi, ii in (("grouped", x[order], ids[order]), ("shuffled", x, ids)):
-                    tm = case(xi.to(device), ii.to(device), args.repeat)
-                    ts = tm.get("ts")
-                    rows.append(
-                        [c, f"[{lo}, {hi})", balance, layout, n, tm["read"], tm["ours"], tm["sr"]]
-                        + ([ts, ts / tm["ours"]] if ts is not None else ["n/a", "n/a"])
-                        + [tm["ours"] / tm["read"], tm["sr"] / tm["ours"], bool(tm["equal"])]
-                    )
-                    print(rows[-1], flush=True)
+    for c, (lo, hi), balance, counts in appendix_cases(dims, ranges, gen):
+        n = int(counts.sum())
+        ids = torch.repeat_interleave(torch.arange(100), counts)[torch.randperm(n, generator=gen)]
+        x = torch.randn(n, c, generator=gen)
+        order = torch.argsort(ids, stable=True)
+        for layout, xi, ii in (("grouped", x[order], ids[order]), ("shuffled", x, ids)):
+            tm = case(xi.to(device), ii.to(device), args.repeat)
+            ts = tm.get("ts")
+            rows.append(
+                [c, f"[{lo}, {hi})", balance, layout, n, tm["read"], tm["ours"], tm["sr"]]
+                + ([ts, ts / tm["ours"]] if ts is not None else ["n/a", "n/a"])
+                + [tm["ours"] / tm["read"], tm["sr"] / tm["ours"], bool(tm["equal"])]
+            )
+            print(rows[-1], flush=True)
     headers = [
         "C",
         "group size",
