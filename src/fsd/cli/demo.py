@@ -65,8 +65,14 @@ def _synthesize(args: argparse.Namespace, data: Path) -> dict[str, float]:
     return {"synthesize_s": time.monotonic() - t0}
 
 
-def _seconds_per_step(cfg: RunConfig, dataset: DetectionDataset, steps: int = 3) -> float:
-    """Median wall time of a training step (data, forward, backward, update) of a throwaway model."""
+def _seconds_per_step(cfg: RunConfig, dataset: DetectionDataset, steps: int = 3, warmup: int = 2) -> float:
+    """Median wall time of a training step (data, forward, backward, update) of a throwaway model, after
+    ``warmup`` untimed steps.
+
+    Two warm-up steps: the first pays one-off costs, and when another process competes for the cores the
+    first two steps with 2 intra-op threads took 12-14 s each against 0.6 s from the third on (measured on
+    the 2-core machine); timing them planned a 13-step demo.
+    """
     import torch
 
     from fsd.data.dataset import collate
@@ -79,7 +85,7 @@ def _seconds_per_step(cfg: RunConfig, dataset: DetectionDataset, steps: int = 3)
     opt = build_optimizer(model, cfg.train)
     bs = cfg.train.batch_size
     times = []
-    for k in range(steps + 1):
+    for k in range(steps + warmup):
         t0 = time.monotonic()
         idx = [(k * bs + j) % len(dataset) for j in range(bs)]
         batch = collate([dataset[i] for i in idx], dataset.class_map, cfg.model.point_channels)
@@ -87,7 +93,7 @@ def _seconds_per_step(cfg: RunConfig, dataset: DetectionDataset, steps: int = 3)
         opt.zero_grad()
         loss.backward()
         opt.step()
-        if k:  # the first step pays one-off costs
+        if k >= warmup:
             times.append(time.monotonic() - t0)
     torch.set_rng_state(state)  # the real run starts from the same RNG state as without calibration
     return float(sorted(times)[len(times) // 2])
