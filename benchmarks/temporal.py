@@ -308,9 +308,9 @@ def models_part(
 ) -> str:
     """Train (or reuse) the models, run them side by side on the held-out logs -> the markdown section.
 
-    The first FSD++ of ``models`` is the main one: it runs at max age 1, 2, 3 and, at its trained max age,
-    with every test-time seed threshold of ``seed_thresholds`` and (``gt_seeds``, a diagnostic) with the GT
-    boxes of every sweep as its seeds; any other FSD++ runs at its trained settings.
+    The first FSD++ of ``models`` is the main one: it runs at max age 1, 2, 3; at its trained max age and at
+    1 with every test-time seed threshold of ``seed_thresholds``; and (``gt_seeds``, a diagnostic) with the
+    GT boxes of every sweep as its seeds. Any other FSD++ runs at its trained settings.
     """
     from collections import deque
     from dataclasses import replace
@@ -346,13 +346,15 @@ def models_part(
             runs += [
                 (f"{LABELS[name]} (max age {a})", model_probe, replace(sc, max_age=a)) for a in (1, 2, 3)
             ]
+            # At the trained max age and at the release's 1.
             runs += [
                 (
-                    f"{LABELS[name]} (max age {sc.max_age}, seeds score > {t:g})",
+                    f"{LABELS[name]} (max age {a}, seeds score > {t:g})",
                     model_probe,
-                    replace(sc, skeleton_score_threshold=t),
+                    replace(sc, skeleton_score_threshold=t, max_age=a),
                 )
                 for t in seed_thresholds
+                for a in sorted({sc.max_age, 1}, reverse=True)
             ]
             if gt_seeds:
                 runs.append(
