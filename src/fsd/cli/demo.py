@@ -67,12 +67,8 @@ def _synthesize(args: argparse.Namespace, data: Path) -> dict[str, float]:
 
 def _seconds_per_step(cfg: RunConfig, dataset: DetectionDataset, steps: int = 3, warmup: int = 2) -> float:
     """Median wall time of a training step (data, forward, backward, update) of a throwaway model, after
-    ``warmup`` untimed steps.
-
-    Two warm-up steps: the first pays one-off costs, and when another process competes for the cores the
-    first two steps with 2 intra-op threads took 12-14 s each against 0.6 s from the third on (measured on
-    the 2-core machine); timing them planned a 13-step demo.
-    """
+    ``warmup`` untimed steps (the first pays one-off costs; with another process on the 2-core machine the
+    second 2-thread step still took 12 s where later ones took 0.6 s)."""
     import torch
 
     from fsd.data.dataset import collate
@@ -175,6 +171,18 @@ def run(args: argparse.Namespace) -> int:
         # stays deterministic given its step count; the time budget below is only a safety net).
         t0 = time.monotonic()
         sec_per_step = _seconds_per_step(cfg, dataset)
+        threads = torch.get_num_threads()
+        if threads > 1 and not args.threads:
+            # With another process on the cores, steps with several intra-op threads can be 20x slower in
+            # the calibration (17 s against 0.75 s once training ran, on the 2-core machine): time one thread
+            # too and train with the faster.
+            torch.set_num_threads(1)
+            single = _seconds_per_step(cfg, dataset)
+            if single < sec_per_step:
+                sec_per_step = single
+                log.info("calibration: 1 torch thread is faster here than %d (busy machine)", threads)
+            else:
+                torch.set_num_threads(threads)
         timings["calibrate_s"] = time.monotonic() - t0
         train_budget -= timings["calibrate_s"]
         # Later steps cost more than these first ones (after the warm-up more points are foreground, more
