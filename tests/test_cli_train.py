@@ -180,3 +180,13 @@ def test_detect_on_real_av2_sweep_with_random_model(
     assert "points" in out and png.exists()
     n_points = int(out.split(": ", 1)[1].split(" points")[0])
     assert n_points > 50_000
+
+
+def test_train_init_starts_from_a_checkpoints_weights(
+    trained: Path, tiny_data: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    caplog.set_level("INFO", logger="fsd.cli.train")
+    args = ["train", "small", "--data", str(tiny_data), "--out", str(tmp_path), "--init", str(trained)]
+    rc = main(args + ["--set", "train.max_steps=1", "--set", "data.copy_paste.sample_counts={Vehicle: 1}"])
+    assert rc == 0
+    assert "weights copied, 0 tensors left as initialised" in caplog.text

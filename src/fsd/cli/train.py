@@ -1,4 +1,7 @@
-"""``fsd train CONFIG [--set key=value ...] [--out DIR] [--resume] [--data DIR]`` (torchrun-ready)."""
+"""``fsd train CONFIG [--set key=value ...] [--out DIR] [--resume] [--init CKPT] [--data DIR]``
+
+torchrun-ready.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +9,10 @@ import argparse
 import logging
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import torch
 
 log = logging.getLogger(__name__)
 
@@ -28,6 +35,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--data", help="dataset root (overrides data.root)")
     p.add_argument("--out", help="run folder for checkpoints and logs (default runs/<config name>)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt exactly where it stopped")
+    p.add_argument(
+        "--init",
+        metavar="CKPT",
+        help="start from the weights of a (single-frame) FSD checkpoint; for FSD++ / FSD_Nf the extra input "
+        "channels start at zero, so the model begins as that FSD (ignored with --resume)",
+    )
     p.set_defaults(func=run)
 
 
@@ -47,6 +60,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         seed_everything(cfg.train.seed)
         model = build_model(cfg)
+        if args.init and not args.resume:
+            _init_from(model, args.init, tuple(cfg.model.point_channels))
         sequences = open_split(cfg.data.root, cfg.data.train_split)
         dataset = train_dataset(cfg, sequences)
         log.info("training on %d samples from %d logs; run folder %s", len(dataset), len(sequences), out)
@@ -60,3 +75,16 @@ def run(args: argparse.Namespace) -> int:
     finally:
         shutdown(info)
     return 0
+
+
+def _init_from(model: torch.nn.Module, ckpt: str, channels: tuple[str, ...]) -> None:
+    """Load ``ckpt``'s weights into ``model`` (``fsd.temporal.training.init_from_single_frame``)."""
+    from fsd.engine.checkpoint import model_from_checkpoint
+    from fsd.temporal.training import init_from_single_frame
+
+    single, single_cfg = model_from_checkpoint(ckpt)
+    single_channels = tuple(single_cfg.model.point_channels)
+    left = init_from_single_frame(model, single.state_dict(), single_channels, channels)
+    log.info("--init %s: weights copied, %d tensors left as initialised", ckpt, len(left))
+    if left:
+        log.warning("--init %s: left as initialised: %s", ckpt, ", ".join(left))
