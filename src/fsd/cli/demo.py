@@ -68,10 +68,11 @@ def _synthesize(args: argparse.Namespace, data: Path) -> dict[str, float]:
     return {"synthesize_s": time.monotonic() - t0}
 
 
-def _seconds_per_step(cfg: RunConfig, dataset: DetectionDataset, steps: int = 3, warmup: int = 2) -> float:
+def _seconds_per_step(cfg: RunConfig, dataset: DetectionDataset, steps: int = 3, warmup: int = 1) -> float:
     """Median wall time of a training step (data, forward, backward, update) of a throwaway model, after
-    ``warmup`` untimed steps (the first pays one-off costs; with another process on the 2-core machine the
-    second 2-thread step still took 12 s where later ones took 0.6 s)."""
+    ``warmup`` untimed steps (the first pays one-off costs). Timing steps 2-4 instead of 1-3 measured 0.85
+    against 0.59 s on the idle machine (the foreground grows over the first steps), and with
+    ``LATE_STEP_FACTOR`` on top planned a third fewer steps."""
     import torch
 
     from fsd.data.dataset import collate
