@@ -49,7 +49,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--threads",
         type=int,
         default=0,
-        help="torch threads (default: the cores other processes leave free, by the 1-minute load average)",
+        help="torch threads (default: all; 1 when the load exceeds the cores or 1 thread calibrates faster)",
     )
     p.add_argument("--workers", type=int, default=2, help="processes simulating the synthetic logs")
     p.set_defaults(func=run)
@@ -139,13 +139,11 @@ def run(args: argparse.Namespace) -> int:
     budget_s = args.budget_minutes * 60.0
     if args.threads:
         torch.set_num_threads(args.threads)
-    else:
-        # Leave the cores other processes keep busy: intra-op threads that share a core with another
-        # process spin against it, and small ops get 10-30x slower (the copy-paste database took 58 s with 2
-        # threads beside one busy process on the 2-core machine, 1.7 s without it).
-        busy = int(os.getloadavg()[0] + 0.3)  # a core counts as busy from a 1-minute load of 0.7
-        free = (os.cpu_count() or 1) - busy
-        torch.set_num_threads(max(1, min(torch.get_num_threads(), free)))
+    elif os.getloadavg()[0] > (os.cpu_count() or 1):
+        # Oversubscribed: intra-op threads spin against each other and small ops get 10-30x slower. Below
+        # that the step calibration decides (it also times one thread); the 1-minute load average lags
+        # too much (a job that just ended still counts) to choose by it alone.
+        torch.set_num_threads(1)
     out = Path(args.out)
     data = out / "data"
     out.mkdir(parents=True, exist_ok=True)
