@@ -24,6 +24,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+# FSD_TRITON_ON_CPU=1: CPU inputs of max pooling go to the Triton kernel too, which only runs on CPU under
+# triton's interpreter (its tests; fsd.ops.triton_pooling). Read once: the pooling hot path checks it.
+TRITON_ON_CPU = os.environ.get("FSD_TRITON_ON_CPU", "") == "1"
+
 
 @dataclass(frozen=True)
 class Groups:
@@ -221,8 +225,6 @@ def scatter_mean(values: Tensor, groups: Groups) -> Tensor:
 # Block sizes tried, with the measured cost of the (nb, B, C) reduction relative to ``x.sum()`` at C = 64;
 # a row of a straddling block costs about ``_EDGE_COST`` (a gather and a scatter).
 _BLOCK_SIZES = {64: 1.1, 32: 1.17, 16: 1.3}
-# CPU inputs go to the Triton kernel only under its interpreter, for tests (fsd.ops.triton_pooling).
-_TRITON_ON_CPU = os.environ.get("FSD_TRITON_ON_CPU", "") == "1"
 _EDGE_COST = 6.0
 _BLOCK_MAX_CHANNELS = 128
 _BLOCK_MIN_ROWS = 4096
@@ -292,7 +294,7 @@ def _block_plan(groups: Groups) -> _BlockPlan | None:
 
 def _amax_values(values: Tensor, groups: Groups) -> Tensor:
     """The per-group max without autograd: (N, C) -> (M, C) or (N,) -> (M,), 0 for empty groups."""
-    if values.is_cuda or _TRITON_ON_CPU:
+    if values.is_cuda or TRITON_ON_CPU:
         from fsd.ops.triton_pooling import try_triton_amax
 
         pooled = try_triton_amax(values, groups)

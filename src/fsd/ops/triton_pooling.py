@@ -19,7 +19,7 @@ from __future__ import annotations
 import os
 import warnings
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor
@@ -78,18 +78,13 @@ if triton is not None:
         tl.store(partial + chunk * channels + cols, acc, mask=col_ok)
 
 
-def _kernel() -> Any:
-    """The jitted kernel, or None when triton is not installed."""
-    return _chunk_amax if triton is not None else None
-
-
 _failed: list[str] = []  # the first launch error: the kernel is then not tried again in this process
 
 
 def available() -> bool:
     """Whether the Triton kernel can run (triton importable, not switched off by ``FSD_DISABLE_TRITON=1``,
     no earlier launch failure)."""
-    return os.environ.get("FSD_DISABLE_TRITON", "") != "1" and _kernel() is not None and not _failed
+    return os.environ.get("FSD_DISABLE_TRITON", "") != "1" and triton is not None and not _failed
 
 
 def use_for(values: Tensor) -> bool:
@@ -97,7 +92,9 @@ def use_for(values: Tensor) -> bool:
     CUDA (or on CPU under the interpreter with ``FSD_TRITON_ON_CPU=1``), triton available."""
     if values.dim() != 2 or values.dtype != torch.float32:
         return False
-    on_device = values.is_cuda or os.environ.get("FSD_TRITON_ON_CPU", "") == "1"
+    from fsd.ops.scatter import TRITON_ON_CPU
+
+    on_device = values.is_cuda or TRITON_ON_CPU
     return on_device and available()
 
 
@@ -162,8 +159,7 @@ def triton_amax(values: Tensor, groups: Groups, max_rows: int = DEFAULT_MAX_ROWS
     The forward of ``scatter_amax`` on CUDA (no autograd here; ``scatter_amax`` adds its own backward).
     Equal to ``torch.scatter_reduce(zeros, 0, ids, values, "amax", include_self=False)``.
     """
-    kernel = _kernel()
-    if kernel is None:
+    if triton is None:
         raise RuntimeError("triton_amax: triton is not installed (pip install triton)")
     if values.dim() != 2 or values.dtype != torch.float32:
         shape = tuple(values.shape)
@@ -179,7 +175,7 @@ def triton_amax(values: Tensor, groups: Groups, max_rows: int = DEFAULT_MAX_ROWS
     k = plan.starts.numel()
     partial = values.new_empty(k, c)
     grid = (k, (c + _BLOCK_CHANNELS - 1) // _BLOCK_CHANNELS)
-    kernel[grid](
+    _chunk_amax[grid](
         values,
         groups.order,
         partial,
