@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
+from types import ModuleType
 
 import torch
 import torch.nn.functional as F
@@ -27,6 +28,18 @@ from torch import Tensor
 # FSD_TRITON_ON_CPU=1: CPU inputs of max pooling go to the Triton kernel too, which only runs on CPU under
 # triton's interpreter (its tests; fsd.ops.triton_pooling). Read once: the pooling hot path checks it.
 TRITON_ON_CPU = os.environ.get("FSD_TRITON_ON_CPU", "") == "1"
+
+# The optional numba CPU kernels of max pooling (fsd.ops.numba_pooling; FSD_DISABLE_NUMBA=1 switches them
+# off), imported on the first CPU pooling: importing numba takes about 2 s, which `import fsd` should not pay.
+_numba: list[ModuleType] = []
+
+
+def _numba_kernels() -> ModuleType:
+    if not _numba:
+        from fsd.ops import numba_pooling
+
+        _numba.append(numba_pooling)
+    return _numba[0]
 
 
 @dataclass(frozen=True)
@@ -300,6 +313,10 @@ def _amax_values(values: Tensor, groups: Groups) -> Tensor:
         pooled = try_triton_amax(values, groups)
         if pooled is not None:
             return pooled
+    else:
+        pooled = (_numba[0] if _numba else _numba_kernels()).try_numba_amax(values, groups)
+        if pooled is not None:
+            return pooled
     shape = values.shape
     m = groups.num_groups
     if len(shape) == 2:
@@ -472,8 +489,12 @@ class _ScatterMax(torch.autograd.Function):
     @staticmethod
     def forward(ctx, values: Tensor, groups: Groups) -> tuple[Tensor, Tensor]:
         with torch.no_grad():
-            pooled = _amax_values(values, groups) if values.numel() else _zeros(values, groups.num_groups)
-            argmax = _argmax_of(values, pooled, groups)
+            both = _numba_kernels().try_numba_max_argmax(values, groups) if values.numel() else None
+            if both is not None:
+                pooled, argmax = both
+            else:
+                pooled = _amax_values(values, groups) if values.numel() else _zeros(values, groups.num_groups)
+                argmax = _argmax_of(values, pooled, groups)
         ctx.save_for_backward(argmax)
         ctx.n = values.shape[0]
         ctx.mark_non_differentiable(argmax)
