@@ -29,6 +29,7 @@ from __future__ import annotations
 import importlib
 import os
 import warnings
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import torch
@@ -46,12 +47,14 @@ try:
     _cgutils: Any = importlib.import_module("numba.core.cgutils")
     _types: Any = importlib.import_module("numba.core.types")
     _intrinsic: Any = importlib.import_module("numba.extending").intrinsic
+    _ir: Any = importlib.import_module("llvmlite.ir")
 except ImportError:  # pragma: no cover - depends on the installation
     numba = None
 
 _disabled = [os.environ.get("FSD_DISABLE_NUMBA", "") == "1"]
 _failed: list[str] = []  # the first kernel error: the kernels are then not tried again in this process
 _DTYPES = (torch.float32, torch.float64)
+_ARGMAX_MAX_ROWS = 2**31 - 1  # the argmax pass counts rows in int32
 _OPTS = {"nogil": True, "boundscheck": False, "error_model": "numpy"}
 
 
@@ -76,6 +79,25 @@ if numba is not None:
 
         return _types.voidptr(addr), codegen
 
+    @_intrinsic
+    def _nanmax(typingctx: Any, acc: Any, v: Any) -> Any:  # pragma: no cover - compiled by numba
+        """max(acc, v) of two floats of one type, NaN if either is NaN (as ``torch.amax``), in 3 vector ops:
+        ``maxps(v, acc)`` (acc where unordered: a NaN acc stays) OR'ed with the all-ones mask of ``v != v``
+        (a NaN v turns the result into a NaN, the all-ones bit pattern). ``np.maximum`` takes 6 (3 compares,
+        3 blends) and ran 1.3-1.7x slower; a select between v and the loaded acc is turned by LLVM into a
+        masked store (``vmaskmovps``), slower still on AMD."""
+        if acc != v or not isinstance(acc, _types.Float):
+            return None
+
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            a, x = args
+            as_int = _ir.IntType(acc.bitwidth)
+            m = builder.select(builder.fcmp_ordered(">", x, a), x, a)
+            nan = builder.sext(builder.fcmp_unordered("uno", x, x), as_int)
+            return builder.bitcast(builder.or_(builder.bitcast(m, as_int), nan), x.type)
+
+        return acc(acc, v), codegen
+
     @numba.njit(**_OPTS)
     def _segment_body(x: Any, offsets: Any, out: Any) -> int:  # pragma: no cover - compiled by numba
         # x (N, C) in group order, offsets (M + 1,) -> out (M, C); 0 for empty groups. 2-D indexing, no row
@@ -98,7 +120,7 @@ if numba is not None:
                 out[g, j] = x[a, j]
             for p in range(a + 1, b):
                 for j in range(c):
-                    out[g, j] = np.maximum(out[g, j], x[p, j])
+                    out[g, j] = _nanmax(out[g, j], x[p, j])
         return 0
 
     @numba.njit(**_OPTS)
@@ -115,34 +137,27 @@ if numba is not None:
             if g < 0 or g >= m:
                 return -1
             for j in range(c):
-                out[g, j] = np.maximum(out[g, j], x[i, j])
+                out[g, j] = _nanmax(out[g, j], x[i, j])
         return 0
 
     @numba.njit(**_OPTS)
-    def _argmax_body(x: Any, ids: Any, out: Any, arg: Any) -> int:  # pragma: no cover - numba
-        # x (N, C), ids (N,) -> out (M, C) max (0 for empty groups, NaN where a group has a NaN) and arg
-        # (M, C) the lowest row attaining it (rows in increasing order, only a strictly greater value moves
-        # it), -1 for empty groups and NaN maxima. Returns -1 on an id outside [0, M).
+    def _argmax_body(x: Any, ids: Any, out: Any, arg: Any, none: Any) -> int:  # pragma: no cover - numba
+        # x (N, C), ids (N,), out (M, C) the group maxima -> arg (M, C) int64: the lowest row attaining the
+        # maximum, -1 for empty groups and NaN maxima (NaN equals nothing). Branch-free in the inner loop:
+        # the running minimum of ``i`` over the hits, in int32 lanes as wide as float32's (N < 2**31).
+        # ``none`` (2**31 - 1, the value of a miss) comes from Python: as a constant LLVM proves that a miss
+        # leaves the minimum as it is and turns the update into a masked store, 2.5x slower.
         m, c = out.shape
-        for g in range(m):
-            for j in range(c):
-                out[g, j] = 0.0
-                arg[g, j] = -1
+        first = np.full((m, c), none, np.int32)
         for i in range(x.shape[0]):
             g = ids[i]
-            if g < 0 or g >= m:
-                return -1
+            row = np.int32(i)
             for j in range(c):
-                v = x[i, j]
-                if arg[g, j] < 0 or v > out[g, j]:
-                    out[g, j] = v
-                    arg[g, j] = i
-                elif v != v:
-                    out[g, j] = v  # NaN sticks: nothing compares greater than it afterwards
+                hit = x[i, j] == out[g, j]
+                first[g, j] = min(first[g, j], row if hit else none)
         for g in range(m):
             for j in range(c):
-                if out[g, j] != out[g, j]:
-                    arg[g, j] = -1
+                arg[g, j] = -1 if first[g, j] == none else first[g, j]
         return 0
 
     # One compiled entry point per kernel for both dtypes (``wide``: float64): the addresses carry no type.
@@ -166,14 +181,35 @@ if numba is not None:
         return _scatter_body(x32, ids, cnt, numba.carray(_ptr(outp), (m, c), np.float32))
 
     @_jit_cached
-    def _scatter_argmax(xp: int, n: int, c: int, idp: int, m: int, outp: int, argp: int, wide: bool) -> int:
-        ids = numba.carray(_ptr(idp), (n,), np.int64)  # pragma: no cover - compiled by numba
+    def _max_argmax_kernel(
+        xp: int,
+        n: int,
+        c: int,
+        idp: int,
+        cntp: int,
+        offp: int,
+        m: int,
+        outp: int,
+        argp: int,
+        wide: bool,
+        grouped: bool,
+        none: int,
+    ) -> int:  # pragma: no cover - compiled by numba
+        # The max as in the two kernels above (``grouped``: by segments), then the argmax pass.
+        ids = numba.carray(_ptr(idp), (n,), np.int64)
+        cnt = numba.carray(_ptr(cntp), (m,), np.int64)
+        off = numba.carray(_ptr(offp), (m + 1,), np.int64)
         arg = numba.carray(_ptr(argp), (m, c), np.int64)
+        miss = np.int32(none)
         if wide:
             x64 = numba.carray(_ptr(xp), (n, c), np.float64)
-            return _argmax_body(x64, ids, numba.carray(_ptr(outp), (m, c), np.float64), arg)
+            out64 = numba.carray(_ptr(outp), (m, c), np.float64)
+            err = _segment_body(x64, off, out64) if grouped else _scatter_body(x64, ids, cnt, out64)
+            return err if err else _argmax_body(x64, ids, out64, arg, miss)
         x32 = numba.carray(_ptr(xp), (n, c), np.float32)
-        return _argmax_body(x32, ids, numba.carray(_ptr(outp), (m, c), np.float32), arg)
+        out32 = numba.carray(_ptr(outp), (m, c), np.float32)
+        err = _segment_body(x32, off, out32) if grouped else _scatter_body(x32, ids, cnt, out32)
+        return err if err else _argmax_body(x32, ids, out32, arg, miss)
 
 
 def available() -> bool:
@@ -193,13 +229,22 @@ def use_for(values: Tensor) -> bool:
     return values.is_cpu and values.dtype in _DTYPES and available()
 
 
-def _index(groups: Groups) -> tuple[Tensor, Tensor, Tensor]:
-    """The groups' contiguous int64 (offsets, ids, counts) that the kernels read, cached on the ``Groups``
-    (which keeps them alive while their addresses are used)."""
+@dataclass(frozen=True)
+class _Index:
+    """The groups' contiguous int64 index tensors that the kernels read and their addresses, cached on the
+    ``Groups`` (which keeps the tensors alive while their addresses are used)."""
+
+    tensors: tuple[Tensor, Tensor, Tensor]  # offsets (M + 1,), ids (N,), counts (M,)
+    offsets: int
+    ids: int
+    counts: int
+
+
+def _index(groups: Groups) -> _Index:
     index = groups._cache.get("numba_index")
-    if not isinstance(index, tuple):
-        index = (groups.offsets.contiguous(), groups.ids.contiguous(), groups.counts.contiguous())
-        groups._cache["numba_index"] = index
+    if not isinstance(index, _Index):
+        t = (groups.offsets.contiguous(), groups.ids.contiguous(), groups.counts.contiguous())
+        index = groups._cache["numba_index"] = _Index(t, t[0].data_ptr(), t[1].data_ptr(), t[2].data_ptr())
     return index
 
 
@@ -219,39 +264,40 @@ def _check(values: Tensor, groups: Groups, op: str) -> None:
 
 
 def _amax(values: Tensor, groups: Groups) -> Tensor:
-    # values checked by the caller: (N, C) or (N,) float32 / float64 on CPU, N = len(ids).
-    v = values if values.dim() == 2 else values.unsqueeze(1)
+    # values checked by the caller: (N, C) or (N,) float32 / float64 on CPU, N = len(ids). Every attribute
+    # read here costs 0.3-0.5 us, on calls of 15 us at the smallest sizes.
+    two_d = values.dim() == 2
+    v = values if two_d else values.unsqueeze(1)
     if not v.is_contiguous():
         v = v.contiguous()
     n, c = v.shape
     m = groups.num_groups
     out = v.new_empty(m, c)  # no autograd here: new_empty never requires grad, data_ptr needs no detach
-    offsets, ids, counts = _index(groups)
-    wide = v.dtype == torch.float64
+    index = _index(groups)
+    wide = v.dtype is torch.float64
     if groups.sorted_rows:
-        err = _segment_amax(v.data_ptr(), n, c, offsets.data_ptr(), m, out.data_ptr(), wide)
+        err = _segment_amax(v.data_ptr(), n, c, index.offsets, m, out.data_ptr(), wide)
     else:
-        err = _scatter_amax(v.data_ptr(), n, c, ids.data_ptr(), counts.data_ptr(), m, out.data_ptr(), wide)
+        err = _scatter_amax(v.data_ptr(), n, c, index.ids, index.counts, m, out.data_ptr(), wide)
     if err:
         raise ValueError(f"numba max pooling: group ids / offsets out of range for {m} groups and {n} rows")
-    return out if values.dim() == 2 else out.squeeze(1)
+    return out if two_d else out.squeeze(1)
 
 
 def _max_argmax(values: Tensor, groups: Groups) -> tuple[Tensor, Tensor]:
-    v = values if values.dim() == 2 else values.unsqueeze(1)
+    two_d = values.dim() == 2
+    v = values if two_d else values.unsqueeze(1)
     if not v.is_contiguous():
         v = v.contiguous()
     n, c = v.shape
     m = groups.num_groups
     out = v.new_empty(m, c)
     arg = torch.empty(m, c, dtype=torch.int64)
-    ids = _index(groups)[1]
-    wide = v.dtype == torch.float64
-    if _scatter_argmax(v.data_ptr(), n, c, ids.data_ptr(), m, out.data_ptr(), arg.data_ptr(), wide):
-        raise ValueError(f"numba max pooling: group ids out of range for {m} groups")
-    if values.dim() == 1:
-        return out.squeeze(1), arg.squeeze(1)
-    return out, arg
+    ix = _index(groups)
+    ptrs = (v.data_ptr(), n, c, ix.ids, ix.counts, ix.offsets, m, out.data_ptr(), arg.data_ptr())
+    if _max_argmax_kernel(*ptrs, v.dtype is torch.float64, groups.sorted_rows, _ARGMAX_MAX_ROWS):
+        raise ValueError(f"numba max pooling: group ids / offsets out of range for {m} groups and {n} rows")
+    return (out, arg) if two_d else (out.squeeze(1), arg.squeeze(1))
 
 
 def numba_amax(values: Tensor, groups: Groups) -> Tensor:
@@ -270,6 +316,8 @@ def numba_max_argmax(values: Tensor, groups: Groups) -> tuple[Tensor, Tensor]:
     the lowest row index attaining the maximum, -1 for empty groups and NaN maxima (what
     ``fsd.ops.scatter.scatter_max`` returns). No autograd."""
     _check(values, groups, "numba_max_argmax")
+    if values.shape[0] >= _ARGMAX_MAX_ROWS:
+        raise ValueError(f"numba_max_argmax: at most {_ARGMAX_MAX_ROWS - 1} rows, got {values.shape[0]}")
     return _max_argmax(values, groups)
 
 
@@ -285,7 +333,7 @@ def try_numba_amax(values: Tensor, groups: Groups) -> Tensor | None:
     compile or run error (an unsupported numba / numpy version) warns once and switches the kernels off for
     the process instead of stopping a training run; bad group ids stay a ValueError.
     """
-    if _disabled[0] or _failed or numba is None or values.dtype not in _DTYPES or not values.is_cpu:
+    if _disabled[0] or _failed or values.dtype not in _DTYPES or not values.is_cpu or numba is None:
         return None
     try:
         return _amax(values, groups)
@@ -298,7 +346,7 @@ def try_numba_amax(values: Tensor, groups: Groups) -> Tensor | None:
 
 def try_numba_max_argmax(values: Tensor, groups: Groups) -> tuple[Tensor, Tensor] | None:
     """:func:`numba_max_argmax` where :func:`use_for` allows it, else None (as :func:`try_numba_amax`)."""
-    if not use_for(values):
+    if not use_for(values) or values.shape[0] >= _ARGMAX_MAX_ROWS:
         return None
     try:
         return _max_argmax(values, groups)

@@ -485,16 +485,20 @@ def _argmax_of(values: Tensor, pooled: Tensor, groups: Groups) -> Tensor:
     return (n - best.to(torch.int64)).masked_fill_(best == 0, -1)
 
 
+def _max_argmax_values(values: Tensor, groups: Groups) -> tuple[Tensor, Tensor]:
+    """pooled and argmax of :func:`scatter_max` without autograd."""
+    both = _numba_kernels().try_numba_max_argmax(values, groups) if values.numel() else None
+    if both is not None:
+        return both
+    pooled = _amax_values(values, groups) if values.numel() else _zeros(values, groups.num_groups)
+    return pooled, _argmax_of(values, pooled, groups)
+
+
 class _ScatterMax(torch.autograd.Function):
     @staticmethod
     def forward(ctx, values: Tensor, groups: Groups) -> tuple[Tensor, Tensor]:
         with torch.no_grad():
-            both = _numba_kernels().try_numba_max_argmax(values, groups) if values.numel() else None
-            if both is not None:
-                pooled, argmax = both
-            else:
-                pooled = _amax_values(values, groups) if values.numel() else _zeros(values, groups.num_groups)
-                argmax = _argmax_of(values, pooled, groups)
+            pooled, argmax = _max_argmax_values(values, groups)
         ctx.save_for_backward(argmax)
         ctx.n = values.shape[0]
         ctx.mark_non_differentiable(argmax)
@@ -522,6 +526,8 @@ def scatter_max(values: Tensor, groups: Groups) -> tuple[Tensor, Tensor]:
         maximum, -1 for empty groups. The gradient flows to the argmax row only.
     """
     _check(values, groups, "scatter_max")
+    if not (values.requires_grad and torch.is_grad_enabled()):
+        return _max_argmax_values(values, groups)  # no autograd node: it costs ~35 us a call
     pooled, argmax = _ScatterMax.apply(values, groups)
     return pooled, argmax
 
