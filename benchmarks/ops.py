@@ -9,6 +9,7 @@ stable ones).
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -20,6 +21,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import markdown_table, write_section  # noqa: E402
+from fsd.ops import numba_pooling  # noqa: E402
 from fsd.ops.ccl import connected_components  # noqa: E402
 from fsd.ops.rpp import cell_keys, residual_points_with_info  # noqa: E402
 from fsd.ops.scatter import (  # noqa: E402
@@ -65,9 +67,23 @@ def timings_ms(
 _BACKWARD_MAX_ELEMS = 1 << 23
 
 
+def _torch_path(fn: Callable[[], object]) -> Callable[[], object]:
+    """``fn`` with fsd's numba kernels switched off: the pure-torch path of the same call."""
+
+    def run() -> object:
+        numba_pooling.set_enabled(False)
+        try:
+            return fn()
+        finally:
+            numba_pooling.set_enabled(True)
+
+    return run
+
+
 def _pool_case(x: torch.Tensor, ids: torch.Tensor, repeat: int) -> dict[str, tuple[float, float]]:
-    """(median, min) ms: read once, scatter_amax, scatter_max, torch.scatter_reduce, torch_scatter, Groups,
-    and forward + backward of scatter_amax and of torch.scatter_reduce."""
+    """(median, min) ms: read once, scatter_amax and scatter_max (default path, and the pure-torch path with
+    the numba kernels off), torch.scatter_reduce, torch_scatter, Groups, and forward + backward of
+    scatter_amax and of torch.scatter_reduce."""
     n, c = x.shape
     groups = Groups.from_ids(ids, 100)
     xin = x[:, :8].contiguous()  # stands for SIR's per-point inputs (coordinates and a few fields)
@@ -79,8 +95,10 @@ def _pool_case(x: torch.Tensor, ids: torch.Tensor, repeat: int) -> dict[str, tup
         "amax0": lambda: x.amax(0),
         "sum": lambda: x.sum(),
         "ours": lambda: scatter_amax(x, groups),
+        "ours_torch": _torch_path(lambda: scatter_amax(x, groups)),
         "sr": lambda: torch.zeros(100, c).scatter_reduce_(0, idx, x, "amax", include_self=False),
         "arg": lambda: scatter_max(x, groups),
+        "arg_torch": _torch_path(lambda: scatter_max(x, groups)),
         "groups": lambda: Groups.from_ids(ids, 100),
         "groups_plan": lambda: _block_plan(Groups.from_ids(ids, 100)),
         "sort_rows": lambda: groups.sort_rows(x),
@@ -105,8 +123,15 @@ def _pool_case(x: torch.Tensor, ids: torch.Tensor, repeat: int) -> dict[str, tup
     return out
 
 
-def _path(groups: Groups, c: int) -> str:
-    """Which kernel scatter_amax takes for these groups and C (see fsd.ops.scatter)."""
+def _path(groups: Groups, x: torch.Tensor) -> str:
+    """Which kernel scatter_amax takes for these groups and values (see fsd.ops.scatter)."""
+    if numba_pooling.use_for(x):
+        return "numba segments" if groups.sorted_rows else "numba row scatter"
+    return _torch_kernel(groups, x.shape[1])
+
+
+def _torch_kernel(groups: Groups, c: int) -> str:
+    """Which kernel scatter_amax's pure-torch path takes for these groups and C."""
     plan = _block_plan(groups) if groups.sorted_rows and c <= _BLOCK_MAX_CHANNELS else None
     if plan is None:
         return "segment kernel"
@@ -133,14 +158,17 @@ def pooling(quick: bool) -> str:
     dims = [64, 256] if quick else [64, 256, 1024]
     ranges = [(1, 10), (10, 100), (100, 1000)] + ([] if quick else [(1000, 10000)])
     max_elems = 1 << 27 if quick else 1 << 28  # skip inputs over 0.5 / 1 GiB (shared machine)
-    rows = []
+    load_start = os.getloadavg()[0]
+    t0 = time.perf_counter()
+    rows: list[list[object]] = []
+    worst: dict[str, float] = {}  # the largest ratio of each kind over the grid
     t_groups = t_plan = t_sort = t_sort_in = float("nan")
     gen = torch.Generator().manual_seed(0)
     for c, (lo, hi), balance, counts in appendix_cases(dims, ranges, gen):
         n = int(counts.sum())
         label = f"[{lo}, {hi})"
         if n * c > max_elems:
-            rows.append([c, label, balance, "", n, "skipped (memory)"] + [""] * 13)
+            rows.append([c, label, balance, "", n, "skipped (memory)"] + [""] * 20)
             continue
         ids = torch.repeat_interleave(torch.arange(100), counts)[torch.randperm(n, generator=gen)]
         x = torch.randn(n, c, generator=gen)
@@ -164,11 +192,25 @@ def pooling(quick: bool) -> str:
                 fb: list[object] = [med["ours_fb"], med["sr_fb"], best["ours_fb"] / best["sr_fb"]]
             else:
                 fb = ["not run", "", ""]
+            ratios = {
+                "ours/read med": med["ours"] / med["read"],
+                "ours/read min": best["ours"] / best["read"],
+                "ours/sr med": med["ours"] / med["sr"],
+                "ours/sr min": best["ours"] / best["sr"],
+                "torch/read med": med["ours_torch"] / med["read"],
+                "torch/read min": best["ours_torch"] / best["read"],
+                "torch/sr med": med["ours_torch"] / med["sr"],
+                "torch/sr min": best["ours_torch"] / best["sr"],
+            }
+            for k, v in ratios.items():
+                worst[k] = max(worst.get(k, 0.0), v)
+            g = Groups.from_ids(ii, 100)
             rows.append(
-                [c, label, balance, layout, n, _path(Groups.from_ids(ii, 100), c), med["read"]]
-                + [med["ours"], med["arg"], med["sr"], ts]
-                + [med["ours"] / med["read"], best["ours"] / best["read"]]
-                + [med["ours"] / med["sr"], best["ours"] / best["sr"]]
+                [c, label, balance, layout, n, _path(g, xi), med["read"], med["ours"]]
+                + list(ratios.values())[:4]
+                + [_torch_kernel(g, c), med["ours_torch"]]
+                + list(ratios.values())[4:]
+                + [med["arg"], med["arg_torch"], med["sr"], ts]
                 + fb
             )
             print("pooling", rows[-1], flush=True)
@@ -182,35 +224,64 @@ def pooling(quick: bool) -> str:
             "ours: path",
             "read once ms",
             "ours scatter_amax ms",
-            "ours scatter_max (+argmax) ms",
-            "torch.scatter_reduce ms",
-            "torch_scatter ms",
             "ours / read once (median)",
             "(min)",
             "ours / scatter_reduce (median)",
             "(min)",
+            "torch path (numba off): kernel",
+            "torch path ms",
+            "torch path / read once (median)",
+            "(min)",
+            "torch path / scatter_reduce (median)",
+            "(min)",
+            "ours scatter_max (+argmax) ms",
+            "scatter_max torch path ms",
+            "torch.scatter_reduce ms",
+            "torch_scatter ms",
             "fwd+bwd ours ms",
             "fwd+bwd scatter_reduce ms",
             "fwd+bwd ours / scatter_reduce (min)",
         ],
         rows,
     )
+    kernels = (
+        f"numba {numba_pooling.numba.__version__} installed: `ours` is the numba kernels"
+        if numba_pooling.available()
+        else "numba not installed: `ours` is the pure-torch path (the two column groups agree)"
+    )
+    w = worst
+    summary = (
+        f"Worst case over the grid: ours / read once {w['ours/read med']:.2f} (median) / "
+        f"{w['ours/read min']:.2f} (min), ours / scatter_reduce {w['ours/sr med']:.2f} / "
+        f"{w['ours/sr min']:.2f}; torch path / read once {w['torch/read med']:.2f} / "
+        f"{w['torch/read min']:.2f}, torch path / scatter_reduce {w['torch/sr med']:.2f} / "
+        f"{w['torch/sr min']:.2f}. "
+    )
     note = (
-        "100 groups per case, float32 features. Each case twice, the same rows: `grouped (SIR)` (ids in "
+        f"{kernels} (`fsd.ops.numba_pooling`, optional: `pip install fsd[cpu-kernels]`; "
+        "`FSD_DISABLE_NUMBA=1` switches them off), the `torch path` columns the same calls with the kernels "
+        "switched off, timed interleaved with everything else. " + summary + "100 groups per case, float32 "
+        "features. Each case twice, the same rows: `grouped (SIR)` (ids in "
         "group order; **what SIR pools now**: `fsd.models.grouping.finish_groups` puts the copies in group "
         "order once per grouping, group correction's RoI points come sorted by RoI) and `shuffled` (ids in "
         "random order, what SIR pooled before). Every method reads the same layout. Read once = the faster "
-        "of `x.sum()` and `x.amax(0)`. `scatter_amax` is the pooling SIR uses (value + gradient); its path "
-        "on grouped rows with C <= 128 is the sorted-segment block path (strided (N/B, B, C) `amax(1)` of "
-        "the blocks inside one group, then a scatter of the block maxima and of the edge rows), else "
-        "PyTorch's segment kernel (`scatter_reduce`). `scatter_max` also returns the argmax (one more max "
-        "pooling). fwd+bwd: forward and backward of `scatter_amax` (its own backward) and of "
-        "`torch.scatter_reduce` (PyTorch's backward), timed up to N x C = 2^23. torch_scatter is not "
-        "installed here (column n/a). Once per grouping, not included above: `Groups.from_ids` (sort + "
-        f"counts) costs {t_groups:.3g} ms for the last shuffled row, and the block plan, built on the first "
-        f"pooling of a grouped `Groups`, {t_plan:.3g} ms for the last grouped row. Permuting that row's "
-        f"(N, C) features into group order (`sort_rows`) costs {t_sort:.3g} ms, its (N, 8) inputs "
-        f"{t_sort_in:.3g} ms: permute the inputs once per grouping, as the grouping does, not features."
+        "of `x.sum()` and `x.amax(0)`. `scatter_amax` is the pooling SIR uses (value + gradient). Its paths: "
+        "`numba segments` (grouped rows: each group's contiguous rows max-reduced into its output row), "
+        "`numba row scatter` (shuffled rows: read in memory order, each max-accumulated into its group's "
+        "output row, which stays in cache); without numba, on grouped rows with C <= 128 the sorted-segment "
+        "block path (strided (N/B, B, C) `amax(1)` of the blocks inside one group, then a scatter of the "
+        "block maxima and of the edge rows), else PyTorch's segment kernel (`scatter_reduce`). `scatter_max` "
+        "also returns the argmax (numba: the max, then a pass for the first row attaining it; torch path: "
+        "one more max pooling). fwd+bwd: forward and backward of `scatter_amax` (its own backward, the same "
+        "on both paths) and of `torch.scatter_reduce` (PyTorch's backward), timed up to N x C = 2^23. "
+        "torch_scatter is not installed here (column n/a). Once per grouping, not included above: "
+        f"`Groups.from_ids` (sort + counts) costs {t_groups:.3g} ms for the last shuffled row, and the block "
+        f"plan, built on the first torch-path pooling of a grouped `Groups`, {t_plan:.3g} ms for the last "
+        f"grouped row. Permuting that row's (N, C) features into group order (`sort_rows`) costs "
+        f"{t_sort:.3g} ms, its (N, 8) inputs {t_sort_in:.3g} ms: permute the inputs once per grouping, as "
+        "the grouping does, not features. "
+        f"The run took {time.perf_counter() - t0:.0f} s; 1-minute load average "
+        f"{load_start:.1f} at its start, {os.getloadavg()[0]:.1f} at its end."
     )
     return note + "\n\n" + table
 
