@@ -61,9 +61,9 @@ def test_kernels_are_available_and_used(monkeypatch: pytest.MonkeyPatch) -> None
     calls: list[int] = []
     inner = nbp._amax
 
-    def counted(v: torch.Tensor, g: Groups) -> torch.Tensor:
+    def counted(v: torch.Tensor, g: Groups, wide: bool) -> torch.Tensor:
         calls.append(1)
-        return inner(v, g)
+        return inner(v, g, wide)
 
     monkeypatch.setattr(nbp, "_amax", counted)
     x, _, groups = draw(20, 4, 3, 0, False)

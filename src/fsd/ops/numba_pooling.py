@@ -1,27 +1,30 @@
 """Dynamic max pooling as numba CPU kernels: the CPU path of :func:`fsd.ops.scatter.scatter_amax` (and of
-:func:`fsd.ops.scatter.scatter_max`'s argmax).
+:func:`fsd.ops.scatter.scatter_max`).
 
 Optional: used on CPU float32 / float64 inputs when ``numba`` is importable (``pip install fsd[cpu-kernels]``)
-and not switched off by ``FSD_DISABLE_NUMBA=1``; otherwise the pure-torch paths of ``fsd.ops.scatter`` run,
-as the Triton kernel is optional on CUDA. One pass over the rows, in memory order, with the output rows hot
-in cache:
+and not switched off by ``FSD_DISABLE_NUMBA=1`` (or :func:`set_enabled`); otherwise the pure-torch paths of
+``fsd.ops.scatter`` run, as the Triton kernel is optional on CUDA. Forward only: ``scatter_amax`` keeps its
+own backward. One pass over the rows in memory order, the output rows hot in cache:
 
-- grouped rows (``Groups.sorted_rows``): group by group over its contiguous segment of rows, each output
-  row written once (empty groups written 0 there too);
-- shuffled rows: row by row in memory order, each row max-accumulated into the output row of its group
-  (the output, M x C, is initialised -inf for non-empty groups and 0 for empty ones first). Reading the
-  input sequentially is what makes this near the read-once bound; PyTorch's segment kernel reads it in
-  group order instead (2-4x slower on shuffled rows).
+- grouped rows (``Groups.sorted_rows``): group by group over its contiguous rows, each output row written
+  once (empty groups get 0);
+- shuffled rows: row by row in memory order, each row max-accumulated into its group's output row
+  (initialised -inf, 0 for empty groups). Reading the input sequentially keeps this near the read-once
+  bound; PyTorch's segment kernel reads it in group order instead (2-5x slower on shuffled rows).
 
-The max is ``np.maximum`` (NaN propagates, as in ``torch.amax``; numba vectorises it with AVX blends).
-Measured on the 2-core AMD EPYC of docs/benchmarks.md with 1 thread: the kernels run at about 1.3-1.4x
-``x.sum()`` on inputs past the caches and about 3x on cache-resident ones with C = 64 (the per-row loop
-overhead of a 64-float row), against 2.5-7x for PyTorch's segment kernel. ``parallel=False``: one thread
-is what runs here and what is benchmarked.
+NaN propagates as in ``torch.amax`` (a group with a NaN pools to NaN; its bit pattern may differ). The
+argmax of ``scatter_max`` is the lowest row attaining the maximum, -1 for empty groups and NaN maxima, as
+on the torch path.
 
-Compiled on first use per dtype (about a second each) and cached on disk (``cache=True``: next to this file,
-else numba's user-wide cache directory or ``NUMBA_CACHE_DIR``; without a usable cache directory the kernels
-are compiled in memory each process).
+Measured on the 2-core AMD EPYC of docs/benchmarks.md, 1 thread (``parallel=False``: what runs and is
+benchmarked here), the full call: 1.2-1.4x ``x.sum()`` on inputs past the caches, 1.4-2x on small ones,
+where a call's fixed cost (about 10 us of Python, output allocation and dispatch) is most of it; PyTorch's
+``scatter_reduce`` takes 1.3-5x as long.
+
+Compiled on first use (all dtypes at once, about 2 s per kernel) and cached on disk (``cache=True``: next
+to this file, else numba's user-wide cache directory or ``NUMBA_CACHE_DIR``; where no cache directory is
+writable the kernels are compiled in memory in each process). Importing numba takes about 2 s more:
+``fsd.ops.scatter`` imports this module on its first CPU pooling, not at ``import fsd``.
 """
 
 from __future__ import annotations
@@ -263,25 +266,24 @@ def _check(values: Tensor, groups: Groups, op: str) -> None:
         raise RuntimeError(f"{op}: numba is not installed (pip install numba)")
 
 
-def _amax(values: Tensor, groups: Groups) -> Tensor:
-    # values checked by the caller: (N, C) or (N,) float32 / float64 on CPU, N = len(ids). Every attribute
-    # read here costs 0.3-0.5 us, on calls of 15 us at the smallest sizes.
-    two_d = values.dim() == 2
-    v = values if two_d else values.unsqueeze(1)
+def _amax(values: Tensor, groups: Groups, wide: bool) -> Tensor:
+    # values checked by the caller: (N, C) or (N,) float32 / float64 (``wide``) on CPU, N = len(ids). Every
+    # tensor attribute read costs 0.3-0.5 us here, on calls of 15 us at the smallest sizes.
+    shape = values.shape
+    v = values if len(shape) == 2 else values.unsqueeze(1)
     if not v.is_contiguous():
         v = v.contiguous()
     n, c = v.shape
     m = groups.num_groups
     out = v.new_empty(m, c)  # no autograd here: new_empty never requires grad, data_ptr needs no detach
     index = _index(groups)
-    wide = v.dtype is torch.float64
     if groups.sorted_rows:
         err = _segment_amax(v.data_ptr(), n, c, index.offsets, m, out.data_ptr(), wide)
     else:
         err = _scatter_amax(v.data_ptr(), n, c, index.ids, index.counts, m, out.data_ptr(), wide)
     if err:
         raise ValueError(f"numba max pooling: group ids / offsets out of range for {m} groups and {n} rows")
-    return out if two_d else out.squeeze(1)
+    return out if len(shape) == 2 else out.squeeze(1)
 
 
 def _max_argmax(values: Tensor, groups: Groups) -> tuple[Tensor, Tensor]:
@@ -307,7 +309,7 @@ def numba_amax(values: Tensor, groups: Groups) -> Tensor:
     Equal to ``torch.zeros(M, C).scatter_reduce_(0, ids, values, "amax", include_self=False)``.
     """
     _check(values, groups, "numba_amax")
-    return _amax(values, groups)
+    return _amax(values, groups, values.dtype == torch.float64)
 
 
 def numba_max_argmax(values: Tensor, groups: Groups) -> tuple[Tensor, Tensor]:
@@ -333,10 +335,13 @@ def try_numba_amax(values: Tensor, groups: Groups) -> Tensor | None:
     compile or run error (an unsupported numba / numpy version) warns once and switches the kernels off for
     the process instead of stopping a training run; bad group ids stay a ValueError.
     """
-    if _disabled[0] or _failed or values.dtype not in _DTYPES or not values.is_cpu or numba is None:
+    if _disabled[0] or _failed or numba is None:
+        return None
+    dtype = values.dtype
+    if (dtype is not torch.float32 and dtype is not torch.float64) or not values.is_cpu:
         return None
     try:
-        return _amax(values, groups)
+        return _amax(values, groups, dtype is torch.float64)
     except ValueError:
         raise
     except Exception as err:  # noqa: BLE001 - numba's typing / lowering errors have no common base class
