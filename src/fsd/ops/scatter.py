@@ -11,6 +11,11 @@ A :class:`Groups` is computed once per grouping (sorted order, offsets, counts) 
 - sum / mean: ``embedding_bag(mode="sum")`` over the sorted order and the offsets: one fused gather + segment
   sum (FBGEMM on x86 CPUs, prefetching the shuffled rows), 2-4x faster than ``index_add_``.
 
+Optional kernels behind the same functions: on CUDA, max pooling runs a Triton kernel
+(``fsd.ops.triton_pooling``); on CPU (float32 / float64), numba kernels when numba is installed
+(``fsd.ops.numba_pooling``: one pass in memory order, 1.2-2x the read-once bound against 1.5-7x for the
+torch paths above; ``FSD_DISABLE_NUMBA=1`` switches them off).
+
 Broadcasting back is plain indexing: ``pooled[groups.ids]``. Validation on the pooling hot path is O(1)
 (types and shapes); the ids themselves are checked once, in :meth:`Groups.from_ids`.
 """
@@ -487,7 +492,7 @@ def _argmax_of(values: Tensor, pooled: Tensor, groups: Groups) -> Tensor:
 
 def _max_argmax_values(values: Tensor, groups: Groups) -> tuple[Tensor, Tensor]:
     """pooled and argmax of :func:`scatter_max` without autograd."""
-    both = _numba_kernels().try_numba_max_argmax(values, groups) if values.numel() else None
+    both = _numba_kernels().try_numba_max_argmax(values, groups) if values.numel() and values.is_cpu else None
     if both is not None:
         return both
     pooled = _amax_values(values, groups) if values.numel() else _zeros(values, groups.num_groups)
