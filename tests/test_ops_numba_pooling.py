@@ -194,6 +194,16 @@ def test_bad_input() -> None:
     )
     with pytest.raises(ValueError, match="out of range"):
         nbp.numba_amax(x, bad_offsets)
+    bad_sorted_ids = Groups(
+        ids=s.ids + 5, num_groups=3, order=s.order, offsets=s.offsets, counts=s.counts, sorted_rows=True
+    )
+    with pytest.raises(ValueError, match="out of range"):
+        nbp.numba_max_argmax(x, bad_sorted_ids)  # the segments are fine, the argmax pass reads the ids
+    short_counts = Groups(
+        ids=ids, num_groups=3, order=groups.order, offsets=groups.offsets, counts=s.counts[:2]
+    )
+    with pytest.raises(ValueError, match="counts"):
+        nbp.numba_amax(x, short_counts)
 
 
 def test_a_failing_kernel_warns_once_and_falls_back(monkeypatch: pytest.MonkeyPatch) -> None:

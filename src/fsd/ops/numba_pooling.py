@@ -69,21 +69,21 @@ def _jit_cached(fn: Any) -> Any:
         return numba.njit(**_OPTS)(fn)
 
 
-if numba is not None:
+if numba is not None:  # pragma: no cover - compiled by numba: coverage never sees these lines run
     # The entry points take raw addresses and sizes (Python ints) instead of numpy views of the tensors:
     # ``Tensor.numpy()`` and ``torch.from_numpy`` cost 2-3 us each here, a third of a 533 x 64 pooling.
     # The callers pass contiguous tensors that outlive the call and sizes checked against them, and the
     # kernels check the group ids / offsets they index with (bounds checks are off).
 
     @_intrinsic
-    def _ptr(typingctx: Any, addr: Any) -> Any:  # pragma: no cover - compiled by numba
+    def _ptr(typingctx: Any, addr: Any) -> Any:
         def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
             return builder.inttoptr(args[0], _cgutils.voidptr_t)
 
         return _types.voidptr(addr), codegen
 
     @_intrinsic
-    def _nanmax(typingctx: Any, acc: Any, v: Any) -> Any:  # pragma: no cover - compiled by numba
+    def _nanmax(typingctx: Any, acc: Any, v: Any) -> Any:
         """max(acc, v) of two floats of one type, NaN if either is NaN (as ``torch.amax``), in 3 vector ops:
         ``maxps(v, acc)`` (acc where unordered: a NaN acc stays) OR'ed with the all-ones mask of ``v != v``
         (a NaN v turns the result into a NaN, the all-ones bit pattern). ``np.maximum`` takes 6 (3 compares,
@@ -102,7 +102,7 @@ if numba is not None:
         return acc(acc, v), codegen
 
     @numba.njit(**_OPTS)
-    def _segment_body(x: Any, offsets: Any, out: Any) -> int:  # pragma: no cover - compiled by numba
+    def _segment_body(x: Any, offsets: Any, out: Any) -> int:
         # x (N, C) in group order, offsets (M + 1,) -> out (M, C); 0 for empty groups. 2-D indexing, no row
         # views (a view costs a reference-count update per row). Returns -1 on offsets that are not a
         # non-decreasing split of [0, N].
@@ -127,7 +127,7 @@ if numba is not None:
         return 0
 
     @numba.njit(**_OPTS)
-    def _scatter_body(x: Any, ids: Any, counts: Any, out: Any) -> int:  # pragma: no cover - numba
+    def _scatter_body(x: Any, ids: Any, counts: Any, out: Any) -> int:
         # x (N, C) in any order, ids (N,), counts (M,) -> out (M, C); 0 for empty groups. Rows in memory
         # order, each max-accumulated into its group's row. Returns -1 on an id outside [0, M).
         m, c = out.shape
@@ -144,9 +144,10 @@ if numba is not None:
         return 0
 
     @numba.njit(**_OPTS)
-    def _argmax_body(x: Any, ids: Any, out: Any, arg: Any, none: Any) -> int:  # pragma: no cover - numba
+    def _argmax_body(x: Any, ids: Any, out: Any, arg: Any, none: Any) -> int:
         # x (N, C), ids (N,), out (M, C) the group maxima -> arg (M, C) int64: the lowest row attaining the
-        # maximum, -1 for empty groups and NaN maxima (NaN equals nothing). Branch-free in the inner loop:
+        # maximum, -1 for empty groups and NaN maxima (NaN equals nothing); -1 returned on an id outside
+        # [0, M). Branch-free in the inner loop:
         # the running minimum of ``i`` over the hits, in int32 lanes as wide as float32's (N < 2**31).
         # ``none`` (2**31 - 1, the value of a miss) comes from Python: as a constant LLVM proves that a miss
         # leaves the minimum as it is and turns the update into a masked store, 2.5x slower.
@@ -154,6 +155,8 @@ if numba is not None:
         first = np.full((m, c), none, np.int32)
         for i in range(x.shape[0]):
             g = ids[i]
+            if g < 0 or g >= m:
+                return -1
             row = np.int32(i)
             for j in range(c):
                 hit = x[i, j] == out[g, j]
@@ -166,7 +169,7 @@ if numba is not None:
     # One compiled entry point per kernel for both dtypes (``wide``: float64): the addresses carry no type.
     @_jit_cached
     def _segment_amax(xp: int, n: int, c: int, offp: int, m: int, outp: int, wide: bool) -> int:
-        off = numba.carray(_ptr(offp), (m + 1,), np.int64)  # pragma: no cover - compiled by numba
+        off = numba.carray(_ptr(offp), (m + 1,), np.int64)
         if wide:
             x64 = numba.carray(_ptr(xp), (n, c), np.float64)
             return _segment_body(x64, off, numba.carray(_ptr(outp), (m, c), np.float64))
@@ -175,7 +178,7 @@ if numba is not None:
 
     @_jit_cached
     def _scatter_amax(xp: int, n: int, c: int, idp: int, cntp: int, m: int, outp: int, wide: bool) -> int:
-        ids = numba.carray(_ptr(idp), (n,), np.int64)  # pragma: no cover - compiled by numba
+        ids = numba.carray(_ptr(idp), (n,), np.int64)
         cnt = numba.carray(_ptr(cntp), (m,), np.int64)
         if wide:
             x64 = numba.carray(_ptr(xp), (n, c), np.float64)
@@ -197,7 +200,7 @@ if numba is not None:
         wide: bool,
         grouped: bool,
         none: int,
-    ) -> int:  # pragma: no cover - compiled by numba
+    ) -> int:
         # The max as in the two kernels above (``grouped``: by segments), then the argmax pass.
         ids = numba.carray(_ptr(idp), (n,), np.int64)
         cnt = numba.carray(_ptr(cntp), (m,), np.int64)
@@ -247,6 +250,15 @@ def _index(groups: Groups) -> _Index:
     index = groups._cache.get("numba_index")
     if not isinstance(index, _Index):
         t = (groups.offsets.contiguous(), groups.ids.contiguous(), groups.counts.contiguous())
+        n, m = groups.ids.shape[0], groups.num_groups
+        # Once per Groups: the kernels read these through raw addresses with the sizes below.
+        if any(x.dtype != torch.int64 or x.device.type != "cpu" for x in t) or (
+            t[0].shape != (m + 1,) or t[1].shape != (n,) or t[2].shape != (m,)
+        ):
+            raise ValueError(
+                f"numba max pooling: groups need int64 CPU offsets ({m + 1},), ids ({n},), counts ({m},), "
+                f"got {[(tuple(x.shape), x.dtype) for x in t]}"
+            )
         index = groups._cache["numba_index"] = _Index(t, t[0].data_ptr(), t[1].data_ptr(), t[2].data_ptr())
     return index
 
