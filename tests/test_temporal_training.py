@@ -219,3 +219,40 @@ def test_train_seed_insertion_adds_false_seeds(tiny_logs: Path, tmp_path: Path) 
     assert noisy.num_points > plain.num_points
     with pytest.raises(ValueError, match="train_seed_insert_fraction"):
         StreamConfig(train_seed_insert_fraction=-0.1)
+
+
+def test_multi_sweep_copy_paste_cuts_objects_from_multi_sweep_inputs(tiny_logs: Path, tmp_path: Path) -> None:
+    """FSD++ and concat samples paste objects cut from those inputs: each brings its points of several sweeps,
+    with the time offsets the input builder gave them; ``copy_paste.multi_sweep = false`` pastes nothing."""
+    from fsd.data.transforms import points_in_boxes
+    from fsd.engine.config import load_run_config
+    from fsd.engine.data import open_split, train_dataset
+
+    preds = _offline_predictions_from_gt(tiny_logs, tmp_path / "offline.feather")
+    common = [
+        f"data.root={tiny_logs}",
+        "model.point_channels=[x, y, z, intensity, time]",
+        "temporal.stream.base_frames=2",
+        "temporal.stream.skeleton_frames=2",
+        f"temporal.offline_predictions={preds}",
+        "temporal.concat_frames=3",
+    ]
+    for kind in ("fsdpp", "concat"):
+        cfg = load_run_config("small", [*common, f"temporal.input={kind}"])
+        ds = train_dataset(cfg, open_split(tiny_logs, "train"))
+        assert ds.database is not None and ds.database.channels[-1] == "time"
+        stored = [s for pool in ds.database.samples.values() for s in pool]
+        # Objects of the later sweeps hold points of more than one sweep.
+        assert max(len(np.unique(s.points[:, -1])) for s in stored) > 1
+        pasted = 0
+        for i in range(len(ds)):
+            frame = ds[i]
+            is_pasted = np.char.startswith(frame.track_ids.astype(str), "paste:")
+            pasted += int(is_pasted.sum())
+            inside = points_in_boxes(frame.xyz, frame.boxes.tensor[is_pasted])
+            assert (inside.sum(0) >= cfg.data.copy_paste.min_points).all()
+        assert pasted > 0
+        off = load_run_config(
+            "small", [*common, f"temporal.input={kind}", "data.copy_paste.multi_sweep=false"]
+        )
+        assert train_dataset(off, open_split(tiny_logs, "train")).database is None

@@ -10,7 +10,7 @@ The trainer switches the augmentation off for the last epoch.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -27,9 +27,9 @@ class CopyPasteConfig:
     """sample_counts: model class -> objects to paste per sweep (authors: Vehicle 5, Pedestrian 5, Cyclist 3).
 
     min_points: objects with fewer LiDAR points are not stored in the database.
-    multi_sweep: paste into multi-sweep inputs (FSD++, FSD_Nf) too, as static objects first seen a random
-                 number of sweeps ago (:mod:`fsd.temporal.paste`; not in the paper or the release). False:
-                 those inputs train without copy-paste.
+    multi_sweep: multi-sweep inputs (FSD++, FSD_Nf) paste too, objects cut from those inputs themselves (all
+                 their points, each with its time offset; not in the paper or the release). False: those
+                 inputs train without copy-paste.
     """
 
     enabled: bool = True
@@ -85,11 +85,6 @@ class GTSample:
     box: NDArray[np.float64]
     points: NDArray[np.float32]
     difficulty: int = 0
-
-
-ObjectPoints = Callable[[Frame, Sequence[GTSample], np.random.Generator], list[NDArray[np.float32]]]
-"""(frame, accepted objects, rng) -> the points each object adds to the frame, in the frame's channels (the
-multi-sweep inputs' :class:`fsd.temporal.paste.MultiSweepPaste`)."""
 
 
 class GTDatabase:
@@ -151,22 +146,15 @@ class GTDatabase:
         )
         return db
 
-    def paste(
-        self,
-        frame: Frame,
-        sample_counts: dict[str, int],
-        rng: np.random.Generator,
-        object_points: ObjectPoints | None = None,
-    ) -> Frame:
+    def paste(self, frame: Frame, sample_counts: dict[str, int], rng: np.random.Generator) -> Frame:
         """Paste up to ``sample_counts[c]`` objects of each class ``c`` into ``frame``.
 
         Candidates colliding (BEV) with the sweep's GT boxes or with an already accepted candidate are
         dropped.
         Scene points inside accepted boxes are removed. ``point_labels`` is cleared (pasted points have none);
-        pasted boxes get track ids ``"paste:<k>"``. ``object_points`` turns the accepted objects into the
-        points they add (default: their stored points, which must have the frame's channels).
+        pasted boxes get track ids ``"paste:<k>"``.
         """
-        if object_points is None and frame.channels != self.channels and any(self.samples.values()):
+        if frame.channels != self.channels and any(self.samples.values()):
             raise ValueError(
                 f"copy-paste: frame channels {frame.channels} != database channels {self.channels}"
             )
@@ -195,13 +183,14 @@ class GTDatabase:
         boxes = cand[accepted]
         keep = ~points_in_boxes(frame.xyz, boxes).any(axis=1)
         pasted = [chosen[i] for i in accepted]
-        added = [s.points for s in pasted] if object_points is None else object_points(frame, pasted, rng)
-        points = np.concatenate([frame.points[keep], *added], axis=0)
+        points = np.concatenate([frame.points[keep], *[s.points for s in pasted]], axis=0)
         names = np.concatenate([frame.class_names, np.array([s.dataset_class for s in pasted], dtype=str)])
         tracks = np.concatenate(
             [frame.track_ids, np.array([f"paste:{k}" for k in range(len(pasted))], dtype=str)]
         )
-        counts = np.concatenate([frame.num_interior_pts, np.array([len(p) for p in added], dtype=np.int64)])
+        counts = np.concatenate(
+            [frame.num_interior_pts, np.array([len(s.points) for s in pasted], dtype=np.int64)]
+        )
         difficulty = None
         if frame.difficulty is not None:
             difficulty = np.concatenate(

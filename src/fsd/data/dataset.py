@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from fsd.data.copy_paste import CopyPasteConfig, GTDatabase, ObjectPoints
+from fsd.data.copy_paste import CopyPasteConfig, GTDatabase
 from fsd.data.transforms import AugmentConfig, augment, range_crop
 from fsd.structures import Frame, PointBatch, Sequence
 
@@ -105,8 +105,6 @@ class DetectionDataset(torch.utils.data.Dataset[Frame]):
     ``cache=True`` keeps every raw frame in memory after its first read.
     Training order per sample: copy-paste (if a database is given and it is not the last epoch), global
     augmentation, range crop, unmapped boxes dropped. Evaluation: range crop and unmapped boxes dropped only.
-    ``paste_points``: how pasted objects appear in multi-sweep samples (``GTDatabase.paste``'s
-    ``object_points``; None: their stored points).
     """
 
     def __init__(
@@ -120,7 +118,6 @@ class DetectionDataset(torch.utils.data.Dataset[Frame]):
         seed: int = 0,
         frame_stride: int = 1,
         cache: bool = False,
-        paste_points: ObjectPoints | None = None,
     ) -> None:
         if frame_stride < 1:
             raise ValueError(f"frame_stride must be >= 1, got {frame_stride}")
@@ -130,7 +127,6 @@ class DetectionDataset(torch.utils.data.Dataset[Frame]):
         self.augment_config = augment_config
         self.database = database
         self.copy_paste = copy_paste
-        self.paste_points = paste_points
         self.seed = seed
         self.index = [
             (s, f) for s, seq in enumerate(self.sequences) for f in range(0, len(seq), frame_stride)
@@ -172,10 +168,7 @@ class DetectionDataset(torch.utils.data.Dataset[Frame]):
         rng = np.random.default_rng([self.seed, self.epoch, i])
         if self.paste_enabled and self.database is not None and self.copy_paste is not None:
             frame = self.database.paste(
-                keep_mapped_boxes(frame, self.class_map),
-                self.copy_paste.sample_counts,
-                rng,
-                self.paste_points,
+                keep_mapped_boxes(frame, self.class_map), self.copy_paste.sample_counts, rng
             )
         if self.augment_config is not None:
             frame = augment(frame, self.augment_config, rng)

@@ -6,7 +6,6 @@ import logging
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Literal
 
 from fsd.data.copy_paste import GTDatabase
 from fsd.data.dataset import ClassMap, DetectionDataset
@@ -56,26 +55,26 @@ def model_input_sequences(cfg: RunConfig, sequences: list[Sequence]) -> list[Seq
 
 
 def train_dataset(cfg: RunConfig, sequences: list[Sequence]) -> DetectionDataset:
-    """Augmented training samples; the copy-paste database is built here from these same sweeps.
+    """Augmented training samples; the copy-paste database is built here from these same samples.
 
-    Multi-sweep inputs (FSD++, concat) paste the single-sweep objects as :mod:`fsd.temporal.paste` places
-    them (static objects, first seen a random number of sweeps ago), or not at all with
-    ``data.copy_paste.multi_sweep = false``.
+    Multi-sweep inputs (FSD++, concat) cut the database's objects from those inputs, so that a pasted object
+    brings every sweep's points with their time offsets: for FSD++ its residual points and the skeleton
+    points of the sweeps where the offline predictions found it, as the input builder left them. Or they
+    train without copy-paste, with ``data.copy_paste.multi_sweep = false``.
     """
     cmap = class_map(cfg)
+    if cfg.temporal.input != "single":
+        sequences = model_input_sequences(cfg, sequences)
+        if not cfg.data.copy_paste.multi_sweep:
+            cfg = replace(cfg, data=replace(cfg.data, copy_paste=replace(cfg.data.copy_paste, enabled=False)))
+    # With data.cache the samples read for the database stay in memory for training.
+    base = DetectionDataset(
+        sequences, cmap, cfg.data.point_range, frame_stride=cfg.data.frame_stride, cache=cfg.data.cache
+    )
     cp = cfg.data.copy_paste
-    multi_sweep = cfg.temporal.input != "single"
-    if multi_sweep and not cp.multi_sweep:
-        cp = replace(cp, enabled=False)
     database = None
-    base = None
     if cp.enabled and any(n > 0 for n in cp.sample_counts.values()):
         t0 = time.monotonic()
-        # From the raw sweeps (one sweep's points per object), whatever the model's input. With data.cache
-        # the raw sweeps read here stay in memory for training (single-sweep inputs).
-        base = DetectionDataset(
-            sequences, cmap, cfg.data.point_range, frame_stride=cfg.data.frame_stride, cache=cfg.data.cache
-        )
         database = GTDatabase.build(
             (base.raw_frame(i) for i in range(len(base))), cmap.model_class, cp.min_points
         )
@@ -85,18 +84,6 @@ def train_dataset(cfg: RunConfig, sequences: list[Sequence]) -> DetectionDataset
             time.monotonic() - t0,
             database.counts(),
         )
-    paste_points = None
-    if multi_sweep:
-        if database is not None:
-            from fsd.temporal.paste import MultiSweepPaste
-
-            t = cfg.temporal
-            kind: Literal["fsdpp", "concat"] = "fsdpp" if t.input == "fsdpp" else "concat"
-            raw = tuple(c for c in cfg.model.point_channels if c != "time")
-            paste_points = MultiSweepPaste(
-                kind, replace(t.stream, point_channels=raw), t.concat_frames, database.channels
-            )
-        sequences = model_input_sequences(cfg, sequences)
     ds = DetectionDataset(
         sequences,
         cmap,
@@ -107,10 +94,8 @@ def train_dataset(cfg: RunConfig, sequences: list[Sequence]) -> DetectionDataset
         seed=cfg.train.seed,
         frame_stride=cfg.data.frame_stride,
         cache=cfg.data.cache,
-        paste_points=paste_points,
     )
-    if base is not None and not multi_sweep:
-        ds.share_cache(base)
+    ds.share_cache(base)
     return ds
 
 
