@@ -227,7 +227,8 @@ def test_environment_switch() -> None:
         "from fsd.ops import numba_pooling as nbp\n"
         "from fsd.ops.scatter import Groups, scatter_amax\n"
         "g = Groups.from_ids(torch.tensor([0, 1, 1]), 2)\n"
-        "assert not nbp.available()\n"
+        "assert not nbp.available() and nbp.numba is None\n"
+        "import sys; assert 'numba' not in sys.modules\n"
         "print(scatter_amax(torch.tensor([[1.0], [2.0], [3.0]]), g).flatten().tolist())\n"
     )
     env = {**os.environ, "FSD_DISABLE_NUMBA": "1"}

@@ -41,20 +41,28 @@ from torch import Tensor
 if TYPE_CHECKING:
     from fsd.ops.scatter import Groups
 
-# Optional (pip install numba); imported as Any: the kernels are typed by numba, not by mypy.
-numba: Any
-np: Any
-try:
-    numba = importlib.import_module("numba")
-    np = importlib.import_module("numpy")
-    _cgutils: Any = importlib.import_module("numba.core.cgutils")
-    _types: Any = importlib.import_module("numba.core.types")
-    _intrinsic: Any = importlib.import_module("numba.extending").intrinsic
-    _ir: Any = importlib.import_module("llvmlite.ir")
-except ImportError:  # pragma: no cover - depends on the installation
-    numba = None
-
 _disabled = [os.environ.get("FSD_DISABLE_NUMBA", "") == "1"]
+
+# Optional (pip install numba); imported as Any: the kernels are typed by numba, not by mypy. Not imported at
+# all under FSD_DISABLE_NUMBA=1 (then set_enabled(True) has nothing to switch on), and a broken installation
+# (numba's import can fail with other errors than ImportError, e.g. a numpy it does not support) only warns:
+# an optional kernel must not stop the torch path.
+numba: Any = None
+np: Any
+if not _disabled[0]:
+    try:
+        numba = importlib.import_module("numba")
+        np = importlib.import_module("numpy")
+        _cgutils: Any = importlib.import_module("numba.core.cgutils")
+        _types: Any = importlib.import_module("numba.core.types")
+        _intrinsic: Any = importlib.import_module("numba.extending").intrinsic
+        _ir: Any = importlib.import_module("llvmlite.ir")
+    except ImportError:  # pragma: no cover - depends on the installation
+        numba = None
+    except Exception as err:  # noqa: BLE001  # pragma: no cover - a broken installation
+        numba = None
+        warnings.warn(f"numba failed to import ({err!r}); max pooling uses the torch path", stacklevel=2)
+
 _failed: list[str] = []  # the first kernel error: the kernels are then not tried again in this process
 _DTYPES = (torch.float32, torch.float64)
 _ARGMAX_MAX_ROWS = 2**31 - 1  # the argmax pass counts rows in int32
@@ -225,7 +233,8 @@ def available() -> bool:
 
 
 def set_enabled(enabled: bool) -> None:
-    """Switch the kernels on or off for this process (the benchmarks time both paths side by side)."""
+    """Switch the kernels on or off for this process (the benchmarks time both paths side by side). Under
+    ``FSD_DISABLE_NUMBA=1`` numba is never imported and this cannot switch them on."""
     _disabled[0] = not enabled
 
 
