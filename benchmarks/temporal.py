@@ -170,7 +170,7 @@ def _train_one(overrides: list[str], out: Path, init: Path | None) -> None:
     train(cfg, model, dataset, out)
 
 
-MODELS = ("fsdpp", "fsdpp_init", "fsdpp_init_false_seeds", "fsd6f")
+MODELS = ("fsdpp", "fsdpp_init", "fsdpp_init_false_seeds", "fsdpp_init_false_seeds_paste", "fsd6f")
 FALSE_SEEDS = 0.5  # temporal.stream.train_seed_insert_fraction of "fsdpp_init_false_seeds"
 
 
@@ -229,6 +229,11 @@ def _train_models(
     runs["fsdpp_init_false_seeds"] = [
         *runs["fsdpp"],
         f"temporal.stream.train_seed_insert_fraction={FALSE_SEEDS}",
+    ]
+    # ... and with copy-paste of objects cut from the FSD++ inputs (`data.copy_paste.multi_sweep`).
+    runs["fsdpp_init_false_seeds_paste"] = [
+        *runs["fsdpp_init_false_seeds"],
+        "data.copy_paste.multi_sweep=true",
     ]
     common = [f"data.root={data}", *sets]
     for name in models:
@@ -293,6 +298,7 @@ LABELS = {
     "fsdpp": "FSD++ from scratch",
     "fsdpp_init": "FSD++ init from FSD",
     "fsdpp_init_false_seeds": f"FSD++ init from FSD, {FALSE_SEEDS:g} false training seeds",
+    "fsdpp_init_false_seeds_paste": f"FSD++ init from FSD, {FALSE_SEEDS:g} false training seeds, copy-paste",
 }
 
 
@@ -559,6 +565,13 @@ def models_part(
             "per offline seed in training (`temporal.stream.train_seed_insert_fraction`) "
             f"({minutes['fsdpp_init_false_seeds']:.1f} min)"
         )
+    if "fsdpp_init_false_seeds_paste" in models:
+        budgets.append(
+            "FSD++ init from FSD with false training seeds and copy-paste: the same, plus the demo's "
+            "copy-paste (3 vehicles, 3 pedestrians, 2 cyclists per sample) of objects cut from the FSD++ "
+            "training inputs, with every sweep's points and time offsets (`data.copy_paste.multi_sweep`) "
+            f"({minutes['fsdpp_init_false_seeds_paste']:.1f} min)"
+        )
     if "fsd6f" in models:
         budgets.append(
             f"FSD_6f {steps_6f} steps ({minutes['fsd6f']:.1f} min"
@@ -576,10 +589,9 @@ def models_part(
             f"FSD is `{demo_cmd}` (16 synthetic logs x 10 sweeps, 40 m range,",
             f"copy-paste on); FSD++ (max age {sc.max_age}, trained on offline predictions of that FSD on the",
             "training split) and FSD_6f (6 sweeps concatenated) train on the same sweeps with the demo's",
-            "settings, copy-paste included: 3 vehicles, 3 pedestrians and 2 cyclists per sample, for the",
-            "multi-sweep inputs objects cut from those inputs, with every sweep's points and time offsets",
-            "(`data.copy_paste.multi_sweep`; before it, they trained without copy-paste). 'Init from FSD'",
-            "copies the FSD's weights",
+            "settings and copy-paste off (`data.copy_paste.multi_sweep` false, the default; the FSD's",
+            "samples get 3 vehicles, 3 pedestrians and 2 cyclists pasted, theirs none unless the row says",
+            "copy-paste). 'Init from FSD' copies the FSD's weights",
             "into FSD++ (the time channel's input columns zero:",
             "`fsd.temporal.training.init_from_single_frame`;",
             f"not in the paper). Evaluation: {len(val)} held-out logs, {sum(eval_lens)} sweeps in all (seed",

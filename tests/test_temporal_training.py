@@ -223,7 +223,7 @@ def test_train_seed_insertion_adds_false_seeds(tiny_logs: Path, tmp_path: Path) 
 
 def test_multi_sweep_copy_paste_cuts_objects_from_multi_sweep_inputs(tiny_logs: Path, tmp_path: Path) -> None:
     """FSD++ and concat samples paste objects cut from those inputs: each brings its points of several sweeps,
-    with the time offsets the input builder gave them; ``copy_paste.multi_sweep = false`` pastes nothing."""
+    with the time offsets the input builder gave them, with ``copy_paste.multi_sweep``; by default nothing."""
     from fsd.data.transforms import points_in_boxes
     from fsd.engine.config import load_run_config
     from fsd.engine.data import open_split, train_dataset
@@ -237,8 +237,9 @@ def test_multi_sweep_copy_paste_cuts_objects_from_multi_sweep_inputs(tiny_logs: 
         f"temporal.offline_predictions={preds}",
         "temporal.concat_frames=3",
     ]
+    on = ["data.copy_paste.multi_sweep=true"]
     for kind in ("fsdpp", "concat"):
-        cfg = load_run_config("small", [*common, f"temporal.input={kind}"])
+        cfg = load_run_config("small", [*common, *on, f"temporal.input={kind}"])
         ds = train_dataset(cfg, open_split(tiny_logs, "train"))
         assert ds.database is not None and ds.database.channels[-1] == "time"
         stored = [s for pool in ds.database.samples.values() for s in pool]
@@ -252,7 +253,5 @@ def test_multi_sweep_copy_paste_cuts_objects_from_multi_sweep_inputs(tiny_logs: 
             inside = points_in_boxes(frame.xyz, frame.boxes.tensor[is_pasted])
             assert (inside.sum(0) >= cfg.data.copy_paste.min_points).all()
         assert pasted > 0
-        off = load_run_config(
-            "small", [*common, f"temporal.input={kind}", "data.copy_paste.multi_sweep=false"]
-        )
+        off = load_run_config("small", [*common, f"temporal.input={kind}"])
         assert train_dataset(off, open_split(tiny_logs, "train")).database is None

@@ -28,14 +28,14 @@ class CopyPasteConfig:
 
     min_points: objects with fewer LiDAR points are not stored in the database.
     multi_sweep: multi-sweep inputs (FSD++, FSD_Nf) paste too, objects cut from those inputs themselves (all
-                 their points, each with its time offset; not in the paper or the release). False: those
-                 inputs train without copy-paste.
+                 their points, each with its time offset; not in the paper or the release). Off by default:
+                 those inputs train without copy-paste (benchmarks/temporal.py measured no gain for FSD++).
     """
 
     enabled: bool = True
     sample_counts: dict[str, int] = field(default_factory=dict)
     min_points: int = 5
-    multi_sweep: bool = True
+    multi_sweep: bool = False
 
     def __post_init__(self) -> None:
         if self.min_points < 1:

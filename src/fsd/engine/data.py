@@ -59,8 +59,8 @@ def train_dataset(cfg: RunConfig, sequences: list[Sequence]) -> DetectionDataset
 
     Multi-sweep inputs (FSD++, concat) cut the database's objects from those inputs, so that a pasted object
     brings every sweep's points with their time offsets: for FSD++ its residual points and the skeleton
-    points of the sweeps where the offline predictions found it, as the input builder left them. Or they
-    train without copy-paste, with ``data.copy_paste.multi_sweep = false``.
+    points of the sweeps where the offline predictions found it, as the input builder left them; only with
+    ``data.copy_paste.multi_sweep = true`` (default: they train without copy-paste).
     """
     cmap = class_map(cfg)
     if cfg.temporal.input != "single":
