@@ -125,7 +125,7 @@ def _pool_case(x: torch.Tensor, ids: torch.Tensor, repeat: int) -> dict[str, tup
 
 def _path(groups: Groups, x: torch.Tensor) -> str:
     """Which kernel scatter_amax takes for these groups and values (see fsd.ops.scatter)."""
-    if numba_pooling.use_for(x):
+    if numba_pooling.use_for(x, groups):
         return "numba segments" if groups.sorted_rows else "numba row scatter"
     return _torch_kernel(groups, x.shape[1])
 

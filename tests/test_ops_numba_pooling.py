@@ -274,3 +274,31 @@ def test_torch_path_still_matches_with_numba_installed(sort: bool, torch_path: N
     pooled, arg = scatter_max(x, groups)
     np.testing.assert_array_equal(pooled.numpy(), want)
     np.testing.assert_array_equal(arg.numpy(), want_arg)
+
+
+def test_large_grouped_rows_take_the_threaded_torch_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    """With several torch threads, PyTorch's parallel kernels are faster on large grouped rows."""
+    calls: list[int] = []
+    inner = nbp._amax
+
+    def counted(v: torch.Tensor, g: Groups, wide: bool) -> torch.Tensor:
+        calls.append(1)
+        return inner(v, g, wide)
+
+    monkeypatch.setattr(nbp, "_amax", counted)
+    monkeypatch.setattr(nbp, "_GROUPED_THREADED_TORCH_FROM", 1000)
+    x, ids, groups = draw(200, 7, 8, 3, True)  # 1600 elements, grouped
+    _, _, shuffled = draw(200, 7, 8, 3, False)
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        assert not nbp.use_for(x, groups) and nbp.use_for(x, shuffled)
+        want, _ = reference(x.numpy(), ids.numpy(), 7)
+        np.testing.assert_array_equal(scatter_amax(x, groups).numpy(), want)
+        assert calls == []
+        torch.set_num_threads(1)
+        assert nbp.use_for(x, groups)
+        np.testing.assert_array_equal(scatter_amax(x, groups).numpy(), want)
+        assert calls == [1]
+    finally:
+        torch.set_num_threads(threads)

@@ -238,10 +238,26 @@ def set_enabled(enabled: bool) -> None:
     _disabled[0] = not enabled
 
 
-def use_for(values: Tensor) -> bool:
-    """Whether ``fsd.ops.scatter`` pools ``values`` with the kernels: float32 / float64 on CPU, numba
-    available."""
-    return values.is_cpu and values.dtype in _DTYPES and available()
+# The kernels run on one thread. With more torch threads, PyTorch's parallel sorted-segment kernels beat
+# them on grouped rows from about 3M elements (2 threads, measured: 1.0x at 3.7M, 1.2-1.5x at 15-36M elements;
+# 0.75x at 0.36M); on shuffled rows the kernels stay ahead (0.35-0.95x). Grouped rows from this many
+# elements then take the torch path when torch has several threads.
+_GROUPED_THREADED_TORCH_FROM = 1 << 21
+
+
+def use_for(values: Tensor, groups: Groups | None = None) -> bool:
+    """Whether ``fsd.ops.scatter``'s max pooling of ``values`` (over ``groups``, when given) runs the
+    kernels: float32 / float64 on CPU, numba available, and not large grouped rows with several torch
+    threads."""
+    if not (values.is_cpu and values.dtype in _DTYPES and available()):
+        return False
+    return groups is None or not _threaded_torch_is_faster(values, groups)
+
+
+def _threaded_torch_is_faster(values: Tensor, groups: Groups) -> bool:
+    return (
+        groups.sorted_rows and values.numel() >= _GROUPED_THREADED_TORCH_FROM and torch.get_num_threads() > 1
+    )
 
 
 @dataclass(frozen=True)
@@ -360,6 +376,8 @@ def try_numba_amax(values: Tensor, groups: Groups) -> Tensor | None:
         return None
     dtype = values.dtype
     if (dtype is not torch.float32 and dtype is not torch.float64) or not values.is_cpu:
+        return None
+    if _threaded_torch_is_faster(values, groups):
         return None
     try:
         return _amax(values, groups, dtype is torch.float64)
