@@ -55,9 +55,9 @@ def draw(n: int, m: int, c: int, seed: int, sort: bool, dtype: torch.dtype = tor
     return x, ids, Groups.from_ids(ids, m)
 
 
-def test_kernels_are_available_and_used(monkeypatch: pytest.MonkeyPatch) -> None:
-    assert nbp.available() and nbp.use_for(torch.zeros(2, 2))
-    assert not nbp.use_for(torch.zeros(2, 2, dtype=torch.float16))
+@pytest.fixture
+def kernel_calls(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """A list that gets one entry per call of the numba max-pooling kernel."""
     calls: list[int] = []
     inner = nbp._amax
 
@@ -66,6 +66,13 @@ def test_kernels_are_available_and_used(monkeypatch: pytest.MonkeyPatch) -> None
         return inner(v, g, wide)
 
     monkeypatch.setattr(nbp, "_amax", counted)
+    return calls
+
+
+def test_kernels_are_available_and_used(kernel_calls: list[int]) -> None:
+    assert nbp.available() and nbp.use_for(torch.zeros(2, 2))
+    assert not nbp.use_for(torch.zeros(2, 2, dtype=torch.float16))
+    calls = kernel_calls
     x, _, groups = draw(20, 4, 3, 0, False)
     scatter_amax(x, groups)
     assert calls == [1]
@@ -276,16 +283,11 @@ def test_torch_path_still_matches_with_numba_installed(sort: bool, torch_path: N
     np.testing.assert_array_equal(arg.numpy(), want_arg)
 
 
-def test_large_grouped_rows_take_the_threaded_torch_path(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_large_grouped_rows_take_the_threaded_torch_path(
+    monkeypatch: pytest.MonkeyPatch, kernel_calls: list[int]
+) -> None:
     """With several torch threads, PyTorch's parallel kernels are faster on large grouped rows."""
-    calls: list[int] = []
-    inner = nbp._amax
-
-    def counted(v: torch.Tensor, g: Groups, wide: bool) -> torch.Tensor:
-        calls.append(1)
-        return inner(v, g, wide)
-
-    monkeypatch.setattr(nbp, "_amax", counted)
+    calls = kernel_calls
     monkeypatch.setattr(nbp, "_GROUPED_THREADED_TORCH_FROM", 1000)
     x, ids, groups = draw(200, 7, 8, 3, True)  # 1600 elements, grouped
     _, _, shuffled = draw(200, 7, 8, 3, False)
