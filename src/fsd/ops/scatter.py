@@ -22,6 +22,7 @@ Broadcasting back is plain indexing: ``pooled[groups.ids]``. Validation on the p
 
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import dataclass, field
 from types import ModuleType
@@ -34,17 +35,15 @@ from torch import Tensor
 # triton's interpreter (its tests; fsd.ops.triton_pooling). Read once: the pooling hot path checks it.
 TRITON_ON_CPU = os.environ.get("FSD_TRITON_ON_CPU", "") == "1"
 
-# The optional numba CPU kernels of max pooling (fsd.ops.numba_pooling; FSD_DISABLE_NUMBA=1 switches them
-# off), imported on the first CPU pooling: importing numba takes about 2 s, which `import fsd` should not pay.
-_numba: list[ModuleType] = []
 
-
+@functools.cache
 def _numba_kernels() -> ModuleType:
-    if not _numba:
-        from fsd.ops import numba_pooling
+    """The optional numba CPU kernels of max pooling (fsd.ops.numba_pooling; FSD_DISABLE_NUMBA=1 switches them
+    off), imported on the first CPU pooling: importing numba takes about 2 s, which `import fsd` should not
+    pay."""
+    from fsd.ops import numba_pooling
 
-        _numba.append(numba_pooling)
-    return _numba[0]
+    return numba_pooling
 
 
 @dataclass(frozen=True)
@@ -319,7 +318,7 @@ def _amax_values(values: Tensor, groups: Groups) -> Tensor:
         if pooled is not None:
             return pooled
     else:
-        pooled = (_numba[0] if _numba else _numba_kernels()).try_numba_amax(values, groups)
+        pooled = _numba_kernels().try_numba_amax(values, groups)
         if pooled is not None:
             return pooled
     shape = values.shape
