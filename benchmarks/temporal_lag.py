@@ -46,6 +46,7 @@ def lag_table(workdir: Path, model: str) -> str:
     for seq in open_split(workdir / "fsd/data", "val"):
         stream = Stream(fsdpp, fsd, pck.temporal.stream)
         previous: dict[str, np.ndarray] = {}
+        previous_ns = 0
         for i in range(len(seq)):
             frame = seq[i]
             out = stream.step(frame)
@@ -53,13 +54,14 @@ def lag_table(workdir: Path, model: str) -> str:
             boxes = frame.boxes.tensor
             city = boxes[:, :3] @ frame.city_T_ego[:3, :3].T + frame.city_T_ego[:3, 3]
             tracks = frame.track_ids.astype(str)
+            dt = (frame.timestamp_ns - previous_ns) * 1e-9
             speed = np.array(
                 [
-                    np.hypot(*(city[j, :2] - previous[t][:2])) / 0.1 if t in previous else np.nan
+                    np.hypot(*(city[j, :2] - previous[t][:2])) / dt if t in previous else np.nan
                     for j, t in enumerate(tracks)
                 ]
             )
-            previous = {t: city[j] for j, t in enumerate(tracks)}
+            previous, previous_ns = {t: city[j] for j, t in enumerate(tracks)}, frame.timestamp_ns
             if i < STEADY_FROM:
                 continue
             cols = [frame.channels.index(c) for c in channels]
