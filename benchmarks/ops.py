@@ -125,9 +125,8 @@ def _pool_case(x: torch.Tensor, ids: torch.Tensor, repeat: int) -> dict[str, tup
 
 def _path(groups: Groups, x: torch.Tensor) -> str:
     """Which kernel scatter_amax takes for these groups and values (see fsd.ops.scatter)."""
-    if numba_pooling.use_for(x, groups):
-        return "numba segments" if groups.sorted_rows else "numba row scatter"
-    return _torch_kernel(groups, x.shape[1])
+    kernel = numba_pooling.kernel_for(x, groups)
+    return f"numba {kernel}" if kernel else _torch_kernel(groups, x.shape[1])
 
 
 def _torch_kernel(groups: Groups, c: int) -> str:
@@ -266,14 +265,17 @@ def pooling(quick: bool) -> str:
         "order once per grouping, group correction's RoI points come sorted by RoI) and `shuffled` (ids in "
         "random order, what SIR pooled before). Every method reads the same layout. Read once = the faster "
         "of `x.sum()` and `x.amax(0)`. `scatter_amax` is the pooling SIR uses (value + gradient). Its paths: "
-        "`numba segments` (grouped rows: each group's contiguous rows max-reduced into its output row), "
-        "`numba row scatter` (shuffled rows: read in memory order, each max-accumulated into its group's "
-        "output row, which stays in cache); without numba, on grouped rows with C <= 128 the sorted-segment "
-        "block path (strided (N/B, B, C) `amax(1)` of the blocks inside one group, then a scatter of the "
-        "block maxima and of the edge rows), else PyTorch's segment kernel (`scatter_reduce`). `scatter_max` "
-        "also returns the argmax (numba: the max, then a pass for the first row attaining it; torch path: "
-        "one more max pooling). fwd+bwd: forward and backward of `scatter_amax` (its own backward, the same "
-        "on both paths) and of `torch.scatter_reduce` (PyTorch's backward), timed up to N x C = 2^23. "
+        "`numba gather` (inputs of at most 4 MiB, either layout: group by group over `Groups.order`, four "
+        "rows per step into the group's output row, rows ahead prefetched), `numba segments` (larger "
+        "grouped rows: each group's contiguous rows max-reduced into its output row, one per step), `numba "
+        "row scatter` (larger shuffled rows: read in memory order, each max-accumulated into its group's "
+        "output row, which stays in cache); without numba, on grouped rows with C <= 128 the sorted-segment"
+        " block path (strided (N/B, B, C) `amax(1)` of the blocks inside one group, then a scatter of the "
+        "block maxima and of the edge rows), else PyTorch's segment kernel (`scatter_reduce`). "
+        "`scatter_max` also returns the argmax (numba: the max, then a pass for the first row attaining it;"
+        " torch path: one more max pooling). fwd+bwd: forward and backward of `scatter_amax` (its own "
+        "backward, the same on both paths) and of `torch.scatter_reduce` (PyTorch's backward), timed up to "
+        "N x C = 2^23. "
         "torch_scatter is not installed here (column n/a). Once per grouping, not included above: "
         f"`Groups.from_ids` (sort + counts) costs {t_groups:.3g} ms for the last shuffled row, and the block "
         f"plan, built on the first torch-path pooling of a grouped `Groups`, {t_plan:.3g} ms for the last "

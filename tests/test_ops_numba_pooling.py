@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import pytest
@@ -57,16 +58,25 @@ def draw(n: int, m: int, c: int, seed: int, sort: bool, dtype: torch.dtype = tor
 
 @pytest.fixture
 def kernel_calls(monkeypatch: pytest.MonkeyPatch) -> list[int]:
-    """A list that gets one entry per call of the numba max-pooling kernel."""
+    """A list that gets one entry per call of a numba max-pooling kernel."""
     calls: list[int] = []
-    inner = nbp._amax
+    for name in ("_gather_amax", "_segment_amax", "_scatter_amax"):
+        inner = getattr(nbp, name)
 
-    def counted(v: torch.Tensor, g: Groups, wide: bool) -> torch.Tensor:
-        calls.append(1)
-        return inner(v, g, wide)
+        def counted(*args: object, inner: Any = inner) -> int:
+            calls.append(1)
+            return int(inner(*args))
 
-    monkeypatch.setattr(nbp, "_amax", counted)
+        monkeypatch.setattr(nbp, name, counted)
     return calls
+
+
+@pytest.fixture(params=["gather", "one row"])
+def kernel(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """Run the test with the four-row gather kernel (inputs in cache) and with the one-row kernels (segments
+    of grouped rows, row scatter of shuffled rows) that larger inputs take."""
+    monkeypatch.setattr(nbp, "_GATHER_MAX_BYTES", 1 << 62 if request.param == "gather" else -1)
+    return str(request.param)
 
 
 def test_kernels_are_available_and_used(kernel_calls: list[int]) -> None:
@@ -80,8 +90,10 @@ def test_kernels_are_available_and_used(kernel_calls: list[int]) -> None:
 
 @pytest.mark.parametrize("sort", [True, False])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-@pytest.mark.parametrize(("n", "m", "c"), [(1, 1, 1), (7, 3, 5), (300, 40, 64), (50, 200, 3), (40, 1, 130)])
-def test_matches_loop_reference(n: int, m: int, c: int, sort: bool, dtype: torch.dtype) -> None:
+@pytest.mark.parametrize(
+    ("n", "m", "c"), [(1, 1, 1), (7, 3, 5), (300, 40, 64), (50, 200, 3), (40, 1, 130), (90, 4, 9), (23, 1, 3)]
+)
+def test_matches_loop_reference(n: int, m: int, c: int, sort: bool, dtype: torch.dtype, kernel: str) -> None:
     x, ids, groups = draw(n, m, c, n + m + c, sort, dtype)
     want, want_arg = reference(x.numpy(), ids.numpy(), m)
     assert groups.sorted_rows or not sort  # one group, or one row, is sorted either way
@@ -94,7 +106,7 @@ def test_matches_loop_reference(n: int, m: int, c: int, sort: bool, dtype: torch
 
 
 @pytest.mark.parametrize("sort", [True, False])
-def test_empty_groups_single_rows_ties_and_infinities(sort: bool) -> None:
+def test_empty_groups_single_rows_ties_and_infinities(sort: bool, kernel: str) -> None:
     ids = torch.tensor([0, 0, 2, 2, 2, 5, 6, 6])  # groups 1, 3, 4 and 7 empty
     x = torch.tensor(
         [
@@ -120,7 +132,7 @@ def test_empty_groups_single_rows_ties_and_infinities(sort: bool) -> None:
 
 
 @pytest.mark.parametrize("sort", [True, False])
-def test_nan_propagates_as_in_torch_amax(sort: bool, torch_path: None) -> None:
+def test_nan_propagates_as_in_torch_amax(sort: bool, torch_path: None, kernel: str) -> None:
     x, ids, groups = draw(60, 5, 4, 3, sort)
     x[7, 1] = x[30, 0] = x[31, 0] = float("nan")
     x[59, 3] = float("nan")  # the last row: after every other row of its group
@@ -183,18 +195,24 @@ def test_empty_inputs() -> None:
     assert nbp.numba_amax(x, groups).shape == (3, 0)
 
 
-def test_bad_input() -> None:
+def test_bad_input(kernel: str) -> None:
     x, ids, groups = draw(10, 3, 2, 0, False)
     with pytest.raises(ValueError, match="float32 / float64"):
         nbp.numba_amax(x.half(), groups)
     with pytest.raises(ValueError, match="rows"):
         nbp.numba_amax(x[:5], groups)
-    # A Groups built by hand with ids out of range: the kernels check the ids they index with.
+    # A Groups built by hand with ids (or an order) out of range: the kernels check the indices they use.
     bad = Groups(ids=ids + 5, num_groups=3, order=groups.order, offsets=groups.offsets, counts=groups.counts)
-    with pytest.raises(ValueError, match="out of range"):
-        nbp.numba_amax(x, bad)
+    if kernel == "one row":  # the row scatter reads the ids
+        with pytest.raises(ValueError, match="out of range"):
+            nbp.numba_amax(x, bad)
     with pytest.raises(ValueError, match="out of range"):
         nbp.numba_max_argmax(x, bad)
+    for order in (groups.order + 10, groups.order - 10):
+        bad_order = Groups(ids=ids, num_groups=3, order=order, offsets=groups.offsets, counts=groups.counts)
+        if kernel == "gather":  # the gather kernel reads the order
+            with pytest.raises(ValueError, match="out of range"):
+                nbp.numba_amax(x, bad_order)
     s = groups.sorted()
     bad_offsets = Groups(
         ids=s.ids, num_groups=3, order=s.order, offsets=s.offsets * 2, counts=s.counts, sorted_rows=True
@@ -218,7 +236,8 @@ def test_a_failing_kernel_warns_once_and_falls_back(monkeypatch: pytest.MonkeyPa
         raise RuntimeError("no kernel here")
 
     monkeypatch.setattr(nbp, "_failed", [])
-    monkeypatch.setattr(nbp, "_scatter_amax", broken)
+    monkeypatch.setattr(nbp, "_active", [True])
+    monkeypatch.setattr(nbp, "_gather_amax", broken)
     x, ids, groups = draw(40, 5, 3, 2, False)
     want, _ = reference(x.numpy(), ids.numpy(), 5)
     with pytest.warns(UserWarning, match="numba max pooling failed"):

@@ -4,13 +4,18 @@
 Optional: used on CPU float32 / float64 inputs when ``numba`` is importable (``pip install fsd[cpu-kernels]``)
 and not switched off by ``FSD_DISABLE_NUMBA=1`` (or :func:`set_enabled`); otherwise the pure-torch paths of
 ``fsd.ops.scatter`` run, as the Triton kernel is optional on CUDA. Forward only: ``scatter_amax`` keeps its
-own backward. One pass over the rows in memory order, the output rows hot in cache:
+own backward. One pass over the rows, the output rows hot in cache:
 
-- grouped rows (``Groups.sorted_rows``): group by group over its contiguous rows, each output row written
-  once (empty groups get 0);
-- shuffled rows: row by row in memory order, each row max-accumulated into its group's output row
+- inputs that fit in the caches (at most 4 MiB), either layout: group by group over the rows of
+  ``Groups.order``, four rows per step into the group's output row (a quarter of the output loads and
+  stores), the rows a few steps ahead prefetched (shuffled rows are read in group order);
+- larger grouped rows (``Groups.sorted_rows``): group by group over its contiguous rows, one per step (the
+  four-row step measured slower here from memory, 1.2-1.3x);
+- larger shuffled rows: row by row in memory order, each row max-accumulated into its group's output row
   (initialised -inf, 0 for empty groups). Reading the input sequentially keeps this near the read-once
   bound; PyTorch's segment kernel reads it in group order instead (2-5x slower on shuffled rows).
+
+Empty groups pool to 0.
 
 NaN propagates as in ``torch.amax`` (a group with a NaN pools to NaN; its bit pattern may differ). The
 argmax of ``scatter_max`` is the lowest row attaining the maximum, -1 for empty groups and NaN maxima, as
@@ -33,7 +38,7 @@ import importlib
 import os
 import warnings
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import torch
 from torch import Tensor
@@ -67,6 +72,11 @@ _failed: list[str] = []  # the first kernel error: the kernels are then not trie
 _DTYPES = (torch.float32, torch.float64)
 _ARGMAX_MAX_ROWS = 2**31 - 1  # the argmax pass counts rows in int32
 _OPTS = {"nogil": True, "boundscheck": False, "error_model": "numpy"}
+# Inputs up to this size take the four-row gather kernel (in the caches: L2 + L3 hold 9 MiB here); larger
+# ones the one-row kernels, measured 1.2-1.5x faster from memory (the gather kernel's random reads of
+# shuffled rows, and four interleaved row streams of grouped ones, defeat the hardware prefetcher there).
+_GATHER_MAX_BYTES = 4 << 20
+_PREFETCH_ROWS = 16  # how far ahead in ``Groups.order`` the gather kernel prefetches
 
 
 def _jit_cached(fn: Any) -> Any:
@@ -108,6 +118,93 @@ if numba is not None:  # pragma: no cover - compiled by numba: coverage never se
             return builder.bitcast(builder.or_(builder.bitcast(m, as_int), nan), x.type)
 
         return acc(acc, v), codegen
+
+    @_intrinsic
+    def _nanmax5(typingctx: Any, acc: Any, x0: Any, x1: Any, x2: Any, x3: Any) -> Any:
+        """max(acc, x0, x1, x2, x3) of five floats of one type, NaN if any is NaN, in 8 vector ops where
+        four :func:`_nanmax` take 12: plain maxima (``maxps``; the running ``acc`` as the operand returned
+        when unordered, so a NaN acc stays) OR'ed with the all-ones masks of two pairwise unordered compares
+        (``cmpunordps(x0, x1)`` is set where either is NaN). In cache the pooling is bound by these ops."""
+        if not isinstance(acc, _types.Float) or any(v != acc for v in (x0, x1, x2, x3)):
+            return None
+
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            a, v0, v1, v2, v3 = args
+            as_int = _ir.IntType(acc.bitwidth)
+
+            def vmax(u: Any, w: Any) -> Any:  # u if u > w, else w (w where unordered)
+                return builder.select(builder.fcmp_ordered(">", u, w), u, w)
+
+            top = vmax(vmax(v0, v1), vmax(v2, v3))
+            m = vmax(top, a)
+            nan = builder.or_(
+                builder.sext(builder.fcmp_unordered("uno", v0, v1), as_int),
+                builder.sext(builder.fcmp_unordered("uno", v2, v3), as_int),
+            )
+            return builder.bitcast(builder.or_(builder.bitcast(m, as_int), nan), v0.type)
+
+        return acc(acc, x0, x1, x2, x3), codegen
+
+    @_intrinsic
+    def _prefetch_row(typingctx: Any, x: Any, row: Any) -> Any:
+        """Prefetch the first 256 bytes of row ``row`` of the C-contiguous 2-D array ``x`` (the hardware
+        prefetcher follows a longer row once it is read; a prefetch never faults, past the end neither)."""
+
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            arr = context.make_array(signature.args[0])(context, builder, args[0])
+            base = builder.bitcast(arr.data, _cgutils.voidptr_t)
+            start = builder.gep(base, [builder.mul(args[1], builder.extract_value(arr.strides, 0))])
+            i32 = _ir.IntType(32)
+            fnty = _ir.FunctionType(_ir.VoidType(), [_cgutils.voidptr_t, i32, i32, i32])
+            fn = _cgutils.get_or_insert_function(builder.module, fnty, "llvm.prefetch.p0i8")
+            read, keep, data = _ir.Constant(i32, 0), _ir.Constant(i32, 3), _ir.Constant(i32, 1)
+            for line in range(4):
+                addr = builder.gep(start, [_ir.Constant(_ir.IntType(64), 64 * line)])
+                builder.call(fn, [addr, read, keep, data])
+            return context.get_dummy_value()
+
+        return _types.none(x, row), codegen
+
+    @numba.njit(**_OPTS)
+    def _gather_body(x: Any, order: Any, offsets: Any, out: Any) -> int:
+        # x (N, C) in any order, order (N,) the rows group by group (checked in [0, N) by _index),
+        # offsets (M + 1,) -> out (M, C); 0 for empty groups. Four rows per step: one load and store of the
+        # output row per four input rows. The rows _PREFETCH_ROWS positions ahead in ``order`` are
+        # prefetched (shuffled rows are random reads). Returns -1 on offsets that are not a non-decreasing
+        # split of [0, N].
+        m, c = out.shape
+        n = x.shape[0]
+        ahead = _PREFETCH_ROWS
+        if m and (offsets[0] != 0 or offsets[m] != n):
+            return -1
+        for g in range(m):
+            a = offsets[g]
+            b = offsets[g + 1]
+            if b < a or b > n:
+                return -1
+            if a == b:
+                for j in range(c):
+                    out[g, j] = 0.0
+                continue
+            r = order[a]
+            for j in range(c):
+                out[g, j] = x[r, j]
+            p = a + 1
+            while p + 4 <= b:
+                if p + ahead + 4 <= n:
+                    for k in range(4):
+                        _prefetch_row(x, order[p + ahead + k])
+                r0, r1, r2, r3 = order[p], order[p + 1], order[p + 2], order[p + 3]
+                for j in range(c):
+                    out[g, j] = _nanmax5(out[g, j], x[r0, j], x[r1, j], x[r2, j], x[r3, j])
+                p += 4
+            for q in range(p, b):
+                if q + ahead < n:
+                    _prefetch_row(x, order[q + ahead])
+                r = order[q]
+                for j in range(c):
+                    out[g, j] = _nanmax(out[g, j], x[r, j])
+        return 0
 
     @numba.njit(**_OPTS)
     def _segment_body(x: Any, offsets: Any, out: Any) -> int:
@@ -195,6 +292,16 @@ if numba is not None:  # pragma: no cover - compiled by numba: coverage never se
         return _scatter_body(x32, ids, cnt, numba.carray(_ptr(outp), (m, c), np.float32))
 
     @_jit_cached
+    def _gather_amax(xp: int, n: int, c: int, orderp: int, offp: int, m: int, outp: int, wide: bool) -> int:
+        order = numba.carray(_ptr(orderp), (n,), np.int64)
+        off = numba.carray(_ptr(offp), (m + 1,), np.int64)
+        if wide:
+            x64 = numba.carray(_ptr(xp), (n, c), np.float64)
+            return _gather_body(x64, order, off, numba.carray(_ptr(outp), (m, c), np.float64))
+        x32 = numba.carray(_ptr(xp), (n, c), np.float32)
+        return _gather_body(x32, order, off, numba.carray(_ptr(outp), (m, c), np.float32))
+
+    @_jit_cached
     def _max_argmax_kernel(
         xp: int,
         n: int,
@@ -232,10 +339,15 @@ def available() -> bool:
     return numba is not None and not _disabled[0] and not _failed
 
 
+# available(), kept up to date by set_enabled and _failure: the one flag the pooling hot path reads.
+_active = [available()]
+
+
 def set_enabled(enabled: bool) -> None:
     """Switch the kernels on or off for this process (the benchmarks time both paths side by side). Under
     ``FSD_DISABLE_NUMBA=1`` numba is never imported and this cannot switch them on."""
     _disabled[0] = not enabled
+    _active[0] = available()
 
 
 # The kernels run on one thread. With more torch threads, PyTorch's parallel sorted-segment kernels beat
@@ -254,6 +366,17 @@ def use_for(values: Tensor, groups: Groups | None = None) -> bool:
     return groups is None or not _threaded_torch_is_faster(values, groups)
 
 
+def kernel_for(values: Tensor, groups: Groups) -> str | None:
+    """Which kernel max-pools ``values`` over ``groups`` (the rule of the pooling hot path): ``"gather"``
+    (inputs of at most 4 MiB), ``"segments"`` (larger grouped rows), ``"row scatter"`` (larger shuffled
+    rows), or None where the torch path runs (see :func:`use_for`)."""
+    if not use_for(values, groups):
+        return None
+    if values.numel() * values.element_size() <= _GATHER_MAX_BYTES:
+        return "gather"
+    return "segments" if groups.sorted_rows else "row scatter"
+
+
 def _threaded_torch_is_faster(values: Tensor, groups: Groups) -> bool:
     return (
         groups.sorted_rows and values.numel() >= _GROUPED_THREADED_TORCH_FROM and torch.get_num_threads() > 1
@@ -265,26 +388,35 @@ class _Index:
     """The groups' contiguous int64 index tensors that the kernels read and their addresses, cached on the
     ``Groups`` (which keeps the tensors alive while their addresses are used)."""
 
-    tensors: tuple[Tensor, Tensor, Tensor]  # offsets (M + 1,), ids (N,), counts (M,)
+    tensors: tuple[Tensor, Tensor, Tensor, Tensor]  # offsets (M + 1,), ids (N,), counts (M,), order (N,)
     offsets: int
     ids: int
     counts: int
+    order: int
+    num_rows: int  # N
+    num_groups: int  # M
+    sorted_rows: bool
 
 
 def _index(groups: Groups) -> _Index:
     index = groups._cache.get("numba_index")
     if not isinstance(index, _Index):
-        t = (groups.offsets.contiguous(), groups.ids.contiguous(), groups.counts.contiguous())
+        t = tuple(x.contiguous() for x in (groups.offsets, groups.ids, groups.counts, groups.order))
         n, m = groups.ids.shape[0], groups.num_groups
         # Once per Groups: the kernels read these through raw addresses with the sizes below.
         if any(x.dtype != torch.int64 or x.device.type != "cpu" for x in t) or (
-            t[0].shape != (m + 1,) or t[1].shape != (n,) or t[2].shape != (m,)
+            t[0].shape != (m + 1,) or t[1].shape != (n,) or t[2].shape != (m,) or t[3].shape != (n,)
         ):
             raise ValueError(
                 f"numba max pooling: groups need int64 CPU offsets ({m + 1},), ids ({n},), counts ({m},), "
-                f"got {[(tuple(x.shape), x.dtype) for x in t]}"
+                f"order ({n},), got {[(tuple(x.shape), x.dtype) for x in t]}"
             )
-        index = groups._cache["numba_index"] = _Index(t, t[0].data_ptr(), t[1].data_ptr(), t[2].data_ptr())
+        # The gather kernel reads rows at ``order`` unchecked: checked here, once.
+        if n and not (0 <= int(t[3].min()) and int(t[3].max()) < n):
+            raise ValueError(f"numba max pooling: groups' order has rows out of range for {n} rows")
+        ptrs = (t[0].data_ptr(), t[1].data_ptr(), t[2].data_ptr(), t[3].data_ptr())
+        index = _Index((t[0], t[1], t[2], t[3]), *ptrs, n, m, groups.sorted_rows)
+        groups._cache["numba_index"] = index
     return index
 
 
@@ -303,24 +435,29 @@ def _check(values: Tensor, groups: Groups, op: str) -> None:
         raise RuntimeError(f"{op}: numba is not installed (pip install numba)")
 
 
-def _amax(values: Tensor, groups: Groups, wide: bool) -> Tensor:
-    # values checked by the caller: (N, C) or (N,) float32 / float64 (``wide``) on CPU, N = len(ids). Every
-    # tensor attribute read costs 0.3-0.5 us here, on calls of 15 us at the smallest sizes.
-    shape = values.shape
-    v = values if len(shape) == 2 else values.unsqueeze(1)
-    if not v.is_contiguous():
-        v = v.contiguous()
+def _amax(values: Tensor, groups: Groups) -> Tensor:
+    # values checked by the caller: (N, C) or (N,) float32 / float64 on CPU, N = len(ids).
+    if values.dim() == 1:
+        return _amax(values.unsqueeze(1), groups).squeeze(1)
+    v = values if values.is_contiguous() else values.contiguous()
+    return _amax_kernel(v, cast(_Index, groups._cache.get("numba_index") or _index(groups)))
+
+
+def _amax_kernel(v: Tensor, index: _Index) -> Tensor:
+    """The kernel call: v (N, C) contiguous float32 / float64 on CPU, N = index.num_rows."""
     n, c = v.shape
-    m = groups.num_groups
-    out = v.new_empty(m, c)  # no autograd here: new_empty never requires grad, data_ptr needs no detach
-    index = _index(groups)
-    if groups.sorted_rows:
+    m = index.num_groups
+    wide = v.dtype is torch.float64
+    out = v.new_empty(m, c)  # plain ints, no dtype keyword: each costs about 1 us here
+    if n * c * (8 if wide else 4) <= _GATHER_MAX_BYTES:
+        err = _gather_amax(v.data_ptr(), n, c, index.order, index.offsets, m, out.data_ptr(), wide)
+    elif index.sorted_rows:
         err = _segment_amax(v.data_ptr(), n, c, index.offsets, m, out.data_ptr(), wide)
     else:
         err = _scatter_amax(v.data_ptr(), n, c, index.ids, index.counts, m, out.data_ptr(), wide)
     if err:
         raise ValueError(f"numba max pooling: group ids / offsets out of range for {m} groups and {n} rows")
-    return out if len(shape) == 2 else out.squeeze(1)
+    return out
 
 
 def _max_argmax(values: Tensor, groups: Groups) -> tuple[Tensor, Tensor]:
@@ -346,7 +483,7 @@ def numba_amax(values: Tensor, groups: Groups) -> Tensor:
     Equal to ``torch.zeros(M, C).scatter_reduce_(0, ids, values, "amax", include_self=False)``.
     """
     _check(values, groups, "numba_amax")
-    return _amax(values, groups, values.dtype == torch.float64)
+    return _amax(values, groups)
 
 
 def numba_max_argmax(values: Tensor, groups: Groups) -> tuple[Tensor, Tensor]:
@@ -362,25 +499,33 @@ def numba_max_argmax(values: Tensor, groups: Groups) -> tuple[Tensor, Tensor]:
 
 def _failure(err: Exception) -> None:
     _failed.append(repr(err))
+    _active[0] = False
     warnings.warn(f"numba max pooling failed ({err!r}); using the torch path", stacklevel=3)
 
 
 def try_numba_amax(values: Tensor, groups: Groups) -> Tensor | None:
     """:func:`numba_amax` where :func:`use_for` allows it, else None (the caller's torch path runs).
 
-    For ``fsd.ops.scatter``, which has checked the shapes (O(1) here: this runs in every SIR layer). A
-    compile or run error (an unsupported numba / numpy version) warns once and switches the kernels off for
-    the process instead of stopping a training run; bad group ids stay a ValueError.
+    For ``fsd.ops.scatter``, which has checked the shapes: values (N, C) or (N,) floating point, N =
+    len(ids) > 0. A compile or run error (an unsupported numba / numpy version) warns once and switches the
+    kernels off for the process instead of stopping a training run; bad group ids stay a ValueError.
     """
-    if _disabled[0] or _failed or numba is None:
+    # The hot path of every SIR layer in inference, each check inline and read once: calls on a few hundred
+    # rows take about 10 us, a tensor attribute read 0.2-0.4 us, a Python call 0.1 us.
+    if not _active[0]:
         return None
     dtype = values.dtype
     if (dtype is not torch.float32 and dtype is not torch.float64) or not values.is_cpu:
         return None
-    if _threaded_torch_is_faster(values, groups):
-        return None
+    index = cast(_Index, groups._cache.get("numba_index") or _index(groups))
+    shape = values.shape
     try:
-        return _amax(values, groups, dtype is torch.float64)
+        if len(shape) != 2 or not values.is_contiguous():
+            return None if _threaded_torch_is_faster(values, groups) else _amax(values, groups)
+        if index.sorted_rows and shape[0] * shape[1] >= _GROUPED_THREADED_TORCH_FROM:
+            if torch.get_num_threads() > 1:
+                return None
+        return _amax_kernel(values, index)
     except ValueError:
         raise
     except Exception as err:  # noqa: BLE001 - numba's typing / lowering errors have no common base class

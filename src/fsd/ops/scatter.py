@@ -13,7 +13,7 @@ A :class:`Groups` is computed once per grouping (sorted order, offsets, counts) 
 
 Optional kernels behind the same functions: on CUDA, max pooling runs a Triton kernel
 (``fsd.ops.triton_pooling``); on CPU (float32 / float64), numba kernels when numba is installed
-(``fsd.ops.numba_pooling``: one pass in memory order, 1.2-2x the read-once bound against 1.5-7x for the
+(``fsd.ops.numba_pooling``: one pass over the rows, 1.2-2x the read-once bound against 1.5-7x for the
 torch paths above; ``FSD_DISABLE_NUMBA=1`` switches them off).
 
 Broadcasting back is plain indexing: ``pooled[groups.ids]``. Validation on the pooling hot path is O(1)
