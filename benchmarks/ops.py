@@ -182,6 +182,9 @@ def pooling(quick: bool) -> str:
             else:
                 t_groups, t_sort, t_sort_in = (tm[k][0] for k in ("groups", "sort_rows", "sort_inputs"))
             ts = f"{tm['ts'][0]:.3g}" if "ts" in tm else "n/a"
+            ts_ratio = f"{tm['ours'][0] / tm['ts'][0]:.3g}" if "ts" in tm else "n/a"
+            if "ts" in tm:
+                worst["ours/ts med"] = max(worst.get("ours/ts med", 0.0), tm["ours"][0] / tm["ts"][0])
             med = {k: v[0] for k, v in tm.items()}
             best = {k: v[1] for k, v in tm.items()}
             # The read-once bound: the faster of two full reads of x.
@@ -209,7 +212,7 @@ def pooling(quick: bool) -> str:
                 + list(ratios.values())[:4]
                 + [_torch_kernel(g, c), med["ours_torch"]]
                 + list(ratios.values())[4:]
-                + [med["arg"], med["arg_torch"], med["sr"], ts]
+                + [med["arg"], med["arg_torch"], med["sr"], ts, ts_ratio]
                 + fb
             )
             print("pooling", rows[-1], flush=True)
@@ -237,6 +240,7 @@ def pooling(quick: bool) -> str:
             "scatter_max torch path ms",
             "torch.scatter_reduce ms",
             "torch_scatter ms",
+            "ours / torch_scatter (median)",
             "fwd+bwd ours ms",
             "fwd+bwd scatter_reduce ms",
             "fwd+bwd ours / scatter_reduce (min)",
@@ -254,7 +258,8 @@ def pooling(quick: bool) -> str:
         f"{w['ours/read min']:.2f} (min), ours / scatter_reduce {w['ours/sr med']:.2f} / "
         f"{w['ours/sr min']:.2f}; torch path / read once {w['torch/read med']:.2f} / "
         f"{w['torch/read min']:.2f}, torch path / scatter_reduce {w['torch/sr med']:.2f} / "
-        f"{w['torch/sr min']:.2f}. "
+        f"{w['torch/sr min']:.2f}"
+        + (f"; ours / torch_scatter {w['ours/ts med']:.2f} (median). " if "ours/ts med" in w else ". ")
     )
     note = (
         f"{kernels} (`fsd.ops.numba_pooling`, optional: `pip install fsd[cpu-kernels]`; "
@@ -265,18 +270,23 @@ def pooling(quick: bool) -> str:
         "order once per grouping, group correction's RoI points come sorted by RoI) and `shuffled` (ids in "
         "random order, what SIR pooled before). Every method reads the same layout. Read once = the faster "
         "of `x.sum()` and `x.amax(0)`. `scatter_amax` is the pooling SIR uses (value + gradient). Its paths: "
-        "`numba gather` (inputs of at most 4 MiB, either layout: group by group over `Groups.order`, four "
-        "rows per step into the group's output row, rows ahead prefetched), `numba segments` (larger "
-        "grouped rows: each group's contiguous rows max-reduced into its output row, one per step), `numba "
-        "row scatter` (larger shuffled rows: read in memory order, each max-accumulated into its group's "
-        "output row, which stays in cache); without numba, on grouped rows with C <= 128 the sorted-segment"
-        " block path (strided (N/B, B, C) `amax(1)` of the blocks inside one group, then a scatter of the "
-        "block maxima and of the edge rows), else PyTorch's segment kernel (`scatter_reduce`). "
-        "`scatter_max` also returns the argmax (numba: the max, then a pass for the first row attaining it;"
-        " torch path: one more max pooling). fwd+bwd: forward and backward of `scatter_amax` (its own "
-        "backward, the same on both paths) and of `torch.scatter_reduce` (PyTorch's backward), timed up to "
-        "N x C = 2^23. "
-        "torch_scatter is not installed here (column n/a). Once per grouping, not included above: "
+        "`numba gather` (inputs of at most 4 MiB, rows of 256 B or more, either layout: group by group over"
+        " `Groups.order`, four rows per step into the group's output row, rows ahead prefetched), `numba "
+        "segments` (other grouped rows: each group's contiguous rows max-reduced into its output row, one "
+        "per step), `numba row scatter` (other shuffled rows: read in memory order, each max-accumulated "
+        "into its group's output row, which stays in cache); without numba, on grouped rows with C <= 128 "
+        "the sorted-segment block path (strided (N/B, B, C) `amax(1)` of the blocks inside one group, then "
+        "a scatter of the block maxima and of the edge rows), else PyTorch's segment kernel "
+        "(`scatter_reduce`). `scatter_max` also returns the argmax (numba: the max, then a pass for the "
+        "first row attaining it; torch path: one more max pooling). fwd+bwd: forward and backward of "
+        "`scatter_amax` (its own backward, the same on both paths) and of `torch.scatter_reduce` (PyTorch's"
+        " backward), timed up to N x C = 2^23. "
+        + (
+            f"torch_scatter {torch_scatter.__version__} (`scatter_max`, built from source, CPU). "
+            if torch_scatter is not None
+            else "torch_scatter is not installed here (column n/a). "
+        )
+        + "Once per grouping, not included above: "
         f"`Groups.from_ids` (sort + counts) costs {t_groups:.3g} ms for the last shuffled row, and the block "
         f"plan, built on the first torch-path pooling of a grouped `Groups`, {t_plan:.3g} ms for the last "
         f"grouped row. Permuting that row's (N, C) features into group order (`sort_rows`) costs "

@@ -75,7 +75,9 @@ def kernel_calls(monkeypatch: pytest.MonkeyPatch) -> list[int]:
 def kernel(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
     """Run the test with the four-row gather kernel (inputs in cache) and with the one-row kernels (segments
     of grouped rows, row scatter of shuffled rows) that larger inputs take."""
-    monkeypatch.setattr(nbp, "_GATHER_MAX_BYTES", 1 << 62 if request.param == "gather" else -1)
+    gather = request.param == "gather"
+    monkeypatch.setattr(nbp, "_GATHER_MAX_BYTES", 1 << 62 if gather else -1)
+    monkeypatch.setattr(nbp, "_GATHER_MIN_ROW_BYTES", 0 if gather else 1 << 62)
     return str(request.param)
 
 
@@ -237,7 +239,8 @@ def test_a_failing_kernel_warns_once_and_falls_back(monkeypatch: pytest.MonkeyPa
 
     monkeypatch.setattr(nbp, "_failed", [])
     monkeypatch.setattr(nbp, "_active", [True])
-    monkeypatch.setattr(nbp, "_gather_amax", broken)
+    for name in ("_gather_amax", "_segment_amax", "_scatter_amax"):
+        monkeypatch.setattr(nbp, name, broken)
     x, ids, groups = draw(40, 5, 3, 2, False)
     want, _ = reference(x.numpy(), ids.numpy(), 5)
     with pytest.warns(UserWarning, match="numba max pooling failed"):

@@ -6,12 +6,12 @@ and not switched off by ``FSD_DISABLE_NUMBA=1`` (or :func:`set_enabled`); otherw
 ``fsd.ops.scatter`` run, as the Triton kernel is optional on CUDA. Forward only: ``scatter_amax`` keeps its
 own backward. One pass over the rows, the output rows hot in cache:
 
-- inputs that fit in the caches (at most 4 MiB), either layout: group by group over the rows of
-  ``Groups.order``, four rows per step into the group's output row (a quarter of the output loads and
-  stores), the rows a few steps ahead prefetched (shuffled rows are read in group order);
-- larger grouped rows (``Groups.sorted_rows``): group by group over its contiguous rows, one per step (the
+- inputs that fit in the caches (at most 4 MiB) with rows of at least 256 bytes, either layout: group by
+  group over the rows of ``Groups.order``, four rows per step into the group's output row (a quarter of the
+  output loads and stores), the rows a few steps ahead prefetched (shuffled rows are read in group order);
+- other grouped rows (``Groups.sorted_rows``): group by group over its contiguous rows, one per step (the
   four-row step measured slower here from memory, 1.2-1.3x);
-- larger shuffled rows: row by row in memory order, each row max-accumulated into its group's output row
+- other shuffled rows: row by row in memory order, each row max-accumulated into its group's output row
   (initialised -inf, 0 for empty groups). Reading the input sequentially keeps this near the read-once
   bound; PyTorch's segment kernel reads it in group order instead (2-5x slower on shuffled rows).
 
@@ -76,6 +76,9 @@ _OPTS = {"nogil": True, "boundscheck": False, "error_model": "numpy"}
 # ones the one-row kernels, measured 1.2-1.5x faster from memory (the gather kernel's random reads of
 # shuffled rows, and four interleaved row streams of grouped ones, defeat the hardware prefetcher there).
 _GATHER_MAX_BYTES = 4 << 20
+# ... and rows of at least this many bytes: shorter rows (C < 64 in float32) are cheaper read in memory order
+# (measured 1.1-3x at C = 1-32: the prefetch and the indirection through ``order`` cost more than a row).
+_GATHER_MIN_ROW_BYTES = 256
 _PREFETCH_ROWS = 16  # how far ahead in ``Groups.order`` the gather kernel prefetches
 
 
@@ -168,10 +171,11 @@ if numba is not None:  # pragma: no cover - compiled by numba: coverage never se
     @numba.njit(**_OPTS)
     def _gather_body(x: Any, order: Any, offsets: Any, out: Any) -> int:
         # x (N, C) in any order, order (N,) the rows group by group (checked in [0, N) by _index),
-        # offsets (M + 1,) -> out (M, C); 0 for empty groups. Four rows per step: one load and store of the
-        # output row per four input rows. The rows _PREFETCH_ROWS positions ahead in ``order`` are
-        # prefetched (shuffled rows are random reads). Returns -1 on offsets that are not a non-decreasing
-        # split of [0, N].
+        # offsets (M + 1,) -> out (M, C); 0 for empty groups. Four rows per step, one load and store of
+        # the output row per step (the first step only stores); a group's last step repeats its last row
+        # where fewer than four are left (the max is idempotent), so a group of up to 4 rows is one pass. The
+        # rows _PREFETCH_ROWS positions ahead in ``order`` are prefetched (shuffled rows are random reads).
+        # Returns -1 on offsets that are not a non-decreasing split of [0, N].
         m, c = out.shape
         n = x.shape[0]
         ahead = _PREFETCH_ROWS
@@ -186,24 +190,19 @@ if numba is not None:  # pragma: no cover - compiled by numba: coverage never se
                 for j in range(c):
                     out[g, j] = 0.0
                 continue
-            r = order[a]
+            last = b - 1
+            r0, r1 = order[a], order[min(a + 1, last)]
+            r2, r3 = order[min(a + 2, last)], order[min(a + 3, last)]
             for j in range(c):
-                out[g, j] = x[r, j]
-            p = a + 1
-            while p + 4 <= b:
+                out[g, j] = _nanmax5(x[r0, j], x[r1, j], x[r1, j], x[r2, j], x[r3, j])
+            for p in range(a + 4, b, 4):
                 if p + ahead + 4 <= n:
                     for k in range(4):
                         _prefetch_row(x, order[p + ahead + k])
-                r0, r1, r2, r3 = order[p], order[p + 1], order[p + 2], order[p + 3]
+                r0, r1 = order[p], order[min(p + 1, last)]
+                r2, r3 = order[min(p + 2, last)], order[min(p + 3, last)]
                 for j in range(c):
                     out[g, j] = _nanmax5(out[g, j], x[r0, j], x[r1, j], x[r2, j], x[r3, j])
-                p += 4
-            for q in range(p, b):
-                if q + ahead < n:
-                    _prefetch_row(x, order[q + ahead])
-                r = order[q]
-                for j in range(c):
-                    out[g, j] = _nanmax(out[g, j], x[r, j])
         return 0
 
     @numba.njit(**_OPTS)
@@ -368,11 +367,12 @@ def use_for(values: Tensor, groups: Groups | None = None) -> bool:
 
 def kernel_for(values: Tensor, groups: Groups) -> str | None:
     """Which kernel max-pools ``values`` over ``groups`` (the rule of the pooling hot path): ``"gather"``
-    (inputs of at most 4 MiB), ``"segments"`` (larger grouped rows), ``"row scatter"`` (larger shuffled
-    rows), or None where the torch path runs (see :func:`use_for`)."""
+    (inputs of at most 4 MiB with rows of at least 256 bytes), ``"segments"`` (other grouped rows),
+    ``"row scatter"`` (other shuffled rows), or None where the torch path runs (see :func:`use_for`)."""
     if not use_for(values, groups):
         return None
-    if values.numel() * values.element_size() <= _GATHER_MAX_BYTES:
+    row_bytes = (values.shape[1] if values.dim() == 2 else 1) * values.element_size()
+    if values.shape[0] * row_bytes <= _GATHER_MAX_BYTES and row_bytes >= _GATHER_MIN_ROW_BYTES:
         return "gather"
     return "segments" if groups.sorted_rows else "row scatter"
 
@@ -449,7 +449,8 @@ def _amax_kernel(v: Tensor, index: _Index) -> Tensor:
     m = index.num_groups
     wide = v.dtype is torch.float64
     out = v.new_empty(m, c)  # plain ints, no dtype keyword: each costs about 1 us here
-    if n * c * (8 if wide else 4) <= _GATHER_MAX_BYTES:
+    row_bytes = c * (8 if wide else 4)
+    if n * row_bytes <= _GATHER_MAX_BYTES and row_bytes >= _GATHER_MIN_ROW_BYTES:
         err = _gather_amax(v.data_ptr(), n, c, index.order, index.offsets, m, out.data_ptr(), wide)
     elif index.sorted_rows:
         err = _segment_amax(v.data_ptr(), n, c, index.offsets, m, out.data_ptr(), wide)
