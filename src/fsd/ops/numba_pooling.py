@@ -22,9 +22,10 @@ argmax of ``scatter_max`` is the lowest row attaining the maximum, -1 for empty 
 on the torch path.
 
 Measured on the 2-core AMD EPYC of docs/benchmarks.md, 1 thread (``parallel=False``: what runs and is
-benchmarked here), the full call: 1.2-1.4x ``x.sum()`` on inputs past the caches, 1.4-2x on small ones,
-where a call's fixed cost (about 10 us of Python, output allocation and dispatch) is most of it; PyTorch's
-``scatter_reduce`` takes 1.3-5x as long.
+benchmarked here), the full call on the paper's appendix grid, by median: 1.2-1.4x ``x.sum()`` on inputs past
+the caches, 1.4-1.8x on small ones, where a call's fixed cost (about 8 us of Python, output allocation and
+dispatch) is most of it (2-3x by the fastest run); PyTorch's ``scatter_reduce`` takes 1.1-5x as long,
+torch_scatter's CPU ``scatter_max`` 30-120x.
 
 Compiled on first use (all dtypes at once, about 2 s per kernel) and cached on disk (``cache=True``: next
 to this file, else numba's user-wide cache directory or ``NUMBA_CACHE_DIR``; where no cache directory is
