@@ -145,6 +145,19 @@ STEADY_FROM = (
 )
 
 
+def require_models(workdir: Path, runs: tuple[str, ...]) -> None:
+    """Exit (status 0, so that ``make bench`` goes on) with a message when a run directory of
+    ``benchmarks/temporal.py --part models`` lacks its checkpoint: the scripts reading them train nothing."""
+    paths = [workdir / ("fsd/train" if r == "fsd" else r) / "last.pt" for r in runs]
+    missing = [str(p) for p in paths if not p.exists()]
+    if missing:
+        print(
+            f"skipped: no trained models at {', '.join(missing)}; train them first with "
+            f"`python benchmarks/temporal.py --part models --workdir {workdir}`"
+        )
+        sys.exit(0)
+
+
 def _train_one(overrides: list[str], out: Path, init: Path | None) -> None:
     """``fsd train small --set ...`` (what fsd.cli.train does), optionally initialised from a single-frame
     FSD checkpoint (:func:`fsd.temporal.training.init_from_single_frame`)."""

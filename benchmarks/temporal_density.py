@@ -29,7 +29,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import markdown_table, write_section  # noqa: E402
 from fsd.data.synthetic import WorldConfig  # noqa: E402
-from temporal import DETECTOR_STAGES, STEADY_FROM, _Probe  # noqa: E402
+from temporal import DETECTOR_STAGES, STEADY_FROM, _Probe, require_models  # noqa: E402
 
 VAL_SEED = 1000  # fsd demo's held-out seed (its --seed 0 + 1000)
 VEHICLE = "OBJECT_TYPE_TYPE_VEHICLE_LEVEL_1"
@@ -181,6 +181,7 @@ if __name__ == "__main__":
     ap.add_argument("--frames", type=int, default=14, help="sweeps per log")
     args = ap.parse_args()
     torch.set_num_threads(1)
+    require_models(args.workdir, ("fsd", "fsd6f", args.model))
     text = density_table(args.workdir, args.model, args.logs, args.frames)
     print(text)
     write_section("FSD++ latency against sweep density", text)

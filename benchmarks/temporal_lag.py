@@ -22,7 +22,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import markdown_table, write_section  # noqa: E402
-from temporal import LABELS, STEADY_FROM  # noqa: E402
+from temporal import LABELS, STEADY_FROM, require_models  # noqa: E402
 
 MOVING_MPS = 1.0
 SCORE = 0.3
@@ -127,6 +127,7 @@ if __name__ == "__main__":
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    require_models(args.workdir, ("fsd", args.model))
     text = lag_table(args.workdir, args.model)
     print(text)
     write_section("FSD++ box offsets on moving objects", text)
