@@ -210,11 +210,10 @@ def test_bad_input(kernel: str) -> None:
             nbp.numba_amax(x, bad)
     with pytest.raises(ValueError, match="out of range"):
         nbp.numba_max_argmax(x, bad)
-    for order in (groups.order + 10, groups.order - 10):
+    for order in (groups.order + 10, groups.order - 10):  # checked once per Groups, for the gather kernel
         bad_order = Groups(ids=ids, num_groups=3, order=order, offsets=groups.offsets, counts=groups.counts)
-        if kernel == "gather":  # the gather kernel reads the order
-            with pytest.raises(ValueError, match="out of range"):
-                nbp.numba_amax(x, bad_order)
+        with pytest.raises(ValueError, match="order has rows out of range"):
+            nbp.numba_amax(x, bad_order)
     s = groups.sorted()
     bad_offsets = Groups(
         ids=s.ids, num_groups=3, order=s.order, offsets=s.offsets * 2, counts=s.counts, sorted_rows=True
