@@ -145,6 +145,18 @@ STEADY_FROM = (
 )
 
 
+def sweep_points(frame: Frame, channels: tuple[str, ...]) -> TimedPoints:
+    """The sweep's ``channels`` (N, C) float32 with its pose and time, as the stream and FSD_6f cache them."""
+    cols = [frame.channels.index(c) for c in channels]
+    points = torch.from_numpy(np.ascontiguousarray(frame.points[:, cols]))
+    return TimedPoints(points, frame.city_T_ego, frame.timestamp_ns)
+
+
+def one_sample(points: torch.Tensor, channels: tuple[str, ...]) -> PointBatch:
+    """A batch of one sample: points (N, C) with channel names ``channels``."""
+    return PointBatch(points, torch.zeros(points.shape[0], dtype=torch.long), 1, channels)
+
+
 def require_models(workdir: Path, runs: tuple[str, ...]) -> None:
     """Exit (status 0, so that ``make bench`` goes on) with a message when a run directory of
     ``benchmarks/temporal.py --part models`` lacks its checkpoint: the scripts reading them train nothing."""
@@ -383,9 +395,6 @@ def models_part(
             runs.append((f"{LABELS[name]} (max age {sc.max_age})", model_probe, sc))
     names = [n_fsd] + ([n_6f] if fsd6f is not None else []) + [r[0] for r in runs]
 
-    def batch(points: torch.Tensor, chans: tuple[str, ...]) -> PointBatch:
-        return PointBatch(points, torch.zeros(points.shape[0], dtype=torch.long), 1, chans)
-
     frames: list[Frame] = []
     dets: dict[str, list] = {n: [] for n in names}  # type: ignore[type-arg]
     latency: dict[str, list[float]] = {n: [] for n in names}
@@ -404,17 +413,12 @@ def models_part(
             frame = keep_mapped_boxes(range_crop(seq[i], cfg.data.point_range), cmap)
             gt_names = np.array([cmap.model_class(str(c)) for c in frame.class_names], dtype=str).reshape(-1)
             frames.append(replace(frame, class_names=gt_names))
-            cols = [frame.channels.index(c) for c in channels]
-            current = TimedPoints(
-                torch.from_numpy(np.ascontiguousarray(frame.points[:, cols])),
-                frame.city_T_ego,
-                frame.timestamp_ns,
-            )
+            current = sweep_points(frame, channels)
             steady = i >= STEADY_FROM
             # One sweep, all models back to back (same machine state); each timed from the sweep in memory.
             with torch.no_grad():
                 t0 = time.perf_counter()
-                d = fsd.predict(batch(current.points, channels))[0]
+                d = fsd.predict(one_sample(current.points, channels))[0]
                 ms = (time.perf_counter() - t0) * 1e3
                 dets[n_fsd].append(d)
                 if steady:
@@ -425,7 +429,7 @@ def models_part(
                 if fsd6f is not None:
                     t0 = time.perf_counter()
                     concat = concat_frames(current, list(previous)[::-1])
-                    d = fsd6f.predict(batch(concat, (*channels, TIME_CHANNEL)))[0]
+                    d = fsd6f.predict(one_sample(concat, (*channels, TIME_CHANNEL)))[0]
                     ms = (time.perf_counter() - t0) * 1e3
                     dets[n_6f].append(d)
                     if steady:

@@ -29,7 +29,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import markdown_table, write_section  # noqa: E402
 from fsd.data.synthetic import WorldConfig  # noqa: E402
-from temporal import DETECTOR_STAGES, STEADY_FROM, _Probe, require_models  # noqa: E402
+from temporal import DETECTOR_STAGES, STEADY_FROM, _Probe, one_sample, require_models, sweep_points  # noqa: E402
 
 VAL_SEED = 1000  # fsd demo's held-out seed (its --seed 0 + 1000)
 VEHICLE = "OBJECT_TYPE_TYPE_VEHICLE_LEVEL_1"
@@ -50,7 +50,6 @@ def density_table(workdir: Path, model: str, num_logs: int, num_frames: int) -> 
     from fsd.engine.checkpoint import model_from_checkpoint
     from fsd.engine.config import load_run_config
     from fsd.engine.evaluate import waymo_metrics
-    from fsd.structures import PointBatch
     from fsd.temporal.stream import TIME_CHANNEL, Stream
     from fsd.temporal.super_sparse import TimedPoints, concat_frames
 
@@ -63,9 +62,6 @@ def density_table(workdir: Path, model: str, num_logs: int, num_frames: int) -> 
     cmap = ClassMap(fck.model.class_names, cfg.data.class_map)
     channels = tuple(fck.model.point_channels)
     names = ("FSD", "FSD_6f", f"FSD++ ({model}, max age {pck.temporal.stream.max_age})")
-
-    def batch(points: torch.Tensor, chans: tuple[str, ...]) -> PointBatch:
-        return PointBatch(points, torch.zeros(points.shape[0], dtype=torch.long), 1, chans)
 
     rows: list[list[object]] = []
     for sensor, world in sensors().items():
@@ -80,21 +76,16 @@ def density_table(workdir: Path, model: str, num_logs: int, num_frames: int) -> 
             previous: deque[TimedPoints] = deque(maxlen=5)
             for i, sweep in enumerate(simulate_log(world, VAL_SEED, num_frames, log_index)):
                 frame = keep_mapped_boxes(range_crop(sweep, cfg.data.point_range), cmap)
-                cols = [frame.channels.index(c) for c in channels]
-                current = TimedPoints(
-                    torch.from_numpy(np.ascontiguousarray(frame.points[:, cols])),
-                    frame.city_T_ego,
-                    frame.timestamp_ns,
-                )
+                current = sweep_points(frame, channels)
                 steady = i >= STEADY_FROM
                 with torch.no_grad():
                     t0 = time.perf_counter()
-                    d_fsd = fsd.predict(batch(current.points, channels))[0]
+                    d_fsd = fsd.predict(one_sample(current.points, channels))[0]
                     ms_fsd = (time.perf_counter() - t0) * 1e3
                     last_fsd = fsd.last
                     t0 = time.perf_counter()
                     concat = concat_frames(current, list(previous)[::-1])
-                    d_6f = fsd6f.predict(batch(concat, (*channels, TIME_CHANNEL)))[0]
+                    d_6f = fsd6f.predict(one_sample(concat, (*channels, TIME_CHANNEL)))[0]
                     ms_6f = (time.perf_counter() - t0) * 1e3
                 previous.append(current)
                 out = stream.step(frame)

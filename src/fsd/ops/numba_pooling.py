@@ -170,6 +170,16 @@ if numba is not None:  # pragma: no cover - compiled by numba: coverage never se
         return _types.none(x, row), codegen
 
     @numba.njit(**_OPTS)
+    def _is_split(offsets: Any, m: int, n: int) -> bool:
+        # Whether offsets (M + 1,) is a non-decreasing split of [0, N] into M segments.
+        if m and (offsets[0] != 0 or offsets[m] != n):
+            return False
+        for g in range(m):
+            if offsets[g + 1] < offsets[g]:
+                return False
+        return True
+
+    @numba.njit(**_OPTS)
     def _gather_body(x: Any, order: Any, offsets: Any, out: Any) -> int:
         # x (N, C) in any order, order (N,) the rows group by group (checked in [0, N) by _index),
         # offsets (M + 1,) -> out (M, C); 0 for empty groups. Four rows per step, one load and store of
@@ -180,16 +190,13 @@ if numba is not None:  # pragma: no cover - compiled by numba: coverage never se
         m, c = out.shape
         n = x.shape[0]
         ahead = _PREFETCH_ROWS
-        if m and (offsets[0] != 0 or offsets[m] != n):
+        if not _is_split(offsets, m, n):
             return -1
         for g in range(m):
             a = offsets[g]
             b = offsets[g + 1]
-            if b < a or b > n:
-                return -1
             if a == b:
-                for j in range(c):
-                    out[g, j] = 0.0
+                out[g, :] = 0.0
                 continue
             last = b - 1
             r0, r1 = order[a], order[min(a + 1, last)]
@@ -212,17 +219,13 @@ if numba is not None:  # pragma: no cover - compiled by numba: coverage never se
         # views (a view costs a reference-count update per row). Returns -1 on offsets that are not a
         # non-decreasing split of [0, N].
         m, c = out.shape
-        n = x.shape[0]
-        if m and (offsets[0] != 0 or offsets[m] != n):
+        if not _is_split(offsets, m, x.shape[0]):
             return -1
         for g in range(m):
             a = offsets[g]
             b = offsets[g + 1]
-            if b < a or b > n:
-                return -1
             if a == b:
-                for j in range(c):
-                    out[g, j] = 0.0
+                out[g, :] = 0.0
                 continue
             for j in range(c):
                 out[g, j] = x[a, j]
