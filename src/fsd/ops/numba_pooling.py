@@ -23,7 +23,7 @@ on the torch path.
 
 Measured on the 2-core AMD EPYC of docs/benchmarks.md, 1 thread (``parallel=False``: what runs and is
 benchmarked here), the full call on the paper's appendix grid, by median: 1.2-1.4x ``x.sum()`` on inputs past
-the caches, 1.4-1.8x on small ones, where a call's fixed cost (about 8 us of Python, output allocation and
+the caches, 1.4-2.0x on small ones, where a call's fixed cost (about 8 us of Python, output allocation and
 dispatch) is most of it (2-3x by the fastest run); PyTorch's ``scatter_reduce`` takes 1.1-5x as long,
 torch_scatter's CPU ``scatter_max`` 30-120x.
 
