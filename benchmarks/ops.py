@@ -182,9 +182,11 @@ def pooling(quick: bool) -> str:
             else:
                 t_groups, t_sort, t_sort_in = (tm[k][0] for k in ("groups", "sort_rows", "sort_inputs"))
             ts = f"{tm['ts'][0]:.3g}" if "ts" in tm else "n/a"
-            ts_ratio = f"{tm['ours'][0] / tm['ts'][0]:.3g}" if "ts" in tm else "n/a"
+            ts_ratio = "n/a"
             if "ts" in tm:
-                worst["ours/ts med"] = max(worst.get("ours/ts med", 0.0), tm["ours"][0] / tm["ts"][0])
+                ours_ts = tm["ours"][0] / tm["ts"][0]
+                ts_ratio = f"{ours_ts:.3g}"
+                worst["ours/ts med"] = max(worst.get("ours/ts med", 0.0), ours_ts)
             med = {k: v[0] for k, v in tm.items()}
             best = {k: v[1] for k, v in tm.items()}
             # The read-once bound: the faster of two full reads of x.

@@ -366,7 +366,7 @@ def use_for(values: Tensor, groups: Groups | None = None) -> bool:
     threads."""
     if not (values.is_cpu and values.dtype in _DTYPES and available()):
         return False
-    return groups is None or not _threaded_torch_is_faster(values, groups)
+    return groups is None or not _threaded_torch_is_faster(groups.sorted_rows, values.numel())
 
 
 def kernel_for(values: Tensor, groups: Groups) -> str | None:
@@ -376,15 +376,19 @@ def kernel_for(values: Tensor, groups: Groups) -> str | None:
     if not use_for(values, groups):
         return None
     row_bytes = (values.shape[1] if values.dim() == 2 else 1) * values.element_size()
-    if values.shape[0] * row_bytes <= _GATHER_MAX_BYTES and row_bytes >= _GATHER_MIN_ROW_BYTES:
+    if _gathers(values.shape[0], row_bytes):
         return "gather"
     return "segments" if groups.sorted_rows else "row scatter"
 
 
-def _threaded_torch_is_faster(values: Tensor, groups: Groups) -> bool:
-    return (
-        groups.sorted_rows and values.numel() >= _GROUPED_THREADED_TORCH_FROM and torch.get_num_threads() > 1
-    )
+def _gathers(rows: int, row_bytes: int) -> bool:
+    """Whether (rows, row_bytes) inputs take the gather kernel: in cache, and rows long enough."""
+    return rows * row_bytes <= _GATHER_MAX_BYTES and row_bytes >= _GATHER_MIN_ROW_BYTES
+
+
+def _threaded_torch_is_faster(sorted_rows: bool, elements: int) -> bool:
+    """Whether PyTorch's parallel kernel beats the kernels on these rows (grouped, large, several threads)."""
+    return sorted_rows and elements >= _GROUPED_THREADED_TORCH_FROM and torch.get_num_threads() > 1
 
 
 @dataclass(frozen=True)
@@ -444,7 +448,7 @@ def _amax(values: Tensor, groups: Groups) -> Tensor:
     if values.dim() == 1:
         return _amax(values.unsqueeze(1), groups).squeeze(1)
     v = values if values.is_contiguous() else values.contiguous()
-    return _amax_kernel(v, cast(_Index, groups._cache.get("numba_index") or _index(groups)))
+    return _amax_kernel(v, _index(groups))
 
 
 def _amax_kernel(v: Tensor, index: _Index) -> Tensor:
@@ -453,8 +457,7 @@ def _amax_kernel(v: Tensor, index: _Index) -> Tensor:
     m = index.num_groups
     wide = v.dtype is torch.float64
     out = v.new_empty(m, c)  # plain ints, no dtype keyword: each costs about 1 us here
-    row_bytes = c * (8 if wide else 4)
-    if n * row_bytes <= _GATHER_MAX_BYTES and row_bytes >= _GATHER_MIN_ROW_BYTES:
+    if _gathers(n, c * (8 if wide else 4)):
         err = _gather_amax(v.data_ptr(), n, c, index.order, index.offsets, m, out.data_ptr(), wide)
     elif index.sorted_rows:
         err = _segment_amax(v.data_ptr(), n, c, index.offsets, m, out.data_ptr(), wide)
@@ -525,11 +528,10 @@ def try_numba_amax(values: Tensor, groups: Groups) -> Tensor | None:
     index = cast(_Index, groups._cache.get("numba_index") or _index(groups))
     shape = values.shape
     try:
+        if _threaded_torch_is_faster(index.sorted_rows, values.numel()):
+            return None
         if len(shape) != 2 or not values.is_contiguous():
-            return None if _threaded_torch_is_faster(values, groups) else _amax(values, groups)
-        if index.sorted_rows and shape[0] * shape[1] >= _GROUPED_THREADED_TORCH_FROM:
-            if torch.get_num_threads() > 1:
-                return None
+            return _amax(values, groups)
         return _amax_kernel(values, index)
     except ValueError:
         raise
