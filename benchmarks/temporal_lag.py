@@ -22,7 +22,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import markdown_table, write_section  # noqa: E402
-from temporal import LABELS, STEADY_FROM, require_models  # noqa: E402
+from temporal import LABELS, STEADY_FROM, one_sample, require_models, sweep_points  # noqa: E402
 
 MOVING_MPS = 1.0
 SCORE = 0.3
@@ -33,7 +33,7 @@ def lag_table(workdir: Path, model: str) -> str:
     from fsd.data.dataset import ClassMap
     from fsd.engine.checkpoint import model_from_checkpoint
     from fsd.engine.data import open_split
-    from fsd.structures import Detections, PointBatch
+    from fsd.structures import Detections
     from fsd.temporal.stream import Stream
 
     fsd, fck = model_from_checkpoint(workdir / "fsd/train/last.pt")
@@ -64,11 +64,8 @@ def lag_table(workdir: Path, model: str) -> str:
             previous, previous_ns = {t: city[j] for j, t in enumerate(tracks)}, frame.timestamp_ns
             if i < STEADY_FROM:
                 continue
-            cols = [frame.channels.index(c) for c in channels]
-            points = torch.from_numpy(np.ascontiguousarray(frame.points[:, cols]))
             with torch.no_grad():
-                batch = PointBatch(points, torch.zeros(len(points), dtype=torch.long), 1, channels)
-                single = fsd.predict(batch)
+                single = fsd.predict(one_sample(sweep_points(frame, channels).points, channels))
             dets: dict[str, Detections] = {"FSD": single[0], LABELS[model]: out.detections}
             for name, d in dets.items():
                 for c, cls in enumerate(classes):
