@@ -56,11 +56,14 @@ def draw(n: int, m: int, c: int, seed: int, sort: bool, dtype: torch.dtype = tor
     return x, ids, Groups.from_ids(ids, m)
 
 
+KERNELS = ("_gather_amax", "_segment_amax", "_scatter_amax")  # the numba entry points of max pooling
+
+
 @pytest.fixture
 def kernel_calls(monkeypatch: pytest.MonkeyPatch) -> list[int]:
     """A list that gets one entry per call of a numba max-pooling kernel."""
     calls: list[int] = []
-    for name in ("_gather_amax", "_segment_amax", "_scatter_amax"):
+    for name in KERNELS:
         inner = getattr(nbp, name)
 
         def counted(*args: object, inner: Any = inner) -> int:
@@ -238,7 +241,7 @@ def test_a_failing_kernel_warns_once_and_falls_back(monkeypatch: pytest.MonkeyPa
 
     monkeypatch.setattr(nbp, "_failed", [])
     monkeypatch.setattr(nbp, "_active", [True])
-    for name in ("_gather_amax", "_segment_amax", "_scatter_amax"):
+    for name in KERNELS:
         monkeypatch.setattr(nbp, name, broken)
     x, ids, groups = draw(40, 5, 3, 2, False)
     want, _ = reference(x.numpy(), ids.numpy(), 5)
