@@ -448,14 +448,14 @@ def _amax(values: Tensor, groups: Groups) -> Tensor:
     if values.dim() == 1:
         return _amax(values.unsqueeze(1), groups).squeeze(1)
     v = values if values.is_contiguous() else values.contiguous()
-    return _amax_kernel(v, _index(groups))
-
-
-def _amax_kernel(v: Tensor, index: _Index) -> Tensor:
-    """The kernel call: v (N, C) contiguous float32 / float64 on CPU, N = index.num_rows."""
     n, c = v.shape
+    return _amax_kernel(v, n, c, v.dtype is torch.float64, _index(groups))
+
+
+def _amax_kernel(v: Tensor, n: int, c: int, wide: bool, index: _Index) -> Tensor:
+    """The kernel call: v (N, C) = (n, c) contiguous, float64 if ``wide`` else float32, on CPU, with
+    N = index.num_rows (the shape and dtype passed in: the hot path has read them already)."""
     m = index.num_groups
-    wide = v.dtype is torch.float64
     out = v.new_empty(m, c)  # plain ints, no dtype keyword: each costs about 1 us here
     if _gathers(n, c * (8 if wide else 4)):
         err = _gather_amax(v.data_ptr(), n, c, index.order, index.offsets, m, out.data_ptr(), wide)
@@ -528,11 +528,14 @@ def try_numba_amax(values: Tensor, groups: Groups) -> Tensor | None:
     index = cast(_Index, groups._cache.get("numba_index") or _index(groups))
     shape = values.shape
     try:
-        if _threaded_torch_is_faster(index.sorted_rows, values.numel()):
-            return None
         if len(shape) != 2 or not values.is_contiguous():
+            if _threaded_torch_is_faster(index.sorted_rows, values.numel()):
+                return None
             return _amax(values, groups)
-        return _amax_kernel(values, index)
+        n, c = shape
+        if index.sorted_rows and _threaded_torch_is_faster(True, n * c):
+            return None
+        return _amax_kernel(values, n, c, dtype is torch.float64, index)
     except ValueError:
         raise
     except Exception as err:  # noqa: BLE001 - numba's typing / lowering errors have no common base class
