@@ -336,12 +336,14 @@ def models_part(
     models: tuple[str, ...] = MODELS,
     seed_thresholds: tuple[float, ...] = (),
     gt_seeds: bool = False,
+    skeleton_caps: tuple[int, ...] = (),
 ) -> str:
     """Train (or reuse) the models, run them side by side on the held-out logs -> the markdown section.
 
     The first FSD++ of ``models`` is the main one: it runs at max age 1, 2, 3; at its trained max age and at
-    1 with every test-time seed threshold of ``seed_thresholds``; and (``gt_seeds``, a diagnostic) with the
-    GT boxes of every sweep as its seeds. Any other FSD++ runs at its trained settings.
+    1 with every test-time seed threshold of ``seed_thresholds``; at those two max ages with every test-time
+    skeleton cap N_T of ``skeleton_caps``; and (``gt_seeds``, a diagnostic) with the GT boxes of every sweep
+    as its seeds. Any other FSD++ runs at its trained settings.
     """
     from collections import deque
     from dataclasses import replace
@@ -385,6 +387,15 @@ def models_part(
                     replace(sc, skeleton_score_threshold=t, max_age=a),
                 )
                 for t in seed_thresholds
+                for a in sorted({sc.max_age, 1}, reverse=True)
+            ]
+            runs += [
+                (
+                    f"{LABELS[name]} (max age {a}, N_T = {cap} at test)",
+                    model_probe,
+                    replace(sc, skeleton=replace(sc.skeleton, max_points_per_box=cap), max_age=a),
+                )
+                for cap in skeleton_caps
                 for a in sorted({sc.max_age, 1}, reverse=True)
             ]
             if gt_seeds:
@@ -664,6 +675,11 @@ if __name__ == "__main__":
         help="part models: extra rows of the main FSD++ with these test-time seed score thresholds (0.3,0.5)",
     )
     ap.add_argument(
+        "--skeleton-caps",
+        default="",
+        help="part models: extra rows of the main FSD++ with these test-time skeleton caps N_T (64,32)",
+    )
+    ap.add_argument(
         "--gt-seeds",
         action="store_true",
         help="part models: a diagnostic row of the main FSD++ with GT seeds",
@@ -702,6 +718,7 @@ if __name__ == "__main__":
             models,
             tuple(float(t) for t in args.seed_thresholds.split(",") if t),
             args.gt_seeds,
+            tuple(int(k) for k in args.skeleton_caps.split(",") if k),
         )
         print(text)
         write_section("FSD++ accuracy, latency and max age", text)
