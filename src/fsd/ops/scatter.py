@@ -74,6 +74,8 @@ class Groups:
     _cache: dict[object, object] = field(default_factory=dict, repr=False, compare=False)
     sorted_rows: bool = False
     all_nonempty: bool = False  # every group has a row (then max pooling needs no zero fill)
+    # N as a plain int (set from ``ids``), read by every pooling's shape check (a tensor shape: ~0.4 us).
+    _num_rows: int = field(init=False, repr=False, compare=False)
 
     @staticmethod
     def from_ids(ids: Tensor, num_groups: int | None = None) -> Groups:
@@ -116,6 +118,9 @@ class Groups:
             all_nonempty=bool(num_groups == 0 or int(counts.min()) > 0),
         )
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_num_rows", int(self.ids.shape[0]))
+
     def __len__(self) -> int:
         return self.num_groups
 
@@ -128,7 +133,8 @@ class Groups:
 
     @property
     def num_rows(self) -> int:
-        return int(self.ids.numel())
+        """N, the rows grouped."""
+        return self._num_rows
 
     def expanded_ids(self, channels: int) -> Tensor:
         """(N, channels) stride-0 view of ``ids``, cached per channel count: the index that selects PyTorch's
@@ -442,7 +448,7 @@ def scatter_amax(values: Tensor, groups: Groups) -> Tensor:
     if not isinstance(values, Tensor):
         _check(values, groups, "scatter_amax")
     shape = values.shape
-    if not (len(shape) == 2 and shape[0] == groups.ids.shape[0] and values.is_floating_point()):
+    if not (len(shape) == 2 and shape[0] == groups._num_rows and values.is_floating_point()):
         _check(values, groups, "scatter_amax")
     if shape[0] == 0:
         out_shape = (groups.num_groups, shape[1]) if len(shape) == 2 else (groups.num_groups,)
