@@ -533,7 +533,7 @@ def try_numba_amax(values: Tensor, groups: Groups) -> Tensor | None:
                 return None
             return _amax(values, groups)
         n, c = shape
-        if index.sorted_rows and _threaded_torch_is_faster(True, n * c):
+        if _threaded_torch_is_faster(index.sorted_rows, n * c):
             return None
         return _amax_kernel(values, n, c, dtype is torch.float64, index)
     except ValueError:
