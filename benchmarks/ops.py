@@ -171,7 +171,9 @@ def pooling(quick: bool) -> str:
             continue
         ids = torch.repeat_interleave(torch.arange(100), counts)[torch.randperm(n, generator=gen)]
         x = torch.randn(n, c, generator=gen)
-        repeat = 5 if n * c > 1 << 24 else (15 if n * c > 1 << 18 else 51)
+        # Calls of 10-50 us (and the read-once bound at that size) vary by 20-30 % from one run to the
+        # next with what ran before them: many runs there, so that their medians settle.
+        repeat = 5 if n * c > 1 << 24 else (15 if n * c > 1 << 18 else 301)
         # The same rows twice: grouped (ids in group order: what SIR pools since the grouping sorts
         # its copies once) and shuffled (ids in random order: what SIR pooled before).
         order = torch.argsort(ids, stable=True)
