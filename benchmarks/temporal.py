@@ -380,6 +380,7 @@ def models_part(
                 (f"{LABELS[name]} (max age {a})", model_probe, replace(sc, max_age=a)) for a in (1, 2, 3)
             ]
             # At the trained max age and at the release's 1.
+            ages = sorted({sc.max_age, 1}, reverse=True)
             runs += [
                 (
                     f"{LABELS[name]} (max age {a}, seeds score > {t:g})",
@@ -387,7 +388,7 @@ def models_part(
                     replace(sc, skeleton_score_threshold=t, max_age=a),
                 )
                 for t in seed_thresholds
-                for a in sorted({sc.max_age, 1}, reverse=True)
+                for a in ages
             ]
             runs += [
                 (
@@ -396,7 +397,7 @@ def models_part(
                     replace(sc, skeleton=replace(sc.skeleton, max_points_per_box=cap), max_age=a),
                 )
                 for cap in skeleton_caps
-                for a in sorted({sc.max_age, 1}, reverse=True)
+                for a in ages
             ]
             if gt_seeds:
                 runs.append(

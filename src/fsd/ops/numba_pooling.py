@@ -528,13 +528,12 @@ def try_numba_amax(values: Tensor, groups: Groups) -> Tensor | None:
     index = cast(_Index, groups._cache.get("numba_index") or _index(groups))
     shape = values.shape
     try:
-        if len(shape) != 2 or not values.is_contiguous():
-            if _threaded_torch_is_faster(index.sorted_rows, values.numel()):
-                return None
+        plain = len(shape) == 2 and values.is_contiguous()  # (N, C) contiguous: the kernel takes it as is
+        if _threaded_torch_is_faster(index.sorted_rows, shape[0] * shape[1] if plain else values.numel()):
+            return None
+        if not plain:
             return _amax(values, groups)
         n, c = shape
-        if _threaded_torch_is_faster(index.sorted_rows, n * c):
-            return None
         return _amax_kernel(values, n, c, dtype is torch.float64, index)
     except ValueError:
         raise

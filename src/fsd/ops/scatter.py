@@ -198,7 +198,7 @@ def _check(values: Tensor, groups: Groups, op: str) -> None:
             f"{op}: values must be a floating-point (N,) or (N, C) tensor, got "
             f"{getattr(values, 'dtype', type(values))} {tuple(getattr(values, 'shape', ()))}"
         )
-    if values.shape[0] != groups.ids.shape[0]:
+    if values.shape[0] != groups.num_rows:
         raise ValueError(f"{op}: values has {values.shape[0]} rows but groups has {groups.num_rows} ids")
 
 
