@@ -52,14 +52,9 @@ def calibrate(model, batch, fraction: float) -> None:  # type: ignore[no-untyped
 
     cfg = model.config
     with torch.no_grad():
-        pts, bidx = model._prepare(batch)
-        from fsd.models.encoders.voxel_feature import make_grid
-
         model.eval()
-        grid = make_grid(pts[:, :3], bidx, batch.batch_size, cfg.encoder.voxel_size, cfg.point_range)
-        v = model.vfe(pts, grid)
-        v = model.encoder(v, grid.coords) if cfg.encoder.kind == "sst" else model.encoder(v, grid.coords, 1)
-        feat = torch.cat([v[grid.point2voxel], pts[:, :3] - grid.centres[grid.point2voxel]], 1)
+        pts, bidx = model.prepare(batch)
+        feat = model.encode(pts, model.voxelize(pts, bidx, batch.batch_size))
         logits, _ = model.seg_head(feat)
         for c, thr in enumerate(cfg.grouping.score_thresholds):
             q = torch.quantile(logits[:, c], 1 - fraction)
@@ -103,7 +98,7 @@ def child(name: str, ckpt: str | None, repeats: int, fraction: float, threads: i
     runs = []
     for i in range(repeats + 1):
         t = time.perf_counter()
-        dets, inter = model.predict(batch, return_intermediate=True)  # type: ignore[misc]
+        dets, inter = model.predict_with_intermediates(batch)
         total = time.perf_counter() - t
         if i:
             runs.append((inter.timings, total))
@@ -119,7 +114,7 @@ def child(name: str, ckpt: str | None, repeats: int, fraction: float, threads: i
         "points_in_range": int(inter.xyz.shape[0]),
         "points": int(len(pts)),
         "groups": inter.grouping.num_groups if inter.grouping is not None else 0,
-        "proposals": int(inter.proposals.shape[0]) if inter.proposals is not None else 0,
+        "proposals": len(inter.proposals) if inter.proposals is not None else 0,
         "detections": len(dets[0]),
         "ms": med,
         "peak_mb": peak,

@@ -78,12 +78,10 @@ def main() -> None:
             for i in range(args.repeats + 1):
                 c = time.process_time()
                 with torch.no_grad():
-                    res = model.predict(batch, return_intermediate=True)
+                    _, inter = model.predict_with_intermediates(batch)
                 if i:
                     times.append(1000 * (time.process_time() - c))
-                assert isinstance(res, tuple)
-                proposals = res[1].proposals
-                props = int(proposals.shape[0]) if proposals is not None else 0
+                props = len(inter.proposals) if inter.proposals is not None else 0
             n = int(batch.points.shape[0])
             ms = float(np.median(times))
             vox = occupied_voxels(batch.points[:, :3].numpy(), voxel_size)

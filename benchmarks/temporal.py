@@ -286,10 +286,10 @@ class _Probe:
         self.last: dict[str, float] = {}
 
     def predict(self, batch: PointBatch) -> list[Detections]:
-        dets, inter = self.model.predict(batch, return_intermediate=True)  # type: ignore[operator]
+        dets, inter = self.model.predict_with_intermediates(batch)  # type: ignore[operator]
         g = inter.grouping
         self.last = {k: v * 1e3 for k, v in inter.timings.items()}
-        self.last["proposals"] = float(-1 if inter.proposals is None else inter.proposals.shape[0])
+        self.last["proposals"] = float(-1 if inter.proposals is None else len(inter.proposals))
         self.last["foreground"] = float(0 if g is None else g.point_idx.shape[0])
         return dets
 

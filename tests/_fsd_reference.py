@@ -1,11 +1,11 @@
 """Reference cases pinning FSD's behaviour: for each case, two training steps' losses, the parameters after
 them, and the detections (and stage-1 proposals) of ``predict`` on a small deterministic synthetic batch.
 
-``tests/data/fsd_reference.pt`` holds what this module computed at commit cf14860, before the model was
-split into stages (``python tests/_fsd_reference.py`` rewrites it: only after a change that is meant to
-alter the model's numbers, and say so in the commit). ``tests/test_models_stages.py`` recomputes every case
-and compares. The cases are defined here, not imported from other tests, so that an edit elsewhere cannot
-move them.
+``tests/data/fsd_reference.npz`` holds what this module computed at commit cf14860, before the model was
+split into stages (through that commit's ``predict(batch, return_intermediate=True)``).
+``python tests/_fsd_reference.py`` rewrites it: only after a change that is meant to alter the model's
+numbers, and say so in the commit. ``tests/test_models_stages.py`` recomputes every case and compares. The
+cases are defined here, not imported from other tests, so that an edit elsewhere cannot move them.
 """
 
 from __future__ import annotations
@@ -51,7 +51,9 @@ def _tiny(variant: str) -> FSDConfig:
             kind="sst",
             voxel_size=(0.4, 0.4, 6.0),
             vfe=VFEConfig((16, 16)),
-            sst=SSTConfig(d_model=16, num_heads=2, num_layers=2, ffn_channels=32, window=(8, 8), out_channels=16),
+            sst=SSTConfig(
+                d_model=16, num_heads=2, num_layers=2, ffn_channels=32, window=(8, 8), out_channels=16
+            ),
         ),
         seg=SegVoteConfig(hidden=(32,)),
         grouping=GroupingConfig(
@@ -110,7 +112,10 @@ def _waymo_like() -> FSDConfig:
         sir=dataclasses.replace(cfg.sir, hidden=32),
         head=dataclasses.replace(cfg.head, shared=(64, 64), score_threshold=0.0, max_proposals=15),
         gc=dataclasses.replace(
-            cfg.gc, sir=dataclasses.replace(cfg.gc.sir, num_blocks=2, hidden=32), mlp=(64,), rois_per_sample=32
+            cfg.gc,
+            sir=dataclasses.replace(cfg.gc.sir, num_blocks=2, hidden=32),
+            mlp=(64,),
+            rois_per_sample=32,
         ),
     )
 
@@ -153,7 +158,9 @@ def reference_batch(num_classes: int) -> PointBatch:
         lab = torch.tensor([0, 0, 1, 2])[: bx.shape[0]]
         obj = [_box_points(bx[i], 300 if i < 2 else 80, gen) for i in range(bx.shape[0])]
         ground = torch.cat([torch.rand(1500, 2, generator=gen) * 38 - 19, torch.full((1500, 1), -1.7)], 1)
-        clutter = torch.cat([torch.rand(200, 2, generator=gen) * 38 - 19, torch.rand(200, 1, generator=gen) - 1.7], 1)
+        clutter = torch.cat(
+            [torch.rand(200, 2, generator=gen) * 38 - 19, torch.rand(200, 1, generator=gen) - 1.7], 1
+        )
         p = torch.cat([*obj, ground, clutter])
         pts.append(torch.cat([p, torch.rand(p.shape[0], 2, generator=gen)], 1))
         bidx.append(torch.full((p.shape[0],), b, dtype=torch.long))
@@ -189,9 +196,13 @@ def run_case(cfg: FSDConfig) -> dict[str, np.ndarray]:
                 values.append(float(losses[k].detach()))
         with torch.no_grad():
             params = float(sum(p.detach().double().abs().sum() for p in model.parameters()))
-        dets, (p_boxes, p_scores) = predict_with_intermediates(model, batch)
+        dets, inter = model.predict_with_intermediates(batch)
+        assert inter.proposals is not None
+        p_boxes, p_scores = inter.proposals.boxes, inter.proposals.scores
         rows = [
-            torch.cat([torch.full((len(d), 1), float(b)), d.labels[:, None].float(), d.scores[:, None], d.boxes], 1)
+            torch.cat(
+                [torch.full((len(d), 1), float(b)), d.labels[:, None].float(), d.scores[:, None], d.boxes], 1
+            )
             for b, d in enumerate(dets)
         ]
         return {
@@ -203,16 +214,6 @@ def run_case(cfg: FSDConfig) -> dict[str, np.ndarray]:
         }
     finally:
         torch.set_num_threads(threads)
-
-
-def predict_with_intermediates(model: FSD, batch: PointBatch):  # type: ignore[no-untyped-def]
-    """(detections, (proposal boxes, proposal scores)) through the model's public inference API."""
-    if hasattr(model, "predict_with_intermediates"):
-        dets, inter = model.predict_with_intermediates(batch)
-        p = inter.proposals
-        return dets, (p.boxes, p.scores)
-    dets, inter = model.predict(batch, return_intermediate=True)  # the API before the stages (cf14860)
-    return dets, (inter.proposals, inter.proposal_scores)
 
 
 def main() -> None:

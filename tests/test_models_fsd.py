@@ -295,7 +295,7 @@ def test_random_model_on_real_av2_sweep(av2_log):
     cfg = small_config()
     model = FSD(cfg)
     batch = PointBatch(torch.from_numpy(pts), torch.zeros(pts.shape[0], dtype=torch.long), 1, CHANNELS)
-    dets, inter = model.predict(batch, return_intermediate=True)  # type: ignore[misc]
+    dets, inter = model.predict_with_intermediates(batch)
     check_detections(dets, 1, len(cfg.class_names))
     assert inter.seg_scores.shape == (inter.xyz.shape[0], 3)
     r = np.asarray(cfg.point_range)
@@ -324,8 +324,9 @@ def test_group_correction_refine_rounds_and_stage1_score_weight():
         model.config = dataclasses.replace(
             cfg, gc=dataclasses.replace(cfg.gc, refine_rounds=rounds, stage1_score_weight=weight)
         )
-        dets, inter = model.predict(batch, return_intermediate=True)  # type: ignore[misc]
-        return dets[0], inter.proposal_scores
+        dets, inter = model.predict_with_intermediates(batch)
+        assert inter.proposals is not None
+        return dets[0], inter.proposals.scores
 
     one, s1 = run(1, 0.0)
     two, _ = run(2, 0.0)

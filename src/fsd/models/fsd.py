@@ -1,58 +1,57 @@
-"""The Fully Sparse Detector (paper Sec. 3): voxelize -> sparse encoder -> point features -> segmentation and
-voting -> pre-voxelization -> foreground selection -> CCL grouping -> SIR -> stage-1 boxes -> group correction
-(SIR2) -> NMS -> Detections. ``config.variant`` switches the paper's ablations (plain / agg / nogc / fsd).
+"""The Fully Sparse Detector (paper Sec. 3) as stages with typed hand-offs (``fsd.models.stages``)::
+
+    PointBatch -> prepare (channels, range crop)            points (N, C), batch_idx (N,)
+      -> voxelize -> VFE -> encoder -> point features       VoxelGrid, (N, F)
+      -> segment and vote                                   PointFields (N points)
+      -> pre-voxelize                                       PointFields (P pre-voxels)
+      -> select foreground, group                           Grouping (M groups)
+      -> recognise (group features + stage-1 head)          GroupPredictions
+      -> propose (class-wise NMS)                           Proposals
+      -> correct (group correction, optional)               Proposals
+      -> list[Detections]
+
+``FSD.forward`` (training) runs the stages up to the losses; ``FSD.predict`` (inference) up to the
+detections. The paper's ablations (``config.variant``: plain / agg / nogc / fsd) are chosen once in the
+constructor: a grouping rule, a group-feature extractor (``fsd.models.group_features``) and whether a
+group-correction module exists.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 
 import torch
 from torch import nn
 
 from fsd.models.config import FSDConfig
-from fsd.models.encoders.sst import SSTEncoder
-from fsd.models.encoders.voxel_feature import DynamicVFE, grid_shape, make_grid
+from fsd.models.encoders import build_encoder
+from fsd.models.encoders.voxel_feature import DynamicVFE, VoxelGrid, grid_shape, make_grid
 from fsd.models.group_correction import GroupCorrection, sample_rois
-from fsd.models.grouping import Grouping, make_groups, pre_voxelize, select_foreground, singleton_groups
+from fsd.models.group_features import (
+    GroupFeatures,
+    GroupRule,
+    MaxPooledFields,
+    PointFieldsPerGroup,
+    SIRFeatures,
+    ccl_groups,
+    point_groups,
+)
+from fsd.models.grouping import Grouping, select_foreground
 from fsd.models.heads import SparseHead, assign_groups_to_gt
 from fsd.models.inputs import prepare_points
 from fsd.models.postprocess import select_boxes, to_detections
 from fsd.models.segmentation import SegVoteHead, point_targets
 from fsd.models.sir import SIR
-from fsd.ops.scatter import scatter_amax
+from fsd.models.stages import GroupPredictions, Intermediates, PointFields, Proposals
 from fsd.structures.batch import Detections, PointBatch
 
 LOSS_KEYS_STAGE1 = ("loss_seg", "loss_vote", "loss_cls", "loss_center", "loss_size", "loss_rot")
 LOSS_KEYS_GC = ("loss_iou", "loss_res")
 
 
-@dataclass
-class Intermediate:
-    """What :meth:`FSD.predict` saw on the way (for FSD++, visualisation and benchmarks).
-
-    xyz (N, 3) / batch_idx (N,): the points kept by the range crop; seg_scores (N, K) probabilities;
-    votes (N, 3K) metric offsets; grouping: the groups (indices into the pre-voxelized points ``pre_xyz``);
-    proposals: stage-1 boxes (R, 7) after NMS with ``proposal_scores`` / ``proposal_labels`` /
-    ``proposal_batch``;
-    timings: seconds per stage.
-    """
-
-    xyz: torch.Tensor
-    batch_idx: torch.Tensor
-    seg_scores: torch.Tensor
-    votes: torch.Tensor
-    pre_xyz: torch.Tensor
-    grouping: Grouping | None = None
-    proposals: torch.Tensor | None = None
-    proposal_scores: torch.Tensor | None = None
-    proposal_labels: torch.Tensor | None = None
-    proposal_batch: torch.Tensor | None = None
-    timings: dict[str, float] = field(default_factory=dict)
-
-
 class _Timer:
+    """Seconds per stage name, summed (CUDA synchronised at every mark); a disabled timer does nothing."""
+
     def __init__(self, device: torch.device, enabled: bool) -> None:
         self.device, self.enabled = device, enabled
         self.times: dict[str, float] = {}
@@ -83,7 +82,12 @@ def jitter_boxes(boxes: torch.Tensor, copies: int) -> torch.Tensor:
 
 class FSD(nn.Module):
     """FSD detector. ``model(batch, step)`` in training returns a dict of losses with ``loss`` the total;
-    ``model.predict(batch)`` returns one :class:`Detections` per sample."""
+    ``model.predict(batch)`` returns one :class:`Detections` per sample; ``model.predict_with_intermediates``
+    adds what the stages saw (:class:`Intermediates`).
+
+    Parameters keep the names of the single-function model (``vfe``, ``encoder``, ``seg_head``, ``sir``,
+    ``head``, ``gc``), so checkpoints written before the stages load unchanged.
+    """
 
     def __init__(self, config: FSDConfig) -> None:
         super().__init__()
@@ -93,28 +97,24 @@ class FSD(nn.Module):
         enc = cfg.encoder
         self.spatial_shape = grid_shape(enc.voxel_size, cfg.point_range)
         self.vfe = DynamicVFE(c_in, enc.vfe.channels)
-        self.encoder: nn.Module
-        if enc.kind == "unet":
-            # Imported here so that the SST variant works without the sparse-conv package.
-            from fsd.models.encoders.sparse_unet import SparseUNet
-
-            self.encoder = SparseUNet(self.vfe.out_channels, enc.unet, self.spatial_shape)
-        else:
-            self.encoder = SSTEncoder(self.vfe.out_channels, enc.sst, self.spatial_shape[0])
+        self.encoder = build_encoder(self.vfe.out_channels, enc, self.spatial_shape)
         self.point_feat_channels = int(self.encoder.out_channels) + 3
         self.seg_head = SegVoteHead(self.point_feat_channels, k, cfg.seg)
-        # Pre-voxelized point fields: [xyz / scale, other channels, seg logits, votes, point features].
+        # Channels of PointFields.stacked(): scaled xyz, other channels, seg logits, votes, point features.
         self.field_channels = c_in + 4 * k + self.point_feat_channels
+        # The variant, chosen once here: grouping rule, group-feature extractor, group correction or not.
+        self.group_rule: GroupRule = point_groups if cfg.variant == "plain" else ccl_groups
         self.sir: SIR | None = None
-        self.gc: GroupCorrection | None = None
+        self.group_features: GroupFeatures
         if cfg.variant == "plain":
-            head_in = self.field_channels
+            self.group_features = PointFieldsPerGroup(self.field_channels)
         elif cfg.variant == "agg":
-            head_in = self.field_channels + 3
+            self.group_features = MaxPooledFields(self.field_channels)
         else:
             self.sir = SIR(self.field_channels, 3, cfg.sir)
-            head_in = self.sir.out_channels
-        self.head = SparseHead(head_in, k, cfg.head)
+            self.group_features = SIRFeatures(self.sir)
+        self.head = SparseHead(self.group_features.out_channels, k, cfg.head)
+        self.gc: GroupCorrection | None = None
         if cfg.variant == "fsd":
             assert self.sir is not None
             self.gc = GroupCorrection(self.sir.point_channels + self.point_feat_channels, cfg.gc)
@@ -125,11 +125,67 @@ class FSD(nn.Module):
         self._coord_scale: torch.Tensor
         self.register_buffer("_coord_scale", torch.tensor(cfg.sir.coord_scale), persistent=False)
 
-    # ------------------------------------------------------------------ input
-    def _prepare(self, batch: PointBatch) -> tuple[torch.Tensor, torch.Tensor]:
-        """Configured channels, range crop, tanh -> points (N, C) float32, batch_idx (N,) int64."""
-        cfg = self.config
-        return prepare_points(batch, cfg.point_channels, cfg.point_range, cfg.tanh_channels)
+    # ------------------------------------------------------------------ training
+    def forward(self, batch: PointBatch, step: int = 0) -> dict[str, torch.Tensor]:
+        """Training losses (every key of ``loss_keys`` and ``loss`` their sum); ``step`` drives the
+        foreground-selection warm-up and buffer decay."""
+        if not self.training:
+            raise RuntimeError(
+                "FSD.forward computes training losses; call model.train() or use model.predict()"
+            )
+        pts, bidx = self.prepare(batch)
+        if pts.shape[0] < 2:
+            return self._empty_losses()
+        grid = self.voxelize(pts, bidx, batch.batch_size)
+        if grid.coords.shape[0] < 2:
+            return self._empty_losses()
+        points, vote_codes = self.segment(pts, bidx, self.encode(pts, grid))
+        labels, offsets = point_targets(points.xyz, bidx, batch.gt_boxes, batch.gt_labels)
+        losses = dict(self.seg_head.loss(points.seg_logits, vote_codes, labels, offsets))
+        fields = self.pre_voxelize(points)
+        del points, vote_codes  # pooled now (see predict)
+        grouping = self.group(fields, batch.batch_size, step, training=True)
+        preds = self.recognise(fields, grouping)
+        g = grouping
+        pos, target = assign_groups_to_gt(
+            g.group_centre, g.group_class, g.group_batch, batch.gt_boxes, batch.gt_labels
+        )
+        losses.update(self.head.loss(preds.logits, preds.codes, g.group_centre, pos, target, preds.direction))
+        if self.gc is not None:
+            # Every group's stage-1 box is a candidate RoI (no NMS in training); scores are not used.
+            rois = Proposals(
+                preds.boxes.detach(), torch.sigmoid(preds.logits.detach()), g.group_class, g.group_batch
+            )
+            gc_feats = self.correction_features(fields, grouping, preds)
+            del preds
+            losses.update(self.correction_losses(rois, fields, gc_feats, batch))
+        return self._total(losses)
+
+    def correction_losses(
+        self, rois: Proposals, fields: PointFields, gc_feats: torch.Tensor, batch: PointBatch
+    ) -> dict[str, torch.Tensor]:
+        """Group-correction losses on RoIs sampled from ``rois`` (plus jittered GT copies where
+        ``gc.add_gt_rois``); ``fields``: the pre-voxelized points, ``gc_feats`` their (P, C) features from
+        :meth:`correction_features`."""
+        cfg = self.config.gc
+        assert self.gc is not None
+        parts = [rois]
+        if cfg.add_gt_rois:
+            for b, (boxes, lab) in enumerate(zip(batch.gt_boxes, batch.gt_labels)):
+                ok = lab >= 0
+                jit = jitter_boxes(boxes[ok].to(rois.boxes.dtype), cfg.gt_roi_copies)
+                n = jit.shape[0]
+                sample = torch.full((n,), b, dtype=torch.long, device=jit.device)
+                parts.append(Proposals(jit, jit.new_ones(n), lab[ok].repeat(cfg.gt_roi_copies), sample))
+        candidates = Proposals.cat(parts)
+        targets = sample_rois(
+            candidates.boxes, candidates.batch_idx, candidates.labels, batch.gt_boxes, batch.gt_labels, cfg
+        )
+        if targets.index.numel() == 0:
+            return {}
+        r = candidates[targets.index]
+        logits, codes, _ = self.gc(r.boxes, r.batch_idx, fields.xyz, fields.batch_idx, gc_feats)
+        return self.gc.loss(logits, codes, r.boxes, r.labels, targets)
 
     def _zero(self) -> torch.Tensor:
         # Touch every parameter so that each loss term has a gradient path (and DDP sees all parameters used).
@@ -143,176 +199,6 @@ class FSD(nn.Module):
         out["loss"] = zero
         return out
 
-    # ------------------------------------------------------------------ forward
-    def forward(self, batch: PointBatch, step: int = 0) -> dict[str, torch.Tensor]:
-        """Training losses; ``step`` drives the foreground-selection warm-up and buffer decay."""
-        if not self.training:
-            raise RuntimeError(
-                "FSD.forward computes training losses; call model.train() or use model.predict()"
-            )
-        out = self._run(batch, step, training=True, timer=_Timer(batch.device, False))
-        assert isinstance(out, dict)
-        return out
-
-    @torch.no_grad()
-    def predict(
-        self, batch: PointBatch, return_intermediate: bool = False
-    ) -> list[Detections] | tuple[list[Detections], Intermediate]:
-        """One Detections per sample, computed in eval mode (the previous train/eval mode is restored)."""
-        was_training = self.training
-        self.eval()
-        timer = _Timer(batch.device, return_intermediate)
-        try:
-            res = self._run(batch, 0, training=False, timer=timer)
-        finally:
-            self.train(was_training)
-        assert isinstance(res, tuple)
-        dets, inter = res
-        if return_intermediate:
-            inter.timings = timer.times
-            return dets, inter
-        return dets
-
-    def _run(
-        self, batch: PointBatch, step: int, training: bool, timer: _Timer
-    ) -> dict[str, torch.Tensor] | tuple[list[Detections], Intermediate]:
-        cfg = self.config
-        k = len(cfg.class_names)
-        bsz = batch.batch_size
-        pts, bidx = self._prepare(batch)
-        xyz = pts[:, :3]
-        dev = pts.device
-        if xyz.shape[0] < (2 if training else 1):
-            if training:
-                return self._empty_losses()
-            empty_inter = Intermediate(
-                xyz, bidx, pts.new_zeros(xyz.shape[0], k), pts.new_zeros(xyz.shape[0], 3 * k), xyz
-            )
-            return [Detections.empty(cfg.class_names, dev) for _ in range(bsz)], empty_inter
-
-        # 1. voxels, encoder, point features
-        grid = make_grid(xyz, bidx, bsz, cfg.encoder.voxel_size, cfg.point_range)
-        if training and grid.coords.shape[0] < 2:
-            return self._empty_losses()
-        vfeat = self.vfe(pts, grid)
-        if isinstance(self.encoder, SSTEncoder):
-            vfeat = self.encoder(vfeat, grid.coords)
-        else:
-            vfeat = self.encoder(vfeat, grid.coords, bsz)
-        p2v = grid.point2voxel
-        # index_select: 3-4x faster than advanced indexing forward + backward on CPU (docs/ops.md)
-        pfeat = torch.cat([vfeat.index_select(0, p2v), xyz - grid.centres[p2v]], dim=1)
-        timer.mark("voxelize+encoder")
-
-        # 2. segmentation and voting
-        logits, vcodes = self.seg_head(pfeat)
-        votes = self.seg_head.decoded_votes(vcodes)
-        losses: dict[str, torch.Tensor] = {}
-        if training:
-            labels, offsets = point_targets(xyz, bidx, batch.gt_boxes, batch.gt_labels)
-            losses.update(self.seg_head.loss(logits, vcodes, labels, offsets))
-        timer.mark("seg+vote")
-
-        # 3. pre-voxelization, foreground selection, grouping
-        scale = self._coord_scale.to(pts.dtype)
-        # Pooled piece by piece: the (N, F) concatenation of all point fields is never built.
-        fields = [xyz / scale, pts[:, 3:], logits, votes, pfeat]
-        pre = pre_voxelize(xyz, bidx, fields, cfg.grouping.pre_voxel_size, cfg.point_range)
-        # The per-point tensors are pooled now: drop them (about 30 MB on an 80k-point sweep) before SIR and
-        # group correction, whose temporaries would otherwise stack on top of them.
-        del fields, pfeat, vfeat, vcodes
-        c_in = pts.shape[1]
-        p_logits = pre.fields[:, c_in : c_in + k]
-        p_votes = pre.fields[:, c_in + k : c_in + 4 * k].detach()
-        pi, ci = select_foreground(
-            torch.sigmoid(p_logits.detach()), pre.batch_idx, bsz, cfg.grouping, step, training
-        )
-        chan = 3 * ci[:, None] + torch.arange(3, device=dev)[None]
-        centres = pre.xyz[pi].detach() + p_votes[pi[:, None], chan]
-        if cfg.variant == "plain":
-            grouping = singleton_groups(pi, ci, pre.xyz[pi].detach(), pre.batch_idx[pi])
-        else:
-            grouping = make_groups(pi, ci, centres, pre.batch_idx[pi], k, cfg.grouping)
-        timer.mark("grouping")
-
-        # 4. group features (SIR / pooling / per voxel) and stage-1 boxes
-        g = grouping
-        gfields = pre.fields.index_select(0, g.point_idx)
-        sir_points: torch.Tensor | None = None
-        if cfg.variant == "plain":
-            gfeat = gfields
-        else:
-            rel = pre.xyz[g.point_idx] - g.group_centre[g.group_ids]
-            if cfg.variant == "agg":
-                gfeat = scatter_amax(torch.cat([gfields, rel], dim=1), g.groups)
-            else:
-                assert self.sir is not None
-                sir_points, gfeat = self.sir(gfields, rel, g.group_ids, g.groups)
-        s1_logits, s1_codes, s1_direction = self.head(gfeat, g.group_class)
-        s1_boxes = self.head.decode(s1_codes, g.group_centre, s1_direction)
-        if training:
-            pos, target = assign_groups_to_gt(
-                g.group_centre, g.group_class, g.group_batch, batch.gt_boxes, batch.gt_labels
-            )
-            losses.update(self.head.loss(s1_logits, s1_codes, g.group_centre, pos, target, s1_direction))
-        timer.mark("sir")
-
-        # 5. group correction
-        if self.gc is not None:
-            assert sir_points is not None
-            # [SIR point features (zero for points in no group), point features], written in place: no
-            # (P, C) intermediate beside it.
-            c_sir = sir_points.shape[1]
-            gc_feats = pre.fields.new_zeros(pre.xyz.shape[0], c_sir + self.point_feat_channels)
-            gc_feats[:, c_sir:] = pre.fields[:, -self.point_feat_channels :]
-            if g.point_idx.numel():
-                gc_feats[g.point_idx, :c_sir] = sir_points
-            del sir_points, gfields  # only gc_feats is needed from here on
-            if training:
-                losses.update(self._gc_losses(s1_boxes, g, gc_feats, pre.xyz, pre.batch_idx, batch))
-            else:
-                return self._predict_gc(
-                    s1_boxes,
-                    s1_logits,
-                    g,
-                    gc_feats,
-                    pre.xyz,
-                    pre.batch_idx,
-                    bsz,
-                    timer,
-                    Intermediate(xyz, bidx, torch.sigmoid(logits), votes, pre.xyz, g),
-                )
-        if training:
-            return self._total(losses)
-        scores = torch.sigmoid(s1_logits)
-        keep = select_boxes(
-            s1_boxes,
-            scores,
-            g.group_class,
-            g.group_batch,
-            cfg.head.nms_iou,
-            cfg.head.score_threshold,
-            cfg.head.max_proposals,
-            cfg.head.pre_nms_top_k,
-        )
-        dets = to_detections(
-            s1_boxes[keep], scores[keep], g.group_class[keep], g.group_batch[keep], bsz, cfg.class_names
-        )
-        timer.mark("nms")
-        inter = Intermediate(
-            xyz,
-            bidx,
-            torch.sigmoid(logits),
-            votes,
-            pre.xyz,
-            g,
-            s1_boxes[keep],
-            scores[keep],
-            g.group_class[keep],
-            g.group_batch[keep],
-        )
-        return dets, inter
-
     def _total(self, losses: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         zero = self._zero()
         keys = self.loss_keys
@@ -320,66 +206,167 @@ class FSD(nn.Module):
         out["loss"] = sum((out[key] for key in keys), zero)
         return out
 
-    def _gc_losses(
-        self,
-        s1_boxes: torch.Tensor,
-        g: Grouping,
-        gc_feats: torch.Tensor,
-        pxyz: torch.Tensor,
-        pbatch: torch.Tensor,
-        batch: PointBatch,
-    ) -> dict[str, torch.Tensor]:
-        cfg = self.config.gc
-        assert self.gc is not None
-        rois = [s1_boxes.detach()]
-        roi_batch = [g.group_batch]
-        roi_class = [g.group_class]
-        if cfg.add_gt_rois:
-            for b, (boxes, lab) in enumerate(zip(batch.gt_boxes, batch.gt_labels)):
-                ok = lab >= 0
-                jit = jitter_boxes(boxes[ok].to(s1_boxes.dtype), cfg.gt_roi_copies)
-                rois.append(jit)
-                roi_batch.append(torch.full((jit.shape[0],), b, dtype=torch.long, device=jit.device))
-                roi_class.append(lab[ok].repeat(cfg.gt_roi_copies))
-        all_rois, all_batch, all_class = torch.cat(rois), torch.cat(roi_batch), torch.cat(roi_class)
-        targets = sample_rois(all_rois, all_batch, all_class, batch.gt_boxes, batch.gt_labels, cfg)
-        idx = targets.index
-        if idx.numel() == 0:
-            return {}
-        r, rb, rc = all_rois[idx], all_batch[idx], all_class[idx]
-        logits, codes, _ = self.gc(r, rb, pxyz, pbatch, gc_feats)
-        return self.gc.loss(logits, codes, r, rc, targets)
+    # ------------------------------------------------------------------ inference
+    @torch.no_grad()
+    def predict(self, batch: PointBatch) -> list[Detections]:
+        """One Detections per sample, computed in eval mode (the previous train/eval mode is restored)."""
+        return self._infer(batch, keep=False)[0]
 
-    def _predict_gc(
-        self,
-        s1_boxes: torch.Tensor,
-        s1_logits: torch.Tensor,
-        g: Grouping,
-        gc_feats: torch.Tensor,
-        pxyz: torch.Tensor,
-        pbatch: torch.Tensor,
-        bsz: int,
-        timer: _Timer,
-        inter: Intermediate,
-    ) -> tuple[list[Detections], Intermediate]:
+    @torch.no_grad()
+    def predict_with_intermediates(self, batch: PointBatch) -> tuple[list[Detections], Intermediates]:
+        """As :meth:`predict`, with the points, groups, stage-1 proposals and per-stage seconds on the way."""
+        dets, inter = self._infer(batch, keep=True)
+        assert inter is not None
+        return dets, inter
+
+    def _infer(self, batch: PointBatch, keep: bool) -> tuple[list[Detections], Intermediates | None]:
+        was_training = self.training
+        self.eval()
+        try:
+            return self._detect(batch, _Timer(batch.device, keep), keep)
+        finally:
+            self.train(was_training)
+
+    def _detect(
+        self, batch: PointBatch, timer: _Timer, keep: bool
+    ) -> tuple[list[Detections], Intermediates | None]:
+        cfg = self.config
+        bsz = batch.batch_size
+        pts, bidx = self.prepare(batch)
+        if pts.shape[0] == 0:
+            k = len(cfg.class_names)
+            xyz = pts[:, :3]
+            empty = Intermediates(xyz, bidx, pts.new_zeros(0, k), pts.new_zeros(0, 3 * k), xyz)
+            return [
+                Detections.empty(cfg.class_names, pts.device) for _ in range(bsz)
+            ], empty if keep else None
+        grid = self.voxelize(pts, bidx, bsz)
+        feats = self.encode(pts, grid)
+        timer.mark("voxelize+encoder")
+        points, _ = self.segment(pts, bidx, feats)
+        del feats, grid
+        timer.mark("seg+vote")
+        seen = (
+            (points.xyz, points.batch_idx, torch.sigmoid(points.seg_logits), points.votes) if keep else None
+        )
+        fields = self.pre_voxelize(points)
+        # The per-point fields are pooled now: drop them (about 30 MB on an 80k-point sweep) before SIR and
+        # group correction, whose temporaries would otherwise stack on top of them.
+        del points
+        grouping = self.group(fields, bsz, 0, training=False)
+        timer.mark("grouping")
+        preds = self.recognise(fields, grouping)
+        timer.mark("sir")
+        proposals = self.propose(preds, grouping)
+        timer.mark("nms")
+        final = proposals
+        if self.gc is not None:
+            gc_feats = self.correction_features(fields, grouping, preds)
+            del preds  # only gc_feats is needed from here on
+            final = self.correct(proposals, fields, gc_feats, timer)
+        dets = to_detections(final.boxes, final.scores, final.labels, final.batch_idx, bsz, cfg.class_names)
+        if seen is None:
+            return dets, None
+        return dets, Intermediates(*seen, fields.xyz, grouping, proposals, timer.times)
+
+    # ------------------------------------------------------------------ the stages
+    def prepare(self, batch: PointBatch) -> tuple[torch.Tensor, torch.Tensor]:
+        """The configured channels, cropped to the range, tanh where configured: points (N, C) float32
+        (x, y, z in metres first), batch_idx (N,) int64."""
+        cfg = self.config
+        return prepare_points(batch, cfg.point_channels, cfg.point_range, cfg.tanh_channels)
+
+    def voxelize(self, points: torch.Tensor, batch_idx: torch.Tensor, batch_size: int) -> VoxelGrid:
+        """The encoder's voxels (``encoder.voxel_size`` metres) of points (N, C) inside the range."""
+        cfg = self.config
+        return make_grid(points[:, :3], batch_idx, batch_size, cfg.encoder.voxel_size, cfg.point_range)
+
+    def encode(self, points: torch.Tensor, grid: VoxelGrid) -> torch.Tensor:
+        """VFE, voxel encoder, then per point (N, point_feat_channels): its voxel's feature and its offset
+        (metres) to the voxel centre."""
+        vfeat = self.vfe(points, grid)
+        vfeat = self.encoder(vfeat, grid.coords, grid.batch_size)
+        p2v = grid.point2voxel
+        # index_select: 3-4x faster than advanced indexing forward + backward on CPU (docs/ops.md)
+        return torch.cat([vfeat.index_select(0, p2v), points[:, :3] - grid.centres[p2v]], dim=1)
+
+    def segment(
+        self, points: torch.Tensor, batch_idx: torch.Tensor, features: torch.Tensor
+    ) -> tuple[PointFields, torch.Tensor]:
+        """Segmentation logits and centre votes from the point features (N, F) -> the points' fields and the
+        (N, 3K) encoded vote codes (what the vote loss reads)."""
+        logits, vote_codes = self.seg_head(features)
+        votes = self.seg_head.decoded_votes(vote_codes)
+        xyz = points[:, :3]
+        scaled = xyz / self._coord_scale.to(points.dtype)
+        return PointFields(xyz, batch_idx, scaled, points[:, 3:], logits, votes, features), vote_codes
+
+    def pre_voxelize(self, points: PointFields) -> PointFields:
+        """Every field averaged per ``grouping.pre_voxel_size`` pre-voxel (N points -> P pre-voxels)."""
+        cfg = self.config
+        return points.pool(cfg.grouping.pre_voxel_size, cfg.point_range)
+
+    def group(self, fields: PointFields, batch_size: int, step: int, training: bool) -> Grouping:
+        """Foreground (point, class) copies by score (top-k warm-up and buffer in training), then the
+        variant's grouping rule (CCL on voted centres; FSD_plain: one group per copy)."""
+        cfg = self.config
+        scores = torch.sigmoid(fields.seg_logits.detach())
+        pi, ci = select_foreground(scores, fields.batch_idx, batch_size, cfg.grouping, step, training)
+        return self.group_rule(fields, pi, ci, len(cfg.class_names), cfg.grouping)
+
+    def recognise(self, fields: PointFields, grouping: Grouping) -> GroupPredictions:
+        """Group features (the variant's extractor) and the stage-1 head: one box per group, of its class."""
+        point_features, feats = self.group_features(fields, grouping)
+        logits, codes, direction = self.head(feats, grouping.group_class)
+        boxes = self.head.decode(codes, grouping.group_centre, direction)
+        return GroupPredictions(logits, codes, direction, boxes, point_features)
+
+    def propose(self, preds: GroupPredictions, grouping: Grouping) -> Proposals:
+        """Stage-1 boxes above ``head.score_threshold`` after per-sample class-wise NMS (``head.nms_iou``),
+        at most ``head.max_proposals`` per sample, grouped by sample and sorted by score."""
+        cfg = self.config.head
+        g = grouping
+        every = Proposals(preds.boxes, torch.sigmoid(preds.logits), g.group_class, g.group_batch)
+        keep = select_boxes(
+            every.boxes,
+            every.scores,
+            every.labels,
+            every.batch_idx,
+            cfg.nms_iou,
+            cfg.score_threshold,
+            cfg.max_proposals,
+            cfg.pre_nms_top_k,
+        )
+        return every[keep]
+
+    def correction_features(
+        self, fields: PointFields, grouping: Grouping, preds: GroupPredictions
+    ) -> torch.Tensor:
+        """(P, C_sir + point_feat_channels) per pre-voxel: its SIR feature (zero for points in no group; a
+        point in two groups keeps its last copy's) and its point features, what group correction pools."""
+        sir_points = preds.point_features
+        if sir_points is None:
+            raise ValueError("FSD.correction_features: group correction needs the SIR point features")
+        c_sir = sir_points.shape[1]
+        # Written in place: no (P, C) intermediate beside it.
+        out = fields.features.new_zeros(len(fields), c_sir + self.point_feat_channels)
+        out[:, c_sir:] = fields.features
+        if grouping.point_idx.numel():
+            out[grouping.point_idx, :c_sir] = sir_points
+        return out
+
+    def correct(
+        self, proposals: Proposals, fields: PointFields, gc_feats: torch.Tensor, timer: _Timer | None = None
+    ) -> Proposals:
+        """Group correction of the stage-1 proposals (RoIs): refined boxes and their scores; RoIs with no
+        point are dropped. Test-time options: ``gc.refine_rounds`` (rounds after the first re-gather the
+        points inside the previous round's boxes, for ``gc.refine_classes``), ``gc.stage1_score_weight``
+        (score s2^(1 - w) * s1^w) and ``gc.final_nms_iou`` (a second class-wise NMS)."""
         cfg = self.config
         assert self.gc is not None
-        s1_scores = torch.sigmoid(s1_logits)
-        keep = select_boxes(
-            s1_boxes,
-            s1_scores,
-            g.group_class,
-            g.group_batch,
-            cfg.head.nms_iou,
-            cfg.head.score_threshold,
-            cfg.head.max_proposals,
-            cfg.head.pre_nms_top_k,
-        )
-        rois, rb, rc = s1_boxes[keep], g.group_batch[keep], g.group_class[keep]
-        inter.proposals, inter.proposal_scores = rois, s1_scores[keep]
-        inter.proposal_labels, inter.proposal_batch = rc, rb
-        timer.mark("nms")
-        logits, codes, has_points = self.gc(rois, rb, pxyz, pbatch, gc_feats)
+        timer = timer or _Timer(proposals.boxes.device, False)
+        rois, rb, rc = proposals.boxes, proposals.batch_idx, proposals.labels
+        logits, codes, has_points = self.gc(rois, rb, fields.xyz, fields.batch_idx, gc_feats)
         boxes = self.gc.decode(codes, rois)  # RoIs without points are dropped below
         if cfg.gc.refine_rounds > 1:
             again = has_points.clone()
@@ -387,7 +374,9 @@ class FSD(nn.Module):
                 again &= torch.isin(rc, torch.tensor(cfg.gc.refine_classes, device=rc.device))
             idx = again.nonzero().squeeze(1)
             for _ in range(cfg.gc.refine_rounds - 1):
-                r_logits, r_codes, r_has = self.gc(boxes[idx], rb[idx], pxyz, pbatch, gc_feats)
+                r_logits, r_codes, r_has = self.gc(
+                    boxes[idx], rb[idx], fields.xyz, fields.batch_idx, gc_feats
+                )
                 # A box that lost its points in a later round keeps its earlier refinement and score.
                 idx = idx[r_has]
                 boxes[idx] = self.gc.decode(r_codes[r_has], boxes[idx])
@@ -395,11 +384,21 @@ class FSD(nn.Module):
         scores = torch.sigmoid(logits)
         w = cfg.gc.stage1_score_weight
         if w > 0.0:
-            scores = scores ** (1.0 - w) * inter.proposal_scores**w
-        boxes, scores, rc, rb = boxes[has_points], scores[has_points], rc[has_points], rb[has_points]
+            scores = scores ** (1.0 - w) * proposals.scores**w
+        refined = Proposals(boxes, scores, rc, rb)[has_points]
         timer.mark("group_correction")
         if cfg.gc.final_nms_iou is not None:
-            k2 = select_boxes(boxes, scores, rc, rb, cfg.gc.final_nms_iou, 0.0, cfg.head.max_proposals)
-            boxes, scores, rc, rb = boxes[k2], scores[k2], rc[k2], rb[k2]
+            r = refined
+            refined = r[
+                select_boxes(
+                    r.boxes,
+                    r.scores,
+                    r.labels,
+                    r.batch_idx,
+                    cfg.gc.final_nms_iou,
+                    0.0,
+                    cfg.head.max_proposals,
+                )
+            ]
             timer.mark("nms")
-        return to_detections(boxes, scores, rc, rb, bsz, cfg.class_names), inter
+        return refined

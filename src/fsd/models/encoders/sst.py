@@ -66,7 +66,9 @@ class SSTEncoder(nn.Module):
         )
         self.out_channels = cfg.out_channels
 
-    def forward(self, feats: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, feats: torch.Tensor, coords: torch.Tensor, batch_size: int | None = None
+    ) -> torch.Tensor:  # batch_size: the VoxelEncoder interface's; windows are keyed by coords[:, 0]
         x = self.proj_in(feats)
         if x.shape[0] == 0:
             return self.proj_out(x)

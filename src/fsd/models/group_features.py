@@ -1,0 +1,97 @@
+"""How FSD turns groups into features (the paper's ablations, Table 3 / 6), and how it groups.
+
+Each variant is a pair chosen by :class:`fsd.models.fsd.FSD`'s constructor: a grouping rule (CCL on voted
+centres, or every foreground pre-voxel its own group) and a group-feature extractor:
+
+- :class:`PointFieldsPerGroup` (FSD_plain): the stacked point fields of the single point of each group;
+- :class:`MaxPooledFields` (FSD_agg): max over each group's stacked fields and offsets to the group centre;
+- :class:`SIRFeatures` (FSD_nogc, FSD): sparse instance recognition (Sec. 3.3).
+
+The extractors hold no parameters of their own (``SIRFeatures`` uses the ``SIR`` module that FSD registers as
+``sir``, the name checkpoints have), so they are plain callables, not modules.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import torch
+from torch import Tensor
+
+from fsd.models.config import GroupingConfig
+from fsd.models.grouping import Grouping, make_groups, singleton_groups
+from fsd.models.sir import SIR
+from fsd.models.stages import PointFields
+from fsd.ops.scatter import scatter_amax
+
+
+class GroupRule(Protocol):
+    def __call__(
+        self, fields: PointFields, point_idx: Tensor, class_idx: Tensor, num_classes: int, cfg: GroupingConfig
+    ) -> Grouping:
+        """Groups of the selected (point, class) copies: ``point_idx`` (S,) into ``fields``, ``class_idx``
+        (S,)."""
+        ...
+
+
+def ccl_groups(
+    fields: PointFields, point_idx: Tensor, class_idx: Tensor, num_classes: int, cfg: GroupingConfig
+) -> Grouping:
+    """CCL per class on the voted centres (point + its class's vote) in BEV (Sec. 3.2)."""
+    centres = fields.xyz[point_idx].detach() + fields.class_votes(point_idx, class_idx).detach()
+    return make_groups(point_idx, class_idx, centres, fields.batch_idx[point_idx], num_classes, cfg)
+
+
+def point_groups(
+    fields: PointFields, point_idx: Tensor, class_idx: Tensor, num_classes: int, cfg: GroupingConfig
+) -> Grouping:
+    """Every selected copy its own group, centred on its point (FSD_plain)."""
+    return singleton_groups(point_idx, class_idx, fields.xyz[point_idx].detach(), fields.batch_idx[point_idx])
+
+
+class GroupFeatures(Protocol):
+    """fields (P pre-voxels), grouping (M groups of S copies) -> (per-copy features (S, C) for group
+    correction or None, group features (M, out_channels))."""
+
+    out_channels: int
+
+    def __call__(self, fields: PointFields, grouping: Grouping) -> tuple[Tensor | None, Tensor]: ...
+
+
+def _offsets(fields: PointFields, g: Grouping) -> Tensor:
+    """(S, 3) metres from each copy's group centre to its point."""
+    return fields.xyz[g.point_idx] - g.group_centre[g.group_ids]
+
+
+class PointFieldsPerGroup:
+    """FSD_plain: a group is one point; its feature is that point's stacked fields."""
+
+    def __init__(self, field_channels: int) -> None:
+        self.out_channels = field_channels
+
+    def __call__(self, fields: PointFields, grouping: Grouping) -> tuple[Tensor | None, Tensor]:
+        return None, fields.rows(grouping.point_idx)
+
+
+class MaxPooledFields:
+    """FSD_agg: the per-group max of [stacked fields, offset to the group centre] (no SIR)."""
+
+    def __init__(self, field_channels: int) -> None:
+        self.out_channels = field_channels + 3
+
+    def __call__(self, fields: PointFields, grouping: Grouping) -> tuple[Tensor | None, Tensor]:
+        g = grouping
+        rows = torch.cat([fields.rows(g.point_idx), _offsets(fields, g)], dim=1)
+        return None, scatter_amax(rows, g.groups)
+
+
+class SIRFeatures:
+    """FSD_nogc / FSD: SIR over each group's stacked fields with the offsets to the group centre."""
+
+    def __init__(self, sir: SIR) -> None:
+        self.sir = sir
+        self.out_channels = int(sir.out_channels)
+
+    def __call__(self, fields: PointFields, grouping: Grouping) -> tuple[Tensor | None, Tensor]:
+        g = grouping
+        return self.sir(fields.rows(g.point_idx), _offsets(fields, g), g.group_ids, g.groups)

@@ -1,0 +1,139 @@
+"""The typed hand-offs between FSD's stages (:class:`fsd.models.fsd.FSD`).
+
+``PointFields``: what every point (or pre-voxel) carries after segmentation and voting, by name;
+``GroupPredictions``: stage-1 outputs per group; ``Proposals``: boxes with scores, classes and samples (stage
+1 after NMS, RoIs, refined boxes); ``Intermediates``: what inference saw on the way.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+from fsd.models.grouping import Grouping, pre_voxelize
+
+
+@dataclass
+class PointFields:
+    """Named per-point fields. N points (or pre-voxels), K classes.
+
+    xyz (N, 3) metres; batch_idx (N,) int64; scaled_xyz (N, 3) xyz divided by ``sir.coord_scale``; channels
+    (N, C - 3) the prepared input channels after x, y, z (intensity, ...); seg_logits (N, K) segmentation
+    logits; votes (N, 3K) metric offsets from the point to its object centre, class by class; features (N, F)
+    point features (encoder voxel feature + offset to the voxel centre).
+
+    ``packed``: the :attr:`COLUMNS` side by side, (N, 3 + C - 3 + 4K + F), where the fields are views of one
+    buffer (after :meth:`pool`); SIR reads them as one tensor.
+    """
+
+    xyz: Tensor
+    batch_idx: Tensor
+    scaled_xyz: Tensor
+    channels: Tensor
+    seg_logits: Tensor
+    votes: Tensor
+    features: Tensor
+    packed: Tensor | None = None
+
+    #: The fields in the order of :meth:`stacked` (the input of SIR and of the per-point head of FSD_plain).
+    COLUMNS = ("scaled_xyz", "channels", "seg_logits", "votes", "features")
+
+    def __len__(self) -> int:
+        return int(self.xyz.shape[0])
+
+    def columns(self) -> list[Tensor]:
+        return [getattr(self, name) for name in self.COLUMNS]
+
+    def stacked(self) -> Tensor:
+        """(N, F_all) the :attr:`COLUMNS` concatenated (no copy where they are already packed)."""
+        return self.packed if self.packed is not None else torch.cat(self.columns(), dim=1)
+
+    def rows(self, index: Tensor) -> Tensor:
+        """(S, F_all) the stacked fields of the points ``index`` (S,)."""
+        return self.stacked().index_select(0, index)
+
+    def class_votes(self, point_idx: Tensor, class_idx: Tensor) -> Tensor:
+        """(S, 3) the vote of point ``point_idx[s]`` for class ``class_idx[s]``."""
+        chan = 3 * class_idx[:, None] + torch.arange(3, device=class_idx.device)[None]
+        return self.votes[point_idx[:, None], chan]
+
+    def pool(self, voxel_size: float | None, point_range: Sequence[float]) -> PointFields:
+        """Every field averaged per cubic pre-voxel of ``voxel_size`` metres (None: unchanged), P <= N rows;
+        the pooled fields are views of one packed buffer."""
+        cols = self.columns()
+        pre = pre_voxelize(self.xyz, self.batch_idx, cols, voxel_size, tuple(point_range))
+        scaled, channels, logits, votes, features = torch.split(
+            pre.fields, [int(c.shape[1]) for c in cols], 1
+        )
+        return PointFields(pre.xyz, pre.batch_idx, scaled, channels, logits, votes, features, pre.fields)
+
+
+@dataclass
+class GroupPredictions:
+    """Stage-1 outputs for M groups: score logits (M,); box codes (M, 8); direction logits (M,) or None;
+    decoded boxes (M, 7) (x, y, z, l, w, h, yaw; metres, radians); point_features (S, C) the per-copy SIR
+    features of the grouped points (in ``Grouping.point_idx`` order) where the model has SIR, else None."""
+
+    logits: Tensor
+    codes: Tensor
+    direction: Tensor | None
+    boxes: Tensor
+    point_features: Tensor | None = None
+
+
+@dataclass
+class Proposals:
+    """R boxes: boxes (R, 7) (x, y, z, l, w, h, yaw; metres, radians); scores (R,) in [0, 1]; labels (R,)
+    int64 class indices; batch_idx (R,) int64 samples."""
+
+    boxes: Tensor
+    scores: Tensor
+    labels: Tensor
+    batch_idx: Tensor
+
+    def __len__(self) -> int:
+        return int(self.boxes.shape[0])
+
+    def __getitem__(self, index: Tensor | slice) -> Proposals:
+        """The proposals at ``index`` (int64 indices, a bool mask or a slice)."""
+        return Proposals(self.boxes[index], self.scores[index], self.labels[index], self.batch_idx[index])
+
+    @staticmethod
+    def cat(items: Sequence[Proposals]) -> Proposals:
+        if not items:
+            raise ValueError("Proposals.cat: no proposals to concatenate")
+        return Proposals(
+            torch.cat([p.boxes for p in items]),
+            torch.cat([p.scores for p in items]),
+            torch.cat([p.labels for p in items]),
+            torch.cat([p.batch_idx for p in items]),
+        )
+
+    def to(self, device: torch.device | str) -> Proposals:
+        return Proposals(
+            self.boxes.to(device), self.scores.to(device), self.labels.to(device), self.batch_idx.to(device)
+        )
+
+
+@dataclass
+class Intermediates:
+    """What :meth:`FSD.predict_with_intermediates` saw on the way (for FSD++, visualisation and benchmarks).
+
+    xyz (N, 3) / batch_idx (N,): the points kept by the range crop; seg_scores (N, K) probabilities; votes
+    (N, 3K) metric offsets; pre_xyz (P, 3) the pre-voxelized points; grouping: the groups (indices into
+    ``pre_xyz``); proposals: the stage-1 boxes after NMS (the RoIs of group correction); timings: seconds per
+    stage ("voxelize+encoder", "seg+vote", "grouping", "sir", "nms", "group_correction"). ``grouping`` and
+    ``proposals`` are None when no point lies in the range.
+    """
+
+    xyz: Tensor
+    batch_idx: Tensor
+    seg_scores: Tensor
+    votes: Tensor
+    pre_xyz: Tensor
+    grouping: Grouping | None = None
+    proposals: Proposals | None = None
+    timings: dict[str, float] = field(default_factory=dict)
