@@ -161,10 +161,16 @@ def test_tiny_scene_overfits_loss_near_zero_and_boxes_are_recovered():
     # The small preset's GELU heads (ReLU units of the regression branches die at this learning rate, and the
     # box outputs become constants); group correction on every proposal with all its points and no jittered
     # GT RoIs, so that nothing but the model changes between steps; the pedestrian's points stay as clutter
-    # (its 0.1 m connection distance splits it into fragments whose membership keeps changing).
+    # (its 0.1 m connection distance splits it into fragments whose membership keeps changing). For the same
+    # reason vote voxels need 6 votes (min_votes, default 2): the few car points whose votes miss the car's
+    # cluster otherwise form groups of 2-5 points inside the car, positives whose membership and centre move
+    # every step, and the centre / residual terms stall on them (0.2-0.3 / 0.4-1.0) in some runs and not in
+    # others: whether such fragments survive 300 steps depends on the last bits of the float path, which the
+    # CPU's vector width (torch's AVX2 / AVX512 kernels) changes.
     cfg = tiny_config("fsd")
     cfg = dataclasses.replace(
         cfg,
+        grouping=dataclasses.replace(cfg.grouping, min_votes=6),
         head=dataclasses.replace(cfg.head, activation="gelu"),
         gc=dataclasses.replace(
             cfg.gc, activation="gelu", add_gt_rois=False, max_points_per_roi=2048, rois_per_sample=128
