@@ -217,8 +217,7 @@ def predict_frames(model: nn.Module, frames: list[Frame], cfg: FSDConfig | Dense
     out = []
     for i in range(len(ds)):
         batch = collate([ds[i]], cmap, cfg.point_channels)
-        det = model.predict(batch)
-        out.append(det[0] if isinstance(det, list) else det[0][0])  # type: ignore[index]
+        out.append(model.predict(batch)[0])  # type: ignore[operator]
     return out
 
 
