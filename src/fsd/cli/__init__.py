@@ -20,6 +20,8 @@ COMMANDS: dict[str, str] = {
     "stream": "fsd.cli.stream",
     "demo": "fsd.cli.demo",
     "demo-temporal": "fsd.cli.demo_temporal",
+    "view": "fsd.cli.view",
+    "convert": "fsd.cli.convert",
 }
 
 

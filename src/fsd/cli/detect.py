@@ -1,4 +1,8 @@
-"""``fsd detect --ckpt CKPT SWEEP.feather [--out img.png]``: one sweep -> printed boxes and a BEV image."""
+"""``fsd detect --ckpt CKPT SWEEP [--out img.png] [--rrd REC.rrd]``: one sweep -> printed boxes, a BEV image.
+
+SWEEP is any single-sweep file :func:`fsd.data.point_files.read_points` reads (.bin, .npy, .pcd, .ply,
+.feather, .parquet).
+"""
 
 from __future__ import annotations
 
@@ -10,9 +14,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "detect",
         help="run a checkpoint on one LiDAR sweep: print the boxes and write a BEV image",
-        description="SWEEP: an AV2 sweep (sensors/lidar/<timestamp_ns>.feather) with the model's channels.",
+        description="SWEEP: one sweep with the model's channels: an AV2 sweep (.feather), a KITTI .bin "
+        "(float32 x y z intensity), .npy (N, 4), .pcd (ascii/binary), .ply or a .parquet point table.",
     )
-    p.add_argument("sweep", help="AV2 sweep .feather file")
+    p.add_argument("sweep", help="sweep file (.feather, .bin, .npy, .pcd, .ply, .parquet)")
     p.add_argument("--ckpt", required=True, help="checkpoint written by fsd train")
     p.add_argument("--out", help="BEV image path (default: SWEEP name with .png in the current folder)")
     p.add_argument("--score-threshold", type=float, default=0.1, help="boxes below this score are not shown")
@@ -23,8 +28,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from fsd.data.av2 import read_sweep
     from fsd.data.dataset import collate
+    from fsd.data.point_files import read_points
     from fsd.engine.checkpoint import model_from_checkpoint
     from fsd.engine.distributed import pick_device
     from fsd.structures import Frame
@@ -34,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     device = pick_device(args.device)
     model, cfg = model_from_checkpoint(args.ckpt, device)
     channels = cfg.model.point_channels
-    points = read_sweep(sweep, channels, allow_empty=True)
+    points, _ = read_points(sweep, channels)
     frame = Frame(points=points, timestamp_ns=0, channels=channels, log_id=sweep.stem)
     batch = collate([frame], cfg.model.class_names, channels).to(device)
     dets = model.predict(batch)[0]  # type: ignore[operator]

@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-from fsd.data import av2, kitti
+from fsd.data import av2, custom, kitti
 from fsd.structures.frame import Sequence
 
 logger = logging.getLogger(__name__)
@@ -76,6 +76,7 @@ def _waymo_layout() -> Layout | None:
 LAYOUTS: list[Layout] = [
     Layout("av2", av2.is_av2_root, _open_av2),
     Layout("kitti", kitti.is_kitti_root, _open_kitti),
+    Layout("custom", custom.is_custom_root, custom.open_custom),
 ]
 
 
@@ -86,7 +87,8 @@ def layouts() -> list[Layout]:
 
 
 def detect_layout(path: Path | str) -> str:
-    """Name of the layout of ``path`` ("av2", "kitti", "waymo"); FileNotFoundError / ValueError otherwise."""
+    """Name of the layout of ``path`` ("av2", "kitti", "custom", "waymo"); FileNotFoundError / ValueError
+    otherwise."""
     return _find_layout(Path(path)).name
 
 
@@ -99,7 +101,8 @@ def _find_layout(path: Path) -> Layout:
     names = ", ".join(layout.name for layout in layouts())
     raise ValueError(
         f"{path}: not a known dataset layout ({names}); expected e.g. an AV2 log with "
-        "sensors/lidar/*.feather or a KITTI root with training/velodyne/*.bin"
+        "sensors/lidar/*.feather, a KITTI root with training/velodyne/*.bin or a custom (OpenPCDet) "
+        "root with points/*.npy|*.bin"
     )
 
 

@@ -26,8 +26,13 @@ def split_dir(root: str | Path, split: str) -> Path:
 
 
 def open_split(root: str | Path, split: str) -> list[Sequence]:
-    """The logs of one split as lazy sequences (``fsd.data.loading.open_dataset``)."""
+    """The logs of one split as lazy sequences (``fsd.data.loading.open_dataset``; a custom root's split is
+    its ``ImageSets/{split}.txt``)."""
+    from fsd.data.custom import is_custom_root, open_custom
     from fsd.data.loading import open_dataset
+
+    if is_custom_root(root) and (Path(root) / "ImageSets" / f"{split}.txt").is_file():
+        return open_custom(root, split)
 
     return open_dataset(split_dir(root, split))
 

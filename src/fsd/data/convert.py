@@ -1,0 +1,133 @@
+"""Any readable layout to the custom (OpenPCDet) layout or the AV2 layout: :func:`convert_dataset`.
+
+The output folder appears whole or not at all: everything is written into a temporary sibling folder that is
+renamed onto ``out`` at the end. Boxes, classes, timestamps and poses are kept; AV2 -> custom -> AV2 gives the
+same points and boxes (the custom side writes float32 points and shortest-repr box values, and keeps the log,
+timestamp and pose of each sample in ``frames.txt``).
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from fsd.data import av2_writer, custom
+from fsd.data.loading import open_dataset
+from fsd.structures.frame import Frame, Sequence
+
+TARGETS: tuple[str, ...] = ("custom", "av2")
+
+
+@dataclass(frozen=True)
+class ConvertReport:
+    """What was written: ``logs`` and ``sweeps`` counts, ``boxes`` in all, and for AV2 output the largest
+    x/y/z change from its float16 storage (metres; 0 when the points were float16 already)."""
+
+    out: Path
+    logs: int
+    sweeps: int
+    boxes: int
+    max_xyz_rounding_m: float = 0.0
+
+
+def convert_dataset(
+    src: Path | str, to: str, out: Path | str, *, split: str | None = None, intensity_scale: float = 1.0
+) -> ConvertReport:
+    """Read ``src`` (any layout :func:`open_dataset` reads) and write it to ``out`` in layout ``to``.
+
+    split:            custom: the ``ImageSets`` file listing the samples; AV2: the split folder
+                      (``out/{split}/{log_id}``; None: ``out/{log_id}``). Default for custom: the name of the
+                      source's split folder when it is train/val/test, else "train".
+    intensity_scale:  multiplies intensity before writing (AV2 stores uint8 0..255: KITTI's 0..1 needs 255).
+    """
+    src, out = Path(src), Path(out)
+    if to not in TARGETS:
+        raise ValueError(f"--to {to!r}: expected one of {', '.join(TARGETS)}")
+    if out.exists():
+        raise ValueError(f"{out} exists; choose a new output folder (nothing is overwritten)")
+    if not out.parent.is_dir():
+        raise FileNotFoundError(f"output parent folder not found: {out.parent}")
+    logs = open_dataset(src)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        if to == "custom":
+            report = _to_custom(logs, tmp, split or _split_name(src), intensity_scale)
+        else:
+            report = _to_av2(logs, tmp, split, intensity_scale)
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return replace(report, out=out)
+
+
+def _split_name(src: Path) -> str:
+    for p in (src, *src.parents):
+        if p.name in ("train", "val", "test"):
+            return p.name
+    return "train"
+
+
+def _scaled(frames: Iterator[Frame] | Sequence, scale: float) -> Iterator[Frame]:
+    for frame in frames:
+        if scale != 1.0 and "intensity" in frame.channels:
+            pts = frame.points.copy()
+            pts[:, frame.channels.index("intensity")] *= scale
+            frame = replace(frame, points=pts)
+        yield frame
+
+
+def _to_custom(logs: list[Sequence], out: Path, split: str, scale: float) -> ConvertReport:
+    counts = [0, 0]  # sweeps, boxes
+
+    def frames() -> Iterator[Frame]:
+        for seq in logs:
+            for frame in _scaled(seq, scale):
+                counts[0] += 1
+                counts[1] += len(frame.boxes)
+                yield replace(frame, log_id=frame.log_id or seq.log_id)
+
+    out.rmdir()  # write_custom creates the folder itself
+    custom.write_custom(frames(), out, split)
+    return ConvertReport(out, len(logs), counts[0], counts[1])
+
+
+def _to_av2(logs: list[Sequence], out: Path, split: str | None, scale: float) -> ConvertReport:
+    sweeps = boxes = 0
+    rounding = 0.0
+    for seq in logs:
+        frames = []
+        for frame in _scaled(seq, scale):
+            if "intensity" in frame.channels:
+                inten = frame.channel("intensity")
+                if len(inten) and (
+                    (inten < 0).any() or (inten > 255).any() or (inten != np.round(inten)).any()
+                ):
+                    raise ValueError(
+                        f"log {seq.log_id}/{frame.timestamp_ns}: field 'intensity' has values in "
+                        f"[{inten.min():g}, {inten.max():g}] that AV2's uint8 cannot hold; pass "
+                        "--intensity-scale (255 for KITTI's 0..1)"
+                    )
+            rounding = max(rounding, _float16_rounding(frame))
+            if len(frame.boxes) and not frame.track_ids.all():
+                frame = replace(
+                    frame,
+                    track_ids=np.asarray([f"{frame.timestamp_ns}_{k}" for k in range(len(frame.boxes))]),
+                )
+            frames.append(replace(frame, log_id=frame.log_id or seq.log_id))
+            sweeps += 1
+            boxes += len(frame.boxes)
+        av2_writer.write_log(out, split or "", frames)
+    return ConvertReport(out, len(logs), sweeps, boxes, rounding)
+
+
+def _float16_rounding(frame: Frame) -> float:
+    xyz = frame.xyz.astype(np.float64)
+    if not len(xyz):
+        return 0.0
+    return float(np.abs(xyz.astype(np.float16).astype(np.float64) - xyz).max())
