@@ -21,6 +21,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--ckpt", required=True, help="checkpoint written by fsd train")
     p.add_argument("--out", help="BEV image path (default: SWEEP name with .png in the current folder)")
     p.add_argument("--score-threshold", type=float, default=0.1, help="boxes below this score are not shown")
+    p.add_argument("--rrd", help="also write a rerun recording (.rrd) of the sweep and its boxes")
     p.add_argument("--device", default="auto")
     p.set_defaults(func=run)
 
@@ -28,6 +29,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from fsd.cli.view import check_rrd_out, rerun_missing
     from fsd.data.dataset import collate
     from fsd.data.point_files import read_points
     from fsd.engine.checkpoint import model_from_checkpoint
@@ -36,6 +38,10 @@ def run(args: argparse.Namespace) -> int:
     from fsd.viz.bev import draw_bev
 
     sweep = Path(args.sweep)
+    if args.rrd:
+        check_rrd_out(args.rrd, "--rrd")
+        if rerun_missing("detect"):
+            return 2
     device = pick_device(args.device)
     model, cfg = model_from_checkpoint(args.ckpt, device)
     channels = cfg.model.point_channels
@@ -62,4 +68,11 @@ def run(args: argparse.Namespace) -> int:
         title=f"fsd detect: {sweep.name}",
     )
     print(f"wrote {out}")
+    if args.rrd:
+        from fsd.structures import Boxes3D
+        from fsd.viz.recording import Recording, ScoredBoxes
+
+        rec = Recording(args.rrd, name=sweep.stem)
+        rec.log_frame(frame, ScoredBoxes(Boxes3D(boxes.reshape(-1, boxes.shape[-1])[:, :7]), names, scores))
+        print(f"wrote {rec.close()}")
     return 0

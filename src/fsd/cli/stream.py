@@ -37,6 +37,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", help="predictions file (.feather = AV2, .parquet = Waymo)")
     p.add_argument("--stats", help="per-frame statistics as JSON lines (default: next to --out)")
+    p.add_argument(
+        "--rrd",
+        help="also write a rerun recording (.rrd) of the run: points, GT and predicted boxes, FSD++ residual "
+        "and skeleton points and seeds (needs the viewer extra)",
+    )
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--device", default="auto")
     p.set_defaults(func=run)
@@ -45,6 +50,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
+    from fsd.cli.view import check_rrd_out, rerun_missing
     from fsd.data.dataset import ClassMap, keep_mapped_boxes
     from fsd.data.loading import open_dataset
     from fsd.data.transforms import range_crop
@@ -53,7 +59,12 @@ def run(args: argparse.Namespace) -> int:
     from fsd.engine.distributed import pick_device
     from fsd.engine.predict import format_from_path, write_predictions
     from fsd.temporal.stream import Stream
+    from fsd.viz.recording import Recording, ScoredBoxes
 
+    if args.rrd:
+        check_rrd_out(args.rrd, "--rrd")
+        if rerun_missing("stream"):
+            return 2
     cfg = load_run_config(args.config, args.overrides)
     seed_path = args.seed_ckpt or cfg.temporal.seed_checkpoint
     if not seed_path:
@@ -63,7 +74,8 @@ def run(args: argparse.Namespace) -> int:
     seed_model, _ = model_from_checkpoint(seed_path, device)
     class_map = ClassMap(model_cfg.model.class_names, cfg.data.class_map)
     stream_cfg = cfg.temporal.stream
-    stream = Stream(model, seed_model, stream_cfg)  # type: ignore[arg-type]
+    stream = Stream(model, seed_model, stream_cfg, keep_inputs=bool(args.rrd))  # type: ignore[arg-type]
+    rec = Recording(args.rrd, name=Path(args.data).name) if args.rrd else None
     stats_path = (
         Path(args.stats) if args.stats else (Path(args.out).with_suffix(".stats.jsonl") if args.out else None)
     )
@@ -78,6 +90,9 @@ def run(args: argparse.Namespace) -> int:
             names = np.array([class_map.model_class(str(c)) for c in frame.class_names], dtype=str)
             frames.append(replace(frame, class_names=names.reshape(-1)))
             dets.append(out.detections)
+            if rec is not None:
+                predictions = ScoredBoxes.from_detections(out.detections)
+                rec.log_frame(frames[-1], predictions, stream_step=out, stream_config=stream_cfg)
             rows.append(
                 {
                     "log_id": frame.log_id,
@@ -113,4 +128,6 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         n = write_predictions(frames, dets, args.out, format_from_path(args.out))
         print(f"wrote {n} predictions to {args.out}")
+    if rec is not None:
+        print(f"wrote {rec.close()} (open it with: rerun {args.rrd})")
     return 0
