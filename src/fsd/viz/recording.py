@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
 from typing import Any
+from urllib.parse import quote
 
 import numpy as np
 from numpy.typing import NDArray
@@ -114,12 +115,12 @@ def point_colors(frame: Frame, color_by: str) -> NDArray[np.uint8]:
 
 
 def class_colors(names: NDArray[np.str_]) -> NDArray[np.uint8]:
-    """(M, 3) uint8 colour per class name, the same name always the same colour (tab20 by a stable hash)."""
+    """(M, 3) uint8 colour per class name, the same name always the same colour (tab10 by a stable hash)."""
     from zlib import crc32
 
     from matplotlib import colormaps
 
-    palette = (colormaps["tab20"](np.arange(20))[:, :3] * 255).astype(np.uint8)
+    palette = (colormaps["tab10"](np.arange(10))[:, :3] * 255).astype(np.uint8)
     return palette[[crc32(str(n).encode()) % len(palette) for n in names]].reshape(-1, 3)
 
 
@@ -127,6 +128,27 @@ def _quaternions_xyzw(yaw: NDArray[np.float64]) -> NDArray[np.float32]:
     half = np.asarray(yaw, dtype=np.float64) / 2
     zeros = np.zeros_like(half)
     return np.stack([zeros, zeros, np.sin(half), np.cos(half)], axis=1).astype(np.float32)
+
+
+def default_blueprint(name: str) -> Any:
+    """The layout a recording opens with: one 3D view of ``world`` seen from behind and above the first ego
+    pose, on a dark background, the time panel open and the side panels closed."""
+    import rerun.blueprint as rrb
+
+    view = rrb.Spatial3DView(
+        origin="world",
+        name=name,
+        background=[12, 12, 16],
+        eye_controls=rrb.EyeControls3D(
+            position=[-45.0, -20.0, 40.0], look_target=[12.0, 0.0, 0.0], eye_up=[0, 0, 1]
+        ),
+    )
+    return rrb.Blueprint(
+        view,
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="expanded"),
+    )
 
 
 # ---------------------------------------------------------------------------------------------- recording
@@ -176,7 +198,8 @@ class Recording:
         if serve:
             uri = self.rec.serve_grpc(grpc_port=grpc_port)
             self.rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=uri)
-            self.viewer_url = f"http://localhost:{web_port}/?url={uri}"
+            self.viewer_url = f"http://localhost:{web_port}/?url={quote(uri, safe='')}"
+        self.rec.send_blueprint(default_blueprint(name), make_active=True, make_default=True)
         self.rec.log("world", self.rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 
     def log_frame(
@@ -224,7 +247,8 @@ class Recording:
             quaternions=_quaternions_xyzw(boxes.yaw),
             labels=labels,
             colors=colors,
-            show_labels=False,
+            radii=self.rr.Radius.ui_points(1.5),
+            show_labels=False,  # shown on hover / selection: 80 labels at once hide the scene
         )
 
     def _log_stream_step(self, step: Any, config: Any | None) -> None:
