@@ -204,3 +204,27 @@ def test_kitti_to_custom_keeps_points_and_boxes(kitti_root: Path, tmp_path: Path
     np.testing.assert_array_equal(b.class_names, a.class_names)
     np.testing.assert_array_equal(b.boxes.tensor, a.boxes.tensor)
     np.testing.assert_array_equal(b.num_interior_pts, a.num_interior_pts)
+
+
+def test_convert_keeps_the_splits_of_a_root(tmp_path: Path) -> None:
+    from fsd.data.synthetic import SceneConfig, SensorConfig, WorldConfig, write_dataset
+
+    world = WorldConfig(
+        sensor=SensorConfig(beams=8, azimuth_resolution_deg=2.0, max_range_m=20.0),
+        scene=SceneConfig(num_vehicles=3, num_pedestrians=1, num_cyclists=1),
+    )
+    write_dataset(tmp_path / "syn", "train", num_logs=2, num_frames=2, seed=0, config=world, progress=None)
+    write_dataset(tmp_path / "syn", "val", num_logs=1, num_frames=2, seed=1, config=world, progress=None)
+    convert_dataset(tmp_path / "syn", "custom", tmp_path / "custom")
+    assert sorted(p.name for p in (tmp_path / "custom" / "ImageSets").iterdir()) == ["train.txt", "val.txt"]
+    assert [len(s) for s in open_split(tmp_path / "custom", "train")] == [2, 2]
+    report = convert_dataset(tmp_path / "custom", "av2", tmp_path / "back")
+    assert (report.logs, report.sweeps) == (3, 6)
+    for split in ("train", "val"):
+        src, dst = open_dataset(tmp_path / "syn" / split), open_dataset(tmp_path / "back" / split)
+        assert [s.log_id for s in dst] == [s.log_id for s in src]
+        for a, b in zip(src, dst):
+            np.testing.assert_array_equal(b.timestamps_ns, a.timestamps_ns)
+            for fa, fb in zip(a, b):
+                np.testing.assert_array_equal(fb.points, fa.points)
+                np.testing.assert_allclose(fb.boxes.tensor, fa.boxes.tensor, rtol=0, atol=1e-12)

@@ -18,8 +18,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="output folder (must not exist)")
     p.add_argument(
         "--split",
-        help="custom: ImageSets/<split>.txt listing the samples (default: the source's train/val/test folder "
-        "name, else train); av2: write DIR/<split>/<log_id> (default DIR/<log_id>)",
+        help="put every sample in this split (custom: ImageSets/<split>.txt; av2: DIR/<split>/<log_id>); "
+        "default: keep the source's splits (train/val/test folders or ImageSets files)",
     )
     p.add_argument(
         "--intensity-scale",

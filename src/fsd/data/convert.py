@@ -21,6 +21,7 @@ from fsd.data.loading import open_dataset
 from fsd.structures.frame import Frame, Sequence
 
 TARGETS: tuple[str, ...] = ("custom", "av2")
+SPLITS: tuple[str, ...] = ("train", "val", "test")
 
 
 @dataclass(frozen=True)
@@ -40,10 +41,13 @@ def convert_dataset(
 ) -> ConvertReport:
     """Read ``src`` (any layout :func:`open_dataset` reads) and write it to ``out`` in layout ``to``.
 
-    split:            custom: the ``ImageSets`` file listing the samples; AV2: the split folder
-                      (``out/{split}/{log_id}``; None: ``out/{log_id}``). Default for custom: the name of the
-                      source's split folder when it is train/val/test, else "train".
-    intensity_scale:  multiplies intensity before writing (AV2 stores uint8 0..255: KITTI's 0..1 needs 255).
+    split:            None keeps the source's splits (its train/val/test folders, or a custom root's
+                      ``ImageSets`` files; a single split folder or log keeps its own name when it is one of
+                      those, else becomes "train" for custom and has no split folder for AV2). A name puts
+                      everything in that split: custom ``ImageSets/{split}.txt``, AV2
+                      ``out/{split}/{log_id}``.
+    intensity_scale:  multiplies intensity before writing (AV2 stores uint8 0..255: KITTI's 0..1 needs
+                      255).
     """
     src, out = Path(src), Path(out)
     if to not in TARGETS:
@@ -52,13 +56,13 @@ def convert_dataset(
         raise ValueError(f"{out} exists; choose a new output folder (nothing is overwritten)")
     if not out.parent.is_dir():
         raise FileNotFoundError(f"output parent folder not found: {out.parent}")
-    logs = open_dataset(src)
+    parts = source_splits(src, split)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
         if to == "custom":
-            report = _to_custom(logs, tmp, split or _split_name(src), intensity_scale)
+            report = _to_custom(parts, tmp, intensity_scale)
         else:
-            report = _to_av2(logs, tmp, split, intensity_scale)
+            report = _to_av2(parts, tmp, intensity_scale)
         tmp.rename(out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -66,11 +70,19 @@ def convert_dataset(
     return replace(report, out=out)
 
 
-def _split_name(src: Path) -> str:
-    for p in (src, *src.parents):
-        if p.name in ("train", "val", "test"):
-            return p.name
-    return "train"
+def source_splits(src: Path, split: str | None) -> list[tuple[str | None, list[Sequence]]]:
+    """The (split name, logs) pairs of ``src``: ``split`` for everything when given, else the source's own."""
+    if split is not None:
+        return [(split, open_dataset(src))]
+    folders = [s for s in SPLITS if (src / s).is_dir()]
+    if folders:
+        return [(s, open_dataset(src / s)) for s in folders]
+    if custom.is_custom_root(src) and (src / custom.IMAGESETS_DIR).is_dir():
+        names = sorted(f.stem for f in (src / custom.IMAGESETS_DIR).glob("*.txt"))
+        if names:
+            return [(s, custom.open_custom(src, s)) for s in names]
+    own = next((p.name for p in (src, *src.parents) if p.name in SPLITS), None)
+    return [(own, open_dataset(src))]
 
 
 def _scaled(frames: Iterator[Frame] | Sequence, scale: float) -> Iterator[Frame]:
@@ -82,10 +94,10 @@ def _scaled(frames: Iterator[Frame] | Sequence, scale: float) -> Iterator[Frame]
         yield frame
 
 
-def _to_custom(logs: list[Sequence], out: Path, split: str, scale: float) -> ConvertReport:
+def _to_custom(parts: list[tuple[str | None, list[Sequence]]], out: Path, scale: float) -> ConvertReport:
     counts = [0, 0]  # sweeps, boxes
 
-    def frames() -> Iterator[Frame]:
+    def frames(logs: list[Sequence]) -> Iterator[Frame]:
         for seq in logs:
             for frame in _scaled(seq, scale):
                 counts[0] += 1
@@ -93,14 +105,14 @@ def _to_custom(logs: list[Sequence], out: Path, split: str, scale: float) -> Con
                 yield replace(frame, log_id=frame.log_id or seq.log_id)
 
     out.rmdir()  # write_custom creates the folder itself
-    custom.write_custom(frames(), out, split)
-    return ConvertReport(out, len(logs), counts[0], counts[1])
+    custom.write_custom({name or "train": frames(logs) for name, logs in parts}, out)
+    return ConvertReport(out, sum(len(logs) for _, logs in parts), counts[0], counts[1])
 
 
-def _to_av2(logs: list[Sequence], out: Path, split: str | None, scale: float) -> ConvertReport:
+def _to_av2(parts: list[tuple[str | None, list[Sequence]]], out: Path, scale: float) -> ConvertReport:
     sweeps = boxes = 0
     rounding = 0.0
-    for seq in logs:
+    for split, seq in ((name, seq) for name, logs in parts for seq in logs):
         frames = []
         for frame in _scaled(seq, scale):
             if "intensity" in frame.channels:
@@ -123,7 +135,7 @@ def _to_av2(logs: list[Sequence], out: Path, split: str | None, scale: float) ->
             sweeps += 1
             boxes += len(frame.boxes)
         av2_writer.write_log(out, split or "", frames)
-    return ConvertReport(out, len(logs), sweeps, boxes, rounding)
+    return ConvertReport(out, sum(len(logs) for _, logs in parts), sweeps, boxes, rounding)
 
 
 def _float16_rounding(frame: Frame) -> float:

@@ -19,7 +19,7 @@ ValueError naming the file, the line and the field.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -240,12 +240,13 @@ def _number(v: float) -> str:
     return repr(float(v))
 
 
-def write_custom(frames: Iterable[Frame], root: Path | str, split: str = "train") -> int:
-    """Write ``frames`` (each with its ``log_id``) to the custom layout under ``root`` (which must not exist).
+def write_custom(splits: Mapping[str, Iterable[Frame]], root: Path | str) -> int:
+    """Write the frames of each split (each with its ``log_id``) to the custom layout under ``root`` (which
+    must not exist), listing them in ``ImageSets/{split}.txt``.
 
-    Sample ids are 6-digit counters; ``frames.txt`` keeps each sample's log, timestamp and pose, so reading
-    the root back gives the same sequences. Boxes lose velocity (the layout has none). Returns the sample
-    count.
+    Sample ids are 6-digit counters over all splits; ``frames.txt`` keeps each sample's log, timestamp and
+    pose, so reading the root back gives the same sequences. Boxes lose velocity (the layout has none).
+    Returns the sample count.
     """
     root = Path(root)
     for d in (POINTS_DIR, LABELS_DIR, IMAGESETS_DIR):
@@ -253,6 +254,26 @@ def write_custom(frames: Iterable[Frame], root: Path | str, split: str = "train"
     frame_lines: list[str] = []
     ids: list[str] = []
     classes: set[str] = set()
+    split_ids: dict[str, list[str]] = {}
+    for split, frames in splits.items():
+        split_ids[split] = _write_samples(root, frames, ids, frame_lines, classes)
+    if not ids:
+        raise ValueError(f"{root}: no sweeps to write")
+    for split, listed in split_ids.items():
+        (root / IMAGESETS_DIR / f"{split}.txt").write_text("".join(i + "\n" for i in listed))
+    (root / FRAMES_FILE).write_text(
+        "# id log_id timestamp_ns city_T_ego (3x4, row-major)\n" + "".join(frame_lines)
+    )
+    if classes - KNOWN_CLASSES:  # names no supported dataset has: the root says which it uses
+        (root / CLASSES_FILE).write_text("".join(c + "\n" for c in sorted(classes)))
+    return len(ids)
+
+
+def _write_samples(
+    root: Path, frames: Iterable[Frame], ids: list[str], frame_lines: list[str], classes: set[str]
+) -> list[str]:
+    """Write the points and labels of ``frames`` (ids continue ``ids``); returns the ids written."""
+    start = len(ids)
     for frame in frames:
         sample = f"{len(ids):06d}"
         if "intensity" not in frame.channels:
@@ -277,12 +298,4 @@ def write_custom(frames: Iterable[Frame], root: Path | str, split: str = "train"
         pose = " ".join(_number(v) for v in frame.city_T_ego[:3, :4].reshape(-1))
         frame_lines.append(f"{sample} {frame.log_id} {frame.timestamp_ns} {pose}\n")
         ids.append(sample)
-    if not ids:
-        raise ValueError(f"{root}: no sweeps to write")
-    (root / IMAGESETS_DIR / f"{split}.txt").write_text("".join(i + "\n" for i in ids))
-    (root / FRAMES_FILE).write_text(
-        "# id log_id timestamp_ns city_T_ego (3x4, row-major)\n" + "".join(frame_lines)
-    )
-    if classes - KNOWN_CLASSES:  # names no supported dataset has: the root says which it uses
-        (root / CLASSES_FILE).write_text("".join(c + "\n" for c in sorted(classes)))
-    return len(ids)
+    return ids[start:]
