@@ -22,7 +22,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         description="Needs the optional viewer extra: pip install 'fsd[viewer]'.",
     )
     p.add_argument("path", help="a log, a split or a dataset root (AV2, KITTI, custom, Waymo v2)")
-    p.add_argument("--log", dest="log_id", help="the log to show when PATH holds several")
+    p.add_argument(
+        "--log", dest="log_id", help="the log to show when PATH holds several (default: the first)"
+    )
     p.add_argument("--pred", help="predictions of this log (AV2 .feather, as fsd predict/stream --out write)")
     target = p.add_mutually_exclusive_group(required=True)
     target.add_argument("--out", help="recording file to write (.rrd; must not exist)")
@@ -75,13 +77,19 @@ def rerun_missing(command: str) -> bool:
 
 def run(args: argparse.Namespace) -> int:
     from fsd.data.av2 import read_predictions
-    from fsd.data.loading import open_log
+    from fsd.data.loading import open_dataset, open_log
     from fsd.viz.recording import Recording, ScoredBoxes
 
     check_args(args)
     if rerun_missing("view"):
         return 2
-    log = open_log(args.path, args.log_id)
+    if args.log_id is not None:
+        log = open_log(args.path, args.log_id)
+    else:
+        logs = open_dataset(args.path)
+        log = logs[0]
+        if len(logs) > 1:
+            print(f"{args.path} holds {len(logs)} logs; showing {log.log_id} (choose with --log)")
     preds = read_predictions(args.pred).select(log_id=log.log_id) if args.pred else None
     if preds is not None and len(preds) == 0:
         raise ValueError(f"--pred {args.pred}: no predictions of log {log.log_id}")
