@@ -150,7 +150,11 @@ def test_stream_rrd_holds_residual_skeleton_and_seeds(synthetic_log: Path, tmp_p
     fsd, fsdpp, temporal = _random_checkpoints(tmp_path)
     rrd = tmp_path / "stream.rrd"
     args = ["stream", "small", "--ckpt", str(fsdpp), "--seed-ckpt", str(fsd), str(synthetic_log)]
-    assert main([*args, "--rrd", str(rrd), "--stats", str(tmp_path / "s.jsonl"), *temporal]) == 0
+    parts = tmp_path / "parts"
+    rc = main(
+        [*args, "--rrd", str(rrd), "--parts-out", str(parts), "--stats", str(tmp_path / "s.jsonl"), *temporal]
+    )
+    assert rc == 0
     stats = [json.loads(line) for line in (tmp_path / "s.jsonl").read_text().splitlines()]
     summary = read_recording(rrd)
     assert summary.counts(ENTITIES["pred_boxes"]) == [s["detections"] for s in stats]
@@ -166,6 +170,13 @@ def test_stream_rrd_holds_residual_skeleton_and_seeds(synthetic_log: Path, tmp_p
     # the current step's residual is its residual ratio of the raw sweep (the rest: previous residuals)
     assert residual[1] == round(stats[1]["residual_ratio"] * stats[1]["raw_points"])
     assert all(n <= d for n, d in zip(seeds, summary.counts(ENTITIES["pred_boxes"])))
+    # the saved parts drawn by fsd view --stream-out are the same as the stream's own recording
+    log_dir = next(synthetic_log.iterdir())
+    assert main(["view", str(log_dir), "--stream-out", str(parts), "--out", str(tmp_path / "view.rrd")]) == 0
+    view = read_recording(tmp_path / "view.rrd")
+    for part in ("residual", "skeleton", "seeds"):
+        assert view.counts(ENTITIES[part]) == summary.counts(ENTITIES[part])
+    assert main(["view", str(log_dir), "--stream-out", str(tmp_path), "--out", str(tmp_path / "v2.rrd")]) == 2
 
 
 def test_detect_rrd_on_a_pcd_sweep(av2_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -212,6 +223,7 @@ def test_stream_parts_in_the_recording_are_the_streams_own(synthetic_log: Path, 
     from fsd.temporal.skeleton import select_seed_boxes
     from fsd.temporal.stream import Stream, StreamConfig
     from fsd.viz.recording import Recording, ScoredBoxes
+    from fsd.viz.stream_parts import StreamParts
 
     detector = _GroundTruthDetector()
     cfg = StreamConfig(base_frames=2, skeleton_frames=2)
@@ -221,7 +233,12 @@ def test_stream_parts_in_the_recording_are_the_streams_own(synthetic_log: Path, 
     for frame in open_log(next(synthetic_log.iterdir())):
         detector.frame = frame
         out = stream.step(frame)
-        rec.log_frame(frame, ScoredBoxes.from_detections(out.detections), stream_step=out, stream_config=cfg)
+        step_parts = StreamParts.from_step(out, cfg)
+        rec.log_frame(frame, ScoredBoxes.from_detections(out.detections), step_parts)
+        back = StreamParts.load(step_parts.save(tmp_path / "parts" / f"{frame.timestamp_ns}.npz"))
+        np.testing.assert_array_equal(back.residual, step_parts.residual)
+        np.testing.assert_array_equal(back.skeleton, step_parts.skeleton)
+        np.testing.assert_array_equal(back.seeds.tensor, step_parts.seeds.tensor)
         parts = out.input_parts() if out.super_sparse is not None else None
         expected["residual"].append(
             0 if parts is None else len(parts["residual"]) + len(parts["past_residual"])

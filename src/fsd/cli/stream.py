@@ -42,6 +42,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="also write a rerun recording (.rrd) of the run: points, GT and predicted boxes, FSD++ residual "
         "and skeleton points and seeds (needs the viewer extra)",
     )
+    p.add_argument(
+        "--parts-out",
+        help="also save each step's FSD++ residual / skeleton points and seeds to "
+        "DIR/<log_id>/<timestamp_ns>.npz (for fsd view --stream-out DIR)",
+    )
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--device", default="auto")
     p.set_defaults(func=run)
@@ -60,11 +65,14 @@ def run(args: argparse.Namespace) -> int:
     from fsd.engine.predict import format_from_path, write_predictions
     from fsd.temporal.stream import Stream
     from fsd.viz.recording import Recording, ScoredBoxes
+    from fsd.viz.stream_parts import StreamParts, parts_path
 
     if args.rrd:
         check_rrd_out(args.rrd, "--rrd")
         if rerun_missing("stream"):
             return 2
+    if args.parts_out and Path(args.parts_out).exists():
+        raise ValueError(f"--parts-out {args.parts_out} exists; choose a new folder (nothing is overwritten)")
     cfg = load_run_config(args.config, args.overrides)
     seed_path = args.seed_ckpt or cfg.temporal.seed_checkpoint
     if not seed_path:
@@ -74,7 +82,8 @@ def run(args: argparse.Namespace) -> int:
     seed_model, _ = model_from_checkpoint(seed_path, device)
     class_map = ClassMap(model_cfg.model.class_names, cfg.data.class_map)
     stream_cfg = cfg.temporal.stream
-    stream = Stream(model, seed_model, stream_cfg, keep_inputs=bool(args.rrd))  # type: ignore[arg-type]
+    keep = bool(args.rrd or args.parts_out)
+    stream = Stream(model, seed_model, stream_cfg, keep_inputs=keep)  # type: ignore[arg-type]
     rec = Recording(args.rrd, name=Path(args.data).name) if args.rrd else None
     stats_path = (
         Path(args.stats) if args.stats else (Path(args.out).with_suffix(".stats.jsonl") if args.out else None)
@@ -92,7 +101,11 @@ def run(args: argparse.Namespace) -> int:
             dets.append(out.detections)
             if rec is not None:
                 predictions = ScoredBoxes.from_detections(out.detections)
-                rec.log_frame(frames[-1], predictions, stream_step=out, stream_config=stream_cfg)
+                rec.log_frame(frames[-1], predictions, StreamParts.from_step(out, stream_cfg))
+            if args.parts_out:
+                StreamParts.from_step(out, stream_cfg).save(
+                    parts_path(args.parts_out, frame.log_id, frame.timestamp_ns)
+                )
             rows.append(
                 {
                     "log_id": frame.log_id,

@@ -26,6 +26,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--log", dest="log_id", help="the log to show when PATH holds several (default: the first)"
     )
     p.add_argument("--pred", help="predictions of this log (AV2 .feather, as fsd predict/stream --out write)")
+    p.add_argument(
+        "--stream-out",
+        help="the --parts-out folder of an fsd stream run: its FSD++ residual / skeleton points and seeds",
+    )
     target = p.add_mutually_exclusive_group(required=True)
     target.add_argument("--out", help="recording file to write (.rrd; must not exist)")
     target.add_argument("--serve", action="store_true", help="serve rerun's web viewer on --web-port")
@@ -46,6 +50,8 @@ def check_args(args: argparse.Namespace) -> None:
             raise FileNotFoundError(f"--pred {args.pred}: no such file")
         if Path(args.pred).suffix != ".feather":
             raise ValueError(f"--pred {args.pred}: expected AV2 predictions (.feather)")
+    if args.stream_out is not None and not Path(args.stream_out).is_dir():
+        raise FileNotFoundError(f"--stream-out {args.stream_out}: no such folder")
     if args.out is not None:
         check_rrd_out(args.out, "--out")
     if args.max_sweeps is not None and args.max_sweeps < 1:
@@ -79,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
     from fsd.data.av2 import read_predictions
     from fsd.data.loading import open_dataset, open_log
     from fsd.viz.recording import Recording, ScoredBoxes
+    from fsd.viz.stream_parts import StreamParts, parts_path
 
     check_args(args)
     if rerun_missing("view"):
@@ -90,6 +97,8 @@ def run(args: argparse.Namespace) -> int:
         log = logs[0]
         if len(logs) > 1:
             print(f"{args.path} holds {len(logs)} logs; showing {log.log_id} (choose with --log)")
+    if args.stream_out is not None and not any((Path(args.stream_out) / log.log_id).glob("*.npz")):
+        raise ValueError(f"--stream-out {args.stream_out}: no FSD++ steps of log {log.log_id}")
     preds = read_predictions(args.pred).select(log_id=log.log_id) if args.pred else None
     if preds is not None and len(preds) == 0:
         raise ValueError(f"--pred {args.pred}: no predictions of log {log.log_id}")
@@ -98,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
         color_by=args.color_by, name=log.log_id,
     )  # fmt: skip
     n = len(log) if args.max_sweeps is None else min(len(log), args.max_sweeps)
-    shown = 0
+    shown = stepped = 0
     try:
         for i in range(n):
             frame = log[i]
@@ -108,12 +117,19 @@ def run(args: argparse.Namespace) -> int:
                 keep = p.scores >= args.score_threshold
                 scored = ScoredBoxes(p.boxes[keep], p.categories[keep], p.scores[keep])
                 shown += len(scored.boxes)
-            rec.log_frame(frame, predictions=scored)
+            parts = None
+            if args.stream_out is not None:
+                path = parts_path(args.stream_out, log.log_id, frame.timestamp_ns)
+                parts = StreamParts.load(path) if path.is_file() else None
+                stepped += parts is not None
+            rec.log_frame(frame, predictions=scored, stream_parts=parts)
     except BaseException:
         rec.abort()
         raise
     out = rec.close()
     total_boxes = "" if preds is None else f", {shown} predictions"
+    if args.stream_out is not None:
+        total_boxes += f", FSD++ parts of {stepped} steps"
     if out is not None:
         print(f"wrote {out}: log {log.log_id}, {n} sweeps{total_boxes} (open it with: rerun {out})")
     if args.serve:

@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 from fsd.structures.boxes import Boxes3D
 from fsd.structures.frame import Frame
 from fsd.structures.se3 import inverse_se3
+from fsd.viz.stream_parts import StreamParts
 
 INSTALL_HINT = "pip install 'fsd[viewer]' (or: pip install rerun-sdk==0.41.0)"
 TIMELINE = "time"
@@ -206,15 +207,10 @@ class Recording:
         self,
         frame: Frame,
         predictions: ScoredBoxes | None = None,
-        stream_step: Any | None = None,
-        stream_config: Any | None = None,
+        stream_parts: StreamParts | None = None,
     ) -> None:
-        """One sweep at its timestamp: pose, trajectory, points, GT boxes, predictions, FSD++ parts.
-
-        stream_step:    a :class:`fsd.temporal.stream.StreamOutput` of ``Stream(..., keep_inputs=True)``; its
-                        residual and skeleton points are logged (none on seed steps) and its seed boxes.
-        stream_config:  the :class:`StreamConfig` of that stream (its seed score threshold and NMS).
-        """
+        """One sweep at its timestamp: pose, trajectory, points, GT boxes, predictions, FSD++ parts
+        (:meth:`StreamParts.from_step` of a ``Stream(..., keep_inputs=True)`` step, or a saved one)."""
         rr, rec = self.rr, self.rec
         rec.set_time(TIMELINE, timestamp=np.datetime64(int(frame.timestamp_ns), "ns"))
         if self._origin_T_city is None or frame.log_id != self._log_id:  # a new log: a new origin
@@ -237,8 +233,8 @@ class Recording:
             labels = [f"{n} {s:.2f}" for n, s in zip(predictions.names, predictions.scores)]
             colors = np.full((len(predictions.boxes), 3), (255, 64, 64), np.uint8)
             rec.log(ENTITIES["pred_boxes"], self._boxes(predictions.boxes, labels, colors))
-        if stream_step is not None:
-            self._log_stream_step(stream_step, stream_config)
+        if stream_parts is not None:
+            self._log_stream_parts(stream_parts)
 
     def _boxes(self, boxes: Boxes3D, labels: list[str], colors: NDArray[np.uint8]) -> Any:
         return self.rr.Boxes3D(
@@ -251,35 +247,18 @@ class Recording:
             show_labels=False,  # shown on hover / selection: 80 labels at once hide the scene
         )
 
-    def _log_stream_step(self, step: Any, config: Any | None) -> None:
-        from fsd.temporal.skeleton import select_seed_boxes
-        from fsd.temporal.stream import StreamConfig
-
+    def _log_stream_parts(self, parts: StreamParts) -> None:
         rr, rec = self.rr, self.rec
-        empty = np.zeros((0, 3), np.float32)
-        if step.super_sparse is not None:
-            parts = step.input_parts()
-            residual = np.concatenate(
-                [parts["residual"][:, :3].numpy(), parts["past_residual"][:, :3].numpy()]
-            )
-            skeleton = parts["skeleton"][:, :3].numpy()
-        else:  # a seed step: the raw sweep was the input
-            residual, skeleton = empty, empty
         rec.log(
             ENTITIES["residual"],
-            rr.Points3D(residual, colors=[[255, 160, 0]], radii=rr.Radius.ui_points(2.5)),
+            rr.Points3D(parts.residual, colors=[[255, 160, 0]], radii=rr.Radius.ui_points(2.5)),
         )
         rec.log(
             ENTITIES["skeleton"],
-            rr.Points3D(skeleton, colors=[[0, 200, 255]], radii=rr.Radius.ui_points(3.0)),
+            rr.Points3D(parts.skeleton, colors=[[0, 200, 255]], radii=rr.Radius.ui_points(3.0)),
         )
-        dets, cfg = step.detections, config or StreamConfig()
-        seeds = select_seed_boxes(
-            dets.boxes, dets.scores, dets.labels, cfg.skeleton_score_threshold, cfg.skeleton_nms_iou
-        )
-        seed_boxes = Boxes3D(seeds.detach().cpu().double().numpy().reshape(-1, 7))
-        colors = np.full((len(seed_boxes), 3), (0, 200, 255), np.uint8)
-        rec.log(ENTITIES["seeds"], self._boxes(seed_boxes, ["seed"] * len(seed_boxes), colors))
+        colors = np.full((len(parts.seeds), 3), (0, 200, 255), np.uint8)
+        rec.log(ENTITIES["seeds"], self._boxes(parts.seeds, ["seed"] * len(parts.seeds), colors))
 
     def close(self) -> Path | None:
         """Flush; with a file, rename it onto ``out`` and return it."""
