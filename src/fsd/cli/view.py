@@ -1,10 +1,10 @@
-"""``fsd view PATH [--pred PRED] [--out REC.rrd | --serve]``: a log in 3D over time, as a rerun recording.
+"""``fsd view PATH [--pred PRED] [--stream-out DIR] [--out REC.rrd | --serve]``: a log in 3D over time.
 
 Points coloured by height or intensity, GT and predicted boxes with class / score labels, the ego pose and
 trajectory, one timeline over the sweep timestamps (:mod:`fsd.viz.recording`). ``--out`` writes an ``.rrd``
 (open it with ``rerun REC.rrd`` on any machine); ``--serve`` serves rerun's web viewer on a local port (for a
-headless machine: forward the port). FSD++ residual / skeleton points and seeds come from
-``fsd stream --rrd``, which runs the model.
+headless machine: forward the port). FSD++ residual / skeleton points and seeds come from the ``--parts-out``
+folder of an ``fsd stream`` run (``--stream-out``), or directly from ``fsd stream --rrd``.
 """
 
 from __future__ import annotations

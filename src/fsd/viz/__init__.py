@@ -1,4 +1,5 @@
-"""Headless visualization: bird's-eye-view images of sweeps, boxes and per-point labels."""
+"""Headless visualization: bird's-eye-view images of sweeps, boxes and per-point labels (:mod:`fsd.viz.bev`),
+and rerun recordings of logs and FSD++ runs (:mod:`fsd.viz.recording`, needs the optional viewer extra)."""
 
 from fsd.viz.bev import draw_bev
 
