@@ -204,6 +204,10 @@ def test_kitti_to_custom_keeps_points_and_boxes(kitti_root: Path, tmp_path: Path
     np.testing.assert_array_equal(b.class_names, a.class_names)
     np.testing.assert_array_equal(b.boxes.tensor, a.boxes.tensor)
     np.testing.assert_array_equal(b.num_interior_pts, a.num_interior_pts)
+    # KITTI's 0..1 intensity would round to 0 / 1 in AV2's uint8: refused by name, not written lossily
+    with pytest.raises(ValueError, match=r"field 'intensity' has values in \[0, 0\.99\].*--intensity-scale"):
+        convert_dataset(kitti_root, "av2", tmp_path / "kav2")
+    assert not (tmp_path / "kav2").exists() and not list(tmp_path.glob(".kav2.*"))
 
 
 def test_convert_keeps_the_splits_of_a_root(tmp_path: Path) -> None:

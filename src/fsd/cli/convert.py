@@ -56,4 +56,9 @@ def run(args: argparse.Namespace) -> int:
     )
     if report.max_xyz_rounding_m > 0:
         print(f"note: AV2 stores x/y/z as float16; points moved by up to {report.max_xyz_rounding_m:.4f} m")
+    if report.max_intensity_rounding > 0:
+        print(
+            "note: AV2 stores intensity as uint8; values rounded by up to "
+            f"{report.max_intensity_rounding:.3f}"
+        )
     return 0

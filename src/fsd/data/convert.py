@@ -27,13 +27,15 @@ SPLITS: tuple[str, ...] = ("train", "val", "test")
 @dataclass(frozen=True)
 class ConvertReport:
     """What was written: ``logs`` and ``sweeps`` counts, ``boxes`` in all, and for AV2 output the largest
-    x/y/z change from its float16 storage (metres; 0 when the points were float16 already)."""
+    x/y/z change from its float16 storage (metres; 0 when the points were float16 already) and the largest
+    intensity change from its uint8 storage."""
 
     out: Path
     logs: int
     sweeps: int
     boxes: int
     max_xyz_rounding_m: float = 0.0
+    max_intensity_rounding: float = 0.0
 
 
 def convert_dataset(
@@ -111,20 +113,20 @@ def _to_custom(parts: list[tuple[str | None, list[Sequence]]], out: Path, scale:
 
 def _to_av2(parts: list[tuple[str | None, list[Sequence]]], out: Path, scale: float) -> ConvertReport:
     sweeps = boxes = 0
-    rounding = 0.0
+    rounding = intensity_rounding = 0.0
     for split, seq in ((name, seq) for name, logs in parts for seq in logs):
         frames = []
         for frame in _scaled(seq, scale):
-            if "intensity" in frame.channels:
+            if "intensity" in frame.channels and frame.num_points:
                 inten = frame.channel("intensity")
-                if len(inten) and (
-                    (inten < 0).any() or (inten > 255).any() or (inten != np.round(inten)).any()
-                ):
+                fractional = bool((inten != np.round(inten)).any())
+                if (inten < 0).any() or (inten > 255).any() or (fractional and inten.max() <= 1.0):
                     raise ValueError(
                         f"log {seq.log_id}/{frame.timestamp_ns}: field 'intensity' has values in "
-                        f"[{inten.min():g}, {inten.max():g}] that AV2's uint8 cannot hold; pass "
+                        f"[{inten.min():g}, {inten.max():g}] that AV2's uint8 0..255 cannot hold; pass "
                         "--intensity-scale (255 for KITTI's 0..1)"
                     )
+                intensity_rounding = max(intensity_rounding, float(np.abs(inten - np.round(inten)).max()))
             rounding = max(rounding, _float16_rounding(frame))
             if len(frame.boxes) and not frame.track_ids.all():
                 frame = replace(
@@ -135,7 +137,9 @@ def _to_av2(parts: list[tuple[str | None, list[Sequence]]], out: Path, scale: fl
             sweeps += 1
             boxes += len(frame.boxes)
         av2_writer.write_log(out, split or "", frames)
-    return ConvertReport(out, sum(len(logs) for _, logs in parts), sweeps, boxes, rounding)
+    return ConvertReport(
+        out, sum(len(logs) for _, logs in parts), sweeps, boxes, rounding, intensity_rounding
+    )
 
 
 def _float16_rounding(frame: Frame) -> float:
