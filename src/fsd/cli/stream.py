@@ -99,13 +99,11 @@ def run(args: argparse.Namespace) -> int:
             names = np.array([class_map.model_class(str(c)) for c in frame.class_names], dtype=str)
             frames.append(replace(frame, class_names=names.reshape(-1)))
             dets.append(out.detections)
+            parts = StreamParts.from_step(out, stream_cfg) if keep else None
             if rec is not None:
-                predictions = ScoredBoxes.from_detections(out.detections)
-                rec.log_frame(frames[-1], predictions, StreamParts.from_step(out, stream_cfg))
-            if args.parts_out:
-                StreamParts.from_step(out, stream_cfg).save(
-                    parts_path(args.parts_out, frame.log_id, frame.timestamp_ns)
-                )
+                rec.log_frame(frames[-1], ScoredBoxes.from_detections(out.detections), parts)
+            if args.parts_out and parts is not None:
+                parts.save(parts_path(args.parts_out, frame.log_id, frame.timestamp_ns))
             rows.append(
                 {
                     "log_id": frame.log_id,
