@@ -37,6 +37,16 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", help="predictions file (.feather = AV2, .parquet = Waymo)")
     p.add_argument("--stats", help="per-frame statistics as JSON lines (default: next to --out)")
+    p.add_argument(
+        "--rrd",
+        help="also write a rerun recording (.rrd) of the run: points, GT and predicted boxes, FSD++ residual "
+        "and skeleton points and seeds (needs the viewer extra)",
+    )
+    p.add_argument(
+        "--parts-out",
+        help="also save each step's FSD++ residual / skeleton points and seeds to "
+        "DIR/<log_id>/<timestamp_ns>.npz (for fsd view --stream-out DIR)",
+    )
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--device", default="auto")
     p.set_defaults(func=run)
@@ -45,6 +55,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
+    from fsd.cli.view import check_rrd_out, rerun_missing
     from fsd.data.dataset import ClassMap, keep_mapped_boxes
     from fsd.data.loading import open_dataset
     from fsd.data.transforms import range_crop
@@ -53,7 +64,15 @@ def run(args: argparse.Namespace) -> int:
     from fsd.engine.distributed import pick_device
     from fsd.engine.predict import format_from_path, write_predictions
     from fsd.temporal.stream import Stream
+    from fsd.viz.recording import Recording, ScoredBoxes
+    from fsd.viz.stream_parts import StreamParts, parts_path
 
+    if args.rrd:
+        check_rrd_out(args.rrd, "--rrd")
+        if rerun_missing("stream"):
+            return 2
+    if args.parts_out and Path(args.parts_out).exists():
+        raise ValueError(f"--parts-out {args.parts_out} exists; choose a new folder (nothing is overwritten)")
     cfg = load_run_config(args.config, args.overrides)
     seed_path = args.seed_ckpt or cfg.temporal.seed_checkpoint
     if not seed_path:
@@ -63,7 +82,9 @@ def run(args: argparse.Namespace) -> int:
     seed_model, _ = model_from_checkpoint(seed_path, device)
     class_map = ClassMap(model_cfg.model.class_names, cfg.data.class_map)
     stream_cfg = cfg.temporal.stream
-    stream = Stream(model, seed_model, stream_cfg)  # type: ignore[arg-type]
+    keep = bool(args.rrd or args.parts_out)
+    stream = Stream(model, seed_model, stream_cfg, keep_inputs=keep)  # type: ignore[arg-type]
+    rec = Recording(args.rrd, name=Path(args.data).name) if args.rrd else None
     stats_path = (
         Path(args.stats) if args.stats else (Path(args.out).with_suffix(".stats.jsonl") if args.out else None)
     )
@@ -78,6 +99,11 @@ def run(args: argparse.Namespace) -> int:
             names = np.array([class_map.model_class(str(c)) for c in frame.class_names], dtype=str)
             frames.append(replace(frame, class_names=names.reshape(-1)))
             dets.append(out.detections)
+            parts = StreamParts.from_step(out, stream_cfg) if keep else None
+            if rec is not None:
+                rec.log_frame(frames[-1], ScoredBoxes.from_detections(out.detections), parts)
+            if args.parts_out and parts is not None:
+                parts.save(parts_path(args.parts_out, frame.log_id, frame.timestamp_ns))
             rows.append(
                 {
                     "log_id": frame.log_id,
@@ -113,4 +139,6 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         n = write_predictions(frames, dets, args.out, format_from_path(args.out))
         print(f"wrote {n} predictions to {args.out}")
+    if rec is not None:
+        print(f"wrote {rec.close()} (open it with: rerun {args.rrd})")
     return 0
