@@ -127,8 +127,19 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
             node = node.setdefault(p, {})
             if not isinstance(node, dict):
                 raise ConfigError(f"override {item!r}: {p} is not a section")
-        node[parts[-1]] = yaml.safe_load(raw)
+        node[parts[-1]] = _parse_yaml(raw, f"override {item!r}")
     return out
+
+
+def _parse_yaml(text: str, where: str) -> Any:
+    """``yaml.safe_load(text)``; a syntax error is a :class:`ConfigError` naming ``where``, line, column."""
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        problem = getattr(e, "problem", None) or type(e).__name__
+        raise ConfigError(f"{where}: not valid YAML{at}: {problem}") from None
 
 
 def load_config(cls: type[T], path: str | Path | None = None, overrides: list[str] | None = None) -> T:
@@ -145,7 +156,13 @@ def load_config(cls: type[T], path: str | Path | None = None, overrides: list[st
                 p = packaged
             else:
                 raise FileNotFoundError(f"config {path}: no such file (nor a packaged config of that name)")
-        loaded = yaml.safe_load(p.read_text()) or {}
+        if p.is_dir():
+            raise ConfigError(f"config {p}: is a folder, expected a YAML file")
+        try:
+            text = p.read_text(encoding="utf-8")
+        except UnicodeDecodeError as e:
+            raise ConfigError(f"config {p}: not a text file ({e.reason} at byte {e.start})") from None
+        loaded = _parse_yaml(text, f"config {p}") or {}
         if not isinstance(loaded, dict):
             raise ConfigError(f"{p}: top level must be a mapping")
         data = loaded

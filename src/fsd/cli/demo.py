@@ -61,7 +61,8 @@ def _synthesize(args: argparse.Namespace, data: Path) -> dict[str, float]:
     world = WorldConfig.cpu_demo(args.max_range)
     t0 = time.monotonic()
     if not (args.keep_data and (data / "train").is_dir() and (data / "val").is_dir()):
-        kw = {"config": world, "progress": log.info, "workers": args.workers}
+        # The demo's own data folder, regenerated on every run (the logs of the same seeds are replaced).
+        kw = {"config": world, "progress": log.info, "workers": args.workers, "overwrite": True}
         write_dataset(data, "train", args.train_logs, args.frames, seed=args.seed, **kw)
         # Another seed: held-out worlds share nothing with the training ones.
         write_dataset(data, "val", args.val_logs, args.val_frames, seed=args.seed + 1000, **kw)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from fsd.cli.checks import IMAGE_SUFFIXES, add_overwrite_flag, input_file, output_file
+
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -17,6 +19,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", help="BEV image path (default: SWEEP name with .png in the current folder)")
     p.add_argument("--score-threshold", type=float, default=0.1, help="boxes below this score are not shown")
     p.add_argument("--device", default="auto")
+    add_overwrite_flag(p, "images")
     p.set_defaults(func=run)
 
 
@@ -30,7 +33,10 @@ def run(args: argparse.Namespace) -> int:
     from fsd.structures import Frame
     from fsd.viz.bev import draw_bev
 
-    sweep = Path(args.sweep)
+    sweep = input_file(args.sweep, "SWEEP")
+    input_file(args.ckpt, "--ckpt")
+    out = Path(args.out) if args.out else Path(sweep.stem + ".png")
+    output_file(out, "--out", overwrite=args.overwrite, suffixes=IMAGE_SUFFIXES)
     device = pick_device(args.device)
     model, cfg = model_from_checkpoint(args.ckpt, device)
     channels = cfg.model.point_channels
@@ -47,7 +53,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"{header[0]:<12}" + "".join(f"{h:>8}" for h in header[1:]))
     for n, sc, b in zip(names, scores, boxes):
         print(f"{n:<12}{sc:8.3f}" + "".join(f"{v:8.2f}" for v in b[:6]) + f"{b[6]:8.3f}")
-    out = Path(args.out) if args.out else Path(sweep.stem + ".png")
     draw_bev(
         out,
         points,

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from fsd.cli.checks import add_overwrite_flag, input_file, output_folder
+
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -20,6 +22,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--out", help="output folder (default: next to the checkpoint, eval/)")
     p.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:1, ...")
+    add_overwrite_flag(p, "metrics.json and report.md")
     p.set_defaults(func=run)
 
 
@@ -36,12 +39,14 @@ def run(args: argparse.Namespace) -> int:
     if args.data:
         overrides.append(f"data.root={args.data}")
     cfg = load_run_config(args.config, overrides)
+    input_file(args.ckpt, "--ckpt")
+    out = Path(args.out) if args.out else Path(args.ckpt).resolve().parent / "eval"
+    output_folder(out, "--out", overwrite=args.overwrite, holds=("metrics.json", "report.md"))
     device = pick_device(args.device)
     model, ckpt_cfg = model_from_checkpoint(args.ckpt, device)
     cfg = replace(cfg, model=ckpt_cfg.model)
-    split = args.split or cfg.eval.split
-    dataset = eval_dataset(cfg, open_split(cfg.data.root, split))
-    out = Path(args.out) if args.out else Path(args.ckpt).resolve().parent / "eval"
+    split, field = (args.split, "--split") if args.split else (cfg.eval.split, "eval.split")
+    dataset = eval_dataset(cfg, open_split(cfg.data.root, split, field, explicit=bool(args.split)))
     res = evaluate(
         model,
         dataset,

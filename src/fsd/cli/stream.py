@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import time
@@ -11,7 +12,12 @@ from typing import Any
 
 import numpy as np
 
-from fsd.structures import Detections, Frame
+from fsd.atomic import atomic_path
+from fsd.cli.checks import add_overwrite_flag, distinct_outputs, input_file, input_path, output_file
+from fsd.structures import Sequence
+
+# What --out may be (formats written frame by frame).
+STREAM_SUFFIXES = (".feather", ".arrow", ".parquet", ".pq")
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +45,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--stats", help="per-frame statistics as JSON lines (default: next to --out)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--device", default="auto")
+    add_overwrite_flag(p, "prediction and statistics files")
     p.set_defaults(func=run)
 
 
@@ -46,40 +53,41 @@ def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from fsd.data.dataset import ClassMap, keep_mapped_boxes
-    from fsd.data.loading import open_dataset
     from fsd.data.transforms import range_crop
     from fsd.engine.checkpoint import model_from_checkpoint
     from fsd.engine.config import load_run_config
     from fsd.engine.distributed import pick_device
-    from fsd.engine.predict import format_from_path, write_predictions
+    from fsd.engine.predict import PredictionWriter, format_from_path
     from fsd.temporal.stream import Stream
 
     cfg = load_run_config(args.config, args.overrides)
     seed_path = args.seed_ckpt or cfg.temporal.seed_checkpoint
     if not seed_path:
         raise ValueError("no seed detector: pass --seed-ckpt or set temporal.seed_checkpoint in the config")
+    stats_path, logs = _check_stream_args(args, seed_path)
     device = pick_device(args.device)
     model, model_cfg = model_from_checkpoint(args.ckpt, device)
     seed_model, _ = model_from_checkpoint(seed_path, device)
     class_map = ClassMap(model_cfg.model.class_names, cfg.data.class_map)
     stream_cfg = cfg.temporal.stream
     stream = Stream(model, seed_model, stream_cfg)  # type: ignore[arg-type]
-    stats_path = (
-        Path(args.stats) if args.stats else (Path(args.out).with_suffix(".stats.jsonl") if args.out else None)
+    # Results are written as they come (bounded memory over long logs); files appear complete at the end.
+    outputs = contextlib.ExitStack()
+    preds = (
+        outputs.enter_context(PredictionWriter(args.out, format_from_path(args.out))) if args.out else None
     )
-    frames: list[Frame] = []
-    dets: list[Detections] = []
-    rows: list[dict[str, Any]] = []
+    stats = outputs.enter_context(_LineWriter(stats_path)) if stats_path is not None else None
+    seeds, ratios, latencies = 0, [], []
     t0 = time.monotonic()
-    for seq in open_dataset(Path(args.data)):
-        for i in range(len(seq)):
-            frame = keep_mapped_boxes(range_crop(seq[i], cfg.data.point_range), class_map)
-            out = stream.step(frame)
-            names = np.array([class_map.model_class(str(c)) for c in frame.class_names], dtype=str)
-            frames.append(replace(frame, class_names=names.reshape(-1)))
-            dets.append(out.detections)
-            rows.append(
-                {
+    with outputs:
+        for seq in logs:
+            for i in range(len(seq)):
+                frame = keep_mapped_boxes(range_crop(seq[i], cfg.data.point_range), class_map)
+                out = stream.step(frame)
+                if preds is not None:
+                    names = np.array([class_map.model_class(str(c)) for c in frame.class_names], dtype=str)
+                    preds.add(replace(frame, class_names=names.reshape(-1)), out.detections)
+                row = {
                     "log_id": frame.log_id,
                     "timestamp_ns": frame.timestamp_ns,
                     "seed": out.is_seed,
@@ -90,27 +98,88 @@ def run(args: argparse.Namespace) -> int:
                     "detections": len(out.detections),
                     "latency_ms": {k: round(v, 2) for k, v in out.latency_ms.items()},
                 }
-            )
-            print(
-                f"{seq.log_id} {i + 1}/{len(seq)}: {len(out.detections)} boxes, input {out.num_input_points}"
-                f" of {out.num_raw_points} points, residual {out.residual_ratio:.1%}, "
-                f"{out.latency_ms['total']:.0f} ms{' (seed)' if out.is_seed else ''}",
-                flush=True,
-            )
-    if not rows:
-        raise ValueError(f"{args.data}: no sweeps found")
-    steady = [r for r in rows if not r["seed"]]
-    if steady:
-        ratio = float(np.mean([r["input_points"] / max(r["raw_points"], 1) for r in steady]))
-        latency = float(np.median([r["latency_ms"]["total"] for r in steady]))
+                if stats is not None:
+                    stats.write(json.dumps(row) + "\n")
+                if out.is_seed:
+                    seeds += 1
+                else:
+                    ratios.append(out.num_input_points / max(out.num_raw_points, 1))
+                    latencies.append(out.latency_ms["total"])
+                print(
+                    f"{seq.log_id} {i + 1}/{len(seq)}: {len(out.detections)} boxes, input "
+                    f"{out.num_input_points} of {out.num_raw_points} points, "
+                    f"residual {out.residual_ratio:.1%}, "
+                    f"{out.latency_ms['total']:.0f} ms{' (seed)' if out.is_seed else ''}",
+                    flush=True,
+                )
+                release_freed_memory()
+    if ratios:
         print(
-            f"{len(rows)} sweeps in {time.monotonic() - t0:.1f} s; FSD++ input {ratio:.1%} of raw points, "
-            f"median latency {latency:.0f} ms"
+            f"{seeds + len(ratios)} sweeps in {time.monotonic() - t0:.1f} s; FSD++ input "
+            f"{float(np.mean(ratios)):.1%} of raw points, median latency {float(np.median(latencies)):.0f} ms"
         )
     if stats_path is not None:
-        stats_path.parent.mkdir(parents=True, exist_ok=True)
-        stats_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    if args.out:
-        n = write_predictions(frames, dets, args.out, format_from_path(args.out))
-        print(f"wrote {n} predictions to {args.out}")
+        print(f"wrote per-frame statistics to {stats_path}")
+    if preds is not None:
+        print(f"wrote {preds.rows} predictions to {args.out}")
     return 0
+
+
+def _check_stream_args(args: argparse.Namespace, seed_path: str) -> tuple[Path | None, list[Sequence]]:
+    """Before any work: outputs (extension, folder, --overwrite), checkpoints, and logs in time order."""
+    from fsd.data.loading import open_dataset
+    from fsd.engine.data import require_timed
+
+    out = (
+        output_file(args.out, "--out", overwrite=args.overwrite, suffixes=STREAM_SUFFIXES)
+        if args.out
+        else None
+    )
+    stats_path = Path(args.stats) if args.stats else (out.with_suffix(".stats.jsonl") if out else None)
+    if stats_path is not None:
+        output_file(stats_path, "--stats", overwrite=args.overwrite, suffixes=(".jsonl", ".json", ".txt"))
+        distinct_outputs(("--out", out), ("--stats", stats_path))
+    input_file(args.ckpt, "--ckpt")
+    input_file(seed_path, "--seed-ckpt" if args.seed_ckpt else "temporal.seed_checkpoint")
+    logs = open_dataset(input_path(args.data, "DATA"))
+    require_timed(logs, f"fsd stream {args.data}")
+    if sum(len(s) for s in logs) == 0:
+        raise ValueError(f"{args.data}: no sweeps found")
+    return stats_path, logs
+
+
+class _LineWriter:
+    """A text file written line by line under a temporary name, renamed into place when complete."""
+
+    def __init__(self, path: Path) -> None:
+        self._atomic = atomic_path(path)
+        self._file = self._atomic.__enter__().open("w", encoding="utf-8")
+
+    def write(self, line: str) -> None:
+        self._file.write(line)
+
+    def __enter__(self) -> _LineWriter:
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        self._file.close()
+        self._atomic.__exit__(exc_type, exc, tb)
+
+
+def release_freed_memory() -> None:
+    """Hand the heap's free pages back to the OS (glibc ``malloc_trim``): without it the resident size of a
+    long stream keeps what each sweep's temporaries once took. A no-op elsewhere."""
+    global _TRIM
+    if _TRIM is None:
+        import ctypes
+        import ctypes.util
+
+        try:
+            _TRIM = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+        except (OSError, AttributeError):
+            _TRIM = False
+    if _TRIM:
+        _TRIM(0)
+
+
+_TRIM: Any = None

@@ -8,6 +8,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from fsd.cli.checks import UsageError, add_overwrite_flag, output_folder, positive
+
 
 def add_parser(subparsers: Any) -> None:
     p = subparsers.add_parser(
@@ -31,14 +33,23 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--large-vehicles-rich", action="store_true", help="about half the vehicles 8-18 m long")
     p.add_argument("--workers", type=int, default=1, help="processes simulating logs in parallel (default 1)")
     p.add_argument("--quiet", action="store_true", help="no per-log progress lines")
+    add_overwrite_flag(p, "logs of the same ids (same seed and index)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from fsd.data.synthetic import SensorConfig, WorldConfig, write_dataset
 
-    if args.logs < 1 or args.frames < 1:
-        raise ValueError(f"--logs and --frames must be >= 1, got {args.logs} and {args.frames}")
+    for name in ("logs", "frames", "workers", "beams"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise UsageError(f"--{name} {value}: must be >= 1")
+    positive(args.max_range, "--range")
+    if args.azimuth_res is not None:
+        positive(args.azimuth_res, "--azimuth-res")
+    if not args.split or "/" in args.split or args.split in (".", ".."):
+        raise UsageError(f"--split {args.split!r}: must be a plain folder name")
+    output_folder(args.out / args.split, "--out", overwrite=True)
     config = WorldConfig.cpu_demo(args.max_range) if args.light else WorldConfig()
     sensor = (
         SensorConfig.hdl64(args.max_range)
@@ -65,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         config,
         progress=progress,
         workers=args.workers,
+        overwrite=args.overwrite,
     )
     print(
         f"wrote {len(dirs)} logs x {args.frames} sweeps to {args.out / args.split} "

@@ -11,8 +11,12 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from fsd.cli.checks import UsageError, add_overwrite_flag, input_file, output_folder
+
 if TYPE_CHECKING:
     import torch
+
+    from fsd.engine.config import RunConfig
 
 log = logging.getLogger(__name__)
 
@@ -34,13 +38,19 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--data", help="dataset root (overrides data.root)")
     p.add_argument("--out", help="run folder for checkpoints and logs (default runs/<config name>)")
-    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt exactly where it stopped")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from OUT/last.pt exactly where it stopped, with the stored config (only data, device, "
+        "logging, checkpoint and eval entries may change)",
+    )
     p.add_argument(
         "--init",
         metavar="CKPT",
         help="start from the weights of a (single-frame) FSD checkpoint; for FSD++ / FSD_Nf the extra input "
         "channels start at zero, so the model begins as that FSD (ignored with --resume)",
     )
+    add_overwrite_flag(p, "runs (OUT/last.pt, config.yaml, run.json) when not resuming")
     p.set_defaults(func=run)
 
 
@@ -56,13 +66,16 @@ def run(args: argparse.Namespace) -> int:
         overrides.append(f"data.root={args.data}")
     cfg = load_run_config(args.config, overrides)
     out = Path(args.out) if args.out else Path("runs") / Path(str(args.config)).stem
+    cfg = _check_run_folder(args, cfg, out, overrides)
+    if args.init and not args.resume:
+        input_file(args.init, "--init")
     info = init_distributed(cfg.train.device)
     try:
         seed_everything(cfg.train.seed)
         model = build_model(cfg)
         if args.init and not args.resume:
             _init_from(model, args.init, tuple(cfg.model.point_channels))
-        sequences = open_split(cfg.data.root, cfg.data.train_split)
+        sequences = open_split(cfg.data.root, cfg.data.train_split, "data.train_split")
         dataset = train_dataset(cfg, sequences)
         log.info("training on %d samples from %d logs; run folder %s", len(dataset), len(sequences), out)
         try:
@@ -75,6 +88,39 @@ def run(args: argparse.Namespace) -> int:
     finally:
         shutdown(info)
     return 0
+
+
+def _check_run_folder(args: argparse.Namespace, cfg: RunConfig, out: Path, overrides: list[str]) -> RunConfig:
+    """Before any work: OUT writable; an existing run only continued with --resume or replaced with
+    --overwrite (its files removed first). Returns the config to use: with --resume the stored one plus this
+    command's --set / --data (only the changes ``fsd.engine.train.resumed_config`` allows)."""
+    from fsd.config import apply_overrides, from_dict, to_dict
+    from fsd.engine.train import CHECKPOINT_NAME, CONFIG_NAME, RECORD_NAME, resumed_config, stored_config
+
+    run_files = (CHECKPOINT_NAME, CONFIG_NAME, RECORD_NAME)
+    output_folder(out, "--out", overwrite=args.resume or args.overwrite, holds=run_files)
+    if args.resume and args.overwrite:
+        raise UsageError("--resume and --overwrite contradict each other: continue the run or replace it")
+    if args.resume:
+        stored = stored_config(out)
+        if stored is None:
+            return cfg
+        requested = from_dict(type(stored), apply_overrides(to_dict(stored), overrides))
+        resumed, _ = resumed_config(stored, requested, out / CHECKPOINT_NAME)
+        differ = [k for k, v in to_dict(cfg).items() if to_dict(resumed).get(k) != v]
+        if differ:
+            log.warning(
+                "--resume: %s differs from the stored config of %s in section(s) %s; the stored values are "
+                "used (a resumed run is the same run)",
+                args.config,
+                out,
+                ", ".join(differ),
+            )
+        return requested
+    if args.overwrite:
+        for name in run_files:
+            (out / name).unlink(missing_ok=True)
+    return cfg
 
 
 def _init_from(model: torch.nn.Module, ckpt: str, channels: tuple[str, ...]) -> None:

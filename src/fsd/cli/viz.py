@@ -9,6 +9,15 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from fsd.cli.checks import (
+    IMAGE_SUFFIXES,
+    add_overwrite_flag,
+    in_unit_interval,
+    input_file,
+    input_path,
+    output_file,
+    positive,
+)
 from fsd.data.av2 import read_predictions
 from fsd.data.loading import open_dataset, open_log
 from fsd.structures.frame import Frame, Sequence
@@ -41,6 +50,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--range", type=float, default=None, help="half-width of the view in metres")
     p.add_argument("--no-gt", action="store_true", help="do not draw ground-truth boxes")
     p.add_argument("--dpi", type=int, default=150)
+    add_overwrite_flag(p, "images")
     p.set_defaults(func=run)
 
 
@@ -71,6 +81,14 @@ def box_labels(frame: Frame) -> tuple[NDArray[np.int64], list[str]]:
 
 
 def run(args: argparse.Namespace) -> int:
+    output_file(args.out, "--out", overwrite=args.overwrite, suffixes=IMAGE_SUFFIXES)
+    input_path(args.path, "PATH")
+    if args.pred is not None:
+        input_file(args.pred, "--pred")
+    positive(args.dpi, "--dpi")
+    if args.range is not None:
+        positive(args.range, "--range")
+    in_unit_interval(args.score_threshold, "--score-threshold")
     seq = _select_log(args.path, args.log)
     if len(seq) == 0:
         raise ValueError(f"{args.path}: log {seq.log_id} has no sweeps")

@@ -22,6 +22,7 @@ Only the LiDAR-side files are written (no camera images or intrinsics).
 
 from __future__ import annotations
 
+import itertools
 import json
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -32,6 +33,7 @@ import pyarrow as pa
 import pyarrow.feather as feather
 from numpy.typing import NDArray
 
+from fsd.atomic import atomic_dir, atomic_path, clean_stale_temps, write_text
 from fsd.structures import Frame
 
 LIDAR_SCHEMA = pa.schema(
@@ -121,8 +123,8 @@ def _pose_row(T: NDArray[np.float64]) -> list[float]:
 
 
 def _write(table: pa.Table, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    feather.write_feather(table, str(path))
+    with atomic_path(path) as tmp:
+        feather.write_feather(table, str(tmp))
 
 
 def write_sweep(
@@ -198,6 +200,8 @@ def write_log(
     ego_T_lidar: NDArray[np.floating] | None = None,
     vector_map: Mapping[str, Any] | None = None,
     city: str = "SYN",
+    *,
+    overwrite: bool = False,
 ) -> Path:
     """Write one log; returns its directory ``{root}/{split}/{log_id}``.
 
@@ -205,23 +209,46 @@ def write_log(
                   offset_ns (N,)) tuples to keep the per-point sensor fields.
     ego_T_lidar:  (4, 4) LiDAR mount in the ego frame, written for both ``up_lidar`` and ``down_lidar``
                   (identity when None).
-    vector_map:   AV2 vector-map dict (``lane_segments``, ``drivable_areas``, ``pedestrian_crossings``);
-    empty when
-                  None. ``city`` is the city code in the map file name (what ``get_city_name`` returns).
+    vector_map:   AV2 vector-map dict (``lane_segments``, ``drivable_areas``, ``pedestrian_crossings``); empty
+                  when None. ``city`` is the city code in the map file name (what ``get_city_name`` returns).
+    overwrite:    replace a log of the same id already there (else ``FileExistsError``, raised at the first
+                  frame, before anything is written).
+
+    The log is written into a temporary folder and renamed into place when complete
+    (:func:`fsd.atomic.atomic_dir`): a reader never sees half a log, and a replaced log keeps none of the old
+    one's sweeps.
     """
-    log_dir: Path | None = None
-    log_id = ""
+    items = iter(frames)
+    first = next(items, None)
+    if first is None:
+        raise ValueError("write_log got no frames")
+    frame0 = first[0] if isinstance(first, tuple) else first
+    if not frame0.log_id:
+        raise ValueError(
+            f"frame at {frame0.timestamp_ns} has no log_id; write_log needs it for the directory"
+        )
+    log_id = frame0.log_id
+    log_dir = Path(root) / split / log_id
+    if log_dir.exists() and not overwrite:
+        raise FileExistsError(f"{log_dir}: a log {log_id} is already there; pass overwrite (--overwrite)")
+    clean_stale_temps(log_dir.parent)
+    with atomic_dir(log_dir) as tmp_dir:
+        _write_log_files(tmp_dir, log_id, itertools.chain([first], items), ego_T_lidar, vector_map, city)
+    return log_dir
+
+
+def _write_log_files(
+    log_dir: Path,
+    log_id: str,
+    frames: Iterable[Frame | tuple[Frame, NDArray[np.integer], NDArray[np.integer]]],
+    ego_T_lidar: NDArray[np.floating] | None,
+    vector_map: Mapping[str, Any] | None,
+    city: str,
+) -> None:
     kept: list[Frame] = []
     for item in frames:
         frame, lasers, offsets = item if isinstance(item, tuple) else (item, None, None)
-        if not frame.log_id:
-            raise ValueError(
-                f"frame at {frame.timestamp_ns} has no log_id; write_log needs it for the directory"
-            )
-        if log_dir is None:
-            log_id = frame.log_id
-            log_dir = Path(root) / split / log_id
-        elif frame.log_id != log_id:
+        if frame.log_id != log_id:
             raise ValueError(f"write_log got frames of two logs: {log_id!r} and {frame.log_id!r}")
         if kept and frame.timestamp_ns <= kept[-1].timestamp_ns:
             raise ValueError(
@@ -231,8 +258,6 @@ def write_log(
         write_sweep(log_dir / "sensors" / "lidar" / f"{frame.timestamp_ns}.feather", frame, lasers, offsets)
         # Keep only what the log-level tables need (not the points).
         kept.append(frame.select_points(np.zeros(0, dtype=np.int64)))
-    if log_dir is None:
-        raise ValueError("write_log got no frames")
     _write(annotations_table(kept), log_dir / "annotations.feather")
     _write(
         poses_table([f.timestamp_ns for f in kept], [f.city_T_ego for f in kept]),
@@ -247,6 +272,4 @@ def write_log(
         log_dir / "calibration" / "egovehicle_SE3_sensor.feather",
     )
     map_path = log_dir / "map" / f"log_map_archive_{log_id}____{city}_city_00000.json"
-    map_path.parent.mkdir(parents=True, exist_ok=True)
-    map_path.write_text(json.dumps(dict(vector_map) if vector_map is not None else empty_vector_map()))
-    return log_dir
+    write_text(map_path, json.dumps(dict(vector_map) if vector_map is not None else empty_vector_map()))

@@ -265,14 +265,17 @@ def kitti_sample_ids(split_dir: Path) -> list[str]:
 def read_kitti_frame(split_dir: Path | str, sample_id: str, *, allow_empty: bool = False) -> Frame:
     """One sample as a :class:`Frame`: points (N, 4) x/y/z/intensity, LiDAR-frame boxes without DontCare.
 
-    ``num_interior_pts`` is counted here (KITTI does not store it). Samples without ``label_2`` are
-    unlabelled.
+    ``num_interior_pts`` is counted here (KITTI does not store it). Samples of a split without a ``label_2``
+    folder (``testing``) are unlabelled; in a split with one, a missing label file is a FileNotFoundError.
     """
     split_dir = Path(split_dir)
     points = read_kitti_velodyne(split_dir / "velodyne" / f"{sample_id}.bin", allow_empty=allow_empty)
     label_path = split_dir / "label_2" / f"{sample_id}.txt"
     log_id = f"kitti_{split_dir.name}"
     if not label_path.is_file():
+        if (split_dir / "label_2").is_dir():
+            # A labelled split missing one file: reading it as "no objects" would train on wrong negatives.
+            raise FileNotFoundError(f"KITTI label file not found: {label_path} (the split has label_2/)")
         return Frame(points=points, timestamp_ns=int(sample_id), channels=KITTI_CHANNELS, log_id=log_id)
     labels = read_kitti_labels(label_path)
     labels = labels.select(labels.types != KITTI_DONT_CARE)
@@ -309,4 +312,5 @@ def open_kitti(
         timestamps_ns=stamps,
         poses=np.tile(np.eye(4), (len(stamps), 1, 1)),
         loader=load,
+        timed=False,
     )

@@ -1,21 +1,21 @@
 """Checkpoints: model, optimizer, schedule, AMP scaler, step, RNG states and the resolved config.
 
-Written atomically (temporary file in the same folder, fsync, ``os.replace``) so a run killed mid-write keeps
-its previous checkpoint. Everything stored is a tensor or a plain Python value, so ``torch.load`` runs with
-``weights_only=True`` (no arbitrary pickles are executed when loading).
+Written atomically (:func:`fsd.atomic.atomic_path`: temporary file in the same folder, fsync, ``os.replace``)
+so a run killed mid-write keeps its previous checkpoint. Everything stored is a tensor or a plain Python
+value, so ``torch.load`` runs with ``weights_only=True`` (no arbitrary pickles are executed when loading).
 """
 
 from __future__ import annotations
 
-import os
 import random
-import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 from torch import nn
+
+from fsd.atomic import atomic_path
 
 if TYPE_CHECKING:
     from fsd.engine.config import RunConfig
@@ -59,18 +59,8 @@ def set_rng_state(state: dict[str, Any]) -> None:
 def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
     """Write ``payload`` to ``path`` atomically; returns the path."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save({"format_version": FORMAT_VERSION, **payload}, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp:
+        torch.save({"format_version": FORMAT_VERSION, **payload}, tmp)
     return path
 
 

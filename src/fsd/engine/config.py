@@ -51,6 +51,9 @@ class TrainConfig:
     batch_size is per process; the global batch is ``batch_size * world_size``. ``max_steps`` (when set)
     replaces ``epochs`` as the length of the run. ``lr`` is the peak of the one-cycle schedule.
     ``copy_paste_off_epochs``: copy-paste (and nothing else) is switched off for this many final epochs.
+    ``deterministic``: ``torch.use_deterministic_algorithms`` during training, so that a run (and a killed and
+    resumed run) is bit-identical at any thread count; None = on for CPU, off for CUDA (see
+    docs/reliability.md for its cost).
     """
 
     epochs: int = 12
@@ -70,6 +73,7 @@ class TrainConfig:
     log_every: int = 10
     ckpt_every: int = 500
     copy_paste_off_epochs: int = 1
+    deterministic: bool | None = None
 
     def __post_init__(self) -> None:
         if self.batch_size < 1:

@@ -15,21 +15,71 @@ from fsd.structures import Sequence
 log = logging.getLogger(__name__)
 
 
-def split_dir(root: str | Path, split: str) -> Path:
-    """``root/split`` when that folder exists, else ``root`` (itself one split or one log)."""
+def split_dir(root: str | Path, split: str, field: str = "split", *, explicit: bool = False) -> Path:
+    """``root/split`` when that folder exists; else ``root`` itself when it is one split or one log (it holds
+    no split folders) and the split was not asked for explicitly (``explicit``: a ``--split`` option).
+
+    An unknown split is an error naming ``field`` (e.g. ``data.train_split``), the value and the splits that
+    are there: falling back to the root would train or evaluate on every split at once.
+    """
     if not str(root):
         raise ValueError("data.root is empty: pass --data DIR or set data.root in the config")
     root = Path(root)
     if not root.exists():
         raise FileNotFoundError(f"data root {root}: no such directory")
-    return root / split if (root / split).is_dir() else root
+    if (root / split).is_dir():
+        return root / split
+    splits = split_folders(root)
+    if splits:
+        raise ValueError(
+            f"{field} {split!r}: no folder {root / split}; {root} holds the splits {', '.join(splits)}"
+        )
+    if explicit:
+        raise ValueError(
+            f"{field} {split!r}: {root} holds no split folders (it is one split or log); drop {field}"
+        )
+    log.info("%s: no %s folder %r; %s is read as one split", root, field, split, root)
+    return root
 
 
-def open_split(root: str | Path, split: str) -> list[Sequence]:
-    """The logs of one split as lazy sequences (``fsd.data.loading.open_dataset``)."""
+def split_folders(root: Path) -> list[str]:
+    """Names of the folders of ``root`` that hold a dataset split (not the logs of a split, nor a log's own
+    folders)."""
+    from fsd.data import av2
+    from fsd.data.loading import detect_layout
+
+    if not root.is_dir() or av2.is_av2_log(root):
+        return []
+    names = []
+    for d in sorted(root.iterdir()):
+        if not d.is_dir() or d.name.startswith(".") or av2.is_av2_log(d):
+            continue
+        try:
+            detect_layout(d)
+        except (OSError, ValueError):
+            continue
+        names.append(d.name)
+    return names
+
+
+def open_split(
+    root: str | Path, split: str, field: str = "split", *, explicit: bool = False
+) -> list[Sequence]:
+    """The logs of one split as lazy sequences (``fsd.data.loading.open_dataset``); see :func:`split_dir`."""
     from fsd.data.loading import open_dataset
 
-    return open_dataset(split_dir(root, split))
+    return open_dataset(split_dir(root, split, field, explicit=explicit))
+
+
+def require_timed(sequences: list[Sequence], who: str) -> None:
+    """Multi-sweep inputs need time-ordered logs: refuse collections of independent samples
+    (``Sequence.timed`` False, e.g. KITTI object detection) instead of treating them as consecutive sweeps."""
+    for seq in sequences:
+        if not seq.timed:
+            raise ValueError(
+                f"{who}: log {seq.log_id} is a set of independent samples (sample ids, identity poses), not "
+                "a time-ordered log; use logs of consecutive sweeps (AV2, Waymo, synthetic)"
+            )
 
 
 def class_map(cfg: RunConfig) -> ClassMap:
@@ -42,6 +92,7 @@ def model_input_sequences(cfg: RunConfig, sequences: list[Sequence]) -> list[Seq
     t = cfg.temporal
     if t.input == "single":
         return sequences
+    require_timed(sequences, f"temporal.input={t.input}")
     from fsd.temporal import training
 
     raw_channels = tuple(c for c in cfg.model.point_channels if c != "time")

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from fsd import atomic
 from fsd.data.dataset import THREE_CLASS_MAPPING, DetectionDataset, collate
 from fsd.structures import Detections, Frame
 
@@ -195,9 +196,9 @@ def evaluate(
         "vehicle_length": length_breakdown(frames, dets),
     }
     metrics_path = out / "metrics.json"
-    metrics_path.write_text(json.dumps(metrics, indent=2))
+    atomic.write_text(metrics_path, json.dumps(metrics, indent=2))
     report_path = out / "report.md"
-    report_path.write_text(render_report(metrics, title, notes or []))
+    atomic.write_text(report_path, render_report(metrics, title, notes or []))
     return EvalResult(metrics, metrics_path, report_path, frames, dets)
 
 

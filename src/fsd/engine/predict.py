@@ -11,11 +11,13 @@ microseconds) through :func:`fsd.data.waymo.submission.write_waymo_submission`.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
+import numpy as np
 import pyarrow.feather as feather
 import pyarrow.parquet as pq
 
+from fsd.atomic import atomic_path
 from fsd.engine.evaluate import av2_name, rename_classes, waymo_name
 from fsd.structures import Detections, Frame
 
@@ -58,15 +60,19 @@ def write_predictions(
     if fmt == "waymo":
         f, d = rename_classes(frames, detections, waymo_name)
         gt, pred = waymo_tables_from_frames(f, d)
-        pq.write_table(pred.to_arrow(), path)
+        with atomic_path(path) as tmp:
+            pq.write_table(pred.to_arrow(), tmp)
         if gt_path is not None:
-            pq.write_table(gt.to_arrow(), gt_path)
+            with atomic_path(gt_path) as tmp:
+                pq.write_table(gt.to_arrow(), tmp)
     else:
         f, d = rename_classes(frames, detections, av2_name)
         gt_a, pred_a = av2_tables_from_frames(f, d)
-        feather.write_feather(pred_a.to_arrow(), str(path))
+        with atomic_path(path) as tmp:
+            feather.write_feather(pred_a.to_arrow(), str(tmp))
         if gt_path is not None:
-            feather.write_feather(gt_a.to_arrow(), str(gt_path))
+            with atomic_path(gt_path) as tmp:
+                feather.write_feather(gt_a.to_arrow(), str(tmp))
         return len(pred_a)
     return len(pred)
 
@@ -96,3 +102,91 @@ def write_submission(frames: list[Frame], detections: list[Detections], path: st
     )
     write_waymo_submission(path, records)
     return len(b)
+
+
+class PredictionWriter:
+    """Predictions written frame by frame (``fsd stream``): nothing but the open file is held in memory.
+
+    AV2 feather: one record batch per frame (Arrow IPC file); Waymo parquet: one row group per
+    ``frames_per_group`` frames, ``frame_id`` counting the frames added. The file grows under a temporary name
+    and is renamed onto ``path`` by :meth:`close` (:mod:`fsd.atomic`); :meth:`abort` (or an exception in a
+    ``with`` block) removes it. The Waymo submission format (one protobuf) is not written incrementally.
+    """
+
+    def __init__(self, path: str | Path, fmt: Format, frames_per_group: int = 50) -> None:
+        if fmt not in ("waymo", "av2"):
+            raise ValueError(f"{path}: predictions are written as they come only as .feather or .parquet")
+        self.path, self.fmt, self.frames_per_group = Path(path), fmt, frames_per_group
+        self._atomic = atomic_path(self.path)
+        self._tmp = self._atomic.__enter__()
+        self._writer: Any = None
+        self._schema: Any = None
+        self._pending: list[Any] = []
+        self.frames = 0
+        self.rows = 0
+
+    def add(self, frame: Frame, detections: Detections) -> None:
+        """Append one frame's detections (class names are mapped as in :func:`write_predictions`)."""
+        import pyarrow as pa
+
+        from fsd.eval.io import av2_tables_from_frames, waymo_tables_from_frames
+
+        boxes_only = frame.select_points(np.zeros(0, dtype=np.int64))
+        if self.fmt == "waymo":
+            f, d = rename_classes([boxes_only], [detections], waymo_name)
+            table = waymo_tables_from_frames(f, d)[1].to_arrow()
+            table = table.set_column(
+                table.schema.get_field_index("frame_id"),
+                "frame_id",
+                pa.array(np.full(table.num_rows, self.frames, np.int64)),
+            )
+        else:
+            f, d = rename_classes([boxes_only], [detections], av2_name)
+            table = av2_tables_from_frames(f, d)[1].to_arrow()
+        if self._schema is None:
+            self._schema = table.schema
+            if self.fmt == "waymo":
+                self._writer = pq.ParquetWriter(self._tmp, self._schema)
+            else:
+                self._writer = pa.ipc.new_file(str(self._tmp), self._schema)
+        table = table.cast(self._schema)
+        self.frames += 1
+        self.rows += table.num_rows
+        if self.fmt == "waymo":
+            self._pending.append(table)
+            if len(self._pending) >= self.frames_per_group:
+                self._flush()
+        else:
+            self._writer.write_table(table)
+
+    def _flush(self) -> None:
+        import pyarrow as pa
+
+        if self._pending:
+            self._writer.write_table(pa.concat_tables(self._pending))
+            self._pending = []
+
+    def close(self) -> int:
+        """Finish the file and rename it onto ``path``; returns the rows written."""
+        if self._writer is None:  # no frame: an empty table of the format
+            write_predictions([], [], self._tmp, self.fmt)
+        else:
+            self._flush()
+            self._writer.close()
+        self._atomic.__exit__(None, None, None)
+        return self.rows
+
+    def abort(self) -> None:
+        """Drop the partial file (``path`` is left as it was)."""
+        if self._writer is not None:
+            self._writer.close()
+        self._atomic.__exit__(RuntimeError, RuntimeError("aborted"), None)
+
+    def __enter__(self) -> PredictionWriter:
+        return self
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()

@@ -116,12 +116,16 @@ class Sequence:
     timestamps_ns:  (T,) int64, increasing.
     poses:          (T, 4, 4) float64 city_T_ego at each timestamp.
     loader:         callable(timestamp_ns) -> Frame.
+    timed:          the sweeps are one sensor's log in time order with real poses; False for a collection of
+                    independent samples (KITTI object detection: "timestamps" are sample ids, poses identity),
+                    which multi-sweep models refuse.
     """
 
     log_id: str
     timestamps_ns: NDArray[np.int64]
     poses: NDArray[np.float64]
     loader: Callable[[int], Frame]
+    timed: bool = True
 
     def __post_init__(self) -> None:
         ts = np.asarray(self.timestamps_ns, dtype=np.int64)

@@ -22,6 +22,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon
 from numpy.typing import ArrayLike, NDArray
 
+from fsd.atomic import atomic_path
 from fsd.structures.boxes import Boxes3D
 
 BACKGROUND = "#101014"
@@ -161,8 +162,8 @@ def draw_bev(
     _draw(ax, pts, point_colors, point_labels, label_names, gt_boxes, gt_names, pred_boxes, pred_scores,
           pred_names, score_threshold, extent, range_rings, height_range, point_size, title,
           layers, gt_color, pred_color)  # fmt: skip
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, facecolor=BACKGROUND)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, facecolor=BACKGROUND, format=path.suffix.lstrip(".").lower() or "png")
     return path
 
 

@@ -16,7 +16,7 @@ from fsd.data.av2_writer import write_log
 from fsd.data.synthetic import road as rd
 from fsd.data.synthetic.config import WorldConfig
 from fsd.data.synthetic.scene import Scene
-from fsd.data.synthetic.simulate import SyntheticLog, make_log
+from fsd.data.synthetic.simulate import SyntheticLog, make_log, synthetic_log_id
 from fsd.structures import Frame, make_se3
 
 log = logging.getLogger(__name__)
@@ -74,8 +74,11 @@ def vector_map(scene: Scene, spacing_m: float = 5.0) -> dict[str, Any]:
     }
 
 
-def write_synthetic_log(root: str | Path, split: str, synthetic_log: SyntheticLog) -> tuple[Path, int, int]:
-    """Simulate and write one log; returns (log directory, sweeps written, points written)."""
+def write_synthetic_log(
+    root: str | Path, split: str, synthetic_log: SyntheticLog, overwrite: bool = False
+) -> tuple[Path, int, int]:
+    """Simulate and write one log; returns (log directory, sweeps written, points written). A log of the same
+    id already there is replaced only with ``overwrite`` (else ``FileExistsError``)."""
     sensor = synthetic_log.config.sensor
     ego_T_lidar = make_se3(np.eye(3), np.array([sensor.mount_x_m, 0.0, sensor.mount_height_m]))
     points = 0
@@ -89,19 +92,25 @@ def write_synthetic_log(root: str | Path, split: str, synthetic_log: SyntheticLo
             yield sw.frame, sw.laser_number, sw.offset_ns
 
     log_dir = write_log(
-        root, split, items(), ego_T_lidar=ego_T_lidar, vector_map=vector_map(synthetic_log.scene), city=CITY
+        root,
+        split,
+        items(),
+        ego_T_lidar=ego_T_lidar,
+        vector_map=vector_map(synthetic_log.scene),
+        city=CITY,
+        overwrite=overwrite,
     )
     return log_dir, sweeps, points
 
 
 def _write_one(
-    job: tuple[str, str, WorldConfig, int, int, int],
+    job: tuple[str, str, WorldConfig, int, int, int, bool],
 ) -> tuple[Path, str, int, int, dict[str, int], float]:
     """Build, simulate and write one log (a top-level function so that worker processes can run it)."""
-    out_dir, split, config, seed, num_frames, log_index = job
+    out_dir, split, config, seed, num_frames, log_index, overwrite = job
     start = time.perf_counter()
     synthetic_log = make_log(config, seed, num_frames, log_index)
-    log_dir, sweeps, points = write_synthetic_log(out_dir, split, synthetic_log)
+    log_dir, sweeps, points = write_synthetic_log(out_dir, split, synthetic_log, overwrite)
     counts: dict[str, int] = {}
     for actor in synthetic_log.scene.actors:
         counts[actor.category] = counts.get(actor.category, 0) + 1
@@ -118,21 +127,35 @@ def write_dataset(
     progress: Callable[[str], None] | None = print,
     first_log_index: int = 0,
     workers: int = 1,
+    overwrite: bool = False,
 ) -> list[Path]:
     """Write ``num_logs`` synthetic logs to ``{out_dir}/{split}/{log_id}`` in the AV2 layout; returns their
     dirs in log order.
 
     Log i uses the generator seeded by (seed, first_log_index + i), so a train split (seed 0) and a val split
     (another seed) never share a world, and the output does not depend on ``workers`` (processes that
-    simulate logs in parallel). ``progress`` gets one line per log (None for silence).
+    simulate logs in parallel). ``progress`` gets one line per log (None for silence). A log of the same id
+    already there (same seed and index) is replaced only with ``overwrite``, else ``FileExistsError``.
     """
     if num_logs < 0:
         raise ValueError(f"num_logs must be >= 0, got {num_logs}")
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     config = config or WorldConfig()
+    if not overwrite:
+        split_dir = Path(out_dir) / split
+        taken = [
+            log_id
+            for i in range(num_logs)
+            if (split_dir / (log_id := synthetic_log_id(seed, first_log_index + i))).exists()
+        ]
+        if taken:
+            raise FileExistsError(
+                f"{split_dir}: {len(taken)} of the {num_logs} logs of seed {seed} are already there "
+                f"(first {taken[0]}); pass overwrite (--overwrite) to replace them"
+            )
     jobs = [
-        (str(out_dir), split, config, int(seed), int(num_frames), first_log_index + i)
+        (str(out_dir), split, config, int(seed), int(num_frames), first_log_index + i, overwrite)
         for i in range(num_logs)
     ]
     if workers == 1 or num_logs <= 1:

@@ -245,12 +245,21 @@ class SyntheticLog:
             yield simulate_sweep(self.scene, self.config.sensor, k, sensor_rng, self.log_id, int(ts))
 
 
+def _draw_log_id(rng: np.random.Generator) -> str:
+    return str(uuid.UUID(bytes=rng.bytes(16), version=4))
+
+
+def synthetic_log_id(seed: int, log_index: int) -> str:
+    """The log id :func:`make_log` gives log ``log_index`` of ``seed`` (without building the world)."""
+    return _draw_log_id(log_rng(seed, log_index))
+
+
 def make_log(config: WorldConfig, seed: int, num_frames: int, log_index: int = 0) -> SyntheticLog:
     """Build the world of log ``log_index`` for ``seed`` (numpy Generator seeded by (seed, log_index))."""
     if num_frames < 1:
         raise ValueError(f"num_frames must be >= 1, got {num_frames}")
     rng = log_rng(seed, log_index)
-    log_id = str(uuid.UUID(bytes=rng.bytes(16), version=4))
+    log_id = _draw_log_id(rng)
     t0 = BASE_TIMESTAMP_NS + int(log_index) * 10**12 + int(rng.integers(0, 10**9))
     scene = build_scene(rng, config.scene, num_frames, config.sensor.rate_hz, config.sensor.max_range_m)
     return SyntheticLog(config, int(seed), int(log_index), log_id, scene, t0)

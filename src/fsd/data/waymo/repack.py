@@ -15,6 +15,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from fsd.atomic import atomic_path
 from fsd.data.waymo import schema as S
 from fsd.data.waymo.reader import component_path
 
@@ -26,8 +27,7 @@ def repack_component(src: Path, dst: Path, rows_per_group: int = 5, compression:
     if rows_per_group < 1:
         raise ValueError(f"rows_per_group must be >= 1, got {rows_per_group}")
     f = pq.ParquetFile(src)
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    with pq.ParquetWriter(dst, f.schema_arrow, compression=compression) as writer:
+    with atomic_path(dst) as tmp, pq.ParquetWriter(tmp, f.schema_arrow, compression=compression) as writer:
         pending: pa.Table | None = None  # rows carried over so that groups have exactly rows_per_group rows
         for g in range(f.num_row_groups):
             part = f.read_row_group(g)
@@ -57,8 +57,9 @@ def repack_segment(
         if component in PER_FRAME:
             out[component] = repack_component(src, dst, rows_per_group)
         else:
-            dst.parent.mkdir(parents=True, exist_ok=True)
-            out[component] = Path(shutil.copyfile(src, dst))
+            with atomic_path(dst) as tmp:
+                shutil.copyfile(src, tmp)
+            out[component] = dst
     if S.LIDAR not in out:
         raise FileNotFoundError(f"Waymo segment {segment}: component 'lidar' is missing in {src_dir}")
     return out

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from fsd.atomic import write_bytes
 from fsd.data.waymo.schema import TYPE_NAMES, TYPE_OF_CLASS
 
 REQUIRED = (
@@ -141,8 +142,7 @@ def encode_objects(records: Mapping[str, Any] | Any) -> bytes:
 def write_waymo_submission(path: str | Path, records: Mapping[str, Any] | Any) -> Path:
     """Write detection records (see :func:`encode_objects`) as a binary ``metrics_pb2.Objects`` file."""
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_bytes(encode_objects(records))
+    write_bytes(p, encode_objects(records))
     return p
 
 

@@ -21,6 +21,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
+from fsd.atomic import atomic_path
 from fsd.data.waymo import schema as S
 from fsd.data.waymo.range_image import (
     column_azimuths,
@@ -276,8 +277,8 @@ def write_segment(
         if component not in components:
             return
         path = component_path(split_dir, component, segment)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        pq.write_table(table, path, row_group_size=row_group_size)
+        with atomic_path(path) as tmp:
+            pq.write_table(table, tmp, row_group_size=row_group_size)
         out[component] = path
 
     lasers = sorted(specs)
