@@ -185,10 +185,12 @@ def test_fsd_viz_with_predictions_and_labels(tmp_path: Path, capsys: pytest.Capt
     assert main([*args, "--dpi", "40"]) == 0
     assert "70 points, 2 GT boxes, 1 predictions" in capsys.readouterr().out
     assert mpimg.imread(out).shape[0] > 100
+    assert main([*args, "--dpi", "40"]) == 2  # the image is there: not replaced without --overwrite
+    assert "--overwrite" in capsys.readouterr().err
     feather.write_feather(feather.read_table(pred).drop_columns(["score"]), pred)
-    assert main([*args, "--dpi", "40"]) == 2
+    assert main([*args, "--dpi", "40", "--overwrite"]) == 2
     assert "missing column 'score'" in capsys.readouterr().err
-    assert main(["viz", str(log), "--timestamp", "999", "--out", str(out)]) == 2
+    assert main(["viz", str(log), "--timestamp", "999", "--out", str(out), "--overwrite"]) == 2
     assert "999" in capsys.readouterr().err
 
 

@@ -16,6 +16,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from fsd.cli.checks import output_folder
+
 if TYPE_CHECKING:
     from fsd.data.dataset import DetectionDataset
     from fsd.engine.config import RunConfig
@@ -145,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
         # that the step calibration decides (it also times one thread); the 1-minute load average lags
         # too much (a job that just ended still counts) to choose by it alone.
         torch.set_num_threads(1)
-    out = Path(args.out)
+    out = output_folder(args.out, "--out", overwrite=True)  # the demo's own folder: regenerated on each run
     data = out / "data"
     out.mkdir(parents=True, exist_ok=True)
     timings = _synthesize(args, data)

@@ -37,7 +37,10 @@ def pick_device(preference: str = "auto", local_rank: int = 0) -> torch.device:
     """``auto``: this process's CUDA device when there is one, else CPU; otherwise the named device."""
     if preference == "auto":
         return torch.device(f"cuda:{local_rank}") if torch.cuda.is_available() else torch.device("cpu")
-    dev = torch.device(preference)
+    try:
+        dev = torch.device(preference)
+    except RuntimeError:
+        raise ValueError(f"device {preference!r}: not a device (auto, cpu, cuda, cuda:N)") from None
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise ValueError(f"train.device={preference!r} but CUDA is not available")
     return dev

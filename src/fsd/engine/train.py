@@ -30,7 +30,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -82,12 +82,16 @@ class NonFiniteLossError(RuntimeError):
         super().__init__(f"non-finite {what} at step {step}{terms}; training stopped; {kept}")
 
 
+# Vote offsets (metres) beyond this are divergence, not geometry (sensor ranges are a few hundred metres).
+VOTE_LIMIT_M = 1e5
+
+
 class NonFiniteActivation(FloatingPointError):
     """A stage (top-level submodule) of the model produced a NaN / inf output (raised by its forward hook)."""
 
     def __init__(self, stage: str, where: str, count: int, total: int) -> None:
         self.stage, self.where = stage, where
-        super().__init__(f"{where} of stage '{stage}': {count} of {total} values non-finite")
+        super().__init__(f"{where} of stage '{stage}': {count} of {total} values non-finite or out of range")
 
 
 def _tensors(value: Any, where: str, depth: int = 0) -> Iterator[tuple[str, torch.Tensor]]:
@@ -121,7 +125,15 @@ def _stage_hook(stage: str, module: nn.Module, inputs: Any, output: Any) -> None
     decode = getattr(module, "decoded_votes", None)
     if callable(decode) and isinstance(output, tuple) and len(output) == 2 and torch.is_tensor(output[1]):
         with torch.no_grad():
-            _check_finite(stage, decode(output[1]), "votes")
+            votes = decode(output[1].detach())
+            _check_finite(stage, votes, "votes")
+            # Finite but absurd offsets (a diverged head) overflow the integer grid of the vote voxelization.
+            far = votes.abs() > VOTE_LIMIT_M
+            if bool(far.any()):
+                raise NonFiniteActivation(
+                    stage, f"votes (beyond {VOTE_LIMIT_M:.0e} m, max {float(votes.abs().max()):.3g} m)",
+                    int(far.sum()), votes.numel(),
+                )  # fmt: skip
 
 
 def watch_stages(model: nn.Module) -> list[Any]:
@@ -309,6 +321,29 @@ def build_scheduler(
         final_div_factor=cfg.final_div_factor,
         cycle_momentum=False,
     )
+
+
+def deterministic_algorithms(on: bool) -> Callable[[], None]:
+    """Switch ``torch.use_deterministic_algorithms``; returns the function restoring the previous setting.
+
+    Without it, two CPU runs with two or more threads differ from the second step (a kernel whose parallel
+    reduction order varies). Uninitialised memory is not filled with NaN (what deterministic mode does by
+    default): fsd never reads it, and the fills cost time on every allocation.
+    """
+    import torch.utils.deterministic as det
+
+    fill = "fill_uninitialized_memory"  # a module property torch's stubs do not declare
+    before = (torch.are_deterministic_algorithms_enabled(), bool(getattr(det, fill)))
+    if on and torch.cuda.is_available():
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")  # cuBLAS's condition for determinism
+    torch.use_deterministic_algorithms(on)
+    setattr(det, fill, False)
+
+    def restore() -> None:
+        torch.use_deterministic_algorithms(before[0])
+        setattr(det, fill, before[1])
+
+    return restore
 
 
 def _load_model_state(model: nn.Module, weights: dict[str, torch.Tensor], path: Path) -> None:
@@ -508,8 +543,7 @@ def train(
         return ckpt_path
 
     hooks = watch_stages(unwrap_model(ddp_model))
-    was_deterministic = torch.are_deterministic_algorithms_enabled()
-    torch.use_deterministic_algorithms(deterministic)
+    restore_determinism = deterministic_algorithms(deterministic)
     try:
         while step < total:
             epoch = step // steps_per_epoch
@@ -574,7 +608,7 @@ def train(
                 if step >= total or step % steps_per_epoch == 0:
                     break
     finally:
-        torch.use_deterministic_algorithms(was_deterministic)
+        restore_determinism()
         for h in hooks:
             h.remove()
         if tb is not None:

@@ -353,10 +353,15 @@ def _read(path: str | Path) -> pa.Table:
     if not p.exists():
         raise FileNotFoundError(f"no such table: {p}")
     if p.suffix in (".parquet", ".pq"):
-        return pq.read_table(p)
-    if p.suffix in (".feather", ".arrow", ".ipc"):
-        return feather.read_table(p)
-    raise ValueError(f"{p}: unknown table format {p.suffix!r} (expected .parquet or .feather)")
+        read, what = pq.read_table, "parquet"
+    elif p.suffix in (".feather", ".arrow", ".ipc"):
+        read, what = feather.read_table, "feather"
+    else:
+        raise ValueError(f"{p}: unknown table format {p.suffix!r} (expected .parquet or .feather)")
+    try:
+        return read(p)
+    except (pa.ArrowException, OSError) as e:  # truncated or foreign bytes: name the file
+        raise ValueError(f"{p}: cannot be read as {what} ({e})") from None
 
 
 def read_waymo_table(path: str | Path, kind: Kind) -> WaymoTable:
