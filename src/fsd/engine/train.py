@@ -33,7 +33,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Literal
 
 import numpy as np
 import torch
@@ -437,7 +437,7 @@ def train(
     info: DistInfo | None = None,
     stop_after_step: int | None = None,
     time_budget_s: float | None = None,
-    progress_stream: IO[str] | None = sys.stderr,
+    progress_stream: IO[str] | None | Literal["stderr"] = "stderr",
 ) -> TrainResult:
     """Train ``model`` on ``dataset``; checkpoints go to ``out_dir/last.pt`` every ``train.ckpt_every`` steps
     and at the end.
@@ -521,7 +521,9 @@ def train(
         generator=torch.Generator().manual_seed(tc.seed),
     )
     tb = _tensorboard(out, info)
-    progress = Progress(total, step, progress_stream if info.is_main else None)
+    # "stderr": the stream of the moment (not the one at import, which a test harness may have replaced).
+    stream = sys.stderr if progress_stream == "stderr" else progress_stream
+    progress = Progress(total, step, stream if info.is_main else None)
     history: list[dict[str, float]] = []
     sums: dict[str, float] = {}
     count = 0
