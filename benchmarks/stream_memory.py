@@ -88,6 +88,8 @@ def main() -> int:
         for line in proc.stdout:
             if " boxes, input " in line:
                 curve.append((len(curve) + 1, _rss_mb(proc.pid)))
+                if len(curve) % 100 == 0:
+                    print(f"  ... frame {len(curve)}: {curve[-1][1]:.1f} MB", flush=True)
         rc = proc.wait()
     if rc != 0 or not curve:
         print(f"fsd stream failed (status {rc})")
