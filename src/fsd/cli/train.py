@@ -78,6 +78,12 @@ def run(args: argparse.Namespace) -> int:
         sequences = open_split(cfg.data.root, cfg.data.train_split, "data.train_split")
         dataset = train_dataset(cfg, sequences)
         log.info("training on %d samples from %d logs; run folder %s", len(dataset), len(sequences), out)
+        if args.overwrite and info.is_main:
+            # Only now, every check passed: the old run's files go (a stop must not name its last.pt).
+            from fsd.engine.train import CHECKPOINT_NAME, CONFIG_NAME, RECORD_NAME
+
+            for name in (CHECKPOINT_NAME, CONFIG_NAME, RECORD_NAME):
+                (out / name).unlink(missing_ok=True)
         try:
             result = train(cfg, model, dataset, out, resume=args.resume, info=info)
         except NonFiniteLossError as e:
@@ -92,8 +98,9 @@ def run(args: argparse.Namespace) -> int:
 
 def _check_run_folder(args: argparse.Namespace, cfg: RunConfig, out: Path, overrides: list[str]) -> RunConfig:
     """Before any work: OUT writable; an existing run only continued with --resume or replaced with
-    --overwrite (its files removed first). Returns the config to use: with --resume the stored one plus this
-    command's --set / --data (only the changes ``fsd.engine.train.resumed_config`` allows)."""
+    --overwrite (its files are removed once every check has passed, just before training). Returns the
+    config to use: with --resume the stored one plus this command's --set / --data (only the changes
+    ``fsd.engine.train.resumed_config`` allows)."""
     from fsd.config import apply_overrides, from_dict, to_dict
     from fsd.engine.train import CHECKPOINT_NAME, CONFIG_NAME, RECORD_NAME, resumed_config, stored_config
 
@@ -117,9 +124,6 @@ def _check_run_folder(args: argparse.Namespace, cfg: RunConfig, out: Path, overr
                 ", ".join(differ),
             )
         return requested
-    if args.overwrite:
-        for name in run_files:
-            (out / name).unlink(missing_ok=True)
     return cfg
 
 
