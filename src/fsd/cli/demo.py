@@ -16,6 +16,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from fsd.cli.checks import output_folder
+
 if TYPE_CHECKING:
     from fsd.data.dataset import DetectionDataset
     from fsd.engine.config import RunConfig
@@ -61,7 +63,8 @@ def _synthesize(args: argparse.Namespace, data: Path) -> dict[str, float]:
     world = WorldConfig.cpu_demo(args.max_range)
     t0 = time.monotonic()
     if not (args.keep_data and (data / "train").is_dir() and (data / "val").is_dir()):
-        kw = {"config": world, "progress": log.info, "workers": args.workers}
+        # The demo's own data folder, regenerated on every run (the logs of the same seeds are replaced).
+        kw = {"config": world, "progress": log.info, "workers": args.workers, "overwrite": True}
         write_dataset(data, "train", args.train_logs, args.frames, seed=args.seed, **kw)
         # Another seed: held-out worlds share nothing with the training ones.
         write_dataset(data, "val", args.val_logs, args.val_frames, seed=args.seed + 1000, **kw)
@@ -144,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
         # that the step calibration decides (it also times one thread); the 1-minute load average lags
         # too much (a job that just ended still counts) to choose by it alone.
         torch.set_num_threads(1)
-    out = Path(args.out)
+    out = output_folder(args.out, "--out", overwrite=True)  # the demo's own folder: regenerated on each run
     data = out / "data"
     out.mkdir(parents=True, exist_ok=True)
     timings = _synthesize(args, data)

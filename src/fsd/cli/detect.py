@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from fsd.cli.checks import IMAGE_SUFFIXES, add_overwrite_flag, input_file, output_file
+
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -23,6 +25,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--score-threshold", type=float, default=0.1, help="boxes below this score are not shown")
     p.add_argument("--rrd", help="also write a rerun recording (.rrd) of the sweep and its boxes")
     p.add_argument("--device", default="auto")
+    add_overwrite_flag(p, "images")
     p.set_defaults(func=run)
 
 
@@ -37,7 +40,10 @@ def run(args: argparse.Namespace) -> int:
     from fsd.structures import Frame
     from fsd.viz.bev import draw_bev
 
-    sweep = Path(args.sweep)
+    sweep = input_file(args.sweep, "SWEEP")
+    input_file(args.ckpt, "--ckpt")
+    out = Path(args.out) if args.out else Path(sweep.stem + ".png")
+    output_file(out, "--out", overwrite=args.overwrite, suffixes=IMAGE_SUFFIXES)
     if args.rrd:
         check_rrd_out(args.rrd, "--rrd")
         if rerun_missing("detect"):
@@ -58,7 +64,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"{header[0]:<12}" + "".join(f"{h:>8}" for h in header[1:]))
     for n, sc, b in zip(names, scores, boxes):
         print(f"{n:<12}{sc:8.3f}" + "".join(f"{v:8.2f}" for v in b[:6]) + f"{b[6]:8.3f}")
-    out = Path(args.out) if args.out else Path(sweep.stem + ".png")
     draw_bev(
         out,
         points,
