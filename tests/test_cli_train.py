@@ -11,8 +11,9 @@ import torch
 
 from fsd.cli import main
 from fsd.config import to_dict
-from fsd.engine.checkpoint import build_model, load_checkpoint, save_checkpoint
+from fsd.engine.checkpoint import load_checkpoint, save_checkpoint
 from fsd.engine.config import load_run_config
+from fsd.models.build import build_model
 
 
 @pytest.fixture(scope="module")

@@ -201,7 +201,7 @@ def test_fsd_model_survives_empty_and_fully_cropped_batches() -> None:
     ds = DetectionDataset(
         [Sequence("s", np.array([1, 2]), np.tile(np.eye(4), (2, 1, 1)), {1: empty, 2: far}.__getitem__)],
         ClassMap(CLASSES),
-        cfg.data.point_range,
+        cfg.crop_range,
     )
     batch = collate([ds[0], ds[1]], ClassMap(CLASSES), cfg.model.point_channels)
     model.train()

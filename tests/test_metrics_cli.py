@@ -13,7 +13,8 @@ import pytest
 
 from fsd.cli import main
 from fsd.eval.av2 import evaluate_av2
-from fsd.eval.io import AV2_COMPETITION_CATEGORIES, Av2Table
+from fsd.eval.io import Av2Table
+from fsd.structures.classes import AV2_COMPETITION_CATEGORIES
 
 
 def test_waymo_cli_on_the_fixture(

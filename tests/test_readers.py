@@ -15,16 +15,16 @@ import shapely
 
 from fsd.data import detect_layout, open_av2_log, open_dataset, open_kitti, open_log
 from fsd.data.av2 import read_annotations, read_poses, read_sweep
-from fsd.data.classes import (
+from fsd.data.kitti import read_kitti_calib, read_kitti_labels, read_kitti_velodyne
+from fsd.data.loading import layouts
+from fsd.structures import Boxes3D, Sequence, make_se3
+from fsd.structures.classes import (
     AV2_CATEGORIES,
     AV2_CLASS_GROUPS,
     AV2_COMPETITION_CLASSES,
     class_indices,
     group_indices,
 )
-from fsd.data.kitti import read_kitti_calib, read_kitti_labels, read_kitti_velodyne
-from fsd.data.loading import layouts
-from fsd.structures import Boxes3D, Sequence, make_se3
 
 AV2_SWEEPS = {315966265259836000: 99_229, 315966265360032000: 99_466}
 KITTI_COUNTS = [[376], [70, 9, 18], [1351, 67], [680], [77, 26], [70]]

@@ -156,8 +156,8 @@ def test_init_from_single_frame_reproduces_fsd_at_time_zero(tiny_logs: Path) -> 
     every one of its tensors comes from the FSD (none left at its fresh initialisation)."""
     import torch
 
-    from fsd.engine.checkpoint import build_model
     from fsd.engine.config import load_run_config
+    from fsd.models.build import build_model
     from fsd.structures import PointBatch
     from fsd.temporal.training import init_from_single_frame
 

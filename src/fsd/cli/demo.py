@@ -76,8 +76,8 @@ def _seconds_per_step(cfg: RunConfig, dataset: DetectionDataset, steps: int = 3,
     import torch
 
     from fsd.data.dataset import collate
-    from fsd.engine.checkpoint import build_model
     from fsd.engine.train import build_optimizer
+    from fsd.models.build import build_model
 
     state = torch.get_rng_state()
     model = build_model(cfg.model)
@@ -128,12 +128,12 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from fsd.config import to_dict
-    from fsd.engine.checkpoint import build_model
     from fsd.engine.config import load_run_config
     from fsd.engine.data import eval_dataset, open_split, train_dataset
     from fsd.engine.distributed import DistInfo
     from fsd.engine.evaluate import evaluate
     from fsd.engine.train import seed_everything, train
+    from fsd.models.build import build_model
 
     t_start = time.monotonic()
     budget_s = args.budget_minutes * 60.0

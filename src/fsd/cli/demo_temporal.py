@@ -198,7 +198,7 @@ def held_out_frames(cfg: RunConfig, split: Path) -> list[Frame]:
     frames = []
     for seq in open_dataset(split):
         for i in range(len(seq)):
-            f = keep_mapped_boxes(range_crop(seq[i], cfg.data.point_range), cmap)
+            f = keep_mapped_boxes(range_crop(seq[i], cfg.crop_range), cmap)
             names = np.array([cmap.model_class(str(c)) for c in f.class_names], dtype=str).reshape(-1)
             frames.append(replace(f, class_names=names))
     if not frames:

@@ -13,7 +13,17 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         description="SWEEP: an AV2 sweep (sensors/lidar/<timestamp_ns>.feather) with the model's channels.",
     )
     p.add_argument("sweep", help="AV2 sweep .feather file")
-    p.add_argument("--ckpt", required=True, help="checkpoint written by fsd train")
+    p.add_argument(
+        "--ckpt",
+        required=True,
+        help="checkpoint written by fsd train (with --backend onnxruntime: a folder written by fsd export)",
+    )
+    p.add_argument(
+        "--backend",
+        choices=("torch", "onnxruntime"),
+        default="torch",
+        help="torch: the checkpoint's PyTorch model; onnxruntime: the ONNX graphs of fsd export (CPU)",
+    )
     p.add_argument("--out", help="BEV image path (default: SWEEP name with .png in the current folder)")
     p.add_argument("--score-threshold", type=float, default=0.1, help="boxes below this score are not shown")
     p.add_argument("--device", default="auto")
@@ -23,21 +33,20 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from fsd.api import load
     from fsd.data.av2 import read_sweep
-    from fsd.data.dataset import collate
-    from fsd.engine.checkpoint import model_from_checkpoint
-    from fsd.engine.distributed import pick_device
-    from fsd.structures import Frame
     from fsd.viz.bev import draw_bev
 
     sweep = Path(args.sweep)
-    device = pick_device(args.device)
-    model, cfg = model_from_checkpoint(args.ckpt, device)
-    channels = cfg.model.point_channels
+    ckpt = Path(args.ckpt)
+    if args.backend == "onnxruntime" and not ckpt.is_dir():
+        raise ValueError(f"--ckpt {ckpt}: --backend onnxruntime needs the folder written by fsd export")
+    if args.backend == "torch" and ckpt.is_dir():
+        raise ValueError(f"--ckpt {ckpt}: a folder; an exported model runs with --backend onnxruntime")
+    det = load(ckpt, device=args.device)
+    channels = det.task.point_channels
     points = read_sweep(sweep, channels, allow_empty=True)
-    frame = Frame(points=points, timestamp_ns=0, channels=channels, log_id=sweep.stem)
-    batch = collate([frame], cfg.model.class_names, channels).to(device)
-    dets = model.predict(batch)[0]  # type: ignore[operator]
+    dets = det(points)
     keep = (dets.scores >= args.score_threshold).cpu().numpy()
     boxes = dets.boxes.detach().cpu().numpy()[keep]
     scores = dets.scores.detach().cpu().numpy()[keep]

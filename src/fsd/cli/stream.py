@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     for seq in open_dataset(Path(args.data)):
         for i in range(len(seq)):
-            frame = keep_mapped_boxes(range_crop(seq[i], cfg.data.point_range), class_map)
+            frame = keep_mapped_boxes(range_crop(seq[i], cfg.crop_range), class_map)
             out = stream.step(frame)
             names = np.array([class_map.model_class(str(c)) for c in frame.class_names], dtype=str)
             frames.append(replace(frame, class_names=names.reshape(-1)))

@@ -45,11 +45,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fsd.engine.checkpoint import build_model
     from fsd.engine.config import load_run_config
     from fsd.engine.data import open_split, train_dataset
     from fsd.engine.distributed import init_distributed, shutdown
     from fsd.engine.train import NonFiniteLossError, seed_everything, train
+    from fsd.models.build import build_model
 
     overrides = list(args.overrides)
     if args.data:

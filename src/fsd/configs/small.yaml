@@ -6,7 +6,6 @@ data:
   root: ""
   train_split: train
   val_split: val
-  point_range: [-51.2, -51.2, -3.0, 51.2, 51.2, 3.0]
   augment:
     flip_x: 0.5
     flip_y: 0.5

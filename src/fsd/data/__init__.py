@@ -2,7 +2,7 @@
 
 ``open_dataset(path)`` / ``open_log(path)`` detect the layout; the per-dataset readers live in
 ``fsd.data.av2``, ``fsd.data.kitti`` and ``fsd.data.waymo``; class names and group maps in
-``fsd.data.classes``.
+``fsd.structures.classes``.
 """
 
 from fsd.data.av2 import open_av2_log

@@ -19,36 +19,7 @@ from numpy.typing import NDArray
 from fsd.data.copy_paste import CopyPasteConfig, GTDatabase
 from fsd.data.transforms import AugmentConfig, augment, range_crop
 from fsd.structures import Frame, PointBatch, Sequence
-
-# Argoverse 2 / Waymo / KITTI names -> the Waymo-style three-class problem (the small and Waymo configs).
-THREE_CLASS_MAPPING: dict[str, str] = {
-    # Argoverse 2
-    "REGULAR_VEHICLE": "Vehicle",
-    "LARGE_VEHICLE": "Vehicle",
-    "BUS": "Vehicle",
-    "BOX_TRUCK": "Vehicle",
-    "TRUCK": "Vehicle",
-    "TRUCK_CAB": "Vehicle",
-    "VEHICULAR_TRAILER": "Vehicle",
-    "SCHOOL_BUS": "Vehicle",
-    "ARTICULATED_BUS": "Vehicle",
-    "PEDESTRIAN": "Pedestrian",
-    "BICYCLIST": "Cyclist",
-    "MOTORCYCLIST": "Cyclist",
-    # Waymo
-    "TYPE_VEHICLE": "Vehicle",
-    "TYPE_PEDESTRIAN": "Pedestrian",
-    "TYPE_CYCLIST": "Cyclist",
-    "VEHICLE": "Vehicle",
-    "CYCLIST": "Cyclist",
-    # KITTI
-    "Car": "Vehicle",
-    "Van": "Vehicle",
-    "Truck": "Vehicle",
-    "Pedestrian": "Pedestrian",
-    "Person_sitting": "Pedestrian",
-    "Cyclist": "Cyclist",
-}
+from fsd.structures.classes import THREE_CLASS_MAPPING
 
 
 @dataclass(frozen=True)

@@ -21,9 +21,9 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from fsd.data.classes import KITTI_DONT_CARE
 from fsd.ops.points_in_boxes import count_points_in_boxes as count_in_boxes
 from fsd.structures.boxes import Boxes3D
+from fsd.structures.classes import KITTI_DONT_CARE
 from fsd.structures.frame import Frame, Sequence
 from fsd.structures.se3 import inverse_se3
 

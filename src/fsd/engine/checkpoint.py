@@ -11,15 +11,16 @@ import os
 import random
 import tempfile
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
-from torch import nn
 
-if TYPE_CHECKING:
-    from fsd.engine.config import RunConfig
-    from fsd.models.config import FSDConfig
+from fsd.config import from_dict
+from fsd.engine.config import RunConfig
+from fsd.models.build import build_model
+from fsd.models.dense.model import DenseDetector
+from fsd.models.fsd import FSD
 
 FORMAT_VERSION = 1
 
@@ -90,26 +91,10 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     return data
 
 
-def build_model(config: FSDConfig | RunConfig) -> nn.Module:
-    """The FSD detector of a model config, or the detector of a run config (``architecture`` picks FSD or a
-    dense baseline, see :func:`fsd.models.build.build_model`)."""
-    from fsd.models.config import FSDConfig
-    from fsd.models.fsd import FSD
-
-    if not isinstance(config, FSDConfig):
-        from fsd.models.build import build_model as build_run_model
-
-        return build_run_model(config)
-    return FSD(config)
-
-
 def model_from_checkpoint(
     path: str | Path, device: str | torch.device = "cpu"
-) -> tuple[nn.Module, RunConfig]:
+) -> tuple[FSD | DenseDetector, RunConfig]:
     """The detector and the resolved run config stored in a checkpoint (weights loaded, eval mode)."""
-    from fsd.config import from_dict
-    from fsd.engine.config import RunConfig
-
     state = load_checkpoint(path, map_location=device)
     if "config" not in state:
         raise ValueError(f"checkpoint {path}: no 'config' entry; it was not written by fsd train")

@@ -14,6 +14,7 @@ from fsd.data.copy_paste import CopyPasteConfig
 from fsd.data.transforms import AugmentConfig
 from fsd.models.config import FSDConfig
 from fsd.models.dense.config import DenseConfig
+from fsd.structures.task import Task
 from fsd.temporal.config import TemporalConfig
 
 
@@ -23,7 +24,9 @@ class DataConfig:
 
     root:          dataset folder read by ``fsd.data.loading.open_dataset``; ``root/<split>`` is used when it
                    exists, else ``root`` itself.
-    point_range:   (6,) crop of the input, metres (x_min, y_min, z_min, x_max, y_max, z_max).
+    point_range:   (6,) crop of the samples, metres (x_min, y_min, z_min, x_max, y_max, z_max), when it should
+                   be smaller than the model's range (the Waymo preset crops at 74.88 m inside an 80 m grid);
+                   None (default): the model's range, ``RunConfig.task.point_range``.
     class_map:     extra dataset-class -> model-class names (see :class:`fsd.data.dataset.ClassMap`).
     frame_stride:  use every k-th sweep of each log for training.
     num_workers:   DataLoader worker processes (0 = load in the training process).
@@ -33,7 +36,7 @@ class DataConfig:
     root: str = ""
     train_split: str = "train"
     val_split: str = "val"
-    point_range: tuple[float, float, float, float, float, float] = (-74.88, -74.88, -2.0, 74.88, 74.88, 4.0)
+    point_range: tuple[float, float, float, float, float, float] | None = None
     class_map: dict[str, str] = field(default_factory=dict)
     frame_stride: int = 1
     num_workers: int = 0
@@ -107,6 +110,23 @@ class RunConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
     dense: DenseConfig = field(default_factory=DenseConfig)
     temporal: TemporalConfig = field(default_factory=TemporalConfig)
+
+    def __post_init__(self) -> None:
+        crop, r = self.data.point_range, self.task.point_range
+        if crop is not None and not all(crop[i] >= r[i] and crop[i + 3] <= r[i + 3] for i in range(3)):
+            raise ValueError(f"data.point_range {crop} must lie inside the detector's point_range {r}")
+
+    @property
+    def task(self) -> Task:
+        """What the detector solves: the model section's class names and point channels (the batches carry
+        them), and the range of the detector ``architecture`` picks."""
+        r = self.model.point_range if self.architecture == "fsd" else self.dense.point_range
+        return Task(self.model.class_names, self.model.point_channels, r)
+
+    @property
+    def crop_range(self) -> tuple[float, float, float, float, float, float]:
+        """The range samples are cropped to: ``data.point_range``, else the task's."""
+        return self.data.point_range if self.data.point_range is not None else self.task.point_range
 
 
 def load_run_config(path: str | Path | None, overrides: list[str] | None = None) -> RunConfig:

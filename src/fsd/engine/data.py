@@ -69,7 +69,7 @@ def train_dataset(cfg: RunConfig, sequences: list[Sequence]) -> DetectionDataset
             cfg = replace(cfg, data=replace(cfg.data, copy_paste=replace(cfg.data.copy_paste, enabled=False)))
     # With data.cache the samples read for the database stay in memory for training.
     base = DetectionDataset(
-        sequences, cmap, cfg.data.point_range, frame_stride=cfg.data.frame_stride, cache=cfg.data.cache
+        sequences, cmap, cfg.crop_range, frame_stride=cfg.data.frame_stride, cache=cfg.data.cache
     )
     cp = cfg.data.copy_paste
     database = None
@@ -87,7 +87,7 @@ def train_dataset(cfg: RunConfig, sequences: list[Sequence]) -> DetectionDataset
     ds = DetectionDataset(
         sequences,
         cmap,
-        cfg.data.point_range,
+        cfg.crop_range,
         augment_config=cfg.data.augment,
         database=database,
         copy_paste=cp if database is not None else None,
@@ -104,6 +104,6 @@ def eval_dataset(cfg: RunConfig, sequences: list[Sequence]) -> DetectionDataset:
     return DetectionDataset(
         model_input_sequences(cfg, sequences),
         class_map(cfg),
-        cfg.data.point_range,
+        cfg.crop_range,
         frame_stride=cfg.eval.frame_stride,
     )

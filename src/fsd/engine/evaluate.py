@@ -22,29 +22,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from fsd.data.dataset import THREE_CLASS_MAPPING, DetectionDataset, collate
+from fsd.data.dataset import DetectionDataset, collate
 from fsd.structures import Detections, Frame
+from fsd.structures.classes import av2_name, waymo_name
 
 log = logging.getLogger(__name__)
 
-THREE_CLASSES = ("Vehicle", "Pedestrian", "Cyclist")
-AV2_OF_THREE = {"Vehicle": "REGULAR_VEHICLE", "Pedestrian": "PEDESTRIAN", "Cyclist": "BICYCLIST"}
 HEADLINE = "OBJECT_TYPE_TYPE_VEHICLE_LEVEL_1"
-
-
-def waymo_name(model_class: str) -> str | None:
-    """Waymo type name (VEHICLE / PEDESTRIAN / CYCLIST) of a model class, or None."""
-    three = model_class if model_class in THREE_CLASSES else THREE_CLASS_MAPPING.get(model_class)
-    return three.upper() if three in THREE_CLASSES else None
-
-
-def av2_name(model_class: str) -> str | None:
-    """AV2 category of a model class, or None."""
-    from fsd.eval.io import AV2_COMPETITION_CATEGORIES
-
-    if model_class in AV2_COMPETITION_CATEGORIES:
-        return model_class
-    return AV2_OF_THREE.get(model_class)
 
 
 @torch.no_grad()

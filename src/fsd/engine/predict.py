@@ -16,8 +16,9 @@ from typing import Literal
 import pyarrow.feather as feather
 import pyarrow.parquet as pq
 
-from fsd.engine.evaluate import av2_name, rename_classes, waymo_name
+from fsd.engine.evaluate import rename_classes
 from fsd.structures import Detections, Frame
+from fsd.structures.classes import WAYMO_TYPE_BY_NAME, av2_name, waymo_name
 
 Format = Literal["waymo", "av2", "waymo-submission"]
 
@@ -76,7 +77,6 @@ def write_submission(frames: list[Frame], detections: list[Detections], path: st
     import numpy as np
 
     from fsd.data.waymo.submission import write_waymo_submission
-    from fsd.eval.io import WAYMO_TYPE_BY_NAME
 
     f, d = rename_classes(frames, detections, waymo_name)
     cols: dict[str, list[object]] = {k: [] for k in ("context_name", "timestamp_micros", "type", "score")}

@@ -40,7 +40,8 @@ from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation
 
-from fsd.eval.io import AV2_COMPETITION_CATEGORIES, Av2Table
+from fsd.eval.io import Av2Table
+from fsd.structures.classes import AV2_COMPETITION_CATEGORIES
 
 AFFINITY_THRESHOLDS_M = (0.5, 1.0, 2.0, 4.0)
 TP_THRESHOLD_M = 2.0

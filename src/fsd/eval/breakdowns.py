@@ -26,13 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fsd.eval.av2 import assign_av2, average_precision
-from fsd.eval.io import (
-    AV2_COMPETITION_CATEGORIES,
-    WAYMO_TYPES,
-    Av2Table,
-    WaymoTable,
-    waymo_tables_from_frames,
-)
+from fsd.eval.io import Av2Table, WaymoTable, waymo_tables_from_frames
 from fsd.eval.waymo import (
     SCORE_CUTOFFS,
     WaymoMetric,
@@ -43,6 +37,7 @@ from fsd.eval.waymo import (
     prepare,
 )
 from fsd.structures.batch import Detections
+from fsd.structures.classes import AV2_COMPETITION_CATEGORIES, WAYMO_TYPES
 from fsd.structures.frame import Frame
 
 LENGTH_BINS_M: tuple[tuple[float, float], ...] = ((0.0, 4.0), (4.0, 8.0), (8.0, 12.0), (12.0, float("inf")))

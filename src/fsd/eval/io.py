@@ -23,61 +23,21 @@ import pyarrow.feather as feather
 import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
-from fsd.structures.batch import Detections
+from fsd.structures.batch import AV2_POSE_COLUMNS, WAYMO_BOX_COLUMNS, Detections
+from fsd.structures.classes import (
+    AV2_COMPETITION_CATEGORIES,
+    AV2_OTHER_CATEGORIES,
+    WAYMO_TYPE_BY_NAME,
+    WAYMO_TYPES,
+)
 from fsd.structures.frame import Frame
 from fsd.structures.se3 import yaw_to_quat
 
 Kind = Literal["gt", "pred"]
 
-WAYMO_TYPES: dict[int, str] = {1: "VEHICLE", 2: "PEDESTRIAN", 3: "SIGN", 4: "CYCLIST"}
-WAYMO_TYPE_BY_NAME: dict[str, int] = {
-    "VEHICLE": 1,
-    "CAR": 1,
-    "PEDESTRIAN": 2,
-    "SIGN": 3,
-    "CYCLIST": 4,
-}
-WAYMO_BOX_COLUMNS = ("x", "y", "z", "length", "width", "height", "heading")
 WAYMO_GT_COLUMNS = ("frame_id", *WAYMO_BOX_COLUMNS, "type", "difficulty", "num_points")
 WAYMO_PRED_COLUMNS = ("frame_id", *WAYMO_BOX_COLUMNS, "type", "score", "overlap_with_nlz")
 
-# The 26 categories of the AV2 sensor detection competition (av2.evaluation.SensorCompetitionCategories).
-AV2_COMPETITION_CATEGORIES: tuple[str, ...] = (
-    "ARTICULATED_BUS",
-    "BICYCLE",
-    "BICYCLIST",
-    "BOLLARD",
-    "BOX_TRUCK",
-    "BUS",
-    "CONSTRUCTION_BARREL",
-    "CONSTRUCTION_CONE",
-    "DOG",
-    "LARGE_VEHICLE",
-    "MESSAGE_BOARD_TRAILER",
-    "MOBILE_PEDESTRIAN_CROSSING_SIGN",
-    "MOTORCYCLE",
-    "MOTORCYCLIST",
-    "PEDESTRIAN",
-    "REGULAR_VEHICLE",
-    "SCHOOL_BUS",
-    "SIGN",
-    "STOP_SIGN",
-    "STROLLER",
-    "TRUCK",
-    "TRUCK_CAB",
-    "VEHICULAR_TRAILER",
-    "WHEELCHAIR",
-    "WHEELED_DEVICE",
-    "WHEELED_RIDER",
-)
-# Annotated in the AV2 sensor dataset but not evaluated by the competition (accepted and ignored).
-AV2_OTHER_CATEGORIES: tuple[str, ...] = (
-    "ANIMAL",
-    "OFFICIAL_SIGNALER",
-    "RAILED_VEHICLE",
-    "TRAFFIC_LIGHT_TRAILER",
-)
-AV2_POSE_COLUMNS = ("tx_m", "ty_m", "tz_m", "length_m", "width_m", "height_m", "qw", "qx", "qy", "qz")
 AV2_GT_COLUMNS = ("log_id", "timestamp_ns", "category", *AV2_POSE_COLUMNS, "num_interior_pts")
 AV2_PRED_COLUMNS = ("log_id", "timestamp_ns", "category", *AV2_POSE_COLUMNS, "score")
 

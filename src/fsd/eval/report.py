@@ -6,8 +6,8 @@ from collections.abc import Mapping, Sequence
 from typing import Literal, cast
 
 from fsd.eval.av2 import Av2Metric
-from fsd.eval.io import WAYMO_TYPES
 from fsd.eval.waymo import RANGE_NAMES, WaymoMetric
+from fsd.structures.classes import WAYMO_TYPES
 
 Format = Literal["markdown", "text"]
 

@@ -41,8 +41,9 @@ from scipy.optimize import linear_sum_assignment
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from fsd.eval.io import WAYMO_TYPES, WaymoTable
+from fsd.eval.io import WaymoTable
 from fsd.ops.iou3d import iou_3d_aligned
+from fsd.structures.classes import WAYMO_TYPES
 
 log = logging.getLogger(__name__)
 

@@ -11,6 +11,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Literal
 
+from fsd.structures.task import Task
+
 Variant = Literal["plain", "agg", "nogc", "fsd"]
 
 
@@ -218,6 +220,11 @@ class FSDConfig:
         if not 0.0 <= self.gc.stage1_score_weight <= 1.0:
             w = self.gc.stage1_score_weight
             raise ValueError(f"FSDConfig.gc.stage1_score_weight must lie in [0, 1], got {w}")
+
+    @property
+    def task(self) -> Task:
+        """The task description (class names, point channels, point range) the data pipeline reads too."""
+        return Task(tuple(self.class_names), tuple(self.point_channels), self.point_range)
 
 
 def waymo_config() -> FSDConfig:

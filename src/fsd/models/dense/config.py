@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from fsd.models.config import SSTConfig, UNetConfig, VFEConfig
+from fsd.structures.task import Task
 
 DenseVariant = Literal["centerpoint", "sst_center"]
 
@@ -93,6 +94,11 @@ class DenseConfig:
     def encoder_stride(self) -> int:
         """Voxels per BEV cell after the sparse encoder (centerpoint) along x / y."""
         return 2 ** (len(self.encoder.stage_channels) - 1) if self.variant == "centerpoint" else 1
+
+    @property
+    def task(self) -> Task:
+        """The task description (class names, point channels, point range)."""
+        return Task(tuple(self.class_names), tuple(self.point_channels), self.point_range)
 
     @property
     def cell_size(self) -> tuple[float, float]:

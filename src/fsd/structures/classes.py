@@ -1,4 +1,5 @@
-"""Class names of the supported datasets and the class-group maps the configs use.
+"""Class knowledge in one place: the class names of every supported dataset, the three-class mapping, the
+Waymo type enum, and the names each evaluator expects for a model class.
 
 Names are kept exactly as each dataset spells them (AV2 upper-case, KITTI capitalised, Waymo by its type
 enum) so that files written by the library round-trip through the official tools. Groups are tuples of
@@ -86,10 +87,18 @@ AV2_GROUP_NAMES: tuple[str, ...] = (
 # The 26 competition classes, in the group order above (the class index used by AV2 models in this library).
 AV2_COMPETITION_CLASSES: tuple[str, ...] = tuple(name for group in AV2_CLASS_GROUPS for name in group)
 
+# The 26 categories of the AV2 sensor detection competition (av2.evaluation.SensorCompetitionCategories),
+# alphabetically as av2 lists them, and the 4 annotated ones it does not evaluate (accepted and ignored).
+AV2_COMPETITION_CATEGORIES: tuple[str, ...] = tuple(sorted(AV2_COMPETITION_CLASSES))
+AV2_OTHER_CATEGORIES: tuple[str, ...] = tuple(sorted(set(AV2_CATEGORIES) - set(AV2_COMPETITION_CLASSES)))
+
 # ---------------------------------- Waymo Open Dataset: the label type enum and the three evaluated classes.
 WAYMO_TYPE_NAMES: dict[int, str] = {0: "Unknown", 1: "Vehicle", 2: "Pedestrian", 3: "Sign", 4: "Cyclist"}
 WAYMO_CLASSES: tuple[str, ...] = ("Vehicle", "Pedestrian", "Cyclist")
 WAYMO_CLASS_GROUPS: tuple[tuple[str, ...], ...] = (("Vehicle",), ("Pedestrian",), ("Cyclist",))
+# Waymo's ``Label.Type`` as the evaluation tables store it (``type`` column), and the names that map to it.
+WAYMO_TYPES: dict[int, str] = {1: "VEHICLE", 2: "PEDESTRIAN", 3: "SIGN", 4: "CYCLIST"}
+WAYMO_TYPE_BY_NAME: dict[str, int] = {"VEHICLE": 1, "CAR": 1, "PEDESTRIAN": 2, "SIGN": 3, "CYCLIST": 4}
 
 # -------------- KITTI object detection: the label_2 types (DontCare marks ignored regions, never an object).
 KITTI_TYPES: tuple[str, ...] = (
@@ -105,6 +114,57 @@ KITTI_TYPES: tuple[str, ...] = (
 KITTI_DONT_CARE = "DontCare"
 KITTI_CLASSES: tuple[str, ...] = ("Car", "Pedestrian", "Cyclist")
 KITTI_CLASS_GROUPS: tuple[tuple[str, ...], ...] = (("Car",), ("Pedestrian",), ("Cyclist",))
+
+# ----------------------------------------------------- the Waymo-style three-class problem (small / waymo)
+THREE_CLASSES: tuple[str, ...] = WAYMO_CLASSES
+# Argoverse 2 / Waymo / KITTI names -> the three classes.
+THREE_CLASS_MAPPING: dict[str, str] = {
+    # Argoverse 2
+    "REGULAR_VEHICLE": "Vehicle",
+    "LARGE_VEHICLE": "Vehicle",
+    "BUS": "Vehicle",
+    "BOX_TRUCK": "Vehicle",
+    "TRUCK": "Vehicle",
+    "TRUCK_CAB": "Vehicle",
+    "VEHICULAR_TRAILER": "Vehicle",
+    "SCHOOL_BUS": "Vehicle",
+    "ARTICULATED_BUS": "Vehicle",
+    "PEDESTRIAN": "Pedestrian",
+    "BICYCLIST": "Cyclist",
+    "MOTORCYCLIST": "Cyclist",
+    # Waymo
+    "TYPE_VEHICLE": "Vehicle",
+    "TYPE_PEDESTRIAN": "Pedestrian",
+    "TYPE_CYCLIST": "Cyclist",
+    "VEHICLE": "Vehicle",
+    "CYCLIST": "Cyclist",
+    # KITTI
+    "Car": "Vehicle",
+    "Van": "Vehicle",
+    "Truck": "Vehicle",
+    "Pedestrian": "Pedestrian",
+    "Person_sitting": "Pedestrian",
+    "Cyclist": "Cyclist",
+}
+# The AV2 category a three-class model's class is scored as.
+AV2_OF_THREE: dict[str, str] = {
+    "Vehicle": "REGULAR_VEHICLE",
+    "Pedestrian": "PEDESTRIAN",
+    "Cyclist": "BICYCLIST",
+}
+
+
+def waymo_name(model_class: str) -> str | None:
+    """Waymo type name (VEHICLE / PEDESTRIAN / CYCLIST) of a model class, or None (no Waymo type)."""
+    three = model_class if model_class in THREE_CLASSES else THREE_CLASS_MAPPING.get(model_class)
+    return three.upper() if three in THREE_CLASSES else None
+
+
+def av2_name(model_class: str) -> str | None:
+    """AV2 competition category of a model class, or None."""
+    if model_class in AV2_COMPETITION_CATEGORIES:
+        return model_class
+    return AV2_OF_THREE.get(model_class)
 
 
 def class_indices(names: Iterable[str] | NDArray[np.str_], class_names: Sequence[str]) -> NDArray[np.int64]:
