@@ -31,6 +31,7 @@ from fsd.config import to_dict
 from fsd.data.dataset import ClassMap, DetectionDataset, collate
 from fsd.data.synthetic import WorldConfig, simulate_log
 from fsd.engine.config import RunConfig, load_run_config
+from fsd.models.build import model_device
 from fsd.models.config import FSDConfig
 from fsd.models.dense import DenseConfig
 from fsd.models.dense.model import DenseDetector
@@ -216,7 +217,7 @@ def predict_frames(model: nn.Module, frames: list[Frame], cfg: FSDConfig | Dense
     model.eval()
     out = []
     for i in range(len(ds)):
-        batch = collate([ds[i]], cmap, cfg.point_channels)
+        batch = collate([ds[i]], cmap, cfg.point_channels).to(model_device(model))
         det = model.predict(batch)
         out.append(det[0] if isinstance(det, list) else det[0][0])  # type: ignore[index]
     return out

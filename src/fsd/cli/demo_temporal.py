@@ -219,6 +219,7 @@ def single_frame_predictions(
     """Single-frame FSD on every sweep; -> detections and per-sweep latency (ms)."""
     import torch
 
+    from fsd.models.build import model_device
     from fsd.structures import PointBatch
 
     dets, latency = [], []
@@ -226,7 +227,7 @@ def single_frame_predictions(
         for f in frames:
             cols = [f.channels.index(c) for c in channels]
             pts = torch.from_numpy(np.ascontiguousarray(f.points[:, cols]))
-            batch = PointBatch(pts, torch.zeros(pts.shape[0], dtype=torch.long), 1, channels)
+            batch = PointBatch.from_points(pts, channels).to(model_device(model))
             t0 = time.perf_counter()
             d = model.predict(batch)[0]
             latency.append((time.perf_counter() - t0) * 1e3)
@@ -238,6 +239,7 @@ def _warm_up_fsdpp(model: Any, frame: Frame, config: StreamConfig) -> None:
     """One throwaway FSD++ prediction on the raw sweep with a zero time channel."""
     import torch
 
+    from fsd.models.build import model_device
     from fsd.structures import PointBatch
     from fsd.temporal.stream import TIME_CHANNEL
 
@@ -246,7 +248,7 @@ def _warm_up_fsdpp(model: Any, frame: Frame, config: StreamConfig) -> None:
     pts = torch.cat([pts, torch.zeros((pts.shape[0], 1), dtype=pts.dtype)], dim=1)
     channels = (*config.point_channels, TIME_CHANNEL)
     with torch.no_grad():
-        model.predict(PointBatch(pts, torch.zeros(pts.shape[0], dtype=torch.long), 1, channels))
+        model.predict(PointBatch.from_points(pts, channels).to(model_device(model)))
 
 
 def run_side_by_side(

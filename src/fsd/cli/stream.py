@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from fsd.engine.config import RunConfig
 from fsd.structures import Detections, Frame
 
 log = logging.getLogger(__name__)
@@ -42,6 +43,26 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def stream_channels(model_cfg: RunConfig, seed_cfg: RunConfig, args: argparse.Namespace) -> tuple[str, ...]:
+    """The channels the stream takes from each sweep: the FSD++ model's, less ``time`` (the stream adds it);
+    the seed detector must read a subset of them."""
+    from fsd.temporal.stream import TIME_CHANNEL
+
+    channels = model_cfg.model.point_channels
+    if TIME_CHANNEL not in channels:
+        raise ValueError(
+            f"--ckpt {args.ckpt}: model.point_channels {channels} have no {TIME_CHANNEL!r}; "
+            "not an FSD++ model"
+        )
+    base = tuple(c for c in channels if c != TIME_CHANNEL)
+    missing = [c for c in seed_cfg.model.point_channels if c not in base]
+    if missing:
+        raise ValueError(
+            f"seed checkpoint: it reads channel(s) {missing} that the FSD++ model's channels {base} lack"
+        )
+    return base
+
+
 def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
@@ -60,10 +81,10 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("no seed detector: pass --seed-ckpt or set temporal.seed_checkpoint in the config")
     device = pick_device(args.device)
     model, model_cfg = model_from_checkpoint(args.ckpt, device)
-    seed_model, _ = model_from_checkpoint(seed_path, device)
+    seed_model, seed_cfg = model_from_checkpoint(seed_path, device)
     class_map = ClassMap(model_cfg.model.class_names, cfg.data.class_map)
-    stream_cfg = cfg.temporal.stream
-    stream = Stream(model, seed_model, stream_cfg)  # type: ignore[arg-type]
+    stream_cfg = replace(cfg.temporal.stream, point_channels=stream_channels(model_cfg, seed_cfg, args))
+    stream = Stream(model, seed_model, stream_cfg)
     stats_path = (
         Path(args.stats) if args.stats else (Path(args.out).with_suffix(".stats.jsonl") if args.out else None)
     )

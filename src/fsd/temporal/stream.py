@@ -10,23 +10,19 @@ from __future__ import annotations
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Protocol
 
 import numpy as np
 import torch
+from torch import nn
 
+from fsd.models.build import model_device
+from fsd.models.detector import Detector
 from fsd.structures.batch import Detections, PointBatch
 from fsd.structures.frame import Frame
 from fsd.temporal.skeleton import SkeletonConfig, sample_skeleton_points, select_seed_boxes
 from fsd.temporal.super_sparse import SuperSparseInput, TimedPoints, build_super_sparse_input
 
 TIME_CHANNEL = "time"
-
-
-class Detector(Protocol):
-    """What the stream needs of a model: ``predict`` on a PointBatch (FSD implements it)."""
-
-    def predict(self, batch: PointBatch) -> list[Detections]: ...
 
 
 @dataclass(frozen=True)
@@ -149,6 +145,9 @@ class Stream:
 
     keep_inputs: each :class:`StreamOutput` also carries this step's super sparse input and skeleton points
     (for drawing; off by default so that callers keeping every output do not keep every input).
+
+    The stream's state and outputs live on the host (CPU); each detector gets its batches on its own device
+    (that of its parameters for an ``nn.Module``, else the CPU).
     """
 
     def __init__(
@@ -163,6 +162,8 @@ class Stream:
         self.seed_detector = seed_detector
         self.config = config or StreamConfig()
         self.keep_inputs = keep_inputs
+        self._device = self._device_of(detector)
+        self._seed_device = self._device_of(seed_detector)
         self._rng = np.random.default_rng(self.config.seed)
         self._gen = torch.Generator().manual_seed(self.config.seed)
         self.reset()
@@ -189,8 +190,16 @@ class Stream:
         return torch.from_numpy(np.ascontiguousarray(frame.points[:, cols]))
 
     @staticmethod
-    def _batch(points: torch.Tensor, channels: tuple[str, ...]) -> PointBatch:
-        return PointBatch(points, torch.zeros(points.shape[0], dtype=torch.long), 1, channels)
+    def _device_of(detector: Detector) -> torch.device:
+        return model_device(detector) if isinstance(detector, nn.Module) else torch.device("cpu")
+
+    @staticmethod
+    def _predict(
+        detector: Detector, device: torch.device, points: torch.Tensor, channels: tuple[str, ...]
+    ) -> Detections:
+        """One sweep through ``detector`` on its device; the detections come back to the host."""
+        batch = PointBatch.from_points(points, channels).to(device)
+        return detector.predict(batch)[0].cpu()
 
     def step(self, frame: Frame) -> StreamOutput:
         c = self.config
@@ -212,7 +221,7 @@ class Stream:
         with torch.no_grad():
             if is_seed:
                 t1 = time.perf_counter()
-                dets = self.seed_detector.predict(self._batch(points, c.point_channels))[0]
+                dets = self._predict(self.seed_detector, self._seed_device, points, c.point_channels)
                 dets = perturb_seed(dets, c.seed_drop_fraction, c.seed_insert_fraction, self._rng)
                 latency["detector"] = (time.perf_counter() - t1) * 1e3
                 residual, num_input, num_residual = None, int(points.shape[0]), int(points.shape[0])
@@ -230,7 +239,8 @@ class Stream:
                 )
                 latency["input"] = (time.perf_counter() - t1) * 1e3
                 t1 = time.perf_counter()
-                dets = self.detector.predict(self._batch(inp.points, (*c.point_channels, TIME_CHANNEL)))[0]
+                channels = (*c.point_channels, TIME_CHANNEL)
+                dets = self._predict(self.detector, self._device, inp.points, channels)
                 latency["detector"] = (time.perf_counter() - t1) * 1e3
                 residual, num_input, num_residual = inp.residual, int(inp.points.shape[0]), inp.num_residual
             t1 = time.perf_counter()
