@@ -1,6 +1,11 @@
 """Typed configs: frozen dataclasses filled from YAML, with dotted ``key=value`` overrides.
 
 No registries: a config holds plain values, and the code that builds a model reads them explicitly.
+
+Per-class settings may be keyed by class name: a ``tuple[X, ...]`` field given as a mapping
+``{class name: value}`` is read in the order of the nearest enclosing ``class_names`` (every class exactly
+once), and a ``tuple[int, ...]`` of class indices may list class names instead. Reordering ``class_names``
+then cannot silently change what a setting means.
 """
 
 from __future__ import annotations
@@ -20,7 +25,33 @@ class ConfigError(ValueError):
     """A config file or override names an unknown key or holds a value of the wrong type."""
 
 
-def _convert(tp: Any, value: Any, where: str) -> Any:
+ClassNames = tuple[str, ...] | None
+
+
+def _per_class(value: dict[Any, Any], class_names: ClassNames, where: str) -> list[Any]:
+    """``{class name: value}`` -> values in ``class_names`` order; unknown or missing names are errors."""
+    if class_names is None:
+        raise ConfigError(f"{where}: a mapping by class name needs class_names in the same section or above")
+    unknown = [k for k in value if k not in class_names]
+    if unknown:
+        raise ConfigError(f"{where}: unknown class name(s) {unknown}; class_names are {list(class_names)}")
+    missing = [c for c in class_names if c not in value]
+    if missing:
+        raise ConfigError(f"{where}: no value for class(es) {missing} (one per class of {list(class_names)})")
+    return [value[c] for c in class_names]
+
+
+def _class_index(value: Any, class_names: ClassNames, where: str) -> Any:
+    """A class name in a list of class indices -> its index in ``class_names``."""
+    if not isinstance(value, str):
+        return value
+    if class_names is None or value not in class_names:
+        known = list(class_names) if class_names is not None else "none in scope"
+        raise ConfigError(f"{where}: {value!r} is not a class name (class_names: {known})")
+    return class_names.index(value)
+
+
+def _convert(tp: Any, value: Any, where: str, class_names: ClassNames = None) -> Any:
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
     if tp is Any:
@@ -33,21 +64,28 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
             if arg is type(None):
                 continue
             try:
-                return _convert(arg, value, where)
+                return _convert(arg, value, where, class_names)
             except ConfigError as e:
                 errors.append(str(e))
+        if len(errors) == 1:  # an optional field: the one type's own message says more
+            raise ConfigError(errors[0])
         raise ConfigError(f"{where}: {value!r} matches none of {tp}")
     if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         if isinstance(value, tp):
             return value
         if not isinstance(value, dict):
             raise ConfigError(f"{where}: expected a mapping for {tp.__name__}, got {value!r}")
-        return from_dict(tp, value, where)
+        return _from_dict(tp, value, where, class_names)
     if origin is tuple:
+        variadic = len(args) == 2 and args[1] is Ellipsis
+        if variadic and isinstance(value, dict):
+            value = _per_class(value, class_names, where)
         if not isinstance(value, list | tuple):
             raise ConfigError(f"{where}: expected a list, got {value!r}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
+        if variadic:
+            if args[0] is int:
+                value = [_class_index(v, class_names, f"{where}[{i}]") for i, v in enumerate(value)]
+            return tuple(_convert(args[0], v, f"{where}[{i}]", class_names) for i, v in enumerate(value))
         if len(args) != len(value):
             raise ConfigError(f"{where}: expected {len(args)} items, got {len(value)}")
         return tuple(_convert(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
@@ -86,6 +124,10 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
 
 def from_dict(cls: type[T], data: dict[str, Any], where: str = "") -> T:
     """Build dataclass ``cls`` from a nested mapping; unknown keys are an error naming the key."""
+    return _from_dict(cls, data, where, None)
+
+
+def _from_dict(cls: type[T], data: dict[str, Any], where: str, class_names: ClassNames) -> T:
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = set(data) - names
@@ -93,7 +135,18 @@ def from_dict(cls: type[T], data: dict[str, Any], where: str = "") -> T:
         raise ConfigError(
             f"{where or cls.__name__}: unknown key(s) {sorted(unknown)}; known: {sorted(names)}"
         )
-    kwargs = {k: _convert(hints[k], v, f"{where}.{k}" if where else k) for k, v in data.items()}
+    kwargs: dict[str, Any] = {}
+    if "class_names" in names:
+        # This section's classes name the per-class settings in it and below it.
+        field = next(f for f in dataclasses.fields(cls) if f.name == "class_names")  # type: ignore[arg-type]
+        if "class_names" in data:
+            kwargs["class_names"] = _convert(hints["class_names"], data["class_names"], f"{where}.class_names")
+            class_names = tuple(kwargs["class_names"])
+        elif field.default is not dataclasses.MISSING:
+            class_names = tuple(field.default)
+    for k, v in data.items():
+        if k not in kwargs:
+            kwargs[k] = _convert(hints[k], v, f"{where}.{k}" if where else k, class_names)
     return cls(**kwargs)
 
 

@@ -32,7 +32,7 @@ model:
   grouping:
     pre_voxel_size: 0.2
     warmup_iters: 100
-    warmup_topk: [300, 100, 100]
+    warmup_topk: {Vehicle: 300, Pedestrian: 100, Cyclist: 100}  # per-class settings by class name
     buffer_start: 0.2
     buffer_decay_iters: 200
   sir: {hidden: 64}
@@ -61,7 +61,7 @@ model:
     # boxes) and a score that keeps some of stage 1's ranking. Same weights, held-out logs of another seed:
     # Vehicle AP@0.7 0.373 -> 0.557 (docs/training.md). Paper and release: 1 round, weight 0.
     refine_rounds: 2
-    refine_classes: [0, 2]  # Vehicle, Cyclist: a second round cost pedestrians AP (0.41 -> 0.22)
+    refine_classes: [Vehicle, Cyclist]  # a second round cost pedestrians AP (0.41 -> 0.22)
     stage1_score_weight: 0.3
 train:
   epochs: 4

@@ -1,0 +1,83 @@
+"""Per-class settings keyed by class name in YAML: read in class_names order, unknown / missing names are
+errors, class-index lists may name classes; the task description is derived, not kept twice."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from fsd.config import ConfigError, load_config
+from fsd.engine.config import RunConfig, load_run_config
+from fsd.models.config import FSDConfig, small_config
+from fsd.structures.task import Task
+
+
+def test_mapping_by_class_name_follows_class_names_order() -> None:
+    topk = "model.grouping.warmup_topk={Cyclist: 5, Vehicle: 1, Pedestrian: 2}"
+    assert load_run_config("small", [topk]).model.grouping.warmup_topk == (1, 2, 5)
+    # reordering the classes reorders the values with them: the setting keeps its meaning
+    cfg = load_run_config("small", ["model.class_names=[Cyclist, Vehicle, Pedestrian]", topk])
+    assert cfg.model.grouping.warmup_topk == (5, 1, 2)
+    assert dict(zip(cfg.model.class_names, cfg.model.grouping.warmup_topk)) == {
+        "Vehicle": 1,
+        "Pedestrian": 2,
+        "Cyclist": 5,
+    }
+
+
+def test_class_index_lists_may_name_classes() -> None:
+    cfg = load_run_config(
+        "small", ["model.gc.refine_classes=[Cyclist]", "model.gc.corner_classes=[Vehicle, 2]"]
+    )
+    assert cfg.model.gc.refine_classes == (2,) and cfg.model.gc.corner_classes == (0, 2)
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        (
+            "model.grouping.connect_dists={Car: 0.6, Pedestrian: 0.1, Cyclist: 0.4}",
+            r"unknown class name\(s\) \['Car'\]",
+        ),
+        (
+            "model.grouping.connect_dists={Vehicle: 0.6, Pedestrian: 0.1}",
+            r"no value for class\(es\) \['Cyclist'\]",
+        ),
+        ("model.gc.refine_classes=[Truck]", "'Truck' is not a class name"),
+    ],
+)
+def test_unknown_or_missing_class_names_are_errors_naming_the_field(override: str, message: str) -> None:
+    with pytest.raises(ConfigError, match=message) as err:
+        load_run_config("small", [override])
+    assert str(err.value).startswith("model.")
+
+
+def test_a_mapping_outside_any_class_list_is_an_error(tmp_path: Path) -> None:
+    from fsd.models.config import GroupingConfig
+
+    path = tmp_path / "g.yaml"
+    path.write_text("warmup_topk: {Vehicle: 1}\n")
+    with pytest.raises(ConfigError, match="needs class_names"):
+        load_config(GroupingConfig, path)
+
+
+def test_packaged_small_yaml_uses_names_and_equals_the_preset() -> None:
+    text = (Path(__file__).resolve().parents[1] / "src/fsd/configs/small.yaml").read_text()
+    assert "warmup_topk: {Vehicle: 300" in text and "refine_classes: [Vehicle, Cyclist]" in text
+    assert load_run_config("small").model == small_config()
+
+
+def test_task_is_derived_from_the_model_section() -> None:
+    cfg = load_run_config("small")
+    assert cfg.task == Task(cfg.model.class_names, cfg.model.point_channels, cfg.model.point_range)
+    assert cfg.task == cfg.model.task and cfg.crop_range == cfg.model.point_range  # small: one range
+    waymo = load_run_config("waymo")
+    assert waymo.crop_range == (-74.88, -74.88, -2.0, 74.88, 74.88, 4.0) != waymo.task.point_range
+    dense = load_run_config("dense_small")
+    assert dense.task.point_range == dense.dense.point_range
+    with pytest.raises(ValueError, match="must lie inside"):
+        load_config(RunConfig, None, ["data.point_range=[-90, -90, -2, 90, 90, 4]"])
+    with pytest.raises(ValueError, match="start with x, y, z"):
+        Task(("A",), ("intensity",), (0, 0, 0, 1, 1, 1))
+    assert FSDConfig().task.class_names == ("Vehicle", "Pedestrian", "Cyclist")
