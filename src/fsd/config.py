@@ -140,7 +140,8 @@ def _from_dict(cls: type[T], data: dict[str, Any], where: str, class_names: Clas
         # This section's classes name the per-class settings in it and below it.
         field = next(f for f in dataclasses.fields(cls) if f.name == "class_names")  # type: ignore[arg-type]
         if "class_names" in data:
-            kwargs["class_names"] = _convert(hints["class_names"], data["class_names"], f"{where}.class_names")
+            at = f"{where}.class_names" if where else "class_names"
+            kwargs["class_names"] = _convert(hints["class_names"], data["class_names"], at)
             class_names = tuple(kwargs["class_names"])
         elif field.default is not dataclasses.MISSING:
             class_names = tuple(field.default)
