@@ -17,10 +17,10 @@ $(RUN_STAMP): pyproject.toml Makefile
 	$(PIP) install -e .
 	touch $(RUN_STAMP)
 
-# Tests and lint add the dev tools, and av2 for the agreement tests: its evaluator's imports first, then av2
+# Tests and lint add the dev tools, the ONNX export's onnx / onnxruntime (its equality tests), and av2 for the agreement tests: its evaluator's imports first, then av2
 # itself with --no-deps so that its torch requirement cannot pull a CUDA build.
 $(STAMP): $(RUN_STAMP)
-	$(PIP) install -e '.[dev]'
+	$(PIP) install -e '.[dev,export]'
 	$(PIP) install pandas polars joblib tqdm universal_pathlib opencv-python-headless numba
 	$(PIP) install --no-deps av2==0.3.6
 	touch $(STAMP)
@@ -40,6 +40,7 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
 	$(VENV)/bin/mypy
+	$(VENV)/bin/lint-imports
 
 bench: $(STAMP)
 	$(PY) benchmarks/run_all.py

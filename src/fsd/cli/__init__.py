@@ -3,24 +3,26 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 import logging
 import sys
 
-# name -> module; each module's ``add_parser(subparsers)`` registers the command and sets ``func``.
-COMMANDS: dict[str, str] = {
-    "synth": "fsd.cli.synth",
-    "info": "fsd.cli.info",
-    "viz": "fsd.cli.viz",
-    "metrics": "fsd.cli.metrics",
-    "train": "fsd.cli.train",
-    "eval": "fsd.cli.evaluate",
-    "predict": "fsd.cli.predict",
-    "detect": "fsd.cli.detect",
-    "stream": "fsd.cli.stream",
-    "demo": "fsd.cli.demo",
-    "demo-temporal": "fsd.cli.demo_temporal",
-}
+from fsd.cli import (
+    demo,
+    demo_temporal,
+    detect,
+    evaluate,
+    info,
+    metrics,
+    predict,
+    stream,
+    synth,
+    train,
+    viz,
+)
+
+# The subcommands, in the order ``fsd --help`` lists them; each module's ``add_parser(subparsers)`` registers
+# its command and sets ``func``.
+COMMANDS = (synth, info, viz, metrics, train, evaluate, predict, detect, stream, demo, demo_temporal)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,13 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module_name in COMMANDS.values():
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as e:
-            if e.name != module_name:
-                raise
-            continue  # a command not built in this checkout
+    for module in COMMANDS:
         module.add_parser(sub)
     return parser
 

@@ -1,21 +1,19 @@
 """One entry point for every on-disk layout: ``open_dataset(path)`` / ``open_log(path)`` -> :class:`Sequence`.
 
 Layouts are tried in the order of :func:`layouts`; the first whose ``detect(path)`` is true opens the path.
-The Waymo reader plugs in through :func:`_waymo_layout`: when ``fsd.data.waymo.reader`` (or
-``fsd.data.waymo``) defines ``is_waymo_root(path)`` and ``open_waymo_sequences(path) -> list[Sequence]``
-it is tried first. Synthetic logs are written in the AV2 layout
-and need no layout of their own.
+Waymo v2 (``fsd.data.waymo.reader``) is tried first. Synthetic logs are written in the AV2 layout and need
+no layout of their own.
 """
 
 from __future__ import annotations
 
-import importlib
 import logging
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 from fsd.data import av2, kitti
+from fsd.data.waymo import reader as waymo_reader
 from fsd.structures.frame import Sequence
 
 logger = logging.getLogger(__name__)
@@ -43,46 +41,16 @@ def _open_kitti(path: Path) -> list[Sequence]:
     ]
 
 
-_WAYMO_MODULES = ("fsd.data.waymo.reader", "fsd.data.waymo")
-_WAYMO_OPENERS = ("open_waymo_sequences", "open_waymo_dataset")
-
-
-def _make_waymo_layout(
-    detect: Callable[[Path], object], opener: Callable[[Path], Iterable[Sequence]]
-) -> Layout:
-    return Layout("waymo", lambda p: bool(detect(p)), lambda p: list(opener(p)))
-
-
-def _waymo_layout() -> Layout | None:
-    """The Waymo v2 layout when its reader exists in this checkout (written separately, imported lazily).
-
-    Hook contract: a module of :data:`_WAYMO_MODULES` with ``is_waymo_root(path) -> bool`` and one of
-    :data:`_WAYMO_OPENERS` ``(path) -> list[Sequence]``.
-    """
-    for name in _WAYMO_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as e:
-            if e.name is not None and not name.startswith(e.name):
-                raise  # the reader exists but one of its own imports is missing: say so
-            continue
-        detect = getattr(module, "is_waymo_root", None)
-        opener = next((getattr(module, o) for o in _WAYMO_OPENERS if hasattr(module, o)), None)
-        if detect is not None and opener is not None:
-            return _make_waymo_layout(detect, opener)
-    return None
-
-
 LAYOUTS: list[Layout] = [
+    Layout("waymo", waymo_reader.is_waymo_root, waymo_reader.open_waymo_sequences),
     Layout("av2", av2.is_av2_root, _open_av2),
     Layout("kitti", kitti.is_kitti_root, _open_kitti),
 ]
 
 
 def layouts() -> list[Layout]:
-    """The layouts tried, in order (Waymo first when its reader exists)."""
-    waymo = _waymo_layout()
-    return ([waymo] if waymo is not None else []) + LAYOUTS
+    """The layouts tried, in order."""
+    return LAYOUTS
 
 
 def detect_layout(path: Path | str) -> str:

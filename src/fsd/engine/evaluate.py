@@ -23,6 +23,7 @@ import torch
 from torch import nn
 
 from fsd.data.dataset import DetectionDataset, collate
+from fsd.eval.breakdowns import vehicle_length_breakdown
 from fsd.structures import Detections, Frame
 from fsd.structures.classes import av2_name, waymo_name
 
@@ -117,22 +118,12 @@ def av2_metrics(
         return metrics_to_json(evaluate_av2(gt, pred, categories=cats, max_range_m=max_range_m))
 
 
-def length_breakdown(frames: list[Frame], dets: list[Detections]) -> dict[str, Any] | None:
-    """Vehicle-length breakdown from ``fsd.eval.breakdowns`` when that module is present."""
-    try:
-        import importlib
-
-        breakdowns = importlib.import_module("fsd.eval.breakdowns")
-    except ImportError:
-        return None
-    fn = getattr(breakdowns, "vehicle_length_breakdown", None)
-    if fn is None:
-        return None
+def length_breakdown(frames: list[Frame], dets: list[Detections]) -> dict[str, Any]:
+    """Vehicle-length breakdown (``fsd.eval.breakdowns.vehicle_length_breakdown``) under Waymo names."""
     f, d = rename_classes(frames, dets, waymo_name)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # "no predictions": APs are 0, reported as such
-        result = fn(f, d)
-    return result if isinstance(result, dict) else None
+        return vehicle_length_breakdown(f, d)
 
 
 @dataclass
@@ -254,5 +245,5 @@ def render_report(metrics: dict[str, Any], title: str, notes: list[str]) -> str:
                 f"{_fmt(m2.get('APH'))} |"
             )
     else:
-        lines.append("not available (fsd.eval.breakdowns has no vehicle_length_breakdown in this checkout)")
+        lines.append("no vehicle ground truth")
     return "\n".join(lines) + "\n"

@@ -45,7 +45,7 @@ import torch
 from torch import Tensor
 
 if TYPE_CHECKING:
-    from fsd.ops.scatter import Groups
+    from fsd.ops.groups import Groups
 
 _disabled = [os.environ.get("FSD_DISABLE_NUMBA", "") == "1"]
 

@@ -25,7 +25,7 @@ import torch
 from torch import Tensor
 
 if TYPE_CHECKING:
-    from fsd.ops.scatter import Groups
+    from fsd.ops.groups import Groups
 
 # Rows per chunk: enough work per program to hide the launch and the final combine, small enough that a
 # 10k-row group is still spread over ~40 programs.
@@ -92,7 +92,7 @@ def use_for(values: Tensor) -> bool:
     CUDA (or on CPU under the interpreter with ``FSD_TRITON_ON_CPU=1``), triton available."""
     if values.dim() != 2 or values.dtype != torch.float32:
         return False
-    from fsd.ops.scatter import TRITON_ON_CPU
+    from fsd.ops.groups import TRITON_ON_CPU
 
     on_device = values.is_cuda or TRITON_ON_CPU
     return on_device and available()
