@@ -20,6 +20,7 @@ import torch
 
 from fsd.engine.checkpoint import model_from_checkpoint
 from fsd.engine.distributed import pick_device
+from fsd.export.runtime import OnnxDetector
 from fsd.models.build import model_device
 from fsd.models.detector import Detector
 from fsd.structures.batch import Detections, PointBatch
@@ -79,7 +80,8 @@ def load(path: str | Path, device: str | torch.device = "auto") -> Predictor:
     """
     path = Path(path)
     if path.is_dir():
-        raise FileNotFoundError(f"{path}: a folder; expected a checkpoint file")
+        onnx = OnnxDetector(path)
+        return Predictor(onnx, onnx.task, "cpu")
     dev = pick_device(device) if isinstance(device, str) else device
     model, cfg = model_from_checkpoint(path, dev)
     return Predictor(model, cfg.task, model_device(model))

@@ -11,6 +11,7 @@ from fsd.cli import (
     demo_temporal,
     detect,
     evaluate,
+    export,
     info,
     metrics,
     predict,
@@ -22,7 +23,7 @@ from fsd.cli import (
 
 # The subcommands, in the order ``fsd --help`` lists them; each module's ``add_parser(subparsers)`` registers
 # its command and sets ``func``.
-COMMANDS = (synth, info, viz, metrics, train, evaluate, predict, detect, stream, demo, demo_temporal)
+COMMANDS = (synth, info, viz, metrics, train, evaluate, predict, detect, export, stream, demo, demo_temporal)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -48,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         # `fsd info ... | head`: the reader went away; not an error of ours.
         sys.stderr.close()
         return 0
-    except (FileNotFoundError, ValueError, KeyError) as e:
+    except (FileNotFoundError, FileExistsError, ValueError, KeyError) as e:
         # Bad input is reported in one line naming the file/field; the traceback is for --verbose.
         if args.verbose:
             raise

@@ -1,0 +1,162 @@
+"""The network stages in ONNX-exportable form ("graph twins").
+
+Each twin holds the trained layers of one FSD submodule (the same ``nn.Module`` objects, so no weight is
+copied) and computes what that submodule computes from dense tensors only: the indices the submodule derives
+from its input (voxel ids, group ids, attention windows) arrive as graph inputs, computed on the host by
+:mod:`fsd.export.stages`. Pooling is ONNX ``ScatterElements`` (``reduction="max"`` / ``"add"``, opset 18)
+instead of the library's kernels (numba / Triton / sorted segments), which no exporter can trace.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from fsd.models.box_coding import CODE_SIZE
+from fsd.models.encoders.sst import SSTEncoder
+from fsd.models.encoders.voxel_feature import DynamicVFE
+from fsd.models.heads import SparseHead
+from fsd.models.segmentation import SegVoteHead
+from fsd.models.sir import SIR, SIRBlock
+
+
+def pool_max(values: torch.Tensor, ids: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """(S, C) rows -> (M, C) per-group max, 0 for empty groups; M = ``like.shape[0]`` (a graph input)."""
+    c = values.shape[1]
+    init = torch.full((like.shape[0], c), float("-inf"), dtype=values.dtype)
+    out = init.scatter_reduce(0, ids[:, None].expand(-1, c), values, "amax", include_self=True)
+    return torch.where(torch.isinf(out), torch.zeros_like(out), out)
+
+
+def pool_mean(values: torch.Tensor, ids: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """(S, C) rows -> (M, C) per-group mean (0 for empty groups)."""
+    c = values.shape[1]
+    m = like.shape[0]
+    total = torch.zeros(m, c, dtype=values.dtype).scatter_add(0, ids[:, None].expand(-1, c), values)
+    ones = torch.ones_like(values[:, :1])
+    count = torch.zeros(m, 1, dtype=values.dtype).scatter_add(0, ids[:, None], ones)
+    return total / count.clamp(min=1.0)
+
+
+class VFEGraph(nn.Module):
+    """DynamicVFE: points (N, C), point2voxel (N,), centres (V, 3) -> voxel features (V, F)."""
+
+    def __init__(self, vfe: nn.Module) -> None:
+        super().__init__()
+        assert isinstance(vfe, DynamicVFE)
+        self.vfe = vfe
+
+    def forward(self, points: torch.Tensor, point2voxel: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
+        xyz = points[:, :3]
+        mean = pool_mean(xyz, point2voxel, centres)
+        feats = torch.cat([points, xyz - mean[point2voxel], xyz - centres[point2voxel]], dim=1)
+        pooled = feats
+        layers = list(self.vfe.layers)
+        for i, layer in enumerate(layers):
+            feats = layer(feats)
+            pooled = pool_max(feats, point2voxel, centres)
+            if i < len(layers) - 1:
+                feats = torch.cat([feats, pooled[point2voxel]], dim=1)
+        return pooled
+
+
+class SSTGraph(nn.Module):
+    """SSTEncoder: voxel features (V, F) and, per attention layer, the in-window position ``rel_i`` (V, 3),
+    the voxel's slot ``slot_i`` (V,) in the (W_i, T_i) window tensor and its padding mask ``pad_i`` (W_i, T_i)
+    -> (V, out_channels).
+
+    Every window of a layer is padded to the layer's largest one (the module buckets windows by size to pad
+    less); attention ignores padded keys, so the values are the same up to float rounding.
+    """
+
+    def __init__(self, encoder: nn.Module) -> None:
+        super().__init__()
+        assert isinstance(encoder, SSTEncoder)
+        self.encoder = encoder
+
+    def forward(self, feats: torch.Tensor, *plan: torch.Tensor) -> torch.Tensor:
+        enc = self.encoder
+        x = enc.proj_in(feats)
+        d = x.shape[1]
+        for i, layer in enumerate(enc.layers):
+            rel, slot, pad = plan[3 * i : 3 * i + 3]
+            pos = enc.pos(rel)
+            index = slot[:, None].expand(-1, d)
+            flat = pad.reshape(-1)
+            dense = torch.zeros_like(flat, dtype=x.dtype)[:, None].expand(-1, d).scatter(0, index, x)
+            dense_pos = torch.zeros_like(flat, dtype=x.dtype)[:, None].expand(-1, d).scatter(0, index, pos)
+            shape = (pad.shape[0], pad.shape[1], d)
+            y = layer(dense.reshape(shape), dense_pos.reshape(shape), pad)
+            x = y.reshape(-1, d)[slot]
+        out: torch.Tensor = enc.proj_out(x)
+        return out
+
+
+class SegVoteGraph(nn.Module):
+    """SegVoteHead: point features (N, F) -> segmentation logits (N, K), vote codes (N, 3K)."""
+
+    def __init__(self, head: nn.Module) -> None:
+        super().__init__()
+        assert isinstance(head, SegVoteHead)
+        self.head = head
+
+    def forward(self, feats: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h = self.head.trunk(feats)
+        return self.head.seg(h), self.head.vote(h)
+
+
+class HeadGraph(nn.Module):
+    """SparseHead: group features (M, F), group class (M,) -> logits (M,), codes (M, 8)[, direction (M,)]."""
+
+    def __init__(self, head: nn.Module) -> None:
+        super().__init__()
+        assert isinstance(head, SparseHead)
+        self.head = head
+
+    def forward(self, feats: torch.Tensor, group_class: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        head = self.head
+        h = head.shared(feats)
+        cls = group_class[:, None]
+        logits = head.cls(h).gather(1, cls).squeeze(1)
+        codes = head.reg(h).reshape(-1, head.num_classes, CODE_SIZE)
+        codes = codes.gather(1, cls[:, :, None].expand(-1, 1, CODE_SIZE)).squeeze(1)
+        if head.direction is None:
+            return logits, codes
+        return logits, codes, head.direction(h).gather(1, cls).squeeze(1)
+
+
+class SIRGraph(nn.Module):
+    """SIR: point features (S, C), relative positions (S, R), group ids (S,), a (M,) tensor giving the number
+    of groups -> point features (S, hidden), group features (M, 2 hidden blocks)."""
+
+    def __init__(self, sir: nn.Module) -> None:
+        super().__init__()
+        assert isinstance(sir, SIR)
+        self.sir = sir
+
+    def forward(
+        self, feats: torch.Tensor, rel: torch.Tensor, ids: torch.Tensor, group_rows: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        pooled = []
+        for block in self.sir.blocks:
+            assert isinstance(block, SIRBlock)
+            x = torch.cat([feats, rel], dim=1)
+            if block.rel_mlp is not None:
+                x = x * block.rel_mlp(rel / 10.0)
+            f1 = block.lin1(x)
+            g1 = pool_max(f1, ids, group_rows)
+            feats = block.lin2(torch.cat([f1, g1[ids]], dim=1))
+            pooled += [g1, pool_max(feats, ids, group_rows)]
+        return feats, torch.cat(pooled, dim=1)
+
+
+class DenseGraph(nn.Module):
+    """A row-wise module (an MLP): (M, F) -> (M, F')."""
+
+    def __init__(self, module: nn.Module) -> None:
+        super().__init__()
+        self.module_ = module
+
+    def forward(self, feats: torch.Tensor) -> torch.Tensor:
+        out: torch.Tensor = self.module_(feats)
+        return out

@@ -1,0 +1,103 @@
+"""Run an exported FSD with onnxruntime: the graphs of ``fsd export`` inside FSD's own host code.
+
+:class:`OnnxDetector` rebuilds the FSD of the export's config without its learned layers mattering: each
+exported submodule is replaced by an :class:`OrtStage` that feeds its graph through onnxruntime (CPU), so the
+data-dependent steps between the graphs are exactly the library's. Needs ``pip install fsd[export]``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from fsd.config import from_dict
+from fsd.engine.config import RunConfig
+from fsd.export.stages import Stage, set_submodule, stages_of, submodule
+from fsd.models.fsd import FSD
+from fsd.structures.batch import Detections, PointBatch
+from fsd.structures.task import Task
+
+MANIFEST = "manifest.json"
+FORMAT_VERSION = 1
+
+
+def ort_session(path: Path) -> Any:
+    """An onnxruntime CPU session of one graph (ImportError with the install hint when it is absent)."""
+    try:
+        import onnxruntime as ort
+    except ImportError as e:
+        raise ImportError("running an exported model needs onnxruntime: pip install 'fsd[export]'") from e
+    opts = ort.SessionOptions()
+    opts.log_severity_level = 3  # no shape-inference warnings for the dynamic axes
+    return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+
+
+class OrtStage(nn.Module):
+    """Stands in for one FSD submodule: host inputs -> onnxruntime -> the submodule's return value.
+
+    Methods and attributes other than ``forward`` (``decode``, ``decoded_votes``, ...: no learned weights)
+    are those of the original submodule.
+    """
+
+    def __init__(self, stage: Stage, original: nn.Module, session: Any) -> None:
+        super().__init__()
+        self.stage = stage
+        self.original = original
+        self.session = session
+        self.input_names = [i.name for i in session.get_inputs()]
+
+    def forward(self, *args: Any) -> Any:
+        feeds = self.stage.inputs(self.original, args)
+        missing = [n for n in self.input_names if n not in feeds]
+        if missing:
+            raise ValueError(f"graph {self.stage.name}: host code gave no {missing}")
+        arrays = {n: np.ascontiguousarray(feeds[n].detach().cpu().numpy()) for n in self.input_names}
+        outs = self.session.run(None, arrays)
+        return self.stage.wrap([torch.from_numpy(np.asarray(o)) for o in outs])
+
+    def __getattr__(self, name: str) -> Any:
+        try:
+            return super().__getattr__(name)
+        except AttributeError:
+            return getattr(self._modules["original"], name)
+
+
+def read_manifest(folder: Path) -> dict[str, Any]:
+    path = folder / MANIFEST
+    if not path.is_file():
+        raise FileNotFoundError(f"{folder}: no {MANIFEST}; not a folder written by fsd export")
+    manifest = json.loads(path.read_text())
+    if manifest.get("format_version", 0) > FORMAT_VERSION:
+        raise ValueError(f"{path}: format {manifest['format_version']} is newer than {FORMAT_VERSION}")
+    return dict(manifest)
+
+
+class OnnxDetector:
+    """``predict(batch) -> list[Detections]`` of an exported FSD, on the CPU (a :class:`Detector`)."""
+
+    def __init__(self, folder: str | Path) -> None:
+        folder = Path(folder)
+        manifest = read_manifest(folder)
+        self.config = from_dict(RunConfig, manifest["config"])
+        model = FSD(self.config.model).eval()
+        for stage in stages_of(model):
+            file = folder / manifest["graphs"][stage.name]
+            if not file.is_file():
+                raise FileNotFoundError(f"{folder}: graph {file.name} of stage {stage.name} is missing")
+            set_submodule(model, stage.name, OrtStage(stage, submodule(model, stage.name), ort_session(file)))
+        self.model = model
+        self.manifest = manifest
+
+    @property
+    def task(self) -> Task:
+        return self.config.task
+
+    def predict(self, batch: PointBatch) -> list[Detections]:
+        out = self.model.predict(batch.to("cpu"))
+        assert isinstance(out, list)
+        return out

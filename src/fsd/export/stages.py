@@ -1,0 +1,155 @@
+"""Which FSD submodules become ONNX graphs, and the host code around each graph.
+
+A :class:`Stage` names a submodule of :class:`fsd.models.fsd.FSD` (``vfe``, ``encoder``, ``seg_head``,
+``sir``, ``head``, ``gc.sir``, ``gc.cls``, ``gc.reg``). ``inputs`` turns that submodule's call arguments into
+the graph's dense inputs (host code: the indices it would derive itself), ``outputs`` turns the graph's
+outputs back into what the submodule returns. The exporter and the runtime use the same two functions, so the
+graphs see at run time exactly what they saw when exported. Everything else FSD does (range crop,
+voxelization, pre-voxelization, foreground selection, connected components, NMS, points in RoIs, box decoding)
+is FSD's own code, run on the host between the graphs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from fsd.export import graphs
+from fsd.models.encoders.sst import SSTEncoder, window_partition
+from fsd.models.encoders.voxel_feature import VoxelGrid
+from fsd.models.fsd import FSD
+from fsd.ops.groups import Groups
+
+Feeds = dict[str, torch.Tensor]
+
+
+@dataclass(frozen=True)
+class Stage:
+    """name: graph file stem and the submodule's attribute path in FSD; outputs: graph output names."""
+
+    name: str
+    twin: Callable[[nn.Module], nn.Module]
+    inputs: Callable[[nn.Module, tuple[Any, ...]], Feeds]
+    outputs: tuple[str, ...]
+    wrap: Callable[[list[torch.Tensor]], Any]
+    # axes of each input that vary with the sweep (rows, voxels, groups, windows)
+    dynamic: Callable[[Feeds], dict[str, dict[int, str]]]
+
+
+def _rows(feeds: Feeds) -> dict[str, dict[int, str]]:
+    # Every input's first axis varies; 2-D masks (windows x slots) vary in both.
+    return {
+        k: ({0: f"{k}_0", 1: f"{k}_1"} if v.dtype == torch.bool else {0: f"{k}_0"}) for k, v in feeds.items()
+    }
+
+
+def _vfe_inputs(module: nn.Module, args: tuple[Any, ...]) -> Feeds:
+    points, grid = args
+    assert isinstance(grid, VoxelGrid)
+    return {"points": points, "point2voxel": grid.point2voxel, "centres": grid.centres}
+
+
+def sst_plan(encoder: SSTEncoder, coords: torch.Tensor, dtype: torch.dtype) -> Feeds:
+    """Per attention layer i: ``rel_i`` (V, 3), ``slot_i`` (V,) = window * T_i + rank in window, and
+    ``pad_i`` (W_i, T_i) True where a window has no voxel."""
+    wx, wy = encoder.cfg.window
+    out: Feeds = {}
+    for i in range(len(encoder.layers)):
+        win, local = window_partition(coords, encoder.cfg.window, shift=i % 2 == 1)
+        # as SSTEncoder.forward computes it
+        rel = torch.stack(
+            [local[:, 0] / wx - 0.5, local[:, 1] / wy - 0.5, coords[:, 1].to(dtype) / encoder.grid_z - 0.5], 1
+        ).to(dtype)
+        order = torch.argsort(win, stable=True)
+        counts = torch.bincount(win)
+        starts = torch.cumsum(counts, 0) - counts
+        rank = torch.empty_like(win)
+        rank[order] = torch.arange(win.shape[0], device=win.device) - starts[win[order]]
+        t = int(counts.max())
+        slot = win * t + rank
+        pad = torch.ones(counts.shape[0] * t, dtype=torch.bool, device=win.device)
+        pad[slot] = False
+        out.update({f"rel_{i}": rel, f"slot_{i}": slot, f"pad_{i}": pad.reshape(-1, t)})
+    return out
+
+
+def _sst_inputs(module: nn.Module, args: tuple[Any, ...]) -> Feeds:
+    feats, coords = args[0], args[1]
+    assert isinstance(module, SSTEncoder)
+    return {"feats": feats, **sst_plan(module, coords, feats.dtype)}
+
+
+def _sir_inputs(module: nn.Module, args: tuple[Any, ...]) -> Feeds:
+    feats, rel, ids, groups = args
+    assert isinstance(groups, Groups)
+    # a (M,) tensor whose length is the number of groups (ONNX takes sizes from shapes)
+    return {"feats": feats, "rel": rel, "ids": ids, "group_rows": torch.zeros(groups.num_groups)}
+
+
+def _one(outs: list[torch.Tensor]) -> torch.Tensor:
+    return outs[0]
+
+
+def _pair(outs: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    return outs[0], outs[1]
+
+
+def _head_outputs(outs: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    return outs[0], outs[1], (outs[2] if len(outs) > 2 else None)
+
+
+def _dense(name: str) -> Stage:
+    return Stage(name, graphs.DenseGraph, lambda m, a: {"feats": a[0]}, ("out",), _one, _rows)
+
+
+def stages_of(model: FSD) -> list[Stage]:
+    """The graphs of ``model``: what its configuration uses, in call order."""
+    if not isinstance(model.encoder, SSTEncoder):
+        raise NotImplementedError(
+            "ONNX export covers the SST encoder (encoder.kind=sst, the small preset); the sparse U-Net "
+            "(encoder.kind=unet) is not exported yet (docs/deploy.md)"
+        )
+    out = [
+        Stage("vfe", graphs.VFEGraph, _vfe_inputs, ("voxel_feats",), _one, _rows),
+        Stage("encoder", graphs.SSTGraph, _sst_inputs, ("voxel_feats",), _one, _rows),
+        Stage(
+            "seg_head", graphs.SegVoteGraph, lambda m, a: {"feats": a[0]}, ("logits", "votes"), _pair, _rows
+        ),
+    ]
+    if model.sir is not None:
+        out.append(Stage("sir", graphs.SIRGraph, _sir_inputs, ("point_feats", "group_feats"), _pair, _rows))
+    head_out = ("logits", "codes") + (("direction",) if model.head.direction is not None else ())
+    out.append(
+        Stage(
+            "head",
+            graphs.HeadGraph,
+            lambda m, a: {"feats": a[0], "group_class": a[1]},
+            head_out,
+            _head_outputs,
+            _rows,
+        )
+    )
+    if model.gc is not None:
+        out.append(
+            Stage("gc.sir", graphs.SIRGraph, _sir_inputs, ("point_feats", "group_feats"), _pair, _rows)
+        )
+        out += [_dense("gc.cls"), _dense("gc.reg")]
+    if model.config.variant not in ("fsd", "nogc"):
+        raise NotImplementedError(f"ONNX export covers the fsd / nogc variants, not {model.config.variant!r}")
+    return out
+
+
+def submodule(model: nn.Module, path: str) -> nn.Module:
+    m = model
+    for part in path.split("."):
+        m = getattr(m, part)
+    return m
+
+
+def set_submodule(model: nn.Module, path: str, value: nn.Module) -> None:
+    *parents, last = path.split(".")
+    setattr(submodule(model, ".".join(parents)) if parents else model, last, value)
