@@ -63,12 +63,13 @@ def assert_same_rows(ref: torch.Tensor, got: torch.Tensor, atol: float, what: st
 
 
 def assert_same_detections(model: FSD, onnx_det: OnnxDetector, batch: PointBatch) -> int:
-    ref, inter = model.predict(batch, return_intermediate=True)  # type: ignore[misc]
-    got, got_inter = onnx_det.model.predict(batch, return_intermediate=True)  # type: ignore[misc]
+    ref, inter = model.predict_with_intermediates(batch)
+    got, got_inter = onnx_det.model.predict_with_intermediates(batch)
     # intermediate outputs: point segmentation and votes, stage-1 proposals
     torch.testing.assert_close(got_inter.seg_scores, inter.seg_scores, atol=1e-5, rtol=0)
     torch.testing.assert_close(got_inter.votes, inter.votes, atol=1e-4, rtol=0)
-    assert_same_rows(inter.proposals, got_inter.proposals, 1e-4, "proposals")
+    assert inter.proposals is not None and got_inter.proposals is not None
+    assert_same_rows(inter.proposals.boxes, got_inter.proposals.boxes, 1e-4, "proposals")
     total = 0
     for r, g in zip(ref, got):
         assert len(r) == len(g)
@@ -131,7 +132,7 @@ def test_fsd_load_and_the_cli_run_an_export(
     det = fsd.load(exported)
     batch = example_batch(model, 2500, 5)
     out = det(batch.points.numpy())
-    ref = model.predict(batch)[0]  # type: ignore[index]
+    ref = model.predict(batch)[0]
     assert len(out) == len(ref) and isinstance(det.detector, OnnxDetector)
     # fsd export from a checkpoint, then fsd detect --backend onnxruntime on a sweep file
     ckpt = save_checkpoint(tmp_path / "m.pt", {"model": model.state_dict(), "config": to_dict(cfg)})

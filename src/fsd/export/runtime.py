@@ -1,8 +1,8 @@
 """Run an exported FSD with onnxruntime: the graphs of ``fsd export`` inside FSD's own host code.
 
-:class:`OnnxDetector` rebuilds the FSD of the export's config without its learned layers mattering: each
-exported submodule is replaced by an :class:`OrtStage` that feeds its graph through onnxruntime (CPU), so the
-data-dependent steps between the graphs are exactly the library's. Needs ``pip install fsd[export]``.
+:class:`OnnxDetector` rebuilds the FSD of the export's config with NaN weights and gives each exported
+submodule an :class:`OrtForward` that runs its graph through onnxruntime (CPU), so the data-dependent steps
+between the graphs are exactly the library's. Needs ``pip install fsd[export]``.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from torch import nn
 
 from fsd.config import from_dict
 from fsd.engine.config import RunConfig
-from fsd.export.stages import Stage, set_submodule, stages_of, submodule
+from fsd.export.stages import Stage, stages_of, submodule
 from fsd.models.fsd import FSD
 from fsd.structures.batch import Detections, PointBatch
 from fsd.structures.task import Task
@@ -37,34 +37,26 @@ def ort_session(path: Path) -> Any:
     return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
 
 
-class OrtStage(nn.Module):
-    """Stands in for one FSD submodule: host inputs -> onnxruntime -> the submodule's return value.
+class OrtForward:
+    """The ``forward`` of one FSD submodule, run as its graph: host inputs -> onnxruntime -> the submodule's
+    return value. Bound on the submodule itself, so that every holder of it (``FSD.sir`` and the group
+    features that call it, ``GroupCorrection.sir``) runs the graph; its other methods (``decode``,
+    ``decoded_votes``: no learned weights) stay as they are."""
 
-    Methods and attributes other than ``forward`` (``decode``, ``decoded_votes``, ...: no learned weights)
-    are those of the original submodule.
-    """
-
-    def __init__(self, stage: Stage, original: nn.Module, session: Any) -> None:
-        super().__init__()
+    def __init__(self, stage: Stage, module: nn.Module, session: Any) -> None:
         self.stage = stage
-        self.original = original
+        self.module = module
         self.session = session
         self.input_names = [i.name for i in session.get_inputs()]
 
-    def forward(self, *args: Any) -> Any:
-        feeds = self.stage.inputs(self.original, args)
+    def __call__(self, *args: Any) -> Any:
+        feeds = self.stage.inputs(self.module, args)
         missing = [n for n in self.input_names if n not in feeds]
         if missing:
             raise ValueError(f"graph {self.stage.name}: host code gave no {missing}")
         arrays = {n: np.ascontiguousarray(feeds[n].detach().cpu().numpy()) for n in self.input_names}
         outs = self.session.run(None, arrays)
         return self.stage.wrap([torch.from_numpy(np.asarray(o)) for o in outs])
-
-    def __getattr__(self, name: str) -> Any:
-        try:
-            return super().__getattr__(name)
-        except AttributeError:
-            return getattr(self._modules["original"], name)
 
 
 def read_manifest(folder: Path) -> dict[str, Any]:
@@ -85,11 +77,16 @@ class OnnxDetector:
         manifest = read_manifest(folder)
         self.config = from_dict(RunConfig, manifest["config"])
         model = FSD(self.config.model).eval()
+        with torch.no_grad():
+            # The skeleton's own weights are never used: NaN makes any use show in the outputs.
+            for p in model.parameters():
+                p.fill_(float("nan"))
         for stage in stages_of(model):
             file = folder / manifest["graphs"][stage.name]
             if not file.is_file():
                 raise FileNotFoundError(f"{folder}: graph {file.name} of stage {stage.name} is missing")
-            set_submodule(model, stage.name, OrtStage(stage, submodule(model, stage.name), ort_session(file)))
+            module = submodule(model, stage.name)
+            setattr(module, "forward", OrtForward(stage, module, ort_session(file)))  # noqa: B010
         self.model = model
         self.manifest = manifest
 

@@ -148,8 +148,3 @@ def submodule(model: nn.Module, path: str) -> nn.Module:
     for part in path.split("."):
         m = getattr(m, part)
     return m
-
-
-def set_submodule(model: nn.Module, path: str, value: nn.Module) -> None:
-    *parents, last = path.split(".")
-    setattr(submodule(model, ".".join(parents)) if parents else model, last, value)
