@@ -6,7 +6,7 @@ PIP := $(PY) -m pip --disable-pip-version-check -q
 STAMP := $(VENV)/.installed
 RUN_STAMP := $(VENV)/.installed-run
 
-.PHONY: install demo demo-temporal test lint bench waymo-env clean
+.PHONY: install demo demo-temporal test lint bench gpu-check waymo-env clean
 
 # What `fsd` needs to run (the demo): torch first and pinned (the CPU wheel on this disk; a loose range would
 # pull a CUDA build), then the package with its base dependencies.
@@ -44,6 +44,11 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/run_all.py
+
+# On a CUDA machine, within 8 minutes: the CUDA tests, pooling / sparse-conv / FSD-waymo timings into
+# docs/benchmarks.md (tools/gpu_check.py). Without CUDA it says so and exits with status 3.
+gpu-check: $(STAMP)
+	$(PY) tools/gpu_check.py
 
 # The official Waymo metric / conversion op lives in its own environment (TensorFlow pins); tests skip without it.
 waymo-env: .venv-waymo/.installed

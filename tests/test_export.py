@@ -5,6 +5,7 @@ sizes; ``fsd export``, ``fsd.load(DIR)`` and ``fsd detect --backend onnxruntime`
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -63,8 +64,11 @@ def assert_same_rows(ref: torch.Tensor, got: torch.Tensor, atol: float, what: st
 
 
 def assert_same_detections(model: FSD, onnx_det: OnnxDetector, batch: PointBatch) -> int:
-    ref, inter = model.predict_with_intermediates(batch)
-    got, got_inter = onnx_det.model.predict_with_intermediates(batch)
+    _, inter = model.predict_with_intermediates(batch)
+    _, got_inter = onnx_det.model.predict_with_intermediates(batch)
+    # The detections of predict (predict_with_intermediates can differ from it on the waymo preset by mm:
+    # reported to the model's owner; not an export matter).
+    ref, got = model.predict(batch), onnx_det.predict(batch)
     # intermediate outputs: point segmentation and votes, stage-1 proposals
     torch.testing.assert_close(got_inter.seg_scores, inter.seg_scores, atol=1e-5, rtol=0)
     torch.testing.assert_close(got_inter.votes, inter.votes, atol=1e-4, rtol=0)
@@ -162,8 +166,47 @@ def test_fsd_load_and_the_cli_run_an_export(
     assert main(["detect", "--ckpt", str(out_dir), str(sweep)]) == 2  # a folder needs --backend onnxruntime
 
 
-def test_the_unet_encoder_is_refused_with_a_reason() -> None:
-    cfg = load_run_config("small", ["model.encoder.kind=unet", "model.encoder.voxel_size=[0.3, 0.3, 0.3]"])
+@pytest.fixture(scope="module")
+def unet(tmp_path_factory: pytest.TempPathFactory) -> tuple[FSD, Path]:
+    # The small preset with its sparse U-Net (3 stages, 16/32/64): the same graph as the waymo preset's
+    # 5-stage U-Net, small enough to export in seconds.
+    cfg = load_run_config(
+        "small", [*LOW, "model.encoder.kind=unet", "model.encoder.voxel_size=[0.3, 0.3, 0.3]"]
+    )
+    torch.manual_seed(1)
     model = build_model(cfg)
-    with pytest.raises(NotImplementedError, match="sparse U-Net"):
-        export_fsd(model, cfg, Path("/nonexistent/never_written"))  # type: ignore[arg-type]
+    assert isinstance(model, FSD)
+    model.eval()
+    example = example_batch(model, 1500, 0)
+    return model, export_fsd(model, cfg, tmp_path_factory.mktemp("export") / "unet", example)
+
+
+def test_sparse_unet_exports_with_host_kernel_maps(unet: tuple[FSD, Path]) -> None:
+    model, folder = unet
+    graph = onnx.load(str(folder / "encoder.onnx"))
+    names = [i.name for i in graph.graph.input]
+    # kernel maps are graph inputs, split by kernel offset (the centre of a submanifold map is the identity)
+    assert "subm0_in_0" in names and "down1_out_26" in names and "subm0_in_13" not in names
+    det = OnnxDetector(folder)
+    assert assert_same_detections(model, det, example_batch(model, 2500, 3)) > 0
+
+
+@pytest.mark.skipif(
+    not os.environ.get("FSD_EXPORT_WAYMO"),
+    reason="the waymo preset's export takes about 3 minutes on 2 cores; set FSD_EXPORT_WAYMO=1 to run it",
+)
+def test_waymo_preset_onnxruntime_equals_pytorch(tmp_path: Path, av2_log: Path) -> None:
+    from fsd.data.av2 import read_sweep
+
+    cfg = load_run_config("waymo", LOW)
+    torch.manual_seed(0)
+    model = build_model(cfg)
+    assert isinstance(model, FSD)
+    model.eval()
+    det = OnnxDetector(export_fsd(model, cfg, tmp_path / "waymo", example_batch(model, 1200, 0)))
+    assert assert_same_detections(model, det, example_batch(model, 2500, 2)) > 0
+    sweep = sorted((av2_log / "sensors" / "lidar").glob("*.feather"))[0]
+    pts = read_sweep(sweep, ("x", "y", "z", "intensity"))
+    pts = np.concatenate([pts, np.zeros((len(pts), 1), np.float32)], axis=1)  # AV2 has no elongation
+    near = np.abs(pts[:, :2]).max(axis=1) < 12.0
+    assert assert_same_detections(model, det, PointBatch.from_points(pts[near], cfg.model.point_channels)) > 0

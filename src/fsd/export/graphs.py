@@ -13,6 +13,7 @@ import torch
 from torch import nn
 
 from fsd.models.box_coding import CODE_SIZE
+from fsd.models.encoders.sparse_unet import SparseUNet, _Conv
 from fsd.models.encoders.sst import SSTEncoder
 from fsd.models.encoders.voxel_feature import DynamicVFE
 from fsd.models.heads import SparseHead
@@ -90,6 +91,105 @@ class SSTGraph(nn.Module):
             x = y.reshape(-1, d)[slot]
         out: torch.Tensor = enc.proj_out(x)
         return out
+
+
+def unet_map_names(unet: SparseUNet) -> list[str]:
+    """The kernel maps a SparseUNet builds, in order: ``subm0``, ``down1``, ``subm1``, ... (its indice
+    keys)."""
+    names = []
+    for i in range(len(unet.encoder)):
+        names += ([f"down{i}"] if i > 0 else []) + [f"subm{i}"]
+    return names
+
+
+Pairs = list[tuple[torch.Tensor, torch.Tensor]]
+KERNEL_OFFSETS = 27  # every conv of the U-Net is 3x3x3
+CENTRE = KERNEL_OFFSETS // 2  # the identity offset of a submanifold map (i -> i)
+
+
+def apply_map(
+    feats: torch.Tensor,
+    weight: torch.Tensor,
+    pairs: Pairs,
+    rows: torch.Tensor,
+    subm: bool,
+) -> torch.Tensor:
+    """Gather-GEMM-scatter of one sparse conv: out[o] += feats[i] @ W_k over the pairs (i, o) of offset k.
+
+    weight [out, kz, ky, kx, in]; pairs[k]: (in rows, out rows) of offset k (the centre of a submanifold map
+    is the identity, a dense product); rows: an (M,) tensor whose length is the number of output sites.
+    """
+    cout, cin = weight.shape[0], weight.shape[-1]
+    w = weight.reshape(cout, -1, cin).permute(1, 2, 0)
+    out = torch.zeros(rows.shape[0], cout, dtype=feats.dtype)
+    for k, (src, dst) in enumerate(pairs):
+        if subm and k == CENTRE:
+            out = out + feats @ w[k]
+            continue
+        out = out.scatter_add(0, dst[:, None].expand(-1, cout), feats[src] @ w[k])
+    return out
+
+
+class UNetGraph(nn.Module):
+    """SparseUNet: voxel features (V, F) and its kernel maps (host inputs, see
+    ``fsd.export.stages.unet_plan``: per map and offset k ``{map}_in_{k}`` / ``{map}_out_{k}`` (P_k,), and
+    ``{map}_rows`` (M,)) -> (V, out_channels). The maps depend on the voxels only, not on features."""
+
+    def __init__(self, unet: nn.Module) -> None:
+        super().__init__()
+        assert isinstance(unet, SparseUNet)
+        self.unet = unet
+        self.map_names = unet_map_names(unet)
+
+    def _maps(self, plan: tuple[torch.Tensor, ...]) -> dict[str, tuple[Pairs, torch.Tensor]]:
+        maps = {}
+        at = 0
+        for name in self.map_names:
+            subm = name.startswith("subm")
+            pairs = []
+            for k in range(KERNEL_OFFSETS):
+                if subm and k == CENTRE:
+                    pairs.append((plan[0], plan[0]))  # unused: the identity
+                    continue
+                pairs.append((plan[at], plan[at + 1]))
+                at += 2
+            maps[name] = (pairs, plan[at])
+            at += 1
+        return maps
+
+    def forward(self, feats: torch.Tensor, *plan: torch.Tensor) -> torch.Tensor:
+        u = self.unet
+        maps = self._maps(plan)
+
+        def conv(layer: nn.Module, x: torch.Tensor, key: str, inverse_of: str | None = None) -> torch.Tensor:
+            assert isinstance(layer, _Conv)
+            weight = layer.conv.weight
+            assert isinstance(weight, torch.Tensor)
+            if inverse_of is None:
+                pairs, rows = maps[key]
+                y = apply_map(x, weight, pairs, rows, key.startswith("subm"))
+            else:  # the strided map read backwards, onto the sites of ``key``
+                fwd, _ = maps[inverse_of]
+                y = apply_map(x, weight, [(o, i) for i, o in fwd], maps[key][1], False)
+            out: torch.Tensor = layer.post.act(layer.post.norm(y))
+            return out
+
+        x = feats
+        skips = []
+        for i, stage in enumerate(u.encoder):
+            assert isinstance(stage, nn.Sequential)
+            for j, layer in enumerate(stage):
+                x = conv(layer, x, f"down{i}" if i > 0 and j == 0 else f"subm{i}")
+            skips.append(x)
+        for i in range(len(skips) - 1, -1, -1):
+            lat = conv(u.lateral[i], skips[i], f"subm{i}")
+            cat = torch.cat([x, lat], dim=1)
+            merged = conv(u.merge[i], cat, f"subm{i}")
+            c = merged.shape[1]
+            x = merged + cat.reshape(-1, c, 2).sum(dim=2)
+            if i > 0:
+                x = conv(u.up[i - 1], x, f"subm{i - 1}", inverse_of=f"down{i}")
+        return conv(u.out, x, "subm0")
 
 
 class SegVoteGraph(nn.Module):

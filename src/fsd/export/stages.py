@@ -19,10 +19,13 @@ import torch
 from torch import nn
 
 from fsd.export import graphs
+from fsd.models.encoders.sparse_unet import SparseUNet
 from fsd.models.encoders.sst import SSTEncoder, window_partition
 from fsd.models.encoders.voxel_feature import VoxelGrid
 from fsd.models.fsd import FSD
+from fsd.nn import SparseConv3d
 from fsd.ops.groups import Groups
+from fsd.ops.sparse_conv import KernelMap, build_strided_map, build_subm_map
 
 Feeds = dict[str, torch.Tensor]
 
@@ -83,6 +86,40 @@ def _sst_inputs(module: nn.Module, args: tuple[Any, ...]) -> Feeds:
     return {"feats": feats, **sst_plan(module, coords, feats.dtype)}
 
 
+def unet_plan(unet: SparseUNet, coords: torch.Tensor, batch_size: int) -> Feeds:
+    """The kernel maps the U-Net builds for these voxels (the same functions it calls), split by offset."""
+    kmaps: dict[str, KernelMap] = {}
+    c, shape = coords, unet.spatial_shape
+    for i, stage in enumerate(unet.encoder):
+        if i > 0:
+            assert isinstance(stage, nn.Sequential)
+            down = stage[0].conv
+            assert isinstance(down, SparseConv3d)
+            km = build_strided_map(c, shape, batch_size, down.kernel_size, down.stride, down.padding)
+            kmaps[f"down{i}"] = km
+            c, shape = km.out_coords, km.out_shape
+        kmaps[f"subm{i}"] = build_subm_map(c, shape, (3, 3, 3))
+    feeds: Feeds = {}
+    for name in graphs.unet_map_names(unet):
+        km = kmaps[name]
+        if km.subm and km.identity_offset != graphs.CENTRE:
+            raise ValueError(f"kernel map {name}: identity offset {km.identity_offset}, expected the centre")
+        for k in range(graphs.KERNEL_OFFSETS):
+            if km.subm and k == graphs.CENTRE:
+                continue
+            a, b = km.bounds[k], km.bounds[k + 1]
+            feeds[f"{name}_in_{k}"] = km.in_idx[a:b]
+            feeds[f"{name}_out_{k}"] = km.out_idx[a:b]
+        feeds[f"{name}_rows"] = torch.zeros(km.num_out)
+    return feeds
+
+
+def _unet_inputs(module: nn.Module, args: tuple[Any, ...]) -> Feeds:
+    feats, coords, batch_size = args
+    assert isinstance(module, SparseUNet)
+    return {"feats": feats, **unet_plan(module, coords, int(batch_size))}
+
+
 def _sir_inputs(module: nn.Module, args: tuple[Any, ...]) -> Feeds:
     feats, rel, ids, groups = args
     assert isinstance(groups, Groups)
@@ -108,14 +145,13 @@ def _dense(name: str) -> Stage:
 
 def stages_of(model: FSD) -> list[Stage]:
     """The graphs of ``model``: what its configuration uses, in call order."""
-    if not isinstance(model.encoder, SSTEncoder):
-        raise NotImplementedError(
-            "ONNX export covers the SST encoder (encoder.kind=sst, the small preset); the sparse U-Net "
-            "(encoder.kind=unet) is not exported yet (docs/deploy.md)"
-        )
+    if isinstance(model.encoder, SSTEncoder):
+        encoder = Stage("encoder", graphs.SSTGraph, _sst_inputs, ("voxel_feats",), _one, _rows)
+    else:
+        encoder = Stage("encoder", graphs.UNetGraph, _unet_inputs, ("voxel_feats",), _one, _rows)
     out = [
         Stage("vfe", graphs.VFEGraph, _vfe_inputs, ("voxel_feats",), _one, _rows),
-        Stage("encoder", graphs.SSTGraph, _sst_inputs, ("voxel_feats",), _one, _rows),
+        encoder,
         Stage(
             "seg_head", graphs.SegVoteGraph, lambda m, a: {"feats": a[0]}, ("logits", "votes"), _pair, _rows
         ),
