@@ -26,14 +26,17 @@ MANIFEST = "manifest.json"
 FORMAT_VERSION = 1
 
 
-def ort_session(path: Path) -> Any:
-    """An onnxruntime CPU session of one graph (ImportError with the install hint when it is absent)."""
+def ort_session(path: Path, threads: int | None = None) -> Any:
+    """An onnxruntime CPU session of one graph (ImportError with the install hint when it is absent);
+    ``threads``: intra-op threads (default: onnxruntime's, one per core)."""
     try:
         import onnxruntime as ort
     except ImportError as e:
         raise ImportError("running an exported model needs onnxruntime: pip install 'fsd[export]'") from e
     opts = ort.SessionOptions()
     opts.log_severity_level = 3  # no shape-inference warnings for the dynamic axes
+    if threads is not None:
+        opts.intra_op_num_threads = threads
     return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
 
 
@@ -72,7 +75,7 @@ def read_manifest(folder: Path) -> dict[str, Any]:
 class OnnxDetector:
     """``predict(batch) -> list[Detections]`` of an exported FSD, on the CPU (a :class:`Detector`)."""
 
-    def __init__(self, folder: str | Path) -> None:
+    def __init__(self, folder: str | Path, threads: int | None = None) -> None:
         folder = Path(folder)
         manifest = read_manifest(folder)
         self.config = from_dict(RunConfig, manifest["config"])
@@ -86,7 +89,7 @@ class OnnxDetector:
             if not file.is_file():
                 raise FileNotFoundError(f"{folder}: graph {file.name} of stage {stage.name} is missing")
             module = submodule(model, stage.name)
-            setattr(module, "forward", OrtForward(stage, module, ort_session(file)))  # noqa: B010
+            setattr(module, "forward", OrtForward(stage, module, ort_session(file, threads)))  # noqa: B010
         self.model = model
         self.manifest = manifest
 
