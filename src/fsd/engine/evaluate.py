@@ -20,21 +20,25 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch import nn
 
 from fsd.data.dataset import DetectionDataset, collate
 from fsd.eval.breakdowns import vehicle_length_breakdown
+from fsd.models.dense.model import DenseDetector
+from fsd.models.fsd import FSD
 from fsd.structures import Detections, Frame
 from fsd.structures.classes import av2_name, waymo_name
 
 log = logging.getLogger(__name__)
+
+# What evaluation runs: a detector (``predict``) that is also a module (``.to`` / ``.eval``).
+Model = FSD | DenseDetector
 
 HEADLINE = "OBJECT_TYPE_TYPE_VEHICLE_LEVEL_1"
 
 
 @torch.no_grad()
 def run_inference(
-    model: nn.Module,
+    model: Model,
     dataset: DetectionDataset,
     channels: tuple[str, ...],
     device: torch.device | str = "cpu",
@@ -50,8 +54,7 @@ def run_inference(
     for start in range(0, n, batch_size):
         chunk = [dataset[i] for i in range(start, min(n, start + batch_size))]
         batch = collate(chunk, dataset.class_map, channels).to(device)
-        out = model.predict(batch)  # type: ignore[operator]
-        assert isinstance(out, list), "model.predict must return one Detections per sample"
+        out = model.predict(batch)
         for frame, d in zip(chunk, out):
             names = np.array([dataset.class_map.model_class(str(c)) for c in frame.class_names], dtype=str)
             frames.append(replace(frame, class_names=names.reshape(-1)))
@@ -143,7 +146,7 @@ class EvalResult:
 
 
 def evaluate(
-    model: nn.Module,
+    model: Model,
     dataset: DetectionDataset,
     channels: tuple[str, ...],
     out_dir: str | Path,
