@@ -98,9 +98,7 @@ def test_the_guard_reports_what_cuda_would_refuse() -> None:
         assert on_device(out * torch.tensor(2.0)) and on_device(out[torch.tensor([0, 2])])
 
 
-def _legacy_predict(
-    detector: object, device: torch.device, points: torch.Tensor, channels: tuple[str, ...]
-) -> Detections:
+def _legacy_predict(detector: object, points: torch.Tensor, channels: tuple[str, ...]) -> Detections:
     # Stream.step before this change: a CPU batch straight into predict, the detections kept where they are.
     batch = PointBatch(points, torch.zeros(points.shape[0], dtype=torch.long), 1, channels)
     return detector.predict(batch)[0]  # type: ignore[attr-defined,no-any-return]

@@ -162,8 +162,6 @@ class Stream:
         self.seed_detector = seed_detector
         self.config = config or StreamConfig()
         self.keep_inputs = keep_inputs
-        self._device = self._device_of(detector)
-        self._seed_device = self._device_of(seed_detector)
         self._rng = np.random.default_rng(self.config.seed)
         self._gen = torch.Generator().manual_seed(self.config.seed)
         self.reset()
@@ -190,16 +188,11 @@ class Stream:
         return torch.from_numpy(np.ascontiguousarray(frame.points[:, cols]))
 
     @staticmethod
-    def _device_of(detector: Detector) -> torch.device:
-        return model_device(detector) if isinstance(detector, nn.Module) else torch.device("cpu")
-
-    @staticmethod
-    def _predict(
-        detector: Detector, device: torch.device, points: torch.Tensor, channels: tuple[str, ...]
-    ) -> Detections:
-        """One sweep through ``detector`` on its device; the detections come back to the host."""
-        batch = PointBatch.from_points(points, channels).to(device)
-        return detector.predict(batch)[0].cpu()
+    def _predict(detector: Detector, points: torch.Tensor, channels: tuple[str, ...]) -> Detections:
+        """One sweep through ``detector`` on its device (read at each call: the model may have moved); the
+        detections come back to the host."""
+        device = model_device(detector) if isinstance(detector, nn.Module) else torch.device("cpu")
+        return detector.predict(PointBatch.from_points(points, channels).to(device))[0].cpu()
 
     def step(self, frame: Frame) -> StreamOutput:
         c = self.config
@@ -221,7 +214,7 @@ class Stream:
         with torch.no_grad():
             if is_seed:
                 t1 = time.perf_counter()
-                dets = self._predict(self.seed_detector, self._seed_device, points, c.point_channels)
+                dets = self._predict(self.seed_detector, points, c.point_channels)
                 dets = perturb_seed(dets, c.seed_drop_fraction, c.seed_insert_fraction, self._rng)
                 latency["detector"] = (time.perf_counter() - t1) * 1e3
                 residual, num_input, num_residual = None, int(points.shape[0]), int(points.shape[0])
@@ -240,7 +233,7 @@ class Stream:
                 latency["input"] = (time.perf_counter() - t1) * 1e3
                 t1 = time.perf_counter()
                 channels = (*c.point_channels, TIME_CHANNEL)
-                dets = self._predict(self.detector, self._device, inp.points, channels)
+                dets = self._predict(self.detector, inp.points, channels)
                 latency["detector"] = (time.perf_counter() - t1) * 1e3
                 residual, num_input, num_residual = inp.residual, int(inp.points.shape[0]), inp.num_residual
             t1 = time.perf_counter()
