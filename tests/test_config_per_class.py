@@ -76,8 +76,7 @@ def test_task_is_derived_from_the_model_section() -> None:
     assert waymo.crop_range == (-74.88, -74.88, -2.0, 74.88, 74.88, 4.0) != waymo.task.point_range
     dense = load_run_config("dense_small")
     assert dense.task.point_range == dense.dense.point_range
-    with pytest.raises(ValueError, match="must lie inside"):
-        load_config(RunConfig, None, ["data.point_range=[-90, -90, -2, 90, 90, 4]"])
+    assert load_config(RunConfig, None, ["data.point_range=[-9, -9, -2, 9, 9, 4]"]).crop_range[0] == -9
     with pytest.raises(ValueError, match="start with x, y, z"):
         Task(("A",), ("intensity",), (0, 0, 0, 1, 1, 1))
     assert FSDConfig().task.class_names == ("Vehicle", "Pedestrian", "Cyclist")

@@ -111,11 +111,6 @@ class RunConfig:
     dense: DenseConfig = field(default_factory=DenseConfig)
     temporal: TemporalConfig = field(default_factory=TemporalConfig)
 
-    def __post_init__(self) -> None:
-        crop, r = self.data.point_range, self.task.point_range
-        if crop is not None and not all(crop[i] >= r[i] and crop[i + 3] <= r[i + 3] for i in range(3)):
-            raise ValueError(f"data.point_range {crop} must lie inside the detector's point_range {r}")
-
     @property
     def task(self) -> Task:
         """What the detector solves: the model section's class names and point channels (the batches carry
