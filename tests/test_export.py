@@ -34,6 +34,18 @@ from fsd.structures import PointBatch  # noqa: E402
 LOW = ["model.head.score_threshold=0.0", "model.grouping.score_thresholds=[0.0, 0.0, 0.0]"]
 
 
+@pytest.fixture(autouse=True, scope="module")
+def one_torch_thread() -> object:
+    # FSD's multi-threaded CPU path is not reproducible to the millimetre from run to run (which pooling
+    # kernel runs depends on the thread count and sizes, and ties / summation order then differ; the same
+    # model twice differs by up to 1e-3 m on these sweeps), so the comparison runs the host code on one
+    # thread, where PyTorch repeats itself exactly.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield None
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope="module")
 def small() -> tuple[FSD, object]:
     cfg = load_run_config("small", LOW)
@@ -66,8 +78,6 @@ def assert_same_rows(ref: torch.Tensor, got: torch.Tensor, atol: float, what: st
 def assert_same_detections(model: FSD, onnx_det: OnnxDetector, batch: PointBatch) -> int:
     _, inter = model.predict_with_intermediates(batch)
     _, got_inter = onnx_det.model.predict_with_intermediates(batch)
-    # The detections of predict (predict_with_intermediates can differ from it on the waymo preset by mm:
-    # reported to the model's owner; not an export matter).
     ref, got = model.predict(batch), onnx_det.predict(batch)
     # intermediate outputs: point segmentation and votes, stage-1 proposals
     torch.testing.assert_close(got_inter.seg_scores, inter.seg_scores, atol=1e-5, rtol=0)
