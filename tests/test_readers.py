@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import logging
-import sys
-import types
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +15,7 @@ from fsd.data import detect_layout, open_av2_log, open_dataset, open_kitti, open
 from fsd.data.av2 import read_annotations, read_poses, read_sweep
 from fsd.data.kitti import read_kitti_calib, read_kitti_labels, read_kitti_velodyne
 from fsd.data.loading import layouts
-from fsd.structures import Boxes3D, Sequence, make_se3
+from fsd.structures import Boxes3D, make_se3
 from fsd.structures.classes import (
     AV2_CATEGORIES,
     AV2_CLASS_GROUPS,
@@ -408,17 +406,15 @@ def test_kitti_bad_input(tmp_path: Path) -> None:
         read_kitti_velodyne(split / "velodyne" / "000001.bin")
 
 
-def test_waymo_hook_is_tried_first(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The Waymo reader plugs in through fsd.data.waymo.reader's is_waymo_root / open_waymo_sequences."""
-    fake = types.ModuleType("fsd.data.waymo.reader")
-    seq = Sequence("seg", np.array([5]), np.eye(4)[None], loader=lambda t: None)  # type: ignore[arg-type,return-value]
-    fake.is_waymo_root = lambda p: Path(p).name == "waymo_root"  # type: ignore[attr-defined]
-    fake.open_waymo_sequences = lambda p: [seq]  # type: ignore[attr-defined]
-    monkeypatch.setitem(sys.modules, "fsd.data.waymo.reader", fake)
-    (tmp_path / "waymo_root").mkdir()
-    assert [layout.name for layout in layouts()][0] == "waymo"
-    assert detect_layout(tmp_path / "waymo_root") == "waymo"
-    assert open_dataset(tmp_path / "waymo_root") == [seq]
+def test_waymo_layout_is_tried_first(tmp_path: Path) -> None:
+    """The Waymo v2 reader is imported plainly and its layout is tried before AV2 and KITTI."""
+    from fsd.data.waymo import reader
+
+    first = layouts()[0]
+    assert first.name == "waymo" and first.detect is reader.is_waymo_root
+    assert [layout.name for layout in layouts()] == ["waymo", "av2", "kitti"]
+    (tmp_path / "not_waymo").mkdir()
+    assert not first.detect(tmp_path / "not_waymo")
 
 
 def test_unknown_layouts_are_errors(tmp_path: Path) -> None:
