@@ -2,7 +2,8 @@
 
 The example sweep is run once through the PyTorch model with every point foreground and every proposal kept,
 so that each stage is called; its inputs become the tracing examples. Each graph twin is checked against its
-submodule on those inputs before it is written, and onnxruntime against the twin after.
+submodule on those inputs before it is written, and onnxruntime against the twin after (1e-4 at most, else
+nothing is written).
 """
 
 from __future__ import annotations
@@ -150,6 +151,8 @@ def export_fsd(
                 (float(np.abs(o - m.detach().numpy()).max()) for o, m in zip(outs, mine) if m.numel()),
                 default=0.0,
             )
+            if ort_err > 1e-4:
+                raise RuntimeError(f"export: onnxruntime's {file} differs from its twin by {ort_err:.3g}")
             files[stage.name] = file
             errors[stage.name] = max(err, ort_err)
         manifest = {
@@ -160,6 +163,7 @@ def export_fsd(
             "config": to_dict(run_config),
         }
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
+        tmp.chmod(0o755)  # mkdtemp's folder is private; the export is an ordinary output folder
         if out_dir.exists():
             shutil.rmtree(out_dir)
         os.replace(tmp, out_dir)
