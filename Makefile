@@ -6,7 +6,7 @@ PIP := $(PY) -m pip --disable-pip-version-check -q
 STAMP := $(VENV)/.installed
 RUN_STAMP := $(VENV)/.installed-run
 
-.PHONY: install demo demo-temporal test lint bench waymo-env clean
+.PHONY: install demo demo-temporal test lint bench gpu-check waymo-env clean
 
 # What `fsd` needs to run (the demo): torch first and pinned (the CPU wheel on this disk; a loose range would
 # pull a CUDA build), then the package with its base dependencies.
@@ -17,11 +17,11 @@ $(RUN_STAMP): pyproject.toml Makefile
 	$(PIP) install -e .
 	touch $(RUN_STAMP)
 
-# Tests and lint add the dev tools, the viewer extra (rerun-sdk, for the recording tests), and av2 for the
-# agreement tests: its evaluator's imports first, then av2
-# itself with --no-deps so that its torch requirement cannot pull a CUDA build.
+# Tests and lint add the dev tools, the viewer extra (rerun-sdk, for the recording tests), the ONNX export's
+# onnx / onnxruntime (its equality tests), and av2 for the agreement tests: its evaluator's imports first, then
+# av2 itself with --no-deps so that its torch requirement cannot pull a CUDA build.
 $(STAMP): $(RUN_STAMP)
-	$(PIP) install -e '.[dev,viewer]'
+	$(PIP) install -e '.[dev,viewer,export]'
 	$(PIP) install pandas polars joblib tqdm universal_pathlib opencv-python-headless numba
 	$(PIP) install --no-deps av2==0.3.6
 	touch $(STAMP)
@@ -41,9 +41,15 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
 	$(VENV)/bin/mypy
+	$(VENV)/bin/lint-imports
 
 bench: $(STAMP)
 	$(PY) benchmarks/run_all.py
+
+# On a CUDA machine, within 8 minutes: the CUDA tests, pooling / sparse-conv / FSD-waymo timings into
+# docs/benchmarks.md (tools/gpu_check.py). Without CUDA it says so and exits with status 3.
+gpu-check: $(STAMP)
+	$(PY) tools/gpu_check.py
 
 # The official Waymo metric / conversion op lives in its own environment (TensorFlow pins); tests skip without it.
 waymo-env: .venv-waymo/.installed

@@ -422,7 +422,7 @@ def models_part(
         streams = {n: Stream(probe, seeders[n], sc, keep_inputs=True) for n, probe, sc in runs}
         previous: deque[TimedPoints] = deque(maxlen=5)
         for i in range(min(len(seq), eval_sweeps or len(seq))):
-            frame = keep_mapped_boxes(range_crop(seq[i], cfg.data.point_range), cmap)
+            frame = keep_mapped_boxes(range_crop(seq[i], cfg.crop_range), cmap)
             gt_names = np.array([cmap.model_class(str(c)) for c in frame.class_names], dtype=str).reshape(-1)
             frames.append(replace(frame, class_names=gt_names))
             current = sweep_points(frame, channels)

@@ -75,7 +75,7 @@ def density_table(workdir: Path, model: str, num_logs: int, num_frames: int) -> 
             stream = Stream(fsdpp, fsd, pck.temporal.stream)
             previous: deque[TimedPoints] = deque(maxlen=5)
             for i, sweep in enumerate(simulate_log(world, VAL_SEED, num_frames, log_index)):
-                frame = keep_mapped_boxes(range_crop(sweep, cfg.data.point_range), cmap)
+                frame = keep_mapped_boxes(range_crop(sweep, cfg.crop_range), cmap)
                 current = sweep_points(frame, channels)
                 steady = i >= STEADY_FROM
                 with torch.no_grad():

@@ -1,4 +1,4 @@
-"""``python -m fsd.cli ...``: the same entry point as the ``fsd`` command."""
+"""``python -m fsd.cli ...`` (and ``torchrun -m fsd.cli ...``): the ``fsd`` command."""
 
 import sys
 

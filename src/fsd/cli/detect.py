@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from fsd.cli.checks import IMAGE_SUFFIXES, add_overwrite_flag, input_file, output_file
+from fsd.cli.checks import IMAGE_SUFFIXES, add_overwrite_flag, input_file, input_path, output_file
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -20,7 +20,17 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "(float32 x y z intensity), .npy (N, 4), .pcd (ascii/binary), .ply or a .parquet point table.",
     )
     p.add_argument("sweep", help="sweep file (.feather, .bin, .npy, .pcd, .ply, .parquet)")
-    p.add_argument("--ckpt", required=True, help="checkpoint written by fsd train")
+    p.add_argument(
+        "--ckpt",
+        required=True,
+        help="checkpoint written by fsd train (with --backend onnxruntime: a folder written by fsd export)",
+    )
+    p.add_argument(
+        "--backend",
+        choices=("torch", "onnxruntime"),
+        default="torch",
+        help="torch: the checkpoint's PyTorch model; onnxruntime: the ONNX graphs of fsd export (CPU)",
+    )
     p.add_argument("--out", help="BEV image path (default: SWEEP name with .png in the current folder)")
     p.add_argument("--score-threshold", type=float, default=0.1, help="boxes below this score are not shown")
     p.add_argument("--rrd", help="also write a rerun recording (.rrd) of the sweep and its boxes")
@@ -32,29 +42,29 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from fsd.api import load
     from fsd.cli.view import check_rrd_out, rerun_missing
-    from fsd.data.dataset import collate
     from fsd.data.point_files import read_points
-    from fsd.engine.checkpoint import model_from_checkpoint
-    from fsd.engine.distributed import pick_device
     from fsd.structures import Frame
     from fsd.viz.bev import draw_bev
 
     sweep = input_file(args.sweep, "SWEEP")
-    input_file(args.ckpt, "--ckpt")
+    ckpt = input_path(args.ckpt, "--ckpt")
+    if args.backend == "onnxruntime" and not ckpt.is_dir():
+        raise ValueError(f"--ckpt {ckpt}: --backend onnxruntime needs the folder written by fsd export")
+    if args.backend == "torch" and ckpt.is_dir():
+        raise ValueError(f"--ckpt {ckpt}: a folder; an exported model runs with --backend onnxruntime")
     out = Path(args.out) if args.out else Path(sweep.stem + ".png")
     output_file(out, "--out", overwrite=args.overwrite, suffixes=IMAGE_SUFFIXES)
     if args.rrd:
         check_rrd_out(args.rrd, "--rrd")
         if rerun_missing("detect"):
             return 2
-    device = pick_device(args.device)
-    model, cfg = model_from_checkpoint(args.ckpt, device)
-    channels = cfg.model.point_channels
+    det = load(ckpt, device=args.device)
+    channels = det.task.point_channels
     points, _ = read_points(sweep, channels)
     frame = Frame(points=points, timestamp_ns=0, channels=channels, log_id=sweep.stem)
-    batch = collate([frame], cfg.model.class_names, channels).to(device)
-    dets = model.predict(batch)[0]  # type: ignore[operator]
+    dets = det(points)
     keep = (dets.scores >= args.score_threshold).cpu().numpy()
     boxes = dets.boxes.detach().cpu().numpy()[keep]
     scores = dets.scores.detach().cpu().numpy()[keep]

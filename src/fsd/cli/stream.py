@@ -14,6 +14,7 @@ import numpy as np
 
 from fsd.atomic import atomic_path
 from fsd.cli.checks import add_overwrite_flag, distinct_outputs, input_file, input_path, output_file
+from fsd.engine.config import RunConfig
 from fsd.structures import Sequence
 
 # What --out may be (formats written frame by frame).
@@ -59,6 +60,26 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def stream_channels(model_cfg: RunConfig, seed_cfg: RunConfig, args: argparse.Namespace) -> tuple[str, ...]:
+    """The channels the stream takes from each sweep: the FSD++ model's, less ``time`` (the stream adds it);
+    the seed detector must read a subset of them."""
+    from fsd.temporal.stream import TIME_CHANNEL
+
+    channels = model_cfg.model.point_channels
+    if TIME_CHANNEL not in channels:
+        raise ValueError(
+            f"--ckpt {args.ckpt}: model.point_channels {channels} have no {TIME_CHANNEL!r}; "
+            "not an FSD++ model"
+        )
+    base = tuple(c for c in channels if c != TIME_CHANNEL)
+    missing = [c for c in seed_cfg.model.point_channels if c not in base]
+    if missing:
+        raise ValueError(
+            f"seed checkpoint: it reads channel(s) {missing} that the FSD++ model's channels {base} lack"
+        )
+    return base
+
+
 def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
@@ -86,11 +107,11 @@ def run(args: argparse.Namespace) -> int:
     stats_path, logs = _check_stream_args(args, seed_path)
     device = pick_device(args.device)
     model, model_cfg = model_from_checkpoint(args.ckpt, device)
-    seed_model, _ = model_from_checkpoint(seed_path, device)
+    seed_model, seed_cfg = model_from_checkpoint(seed_path, device)
     class_map = ClassMap(model_cfg.model.class_names, cfg.data.class_map)
-    stream_cfg = cfg.temporal.stream
+    stream_cfg = replace(cfg.temporal.stream, point_channels=stream_channels(model_cfg, seed_cfg, args))
     keep = bool(args.rrd or args.parts_out)
-    stream = Stream(model, seed_model, stream_cfg, keep_inputs=keep)  # type: ignore[arg-type]
+    stream = Stream(model, seed_model, stream_cfg, keep_inputs=keep)
     rec = Recording(args.rrd, name=Path(args.data).name) if args.rrd else None
     # Results are written as they come (bounded memory over long logs); files appear complete at the end.
     outputs = contextlib.ExitStack()
@@ -103,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
     with outputs:
         for seq in logs:
             for i in range(len(seq)):
-                frame = keep_mapped_boxes(range_crop(seq[i], cfg.data.point_range), class_map)
+                frame = keep_mapped_boxes(range_crop(seq[i], cfg.crop_range), class_map)
                 out = stream.step(frame)
                 if preds is not None or rec is not None:
                     names = np.array([class_map.model_class(str(c)) for c in frame.class_names], dtype=str)

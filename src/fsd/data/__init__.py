@@ -3,7 +3,7 @@
 ``open_dataset(path)`` / ``open_log(path)`` detect the layout; the per-dataset readers live in
 ``fsd.data.av2``, ``fsd.data.kitti``, ``fsd.data.custom`` (OpenPCDet's custom layout) and ``fsd.data.waymo``;
 single sweep files (.bin, .npy, .pcd, .ply, .feather, .parquet) through ``read_points``; class names and group
-maps in ``fsd.data.classes``.
+maps in ``fsd.structures.classes``.
 """
 
 from fsd.data.av2 import open_av2_log

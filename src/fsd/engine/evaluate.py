@@ -20,37 +20,26 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch import nn
 
 from fsd import atomic
-from fsd.data.dataset import THREE_CLASS_MAPPING, DetectionDataset, collate
+from fsd.data.dataset import DetectionDataset, collate
+from fsd.eval.breakdowns import vehicle_length_breakdown
+from fsd.models.dense.model import DenseDetector
+from fsd.models.fsd import FSD
 from fsd.structures import Detections, Frame
+from fsd.structures.classes import av2_name, waymo_name
 
 log = logging.getLogger(__name__)
 
-THREE_CLASSES = ("Vehicle", "Pedestrian", "Cyclist")
-AV2_OF_THREE = {"Vehicle": "REGULAR_VEHICLE", "Pedestrian": "PEDESTRIAN", "Cyclist": "BICYCLIST"}
+# What evaluation runs: a detector (``predict``) that is also a module (``.to`` / ``.eval``).
+Model = FSD | DenseDetector
+
 HEADLINE = "OBJECT_TYPE_TYPE_VEHICLE_LEVEL_1"
-
-
-def waymo_name(model_class: str) -> str | None:
-    """Waymo type name (VEHICLE / PEDESTRIAN / CYCLIST) of a model class, or None."""
-    three = model_class if model_class in THREE_CLASSES else THREE_CLASS_MAPPING.get(model_class)
-    return three.upper() if three in THREE_CLASSES else None
-
-
-def av2_name(model_class: str) -> str | None:
-    """AV2 category of a model class, or None."""
-    from fsd.eval.io import AV2_COMPETITION_CATEGORIES
-
-    if model_class in AV2_COMPETITION_CATEGORIES:
-        return model_class
-    return AV2_OF_THREE.get(model_class)
 
 
 @torch.no_grad()
 def run_inference(
-    model: nn.Module,
+    model: Model,
     dataset: DetectionDataset,
     channels: tuple[str, ...],
     device: torch.device | str = "cpu",
@@ -66,8 +55,7 @@ def run_inference(
     for start in range(0, n, batch_size):
         chunk = [dataset[i] for i in range(start, min(n, start + batch_size))]
         batch = collate(chunk, dataset.class_map, channels).to(device)
-        out = model.predict(batch)  # type: ignore[operator]
-        assert isinstance(out, list), "model.predict must return one Detections per sample"
+        out = model.predict(batch)
         for frame, d in zip(chunk, out):
             names = np.array([dataset.class_map.model_class(str(c)) for c in frame.class_names], dtype=str)
             frames.append(replace(frame, class_names=names.reshape(-1)))
@@ -134,22 +122,12 @@ def av2_metrics(
         return metrics_to_json(evaluate_av2(gt, pred, categories=cats, max_range_m=max_range_m))
 
 
-def length_breakdown(frames: list[Frame], dets: list[Detections]) -> dict[str, Any] | None:
-    """Vehicle-length breakdown from ``fsd.eval.breakdowns`` when that module is present."""
-    try:
-        import importlib
-
-        breakdowns = importlib.import_module("fsd.eval.breakdowns")
-    except ImportError:
-        return None
-    fn = getattr(breakdowns, "vehicle_length_breakdown", None)
-    if fn is None:
-        return None
+def length_breakdown(frames: list[Frame], dets: list[Detections]) -> dict[str, Any]:
+    """Vehicle-length breakdown (``fsd.eval.breakdowns.vehicle_length_breakdown``) under Waymo names."""
     f, d = rename_classes(frames, dets, waymo_name)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # "no predictions": APs are 0, reported as such
-        result = fn(f, d)
-    return result if isinstance(result, dict) else None
+        return vehicle_length_breakdown(f, d)
 
 
 @dataclass
@@ -169,7 +147,7 @@ class EvalResult:
 
 
 def evaluate(
-    model: nn.Module,
+    model: Model,
     dataset: DetectionDataset,
     channels: tuple[str, ...],
     out_dir: str | Path,
@@ -271,5 +249,5 @@ def render_report(metrics: dict[str, Any], title: str, notes: list[str]) -> str:
                 f"{_fmt(m2.get('APH'))} |"
             )
     else:
-        lines.append("not available (fsd.eval.breakdowns has no vehicle_length_breakdown in this checkout)")
+        lines.append("no vehicle ground truth")
     return "\n".join(lines) + "\n"
