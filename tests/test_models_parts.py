@@ -20,7 +20,7 @@ from fsd.models.box_coding import (
     flip_min_l1,
     flip_to_nearest,
 )
-from fsd.models.config import GroupingConfig, HeadConfig, SegVoteConfig, SSTConfig, UNetConfig
+from fsd.models.config import GroupingConfig, HeadConfig, SegVoteConfig, SIRConfig, SSTConfig, UNetConfig
 from fsd.models.encoders.sst import SSTEncoder, window_partition
 from fsd.models.encoders.voxel_feature import DynamicVFE, make_grid
 from fsd.models.group_correction import points_in_rois, roi_geometry
@@ -91,7 +91,8 @@ def test_direction_logit_flips_decoded_heading():
     loss = head.loss(logits, codes, torch.zeros(5, 3), pos, target, direction)
     assert set(loss) >= {"loss_dir", "loss_rot"}
     sum(loss.values()).backward()
-    assert feats.grad is not None and head.direction is not None and head.direction.weight.grad is not None
+    d0 = head.classes[0].direction
+    assert feats.grad is not None and d0 is not None and d0[-1].weight.grad is not None
 
 
 def test_box_codes_round_trip():
@@ -254,7 +255,7 @@ def test_sir_block_matches_equations():
     ids = torch.randint(0, 5, (s,))
     votes = torch.randn(s, 3)
     groups = Groups.from_ids(ids, 5)
-    block = SIRBlock(c, 3, h, rel_mlp=False, eps=1e-3)
+    block = SIRBlock(c, 3, h, SIRConfig(rel_mlp=False, concat_rel=True))
     centre = torch.stack([votes[ids == m].mean(0) if (ids == m).any() else torch.zeros(3) for m in range(5)])
     rel = xyz - centre[ids]
     out, pooled = block(feats, rel, ids, groups)
@@ -394,7 +395,7 @@ def test_group_correction_forward_loss_and_gradients(soft_label: str):
     logits, codes, has_points = gc(
         rois[t.index], torch.zeros(3, dtype=torch.long), xyz, torch.zeros(400, dtype=torch.long), feats
     )
-    assert logits.shape == (3,) and codes.shape == (3, 8)
+    assert logits.shape == (3,) and codes.shape == (3, gc.code_size)
     # the far RoI holds no point
     assert has_points.tolist() == [r != 2 for r in t.index.tolist()]
     loss = gc.loss(logits, codes, rois[t.index], roi_class, t)

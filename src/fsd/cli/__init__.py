@@ -11,6 +11,7 @@ import sys
 COMMANDS: dict[str, str] = {
     "synth": "fsd.cli.synth",
     "info": "fsd.cli.info",
+    "config": "fsd.cli.config",
     "viz": "fsd.cli.viz",
     "metrics": "fsd.cli.metrics",
     "train": "fsd.cli.train",

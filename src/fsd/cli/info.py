@@ -24,9 +24,18 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "info",
         help="summarize a dataset directory or one log",
         description="Scan a dataset (AV2 / KITTI / Waymo layout, synthetic logs included) and print logs, "
-        "sweeps, points per sweep, class counts and points-per-box statistics.",
+        "sweeps, points per sweep, class counts and points-per-box statistics; or, with --model NAME, "
+        "build a preset's model (no data needed) and print its parameter counts.",
     )
-    p.add_argument("path", type=Path, help="a log directory or a dataset root")
+    p.add_argument("path", type=Path, nargs="?", help="a log directory or a dataset root")
+    p.add_argument(
+        "--model", metavar="NAME", default=None,
+        help="instead of a dataset: build the model of this preset / YAML file and count its parameters",
+    )  # fmt: skip
+    p.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+        help="with --model: override a config field; repeatable",
+    )  # fmt: skip
     p.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     p.add_argument(
         "--max-sweeps", type=int, default=None, help="scan at most this many sweeps per log (evenly spaced)"
@@ -182,7 +191,33 @@ def format_summary(d: dict[str, object]) -> str:
     return "\n".join(lines)
 
 
+def model_parameters(name: str, overrides: list[str] | None = None) -> dict[str, object]:
+    """``{"total": N, "modules": {child name: N}}``: parameter counts of the model the run config ``name``
+    (a preset or a YAML file) builds, per direct child module, on CPU, without data."""
+    from fsd.engine.config import load_run_config
+    from fsd.models.build import build_model
+
+    model = build_model(load_run_config(name, overrides or []))
+    modules = {n: sum(p.numel() for p in m.parameters()) for n, m in model.named_children()}
+    return {"total": sum(p.numel() for p in model.parameters()), "modules": modules}
+
+
+def _format_parameters(name: str, counts: dict[str, object]) -> str:
+    modules = counts["modules"]
+    assert isinstance(modules, dict)
+    rows = [[n, f"{int(c):,}"] for n, c in modules.items()]
+    return f"model of {name}\n" + _table(["module", "parameters"], rows + [["total", f"{int(counts['total']):,}"]])  # type: ignore[call-overload]
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.model is not None:
+        if args.path is not None:
+            raise ValueError(f"fsd info: give a dataset path or --model, not both (got {args.path} and --model)")
+        counts = model_parameters(args.model, args.overrides)
+        print(json.dumps(counts, indent=2) if args.json else _format_parameters(args.model, counts))
+        return 0
+    if args.path is None:
+        raise ValueError("fsd info: a dataset path (or --model NAME) is required")
     summary = summarize(args.path, args.max_sweeps).to_dict()
     print(json.dumps(summary, indent=2) if args.json else format_summary(summary))
     return 0

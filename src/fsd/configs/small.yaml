@@ -27,28 +27,38 @@ model:
     kind: sst
     voxel_size: [0.4, 0.4, 6.0]
     vfe: {channels: [16, 32]}
-    unet: {stage_channels: [16, 32, 64], stage_blocks: [1, 2, 2], out_channels: 32}
+    unet: {stage_channels: [16, 32, 64], stage_blocks: [1, 2, 2], out_channels: 32, input_conv: false,
+      lateral: subm, no_z_pad_stages: [], grid_z: null}
     sst: {d_model: 32, num_heads: 4, num_layers: 2, ffn_channels: 64, window: [8, 8], out_channels: 32}
-  seg: {hidden: [64]}
+  # The small preset keeps its own choices where the release differs (docs/model.md, "Settings"): these
+  # are the settings the CPU demo was tuned and measured with.
+  seg: {hidden: [64], seg_norm: foreground}
   grouping:
     pre_voxel_size: 0.2
     warmup_iters: 100
     warmup_topk: [300, 100, 100]
     buffer_start: 0.2
     buffer_decay_iters: 200
-  sir: {hidden: 64}
+  sir: {hidden: 64, refeed_raw: false, concat_rel: true, rel_mlp_norm: false}
   # Flip-aware yaw: most synthetic cars look the same from the front and the back (see box_coding).
-  head: {shared: [128, 128], yaw_loss: flip_min, direction_weight: 0.2, activation: gelu, nms_iou: 0.7}
+  head: {shared: [128, 128], class_hidden: [], score_all_classes: false, cls_norm: positives,
+    assign_rule: nearest, yaw_loss: flip_min, direction_weight: 0.2, activation: gelu, nms_iou: 0.7}
   # nms_iou 0.7 (authors 0.25): overlapping stage-1 proposals all reach group correction, which picks the
   # best; on held-out logs of another seed Vehicle AP@0.7 0.249 -> 0.298 with the same weights (docs/training.md).
   gc:
     # Group correction is what makes boxes tight enough for IoU 0.7, and it learns from its RoI samples: many
     # RoIs (jittered GT copies) of few points each learned fastest per CPU second (docs/training.md).
     max_points_per_roi: 64
-    sir: {num_blocks: 3, hidden: 64}
+    sir: {num_blocks: 3, hidden: 64, refeed_raw: false, concat_rel: true, rel_mlp_norm: false}
     mlp: [128, 128]
     dropout: 0.0
     rois_per_sample: 256
+    train_score_threshold: null
+    train_max_proposals: null
+    drop_empty_rois: false
+    residual_code: metric
+    raw_channels: false
+    final_nms_iou: null
     gt_roi_copies: 8
     # Twice the release's weights (2, 1) on the residual L1 and the IoU-score BCE: group correction makes the
     # final boxes and scores, and in a few hundred steps it is what lags. Train seed 1, 400 steps: Vehicle

@@ -1,7 +1,10 @@
-# Waymo Open Dataset FSD, the authors' release settings (two stages, sparse U-Net encoder).
-# The model section is FSDConfig's defaults (fsd.models.config): voxels 0.25 x 0.25 x 0.2 m, U-Net stages
-# 64/64/64/128/256, x/y/z/intensity/elongation with tanh on intensity and elongation, model range +-80 m,
-# grouping distances 0.6 / 0.1 / 0.4 m, 3 SIR blocks, group correction with 6 SIR2 blocks.
+# Waymo Open Dataset FSD, the authors' release settings (configs/fsd/fsd_waymoD1_1x.py; two stages, sparse
+# U-Net encoder). The model section is FSDConfig's defaults (fsd.models.config): voxels 0.25 x 0.25 x 0.2 m,
+# U-Net 64/64/64/128/256 with the extra input conv and a 32-cell z grid, x/y/z/intensity/elongation with tanh
+# on intensity and elongation, model range +-80 m, grouping distances 0.6 / 0.1 / 0.4 m, 3 SIR blocks with
+# the raw channels re-fed, per-class heads scoring every group, group correction with 6 SIR2 blocks, the
+# release's residual code and a second NMS (0.25) on the refined boxes. Every setting, its release source and
+# where fsd differs: docs/model.md ("Settings"); `fsd config show waymo` prints them all.
 # Evaluate with `fsd eval waymo --ckpt ...` (Waymo AP/APH at LEVEL_1/2 from the boxes' difficulty) or write
 # predictions with `fsd predict waymo --ckpt ... --out preds.parquet` for `fsd metrics waymo`.
 data:
@@ -28,13 +31,15 @@ model:
 train:
   epochs: 12
   batch_size: 2            # per GPU; the authors train on 8 GPUs (global batch 16)
-  lr: 3.0e-3               # one-cycle peak: base 3e-5 x 100
+  lr: 2.0e-3               # one-cycle peak: the config's base 2e-5 (optimizer lr override) x 100
   div_factor: 100.0
   final_div_factor: 1000.0
   pct_start: 0.1
   weight_decay: 0.05
+  no_decay: norm           # the release: no weight decay on norm layers only (biases are decayed)
+  betas: [0.9, 0.999]
   grad_clip: 10.0
-  amp: true
+  amp: false               # the release trains in fp32 (its fp16 line is commented out); bf16: amp=true
   copy_paste_off_epochs: 1
 eval:
   split: validation

@@ -59,6 +59,8 @@ class TrainConfig:
     lr: float = 3e-3
     weight_decay: float = 0.05
     betas: tuple[float, float] = (0.9, 0.99)
+    # Parameters without weight decay: "norm_and_bias" or "norm" (the release: norm layers only).
+    no_decay: Literal["norm", "norm_and_bias"] = "norm_and_bias"
     pct_start: float = 0.1
     div_factor: float = 100.0
     final_div_factor: float = 1000.0

@@ -72,19 +72,31 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def param_groups(model: nn.Module, weight_decay: float) -> list[dict[str, Any]]:
-    """Two AdamW groups: weight decay on weight matrices / kernels, none on norm parameters and biases."""
+def param_groups(model: nn.Module, weight_decay: float, no_decay: str = "norm_and_bias") -> list[dict[str, Any]]:
+    """Two AdamW groups: weight decay on the rest, none on ``no_decay``: "norm_and_bias" (norm parameters
+    and every bias / 1-d parameter) or "norm" (the release's paramwise_cfg ``{'norm': decay_mult 0}``: only the
+    parameters of BatchNorm / LayerNorm layers; biases are decayed)."""
+    if no_decay not in ("norm", "norm_and_bias"):
+        raise ValueError(f"train.no_decay: {no_decay!r} is not one of norm / norm_and_bias")
+    norm_types = (nn.modules.batchnorm._NormBase, nn.LayerNorm, nn.GroupNorm)
+    norm_params = {id(p) for m in model.modules() if isinstance(m, norm_types) for p in m.parameters(False)}
     decay: list[nn.Parameter] = []
-    no_decay: list[nn.Parameter] = []
+    skip: list[nn.Parameter] = []
     for name, p in model.named_parameters():
         if not p.requires_grad:
             continue
-        (no_decay if p.ndim <= 1 or name.endswith(".bias") else decay).append(p)
-    return [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+        if no_decay == "norm":
+            exempt = id(p) in norm_params
+        else:
+            exempt = id(p) in norm_params or p.ndim <= 1 or name.endswith(".bias")
+        (skip if exempt else decay).append(p)
+    return [{"params": decay, "weight_decay": weight_decay}, {"params": skip, "weight_decay": 0.0}]
 
 
 def build_optimizer(model: nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:
-    return torch.optim.AdamW(param_groups(model, cfg.weight_decay), lr=cfg.lr, betas=cfg.betas)
+    """AdamW over :func:`param_groups` (``cfg.no_decay``) with ``cfg.betas``."""
+    groups = param_groups(model, cfg.weight_decay, cfg.no_decay)
+    return torch.optim.AdamW(groups, lr=cfg.lr, betas=cfg.betas)
 
 
 def build_scheduler(

@@ -2,7 +2,10 @@
 
 Group code (stage 1), relative to a group centre c: [x - cx, y - cy, z - cz, log l, log w, log h, sin yaw, cos
 yaw]. Residual code (stage 2), in the canonical frame of a RoI r: [R(-yaw_r)(x - x_r), log(l/l_r), log(w/w_r),
-log(h/h_r), sin(yaw - yaw_r), cos(yaw - yaw_r)].
+log(h/h_r), sin(yaw - yaw_r), cos(yaw - yaw_r)] (``metric``). The release's residual code (``release``,
+mmdet3d's DeltaXYZWLHRBBoxCoder in the RoI frame): [dx / d_r, dy / d_r, dz / h_r, log ratios, yaw - yaw_r]
+with (dx, dy, dz) = R(-yaw_r)(x - x_r), d_r = sqrt(l_r^2 + w_r^2) the RoI's BEV diagonal and the target
+heading first flipped by pi when that brings it within pi/2 of the RoI (7 numbers).
 
 A symmetric object (most cars from a single sweep) looks the same at yaw and yaw + pi. Plain L1 on (sin, cos)
 then pulls the prediction towards the mean of the two, (0, 0), where the decoded angle is arbitrary; the
@@ -56,6 +59,31 @@ def decode_residual(codes: torch.Tensor, rois: torch.Tensor) -> torch.Tensor:
     yaw = rois[:, 6:7] + torch.atan2(codes[:, 6], codes[:, 7])[:, None]
     yaw = torch.atan2(yaw.sin(), yaw.cos())
     return torch.cat([centre, dims, yaw], dim=1)
+
+
+RELEASE_RESIDUAL_SIZE = 7
+
+
+def encode_residual_release(boxes: torch.Tensor, rois: torch.Tensor) -> torch.Tensor:
+    """boxes (M, 7) targets, rois (M, 7) -> the release's residual codes (M, 7); the target heading is flipped
+    to within pi/2 of the RoI first, so the code's angle lies in [-pi/2, pi/2]."""
+    local = rotate_z(boxes[:, :3] - rois[:, :3], -rois[:, 6])
+    diag = rois[:, 3:5].clamp(min=_MIN_SIZE).pow(2).sum(dim=1).sqrt()
+    h = rois[:, 5].clamp(min=_MIN_SIZE)
+    offset = torch.stack([local[:, 0] / diag, local[:, 1] / diag, local[:, 2] / h], dim=1)
+    ratio = (boxes[:, 3:6].clamp(min=_MIN_SIZE) / rois[:, 3:6].clamp(min=_MIN_SIZE)).log()
+    dyaw = wrap_angle(flip_to_nearest(boxes[:, 6], rois[:, 6]) - rois[:, 6]).clamp(-torch.pi / 2, torch.pi / 2)
+    return torch.cat([offset, ratio, dyaw[:, None]], dim=1)
+
+
+def decode_residual_release(codes: torch.Tensor, rois: torch.Tensor) -> torch.Tensor:
+    """codes (M, 7) of :func:`encode_residual_release`, rois (M, 7) -> boxes (M, 7)."""
+    diag = rois[:, 3:5].clamp(min=_MIN_SIZE).pow(2).sum(dim=1).sqrt()
+    local = torch.stack([codes[:, 0] * diag, codes[:, 1] * diag, codes[:, 2] * rois[:, 5]], dim=1)
+    centre = rotate_z(local, rois[:, 6]) + rois[:, :3]
+    dims = rois[:, 3:6] * codes[:, 3:6].clamp(max=4.0).exp()
+    yaw = wrap_angle(rois[:, 6] + codes[:, 6])
+    return torch.cat([centre, dims, yaw[:, None]], dim=1)
 
 
 def wrap_angle(angle: torch.Tensor) -> torch.Tensor:

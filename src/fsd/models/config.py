@@ -31,6 +31,18 @@ class UNetConfig:
     stage_channels: tuple[int, ...] = (64, 64, 64, 128, 256)
     stage_blocks: tuple[int, ...] = (1, 3, 3, 3, 3)
     out_channels: int = 64
+    # The release's (mmdet3d SparseUNet) extra submanifold conv from the VFE width to stage_channels[0]
+    # before the first stage.
+    input_conv: bool = True
+    # Lateral layer of the decoder: "basic_block" (two submanifold convs with a residual, the release's
+    # SparseBasicBlock) or "subm" (one submanifold conv).
+    lateral: Literal["basic_block", "subm"] = "basic_block"
+    # Stages (indices into stage_channels) whose opening stride-2 conv has no z padding: the release pads
+    # (0, 1, 1) at its 4th stage, so a 32-cell z grid shrinks 32 -> 16 -> 8 -> 3 -> 2.
+    no_z_pad_stages: tuple[int, ...] = (3,)
+    # z cells of the sparse grid (None: from the range and voxel size). The release's grid has 32 (its
+    # 6 m / 0.2 m = 30 cells padded to 32).
+    grid_z: int | None = 32
 
 
 @dataclass(frozen=True)
@@ -65,6 +77,9 @@ class SegVoteConfig:
     seg_weight: float = 1.0
     vote_weight: float = 1.0
     sqrt_vote_encoding: bool = True
+    # Normaliser of the segmentation focal loss: "elements" (the release: mean over all N x K logits) or
+    # "foreground" (sum / number of foreground points).
+    seg_norm: Literal["elements", "foreground"] = "elements"
 
 
 @dataclass(frozen=True)
@@ -92,6 +107,15 @@ class SIRConfig:
     rel_mlp: bool = True
     coord_scale: tuple[float, float, float] = (20.0, 20.0, 4.0)
     norm_eps: float = 1e-3
+    # The release re-feeds the raw point channels (xyz / coord_scale, intensity, ...) to every block: block
+    # i > 0 sees [raw channels, block i-1's point features].  False: only the first block sees them.
+    refeed_raw: bool = True
+    # Eq. 1 of the paper concatenates the relative coordinates to the block input, CAT(F, X - c). The release
+    # does not: they enter only through the relative-position MLP that multiplies the input.
+    concat_rel: bool = False
+    # Relative-position MLP as the release: bias-free Linear -> LayerNorm -> GELU on every layer
+    # (3 -> 16 -> 32 -> C). False: Linear / ReLU with a plain last layer.
+    rel_mlp_norm: bool = True
 
 
 @dataclass(frozen=True)
@@ -99,6 +123,20 @@ class HeadConfig:
     """Stage-1 sparse prediction head (one prediction per group)."""
 
     shared: tuple[int, ...] = (1024, 1024)
+    # Per class, every attribute (score, centre, size, rotation[, direction]) has its own MLP of these hidden
+    # widths after the shared MLP (the release: 2 x 128, LayerNorm, ReLU). (): one linear layer per class.
+    class_hidden: tuple[int, ...] = (128, 128)
+    # The release scores and regresses every group with every class's head (a group of the Vehicle
+    # grouping also gets a Pedestrian score and box); positives of class k are the groups whose centre lies in
+    # a GT box of class k. False: a group only gets the outputs of the class it was grouped under.
+    score_all_classes: bool = True
+    # Focal-loss normaliser: "clusters" (the release: number of groups) or "positives".
+    cls_norm: Literal["clusters", "positives"] = "clusters"
+    # Several GT boxes containing a group centre: "first" box (the release's points_in_boxes) or "nearest".
+    assign_rule: Literal["first", "nearest"] = "first"
+    # Regression loss: "l1" (release Waymo) or "smooth_l1" with beta ``smooth_l1_beta`` (release AV2: 0.1).
+    reg_loss: Literal["l1", "smooth_l1"] = "l1"
+    smooth_l1_beta: float = 0.1
     focal_gamma: float = 2.0
     focal_alpha: float = 0.25
     cls_weight: float = 2.0
@@ -134,7 +172,20 @@ class GroupCorrectionConfig:
     soft_label: Literal["paper", "release"] = "paper"
     release_pos_iou: tuple[float, ...] = (0.8, 0.65, 0.65)
     release_neg_iou: tuple[float, ...] = (0.2, 0.15, 0.15)
-    rois_per_sample: int = 128
+    # The release's sampler draws 256 RoIs per sample (mmdet samplers run per sample).
+    rois_per_sample: int = 256
+    # Training RoIs: stage-1 boxes with score > train_score_threshold, the train_max_proposals best per
+    # sample (the release's rpn train_cfg: score_thr 0.1, max_num 500, no NMS). None: every group's box.
+    train_score_threshold: float | None = 0.1
+    train_max_proposals: int | None = 500
+    # RoIs that received no points are left out of the losses (the release); False: kept (zero feature).
+    drop_empty_rois: bool = True
+    # Residual code: "release" = [dx / d, dy / d, dz / h, log ratios, dyaw] in the RoI frame with d the
+    # RoI's BEV diagonal and the GT heading always flipped to within pi/2 of the RoI (7 numbers); "metric" =
+    # [R(-yaw) dxyz (metres), log ratios, sin dyaw, cos dyaw] (8 numbers; flip only with flip_residual).
+    residual_code: Literal["release", "metric"] = "release"
+    # SIR2's blocks see the raw point channels too (the release); False: SIR and segmentation features only.
+    raw_channels: bool = True
     pos_fraction: float = 0.55
     hard_neg_fraction: float = 0.8
     hard_neg_iou: float = 0.1
@@ -150,7 +201,12 @@ class GroupCorrectionConfig:
     activation: Literal["relu", "gelu"] = "relu"  # of the classification / regression MLPs (see HeadConfig)
     add_gt_rois: bool = False
     gt_roi_copies: int = 2  # jittered copies of each GT box added as RoIs when add_gt_rois
-    final_nms_iou: float | None = None
+    # The release's second class-wise rotated NMS, on the refined boxes (test time). None: off.
+    final_nms_iou: float | None = 0.25
+    # Ranking of that NMS: "stage1" (the release: the proposals' stage-1 score, which must also exceed
+    # final_score_threshold) or "final" (the reported score).
+    final_nms_rank: Literal["stage1", "final"] = "stage1"
+    final_score_threshold: float = 0.1
     # Test time: run group correction this many times, each round re-gathering the points inside the previous
     # round's boxes (iterative refinement; paper and release: 1). A refined box sits nearer its object, so the
     # second round starts from points the first round's RoI cut off or wrongly included.
@@ -225,6 +281,11 @@ def waymo_config() -> FSDConfig:
     return FSDConfig()
 
 
+# The small preset's SIR / SIR2: the paper's Eq. 1 input (relative coordinates concatenated), raw channels
+# only in the first block, a plain ReLU relative-position MLP: what the CPU demo was tuned with.
+_SMALL_SIR = SIRConfig(num_blocks=3, hidden=64, refeed_raw=False, concat_rel=True, rel_mlp_norm=False)
+
+
 def small_config(**overrides: object) -> FSDConfig:
     """CPU preset for tests and the demo (the model section of ``configs/small.yaml``; a test keeps the two
     equal): Vehicle/Pedestrian/Cyclist, x/y/z/intensity, SIR hidden 64, short warm-up, flip-aware yaw, GELU
@@ -242,12 +303,20 @@ def small_config(**overrides: object) -> FSDConfig:
             kind="sst",
             voxel_size=(0.4, 0.4, 6.0),
             vfe=VFEConfig(channels=(16, 32)),
-            unet=UNetConfig(stage_channels=(16, 32, 64), stage_blocks=(1, 2, 2), out_channels=32),
+            unet=UNetConfig(
+                stage_channels=(16, 32, 64),
+                stage_blocks=(1, 2, 2),
+                out_channels=32,
+                input_conv=False,
+                lateral="subm",
+                no_z_pad_stages=(),
+                grid_z=None,
+            ),
             sst=SSTConfig(
                 d_model=32, num_heads=4, num_layers=2, ffn_channels=64, window=(8, 8), out_channels=32
             ),
         ),
-        seg=SegVoteConfig(hidden=(64,)),
+        seg=SegVoteConfig(hidden=(64,), seg_norm="foreground"),
         grouping=GroupingConfig(
             pre_voxel_size=0.2,
             score_thresholds=(0.3, 0.25, 0.25),
@@ -258,16 +327,30 @@ def small_config(**overrides: object) -> FSDConfig:
             vote_voxel_sizes=(0.3, 0.05, 0.2),
             connect_dists=(0.6, 0.1, 0.4),
         ),
-        sir=SIRConfig(num_blocks=3, hidden=64),
+        sir=_SMALL_SIR,
         head=HeadConfig(
-            shared=(128, 128), yaw_loss="flip_min", direction_weight=0.2, activation="gelu", nms_iou=0.7
+            shared=(128, 128),
+            class_hidden=(),
+            score_all_classes=False,
+            cls_norm="positives",
+            assign_rule="nearest",
+            yaw_loss="flip_min",
+            direction_weight=0.2,
+            activation="gelu",
+            nms_iou=0.7,
         ),
         gc=GroupCorrectionConfig(
             max_points_per_roi=64,
-            sir=SIRConfig(num_blocks=3, hidden=64),
+            sir=_SMALL_SIR,
             mlp=(128, 128),
             dropout=0.0,
             rois_per_sample=256,
+            train_score_threshold=None,
+            train_max_proposals=None,
+            drop_empty_rois=False,
+            residual_code="metric",
+            raw_channels=False,
+            final_nms_iou=None,
             gt_roi_copies=8,
             reg_weight=4.0,
             iou_weight=2.0,

@@ -17,8 +17,11 @@ from torch import nn
 
 from fsd.models.box_coding import (
     CODE_SIZE,
+    RELEASE_RESIDUAL_SIZE,
     decode_residual,
+    decode_residual_release,
     encode_residual,
+    encode_residual_release,
     flip_min_corner_loss,
     flip_to_nearest,
     rotate_z,
@@ -151,17 +154,47 @@ def sample_rois(
     return RoiTargets(index, max_iou[index], gt[index], positive[index])
 
 
+def training_rois(
+    scores: torch.Tensor, batch_idx: torch.Tensor, score_threshold: float | None, max_per_sample: int | None
+) -> torch.Tensor:
+    """Indices (K,) of the stage-1 boxes that become training RoIs: score > ``score_threshold`` and the
+    ``max_per_sample`` best of each sample (the release's rpn train_cfg, no NMS). None: no such filter.
+    scores / batch_idx (R,)."""
+    keep = torch.ones_like(scores, dtype=torch.bool)
+    if score_threshold is not None:
+        keep &= scores > score_threshold
+    idx = keep.nonzero().squeeze(1)
+    if max_per_sample is None or idx.numel() == 0:
+        return idx
+    out = []
+    for b in torch.unique(batch_idx[idx]).tolist():
+        sel = idx[batch_idx[idx] == b]
+        if sel.numel() > max_per_sample:
+            sel = sel[torch.topk(scores[sel], max_per_sample).indices.sort().values]
+        out.append(sel)
+    return torch.cat(out)
+
+
 class GroupCorrection(nn.Module):
     """SIR2 on the points of each enlarged RoI.
 
-    forward(rois (R, 7), roi_batch (R,), xyz (P, 3), batch_idx (P,), point_feats (P, F)) ->
-    (iou logits (R,), residual codes (R, 8), has_points (R,) bool).
+    forward(rois (R, 7), roi_batch (R,), xyz (P, 3), batch_idx (P,), point_feats (P, F), raw (P, raw_channels)
+    or None) -> (iou logits (R,), residual codes (R, code_size), has_points (R,) bool). With
+    ``raw_channels`` > 0 (the release) SIR2's input is [raw channels, point features, geometry / 10] and its
+    later blocks see [raw channels, geometry / 10] again; otherwise [point features, geometry / 10].
     """
 
-    def __init__(self, point_channels: int, cfg: GroupCorrectionConfig) -> None:
+    def __init__(self, point_channels: int, cfg: GroupCorrectionConfig, raw_channels: int = 0) -> None:
         super().__init__()
         self.cfg = cfg
-        self.sir = SIR(point_channels + GEOMETRY_CHANNELS, GEOMETRY_CHANNELS, cfg.sir)
+        self.raw_channels = raw_channels if cfg.raw_channels else 0
+        self.code_size = RELEASE_RESIDUAL_SIZE if cfg.residual_code == "release" else CODE_SIZE
+        self.sir = SIR(
+            self.raw_channels + point_channels + GEOMETRY_CHANNELS,
+            GEOMETRY_CHANNELS,
+            cfg.sir,
+            refeed_channels=self.raw_channels + GEOMETRY_CHANNELS,
+        )
         c = self.sir.out_channels
         hidden = list(cfg.mlp)
         last = hidden[-1] if hidden else c
@@ -170,14 +203,15 @@ class GroupCorrection(nn.Module):
             mlp([c, *hidden], norm="ln", act=act), nn.Dropout(cfg.dropout), nn.Linear(last, 1)
         )
         self.reg = nn.Sequential(
-            mlp([c, *hidden], norm="ln", act=act), nn.Dropout(cfg.dropout), nn.Linear(last, CODE_SIZE)
+            mlp([c, *hidden], norm="ln", act=act), nn.Dropout(cfg.dropout), nn.Linear(last, self.code_size)
         )
         reg_out = self.reg[-1]
         assert isinstance(reg_out, nn.Linear)
         nn.init.normal_(reg_out.weight, std=1e-3)
         with torch.no_grad():
             reg_out.bias.zero_()
-            reg_out.bias[7] = 1.0  # cos(dyaw) = 1: start at the RoI
+            if self.code_size == CODE_SIZE:
+                reg_out.bias[7] = 1.0  # cos(dyaw) = 1: start at the RoI
 
     def forward(
         self,
@@ -186,21 +220,42 @@ class GroupCorrection(nn.Module):
         xyz: torch.Tensor,
         batch_idx: torch.Tensor,
         point_feats: torch.Tensor,
+        raw: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        if self.raw_channels and (raw is None or raw.shape[1] != self.raw_channels):
+            got = None if raw is None else raw.shape[1]
+            raise ValueError(f"GroupCorrection: raw needs {self.raw_channels} channels, got {got}")
         r = rois.shape[0]
         rois = rois.detach()
         big = enlarge_boxes(rois, self.cfg.enlarge)
         pi, ri = points_in_rois(xyz, batch_idx, big, roi_batch, self.cfg.max_points_per_roi, self.training)
         has_points = torch.bincount(ri, minlength=r) > 0
         geo = roi_geometry(xyz[pi], rois[ri])
-        feats = torch.cat([point_feats.index_select(0, pi), geo / 10.0], dim=1)
+        refeed = geo / 10.0
+        if self.raw_channels:
+            assert raw is not None
+            refeed = torch.cat([raw.index_select(0, pi), refeed], dim=1)
+            feats = torch.cat([refeed[:, : self.raw_channels], point_feats.index_select(0, pi), geo / 10.0], 1)
+        else:
+            feats = torch.cat([point_feats.index_select(0, pi), refeed], dim=1)
         groups = Groups.from_ids(ri, r)
-        _, g = self.sir(feats, geo, ri, groups)
+        _, g = self.sir(feats, geo, ri, groups, refeed)
         return self.cls(g).squeeze(1), self.reg(g), has_points
 
-    @staticmethod
-    def decode(codes: torch.Tensor, rois: torch.Tensor) -> torch.Tensor:
+    def decode(self, codes: torch.Tensor, rois: torch.Tensor) -> torch.Tensor:
+        """Residual codes (R, code_size) on rois (R, 7) -> boxes (R, 7)."""
+        if self.cfg.residual_code == "release":
+            return decode_residual_release(codes, rois)
         return decode_residual(codes, rois)
+
+    def encode(self, gt: torch.Tensor, rois: torch.Tensor) -> torch.Tensor:
+        """Target boxes (R, 7) on rois (R, 7) -> residual codes (R, code_size). The release's code always
+        flips the target heading to within pi/2 of the RoI; the metric code only with ``flip_residual``."""
+        if self.cfg.residual_code == "release":
+            return encode_residual_release(gt, rois)
+        if self.cfg.flip_residual:
+            gt = torch.cat([gt[:, :6], flip_to_nearest(gt[:, 6], rois[:, 6])[:, None]], dim=1)
+        return encode_residual(gt, rois)
 
     def loss(
         self,
@@ -209,8 +264,11 @@ class GroupCorrection(nn.Module):
         rois: torch.Tensor,
         roi_class: torch.Tensor,
         targets: RoiTargets,
+        has_points: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
-        """logits / codes / rois / roi_class of the sampled RoIs (R',)."""
+        """logits / codes / rois / roi_class of the sampled RoIs (R',). With ``drop_empty_rois`` and
+        ``has_points`` (R',) the RoIs without points are left out of both losses (the release; the score loss
+        keeps its normaliser, the number of sampled RoIs)."""
         cfg = self.cfg
         if cfg.soft_label == "paper":
             q = paper_iou_label(targets.iou)
@@ -219,17 +277,18 @@ class GroupCorrection(nn.Module):
             neg = torch.tensor(cfg.release_neg_iou, dtype=rois.dtype, device=rois.device)[roi_class]
             q = release_iou_label(targets.iou, pos, neg)
         n = max(int(logits.shape[0]), 1)
-        iou_loss = soft_bce_excess_sum(logits, q.detach()) / n
-        p = targets.positive
+        keep = torch.ones_like(targets.positive)
+        if cfg.drop_empty_rois and has_points is not None:
+            keep = has_points
+        iou_loss = soft_bce_excess_sum(logits[keep], q[keep].detach()) / n
+        p = targets.positive & keep
         num_pos = p.sum().clamp(min=1).to(codes.dtype)
         gt, r = targets.gt[p], rois[p].detach()
-        if cfg.flip_residual:
-            gt = torch.cat([gt[:, :6], flip_to_nearest(gt[:, 6], r[:, 6])[:, None]], dim=1)
-        res = l1_sum(codes[p], encode_residual(gt, r)) / num_pos
+        res = l1_sum(codes[p], self.encode(gt, r)) / num_pos
         out = {"loss_iou": cfg.iou_weight * iou_loss, "loss_res": cfg.reg_weight * res}
         if cfg.corner_weight > 0:
             classes = torch.tensor(cfg.corner_classes, dtype=roi_class.dtype, device=roi_class.device)
             sel = torch.isin(roi_class[p], classes)
-            corner = flip_min_corner_loss(decode_residual(codes[p][sel], r[sel]), gt[sel]).sum()
+            corner = flip_min_corner_loss(self.decode(codes[p][sel], r[sel]), gt[sel]).sum()
             out["loss_corner"] = cfg.corner_weight * corner / num_pos
         return out

@@ -1,15 +1,24 @@
-"""Stage-1 sparse prediction head (paper Sec. 3.3, "Sparse Prediction"): one box per group.
+"""Stage-1 sparse prediction head (paper Sec. 3.3, "Sparse Prediction"): one box per group and class.
 
-A shared MLP (LayerNorm, ReLU or GELU) then, per class, a score logit and an 8-d box code relative to the
-group centre (see :mod:`fsd.models.box_coding`); a group uses the outputs of its own class. A group is
-positive when its centre lies inside a GT box of its class and sample; its regression target is that box.
-Losses: focal on the score (normalised by the number of positives), L1 on centre offset, log size and (sin,
-cos) of yaw over the positives (``yaw_loss="flip_min"``: to the nearer of yaw and yaw + pi). With
-``direction_weight > 0`` a per-class direction logit learns whether the decoded heading points backwards (BCE
-over the positives) and flips it at decode time.
+A shared MLP (LayerNorm, ReLU or GELU) then, per class, one MLP per attribute (``class_hidden`` hidden layers,
+the release's 2 x 128): a score logit, centre offset (3), log size (3) and (sin, cos) of yaw (2) relative to
+the group centre (see :mod:`fsd.models.box_coding`), optionally a direction logit. With
+``score_all_classes`` (the release) every class head scores and regresses every group
+(:meth:`SparseHead.forward_all`, flattened to one row per (group, class) by :func:`all_class_rows`);
+otherwise a group uses the outputs of the class it was grouped under (:meth:`SparseHead.forward`).
+
+A row (group, class k) is positive when the group centre lies inside a GT box of class k and its sample; its
+regression target is that box. Losses: focal on the score, normalised by the number of groups (``cls_norm:
+clusters``, the release, whose regression terms are then normalised per class by that class's positives) or
+by the positives; L1 (or smooth L1) on centre offset, log size and (sin, cos) of yaw over the positives
+(``yaw_loss="flip_min"``: to the nearer of yaw and yaw + pi). With ``direction_weight > 0`` a per-class
+direction logit learns whether the decoded heading points backwards (BCE over the positives) and flips it at
+decode time.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
@@ -17,7 +26,7 @@ from torch import nn
 
 from fsd.models.box_coding import CODE_SIZE, decode_group, encode_group, flip_min_l1, wrap_angle
 from fsd.models.config import HeadConfig
-from fsd.models.losses import l1_sum, sigmoid_focal_loss
+from fsd.models.losses import l1_sum, sigmoid_focal_loss, smooth_l1_sum
 from fsd.models.segmentation import mlp
 from fsd.ops.points_in_boxes import points_in_boxes_mask
 
@@ -28,11 +37,12 @@ def assign_groups_to_gt(
     group_batch: torch.Tensor,
     gt_boxes: list[torch.Tensor],
     gt_labels: list[torch.Tensor],
+    rule: str = "nearest",
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """For each group (centre (M, 3)), the GT box of its class and sample containing its centre.
 
-    Returns (positive (M,) bool, target boxes (M, 7), zero where negative). Among several containing boxes the
-    one with the nearest centre wins.
+    Returns (positive (M,) bool, target boxes (M, 7), zero where negative). Among several containing boxes
+    ``rule`` picks: "nearest" centre, or "first" in GT order (the release's points_in_boxes).
     """
     m = centres.shape[0]
     pos = torch.zeros(m, dtype=torch.bool, device=centres.device)
@@ -46,18 +56,89 @@ def assign_groups_to_gt(
         boxes = boxes[:, :7].to(centres.dtype)
         inside = points_in_boxes_mask(centres[sel], boxes)
         inside &= group_class[sel][:, None] == lab[None, :]
-        dist = torch.cdist(centres[sel], boxes[:, :3])
-        dist = torch.where(inside, dist, torch.full_like(dist, float("inf")))
-        best = dist.argmin(dim=1)
+        if rule == "first":
+            best = inside.to(torch.uint8).argmax(dim=1)  # argmax returns the first maximal index
+        else:
+            dist = torch.cdist(centres[sel], boxes[:, :3])
+            dist = torch.where(inside, dist, torch.full_like(dist, float("inf")))
+            best = dist.argmin(dim=1)
         ok = inside.any(dim=1)
         pos[sel[ok]] = True
         target[sel[ok]] = boxes[best[ok]]
     return pos, target
 
 
+@dataclass
+class ClassRows:
+    """Stage-1 outputs flattened to one row per (group, class) (the release's every-class scoring).
+
+    logits (R,), codes (R, 8), direction (R,) or None, centre (R, 3), label (R,) class index, batch (R,)
+    sample, group (R,) index of the group; R = groups x classes, group-major."""
+
+    logits: torch.Tensor
+    codes: torch.Tensor
+    direction: torch.Tensor | None
+    centre: torch.Tensor
+    label: torch.Tensor
+    batch: torch.Tensor
+    group: torch.Tensor
+
+
+def all_class_rows(
+    logits: torch.Tensor,
+    codes: torch.Tensor,
+    direction: torch.Tensor | None,
+    centres: torch.Tensor,
+    group_batch: torch.Tensor,
+) -> ClassRows:
+    """(M, K) logits, (M, K, 8) codes, (M, K) direction logits or None of :meth:`SparseHead.forward_all`
+    with the groups' centres (M, 3) and samples (M,) -> one row per (group, class)."""
+    m, k = logits.shape
+    group = torch.arange(m, device=logits.device).repeat_interleave(k)
+    label = torch.arange(k, device=logits.device).repeat(m)
+    return ClassRows(
+        logits.reshape(m * k),
+        codes.reshape(m * k, CODE_SIZE),
+        direction.reshape(m * k) if direction is not None else None,
+        centres.index_select(0, group),
+        label,
+        group_batch.index_select(0, group),
+        group,
+    )
+
+
+def _attr_mlp(c_in: int, hidden: tuple[int, ...], c_out: int, act: str) -> nn.Sequential:
+    """hidden Linear -> LayerNorm -> act layers, then a plain Linear to ``c_out`` (the release's build_mlp
+    with is_head)."""
+    layers: list[nn.Module] = [mlp([c_in, *hidden], norm="ln", act=act)] if hidden else []
+    layers.append(nn.Linear(hidden[-1] if hidden else c_in, c_out))
+    return nn.Sequential(*layers)
+
+
+class ClassHead(nn.Module):
+    """One class's outputs from shared features (M, C): score logit (M,), code (M, 8), direction (M,) or
+    None; one MLP per attribute."""
+
+    def __init__(self, c_in: int, hidden: tuple[int, ...], act: str, direction: bool) -> None:
+        super().__init__()
+        self.score = _attr_mlp(c_in, hidden, 1, act)
+        self.center = _attr_mlp(c_in, hidden, 3, act)
+        self.size = _attr_mlp(c_in, hidden, 3, act)
+        self.rot = _attr_mlp(c_in, hidden, 2, act)
+        self.direction = _attr_mlp(c_in, hidden, 1, act) if direction else None
+        nn.init.constant_(self.score[-1].bias, -2.19)  # focal-loss prior (RetinaNet)
+        for reg in (self.center, self.size, self.rot):
+            nn.init.normal_(reg[-1].weight, std=1e-3)
+            nn.init.zeros_(reg[-1].bias)
+
+    def forward(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        code = torch.cat([self.center(h), self.size(h), self.rot(h)], dim=1)
+        direction = self.direction(h).squeeze(1) if self.direction is not None else None
+        return self.score(h).squeeze(1), code, direction
+
+
 class SparseHead(nn.Module):
-    """(M, in_channels) group features -> score logits (M,), box codes (M, 8) and direction logits (M,) or
-    None of each group's class."""
+    """(M, in_channels) group features -> per class score logits, box codes and direction logits."""
 
     def __init__(self, in_channels: int, num_classes: int, cfg: HeadConfig) -> None:
         super().__init__()
@@ -65,22 +146,40 @@ class SparseHead(nn.Module):
         self.num_classes = num_classes
         self.shared = mlp([in_channels, *cfg.shared], norm="ln", act=cfg.activation)
         c = cfg.shared[-1] if cfg.shared else in_channels
-        self.cls = nn.Linear(c, num_classes)
-        self.reg = nn.Linear(c, num_classes * CODE_SIZE)
-        nn.init.constant_(self.cls.bias, -2.19)
-        nn.init.normal_(self.reg.weight, std=1e-3)
-        nn.init.zeros_(self.reg.bias)
-        self.direction = nn.Linear(c, num_classes) if cfg.direction_weight > 0 else None
+        self.classes = nn.ModuleList(
+            ClassHead(c, cfg.class_hidden, cfg.activation, cfg.direction_weight > 0) for _ in range(num_classes)
+        )
+        self.has_direction = cfg.direction_weight > 0
 
     def forward(
         self, feats: torch.Tensor, group_class: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """Outputs of each group's own class: logits (M,), codes (M, 8), direction (M,) or None. Each class
+        head runs only on its own groups."""
         h = self.shared(feats)
         m = feats.shape[0]
-        rows = torch.arange(m, device=feats.device)
-        logits = self.cls(h)[rows, group_class]
-        codes = self.reg(h).view(m, self.num_classes, CODE_SIZE)[rows, group_class]
-        direction = self.direction(h)[rows, group_class] if self.direction is not None else None
+        logits = h.new_zeros(m)
+        codes = h.new_zeros(m, CODE_SIZE)
+        direction = h.new_zeros(m) if self.has_direction else None
+        for k, head in enumerate(self.classes):
+            rows = (group_class == k).nonzero().squeeze(1)
+            if rows.numel() == 0:
+                continue
+            lk, ck, dk = head(h.index_select(0, rows))
+            logits = logits.index_put((rows,), lk)
+            codes = codes.index_put((rows,), ck)
+            if direction is not None and dk is not None:
+                direction = direction.index_put((rows,), dk)
+        return logits, codes, direction
+
+    def forward_all(self, feats: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """Every class head on every group: logits (M, K), codes (M, K, 8), direction (M, K) or None."""
+        h = self.shared(feats)
+        outs = [head(h) for head in self.classes]
+        logits = torch.stack([o[0] for o in outs], dim=1)
+        codes = torch.stack([o[1] for o in outs], dim=1)
+        dirs = [o[2] for o in outs]
+        direction = torch.stack(dirs, dim=1) if self.has_direction and dirs[0] is not None else None  # type: ignore[misc]
         return logits, codes, direction
 
     @staticmethod
@@ -102,28 +201,47 @@ class SparseHead(nn.Module):
         pos: torch.Tensor,
         target: torch.Tensor,
         direction: torch.Tensor | None = None,
+        labels: torch.Tensor | None = None,
+        num_groups: int | None = None,
     ) -> dict[str, torch.Tensor]:
-        """centres (M, 3) group centres; pos / target from :func:`assign_groups_to_gt`; direction (M,) logits
-        when the head has them."""
+        """Rows (R,) of (group, class): logits, codes (R, 8), centres (R, 3); pos / target from
+        :func:`assign_groups_to_gt` with the rows' classes ``labels`` (R,); direction (R,) logits when the
+        head has them. ``num_groups``: the focal normaliser of ``cls_norm: clusters`` (default R)."""
         cfg = self.cfg
         num_pos = pos.sum().clamp(min=1).to(logits.dtype)
-        cls = sigmoid_focal_loss(logits, pos.to(logits.dtype), cfg.focal_gamma, cfg.focal_alpha) / num_pos
+        focal = sigmoid_focal_loss(logits, pos.to(logits.dtype), cfg.focal_gamma, cfg.focal_alpha)
+        if cfg.cls_norm == "clusters":
+            cls = focal / max(int(num_groups if num_groups is not None else logits.shape[0]), 1)
+            # the release's regression: per class, summed over the positives of that class / their count
+            lab = labels[pos] if labels is not None else torch.zeros_like(pos.nonzero().squeeze(1))
+            count = torch.bincount(lab, minlength=self.num_classes).clamp(min=1).to(logits.dtype)
+            w = (1.0 / count)[lab][:, None]
+        else:
+            cls = focal / num_pos
+            w = (1.0 / num_pos).expand(int(pos.sum()), 1)
         tcode = encode_group(target[pos], centres[pos])
         pcode = codes[pos]
+        reg = self._reg_loss
         if cfg.yaw_loss == "flip_min":
-            rot = flip_min_l1(pcode[:, 6:8], target[pos, 6]).sum()
+            rot = (flip_min_l1(pcode[:, 6:8], target[pos, 6])[:, None] * w).sum()
         else:
-            rot = l1_sum(pcode[:, 6:8], tcode[:, 6:8])
+            rot = reg(pcode[:, 6:8], tcode[:, 6:8], w)
         out = {
             "loss_cls": cfg.cls_weight * cls,
-            "loss_center": cfg.center_weight * l1_sum(pcode[:, :3], tcode[:, :3]) / num_pos,
-            "loss_size": cfg.size_weight * l1_sum(pcode[:, 3:6], tcode[:, 3:6]) / num_pos,
-            "loss_rot": cfg.rot_weight * rot / num_pos,
+            "loss_center": cfg.center_weight * reg(pcode[:, :3], tcode[:, :3], w),
+            "loss_size": cfg.size_weight * reg(pcode[:, 3:6], tcode[:, 3:6], w),
+            "loss_rot": cfg.rot_weight * rot,
         }
         if direction is not None:
             # Target: the regressed heading points away from the GT heading (a flip fixes it).
             regressed = torch.atan2(pcode[:, 6], pcode[:, 7]).detach()
             backwards = (wrap_angle(regressed - target[pos, 6]).abs() > torch.pi / 2).to(logits.dtype)
-            bce = F.binary_cross_entropy_with_logits(direction[pos], backwards, reduction="sum")
-            out["loss_dir"] = cfg.direction_weight * bce / num_pos
+            bce = F.binary_cross_entropy_with_logits(direction[pos], backwards, reduction="none")
+            out["loss_dir"] = cfg.direction_weight * (bce * w[:, 0]).sum()
         return out
+
+    def _reg_loss(self, pred: torch.Tensor, target: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        """Sum of the configured regression loss, each row weighted by ``w`` (P, 1)."""
+        if self.cfg.reg_loss == "smooth_l1":
+            return smooth_l1_sum(pred, target, self.cfg.smooth_l1_beta, w.expand_as(pred))
+        return l1_sum(pred, target, w.expand_as(pred))

@@ -66,3 +66,14 @@ def paper_iou_label(iou: torch.Tensor) -> torch.Tensor:
 def release_iou_label(iou: torch.Tensor, pos: torch.Tensor, neg: torch.Tensor) -> torch.Tensor:
     """The release's soft label clip((IoU - neg) / (pos - neg), 0, 1); pos/neg per element (N,)."""
     return ((iou - neg) / (pos - neg)).clamp(0.0, 1.0)
+
+
+def smooth_l1_sum(
+    pred: torch.Tensor, target: torch.Tensor, beta: float, weights: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Sum of the smooth L1 (Huber / beta) loss: 0.5 d^2 / beta where |d| < beta, else |d| - 0.5 beta."""
+    d = (pred - target).abs()
+    loss = torch.where(d < beta, 0.5 * d * d / beta, d - 0.5 * beta) if beta > 0 else d
+    if weights is not None:
+        loss = loss * weights
+    return loss.sum()

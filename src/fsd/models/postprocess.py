@@ -66,3 +66,26 @@ def to_detections(
             )
         )
     return out
+
+
+def refined_nms(
+    boxes: torch.Tensor,
+    final_scores: torch.Tensor,
+    stage1_scores: torch.Tensor,
+    labels: torch.Tensor,
+    batch_idx: torch.Tensor,
+    iou_threshold: float,
+    rank: str,
+    score_threshold: float,
+    max_per_sample: int,
+) -> torch.Tensor:
+    """The release's second class-wise rotated NMS, on the boxes refined by group correction.
+
+    boxes (R, 7) refined, final_scores / stage1_scores / labels / batch_idx (R,). ``rank`` "stage1" (the
+    release's rcnn test_cfg: NMS ranked on the proposals' stage-1 score, kept where that score is
+    >= ``score_threshold``) or "final" (ranked on ``final_scores``, the same threshold on them). Returns the
+    kept indices (K,), grouped by sample, in NMS order; the caller reports ``final_scores[kept]``.
+    """
+    ranking = stage1_scores if rank == "stage1" else final_scores
+    # select_boxes keeps scores strictly above its threshold; the release keeps >= (a tie is immaterial).
+    return select_boxes(boxes, ranking, labels, batch_idx, iou_threshold, score_threshold, max_per_sample)

@@ -1,6 +1,7 @@
 """Point segmentation and centre voting (paper Sec. 3.2, "Classification and Voting").
 
-Segmentation: K sigmoid logits per point (background = all zero), focal loss. Voting: 3 offsets per class; the
+Segmentation: K sigmoid logits per point (background = all zero), focal loss averaged over all N x K logits
+(``seg_norm: elements``, the release) or summed and divided by the foreground count (``foreground``). Voting: 3 offsets per class; the
 target is GT gravity centre minus point, encoded sign(d)*sqrt(|d|) (decode p*|p|); L1 only on foreground
 points and only on the channel of their class.
 """
@@ -112,9 +113,12 @@ class SegVoteHead(nn.Module):
         targets = torch.zeros_like(logits)
         targets[fg, labels[fg]] = 1.0
         weights = (labels != IGNORE).to(logits.dtype)[:, None]
-        seg = (
-            sigmoid_focal_loss(logits, targets, self.cfg.focal_gamma, self.cfg.focal_alpha, weights) / num_fg
-        )
+        focal = sigmoid_focal_loss(logits, targets, self.cfg.focal_gamma, self.cfg.focal_alpha, weights)
+        if self.cfg.seg_norm == "elements":
+            # the release (mmdet FocalLoss, reduction mean): the mean over all N x K logits
+            seg = focal / max(logits.numel(), 1)
+        else:
+            seg = focal / num_fg
         fg_idx = fg.nonzero().flatten()
         cls = labels[fg_idx]
         chan = 3 * cls[:, None] + torch.arange(3, device=logits.device)[None]

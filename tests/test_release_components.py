@@ -1,0 +1,339 @@
+"""The release's components (issue #17) against formula-level references: per-class heads scoring every
+group, both focal normalisations, the release's residual code, the second NMS, SIR's raw-channel re-feed, the
+U-Net's layers and padding, group-correction training filters, presets that build without data."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from fsd.models.box_coding import decode_residual_release, encode_residual_release, wrap_angle
+from fsd.models.config import GroupCorrectionConfig, HeadConfig, SegVoteConfig, SIRConfig, UNetConfig
+from fsd.models.group_correction import GroupCorrection, RoiTargets, training_rois
+from fsd.models.heads import SparseHead, all_class_rows, assign_groups_to_gt
+from fsd.models.postprocess import refined_nms
+from fsd.models.segmentation import SegVoteHead
+from fsd.models.sir import SIR
+from fsd.ops.scatter import Groups
+
+
+def np_focal(logits: np.ndarray, targets: np.ndarray, gamma: float, alpha: float) -> np.ndarray:
+    p = 1 / (1 + np.exp(-logits))
+    ce = -(targets * np.log(p) + (1 - targets) * np.log(1 - p))
+    p_t = p * targets + (1 - p) * (1 - targets)
+    a_t = alpha * targets + (1 - alpha) * (1 - targets)
+    return a_t * (1 - p_t) ** gamma * ce
+
+
+# ------------------------------------------------------------------ 1. stage-1 head
+def test_every_class_head_scores_and_regresses_every_group() -> None:
+    torch.manual_seed(0)
+    k, m = 3, 7
+    head = SparseHead(10, k, HeadConfig(shared=(16,), class_hidden=(8, 8))).eval()
+    feats = torch.randn(m, 10)
+    logits, codes, direction = head.forward_all(feats)
+    assert logits.shape == (m, k) and codes.shape == (m, k, 8) and direction is None
+    # dense loop reference: group j, class c = class c's own attribute MLPs on the shared features of j
+    for j in range(m):
+        h = head.shared(feats[j : j + 1])
+        for c in range(k):
+            ch = head.classes[c]
+            torch.testing.assert_close(logits[j, c], ch.score(h)[0, 0])
+            ref = torch.cat([ch.center(h), ch.size(h), ch.rot(h)], dim=1)[0]
+            torch.testing.assert_close(codes[j, c], ref)
+    # the own-class path gives the same numbers as picking the group's class from the every-class outputs
+    group_class = torch.tensor([0, 2, 1, 1, 0, 2, 2])
+    own_logits, own_codes, _ = head(feats, group_class)
+    rows = torch.arange(m)
+    torch.testing.assert_close(own_logits, logits[rows, group_class])
+    torch.testing.assert_close(own_codes, codes[rows, group_class])
+    # every class's hidden layers: 2 x (Linear 8 -> LayerNorm -> ReLU) per attribute, then the output layer
+    score = head.classes[0].score
+    assert [type(x).__name__ for x in score[0]] == ["Linear", "LayerNorm", "ReLU", "Linear", "LayerNorm", "ReLU"]
+    assert score[-1].out_features == 1 and head.classes[0].rot[-1].out_features == 2
+
+
+def test_all_class_rows_assign_each_class_its_own_positives() -> None:
+    # two groups, two classes: group 0 sits in a class-0 box, group 1 in a class-1 box
+    centres = torch.tensor([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0]])
+    gt = torch.tensor([[0.0, 0, 0, 4, 2, 2, 0], [10.0, 0, 0, 1, 1, 2, 0]])
+    logits = torch.zeros(2, 2)
+    rows = all_class_rows(logits, torch.zeros(2, 2, 8), None, centres, torch.zeros(2, dtype=torch.long))
+    assert rows.label.tolist() == [0, 1, 0, 1] and rows.group.tolist() == [0, 0, 1, 1]
+    pos, target = assign_groups_to_gt(rows.centre, rows.label, rows.batch, [gt], [torch.tensor([0, 1])], "first")
+    assert pos.tolist() == [True, False, False, True]
+    torch.testing.assert_close(target[3], gt[1])
+
+
+def test_assignment_first_box_or_nearest_centre() -> None:
+    centre = torch.tensor([[0.9, 0.0, 0.0]])
+    gt = torch.tensor([[0.0, 0, 0, 4, 2, 2, 0], [1.0, 0, 0, 4, 2, 2, 0]])
+    lab = [torch.tensor([0, 0])]
+    _, first = assign_groups_to_gt(centre, torch.tensor([0]), torch.tensor([0]), [gt], lab, "first")
+    _, near = assign_groups_to_gt(centre, torch.tensor([0]), torch.tensor([0]), [gt], lab, "nearest")
+    torch.testing.assert_close(first[0], gt[0])
+    torch.testing.assert_close(near[0], gt[1])
+
+
+@pytest.mark.parametrize("cls_norm", ["clusters", "positives"])
+def test_stage1_focal_and_regression_normalisations(cls_norm: str) -> None:
+    torch.manual_seed(1)
+    k, m = 2, 5
+    cfg = HeadConfig(shared=(8,), class_hidden=(), cls_norm=cls_norm, focal_gamma=2.0, focal_alpha=0.25)  # type: ignore[arg-type]
+    head = SparseHead(6, k, cfg)
+    rows = all_class_rows(*head.forward_all(torch.randn(m, 6)), torch.randn(m, 3), torch.zeros(m, dtype=torch.long))
+    pos = torch.tensor([1, 0, 0, 1, 0, 1, 0, 0, 1, 0], dtype=torch.bool)  # class 0: 1 positive, class 1: 3
+    target = torch.cat([rows.centre + 0.3, torch.full((2 * m, 3), 2.0), torch.full((2 * m, 1), 0.4)], dim=1)
+    loss = head.loss(rows.logits, rows.codes, rows.centre, pos, target, None, rows.label, num_groups=m)
+    lg = rows.logits.detach().numpy().astype(np.float64)
+    focal = np_focal(lg, pos.numpy().astype(np.float64), 2.0, 0.25).sum()
+    want_cls = focal / m if cls_norm == "clusters" else focal / 4
+    np.testing.assert_allclose(float(loss["loss_cls"].detach()), cfg.cls_weight * want_cls, rtol=1e-5)
+    # centre: L1 per positive; the release normalises each class by its own positives, else by all
+    d = (rows.codes[pos, :3] - (target[pos, :3] - rows.centre[pos])).abs().sum(1).detach().numpy()
+    lab = rows.label[pos].numpy()
+    if cls_norm == "clusters":
+        want = sum(d[lab == c].sum() / max((lab == c).sum(), 1) for c in range(k))
+    else:
+        want = d.sum() / 4
+    np.testing.assert_allclose(float(loss["loss_center"].detach()), cfg.center_weight * want, rtol=1e-5)
+
+
+def test_smooth_l1_regression_matches_formula() -> None:
+    head = SparseHead(4, 1, HeadConfig(shared=(), class_hidden=(), reg_loss="smooth_l1", smooth_l1_beta=0.1))
+    codes = torch.zeros(2, 8)
+    centres = torch.zeros(2, 3)
+    target = torch.tensor([[0.05, 0.5, 0.0, 1.0, 1.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0]])
+    pos = torch.tensor([True, False])
+    loss = head.loss(torch.zeros(2), codes, centres, pos, target, None, torch.zeros(2, dtype=torch.long), 2)
+    # |d| = 0.05 < beta: 0.5 d^2 / beta; |d| = 0.5: |d| - beta / 2
+    want = 0.5 * 0.05**2 / 0.1 + (0.5 - 0.05)
+    np.testing.assert_allclose(float(loss["loss_center"].detach()), 0.5 * want, rtol=1e-6)
+
+
+# ------------------------------------------------------------------ 2. segmentation focal normalisation
+@pytest.mark.parametrize("seg_norm", ["elements", "foreground"])
+def test_segmentation_focal_normalisation(seg_norm: str) -> None:
+    torch.manual_seed(2)
+    n, k = 50, 3
+    head = SegVoteHead(8, k, SegVoteConfig(hidden=(8,), seg_norm=seg_norm))  # type: ignore[arg-type]
+    logits, votes = head(torch.randn(n, 8))
+    labels = torch.full((n,), -1, dtype=torch.long)
+    labels[:5] = torch.tensor([0, 1, 2, 0, 1])
+    loss = head.loss(logits, votes, labels, torch.zeros(n, 3))
+    t = np.zeros((n, k))
+    t[np.arange(5), labels[:5].numpy()] = 1
+    focal = np_focal(logits.detach().numpy().astype(np.float64), t, 3.0, 0.8).sum()
+    want = focal / (n * k) if seg_norm == "elements" else focal / 5
+    np.testing.assert_allclose(float(loss["loss_seg"]), want, rtol=1e-5)
+
+
+# ------------------------------------------------------------------ 3. residual code
+def _boxes(n: int, g: torch.Generator) -> torch.Tensor:
+    xyz = torch.randn(n, 3, generator=g, dtype=torch.float64) * 5
+    lwh = torch.rand(n, 3, generator=g, dtype=torch.float64) * 4 + 0.5
+    yaw = (torch.rand(n, 1, generator=g, dtype=torch.float64) * 2 - 1) * math.pi
+    return torch.cat([xyz, lwh, yaw], 1)
+
+
+def test_release_residual_code_formula_flip_and_round_trip() -> None:
+    g = torch.Generator().manual_seed(3)
+    rois = _boxes(200, g)
+    gt = rois.clone()
+    gt[:, :3] += torch.randn(200, 3, generator=g, dtype=torch.float64)
+    gt[:, 3:6] *= torch.rand(200, 3, generator=g, dtype=torch.float64) + 0.5
+    gt[:, 6] = wrap_angle(gt[:, 6] + (torch.rand(200, generator=g, dtype=torch.float64) * 2 - 1) * math.pi)
+    code = encode_residual_release(gt, rois)
+    assert code.shape == (200, 7)
+    # formula: offsets in the RoI frame over the BEV diagonal (x, y) and height (z)
+    for i in range(0, 200, 17):
+        r, b = rois[i].numpy(), gt[i].numpy()
+        c, s = math.cos(-r[6]), math.sin(-r[6])
+        d = b[:3] - r[:3]
+        local = np.array([c * d[0] - s * d[1], s * d[0] + c * d[1], d[2]])
+        diag = math.hypot(r[3], r[4])
+        np.testing.assert_allclose(code[i, :3].numpy(), [local[0] / diag, local[1] / diag, local[2] / r[5]])
+        np.testing.assert_allclose(code[i, 3:6].numpy(), np.log(b[3:6] / r[3:6]))
+        # the heading, flipped by pi when that is nearer the RoI, then relative to it: within pi/2
+        dyaw = (b[6] - r[6] + math.pi) % (2 * math.pi) - math.pi
+        if abs(dyaw) > math.pi / 2:
+            dyaw = (dyaw + 2 * math.pi) % (2 * math.pi) - math.pi
+        np.testing.assert_allclose(float(code[i, 6]), dyaw, atol=1e-9)
+    assert code[:, 6].abs().max() <= math.pi / 2 + 1e-9
+    assert (wrap_angle(gt[:, 6] - rois[:, 6]).abs() > math.pi / 2).any()  # some GT headings needed the flip
+    back = decode_residual_release(code, rois)
+    torch.testing.assert_close(back[:, :6], gt[:, :6])
+    # the decoded heading is the GT's or its flip: the same box up to front/back
+    assert torch.allclose(torch.sin(2 * back[:, 6]), torch.sin(2 * gt[:, 6]), atol=1e-9)
+    assert (wrap_angle(back[:, 6] - rois[:, 6]).abs() <= math.pi / 2 + 1e-9).all()
+
+
+def test_group_correction_uses_the_configured_code_and_drops_empty_rois() -> None:
+    torch.manual_seed(4)
+    cfg = GroupCorrectionConfig(
+        sir=SIRConfig(num_blocks=2, hidden=8), mlp=(8,), dropout=0.0, assign_iou=(0.45,),
+        release_pos_iou=(0.8,), release_neg_iou=(0.2,), corner_weight=0.0,
+    )  # fmt: skip
+    gc = GroupCorrection(4, cfg)
+    assert gc.code_size == 7 and gc.reg[-1].out_features == 7
+    rois = torch.tensor([[0.0, 0, 0, 4, 2, 1.5, 0.2], [20.0, 0, 0, 4, 2, 1.5, 0.0]])
+    gt = rois + torch.tensor([0.3, 0.1, 0.0, 0.2, 0.0, 0.0, 0.1])
+    targets = RoiTargets(torch.arange(2), torch.tensor([0.7, 0.7]), gt, torch.tensor([True, True]))
+    codes = torch.zeros(2, 7, requires_grad=True)
+    logits = torch.zeros(2, requires_grad=True)
+    has_points = torch.tensor([True, False])
+    loss = gc.loss(logits, codes, rois, torch.zeros(2, dtype=torch.long), targets, has_points)
+    # only RoI 0 counts: residual L1 of its code, over 1 positive
+    want = encode_residual_release(gt[:1].double(), rois[:1].double()).abs().sum()
+    np.testing.assert_allclose(float(loss["loss_res"].detach()), cfg.reg_weight * float(want), rtol=1e-5)
+    loss["loss_res"].backward()
+    assert codes.grad is not None and codes.grad[1].abs().sum() == 0
+
+
+def test_training_rois_filter_by_score_and_count() -> None:
+    scores = torch.tensor([0.05, 0.9, 0.2, 0.5, 0.3, 0.8, 0.01])
+    batch = torch.tensor([0, 0, 0, 0, 1, 1, 1])
+    idx = training_rois(scores, batch, 0.1, 2)
+    assert sorted(idx.tolist()) == [1, 3, 4, 5]
+    assert training_rois(scores, batch, None, None).tolist() == list(range(7))
+
+
+# ------------------------------------------------------------------ 4. second NMS on refined boxes
+def test_refined_nms_removes_duplicates_ranked_on_the_stage1_score() -> None:
+    box = torch.tensor([0.0, 0, 0, 4, 2, 1.5, 0])
+    boxes = torch.stack([box, box + torch.tensor([0.1, 0, 0, 0, 0, 0, 0]), box + 10.0, box])
+    final = torch.tensor([0.9, 0.3, 0.5, 0.8])
+    stage1 = torch.tensor([0.2, 0.7, 0.6, 0.05])
+    labels = torch.tensor([0, 0, 0, 1])
+    batch = torch.zeros(4, dtype=torch.long)
+    keep = refined_nms(boxes, final, stage1, labels, batch, 0.25, "stage1", 0.1, 500)
+    # boxes 0 and 1 overlap: the higher stage-1 score (box 1) wins; box 3 (another class) falls below 0.1
+    assert sorted(keep.tolist()) == [1, 2]
+    keep = refined_nms(boxes, final, stage1, labels, batch, 0.25, "final", 0.1, 500)
+    assert sorted(keep.tolist()) == [0, 2, 3]
+
+
+# ------------------------------------------------------------------ 5. SIR inputs
+def test_sir_blocks_see_the_raw_channels() -> None:
+    torch.manual_seed(5)
+    s, m, raw_c, c = 30, 4, 5, 12
+    cfg = SIRConfig(num_blocks=3, hidden=8)
+    sir = SIR(c, 3, cfg, refeed_channels=raw_c)
+    feats = torch.randn(s, c)
+    raw = feats[:, :raw_c]
+    rel = torch.randn(s, 3)
+    ids = torch.randint(0, m, (s,))
+    ids[:m] = torch.arange(m)
+    groups = Groups.from_ids(ids, m)
+    out, pooled = sir(feats, rel, ids, groups, raw)
+    # dense reference: block 0 on the fields, blocks 1.. on [raw, previous point features], every input
+    # multiplied by the relative MLP (no concatenation of rel)
+    x = feats
+    ref_pooled = []
+    for i, block in enumerate(sir.blocks):
+        if i > 0:
+            x = torch.cat([raw, x], 1)
+        assert block.lin1[0].in_features == x.shape[1]
+        f1 = block.lin1(x * block.rel_mlp(rel / 10))
+        g1 = torch.stack([f1[ids == j].max(0).values for j in range(m)])
+        f2 = block.lin2(torch.cat([f1, g1[ids]], 1))
+        g2 = torch.stack([f2[ids == j].max(0).values for j in range(m)])
+        ref_pooled.append(torch.cat([g1, g2], 1))
+        x = f2
+    torch.testing.assert_close(out, x)
+    torch.testing.assert_close(pooled, torch.cat(ref_pooled, 1))
+    # the row-blocked inference path gives the same values
+    with torch.no_grad():
+        out_eval, _ = sir(feats, rel, ids, groups, raw)
+    torch.testing.assert_close(out_eval, out)
+    # the relative MLP: 3 -> 16 -> 32 -> C, bias-free Linear -> LayerNorm -> GELU on every layer
+    mlp = sir.blocks[0].rel_mlp
+    assert [type(x).__name__ for x in mlp] == ["Linear", "LayerNorm", "GELU"] * 3
+    assert [x.out_features for x in mlp if isinstance(x, torch.nn.Linear)] == [16, 32, c]
+    assert all(x.bias is None for x in mlp if isinstance(x, torch.nn.Linear))
+    with pytest.raises(ValueError, match="refeed"):
+        sir(feats, rel, ids, groups, None)
+
+
+def test_group_correction_feeds_raw_channels_and_geometry_to_every_block() -> None:
+    cfg = GroupCorrectionConfig(sir=SIRConfig(num_blocks=3, hidden=8), mlp=(8,), assign_iou=(0.45,),
+                                release_pos_iou=(0.8,), release_neg_iou=(0.2,))  # fmt: skip
+    gc = GroupCorrection(20, cfg, raw_channels=5)
+    # block 0: [raw 5, point features 20, geometry 13 / 10]; later blocks: [raw 5, geometry 13, hidden 8]
+    assert [b.lin1[0].in_features for b in gc.sir.blocks] == [38, 26, 26]
+    rois = torch.tensor([[0.0, 0, 0, 4, 2, 1.5, 0.2]])
+    xyz = torch.rand(50, 3) * 2 - 1
+    logits, codes, has = gc(rois, torch.zeros(1, dtype=torch.long), xyz, torch.zeros(50, dtype=torch.long),
+                            torch.randn(50, 20), torch.randn(50, 5))  # fmt: skip
+    assert logits.shape == (1,) and codes.shape == (1, 7) and bool(has[0])
+
+
+# ------------------------------------------------------------------ 6. U-Net
+def test_unet_layer_list_and_padding_as_the_release() -> None:
+    pytest.importorskip("fsd.nn")
+    from fsd.models.encoders.sparse_unet import SparseUNet, _BasicBlock
+    from fsd.nn import SparseConv3d, SubMConv3d
+
+    net = SparseUNet(64, UNetConfig(), (30, 640, 640))
+    assert net.spatial_shape == (32, 640, 640)  # the release's z grid of 32
+    assert net.input_conv is not None and isinstance(net.input_conv.conv, SubMConv3d)
+    assert net.input_conv.conv.in_channels == 64 and net.input_conv.conv.out_channels == 64
+    downs = [stage[0].conv for stage in net.encoder][1:]
+    assert all(isinstance(d, SparseConv3d) for d in downs)
+    assert [d.padding for d in downs] == [(1, 1, 1), (1, 1, 1), (0, 1, 1), (1, 1, 1)]
+    assert [len(stage) for stage in net.encoder] == [1, 3, 3, 3, 3]
+    assert all(isinstance(lat, _BasicBlock) for lat in net.lateral)
+    # z cells per stage: 32 -> 16 -> 8 -> 3 (no z padding) -> 2, as spconv computes (D + 2p - k) // s + 1
+    z = 32
+    for d in downs:
+        z = (z + 2 * d.padding[0] - 3) // 2 + 1
+    assert z == 2
+    small = SparseUNet(8, UNetConfig((8, 16), (1, 1), 8, input_conv=False, lateral="subm", grid_z=None), (6, 40, 40))
+    assert small.input_conv is None and small.spatial_shape == (6, 40, 40)
+    with pytest.raises(ValueError, match="grid_z"):
+        SparseUNet(8, UNetConfig(grid_z=16), (30, 64, 64))
+
+
+def test_unet_forward_keeps_the_input_voxels() -> None:
+    pytest.importorskip("fsd.nn")
+    from fsd.models.encoders.sparse_unet import SparseUNet
+
+    torch.manual_seed(6)
+    cfg = UNetConfig((8, 8, 8, 16), (1, 2, 2, 2), 8)
+    net = SparseUNet(4, cfg, (30, 32, 32))
+    coords = torch.unique(torch.cat([torch.zeros(60, 1, dtype=torch.long), torch.randint(0, 30, (60, 1)),
+                                     torch.randint(0, 32, (60, 2))], 1), dim=0)  # fmt: skip
+    out = net(torch.randn(coords.shape[0], 4), coords, 1)
+    assert out.shape == (coords.shape[0], 8) and torch.isfinite(out).all()
+
+
+# ------------------------------------------------------------------ presets, config show, info --model
+PRESETS = ["waymo", "av2", "waymo_fsdpp", "av2_fsdpp", "waymo_sst"]
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_presets_build_and_report_parameter_counts(name: str, capsys: pytest.CaptureFixture[str]) -> None:
+    from fsd.cli import main
+
+    assert main(["info", "--model", name, "--json"]) == 0
+    counts = json.loads(capsys.readouterr().out)
+    assert counts["total"] == sum(counts["modules"].values()) > 1_000_000
+    assert {"vfe", "encoder", "seg_head", "sir", "head"} <= set(counts["modules"])
+
+
+def test_config_show_prints_the_resolved_preset(capsys: pytest.CaptureFixture[str]) -> None:
+    from fsd.cli import main
+
+    assert main(["config", "show", "waymo_fsdpp", "--json"]) == 0
+    cfg = json.loads(capsys.readouterr().out)
+    assert cfg["model"]["encoder"]["voxel_size"] == [0.2, 0.2, 0.2]
+    assert cfg["model"]["grouping"]["score_thresholds"] == [0.5, 0.25, 0.15]
+    assert cfg["model"]["gc"]["rois_per_sample"] == 512 and cfg["model"]["gc"]["sir"]["num_blocks"] == 3
+    assert cfg["temporal"]["stream"]["max_age"] == 1 and cfg["data"]["augment"]["point_dropout"] == 0.05
+    assert cfg["train"]["betas"] == [0.9, 0.999] and cfg["train"]["amp"] is False
+    assert main(["config", "show", "waymo", "--set", "model.head.cls_norm=positives"]) == 0
+    assert "cls_norm: positives" in capsys.readouterr().out
