@@ -337,3 +337,36 @@ def test_config_show_prints_the_resolved_preset(capsys: pytest.CaptureFixture[st
     assert cfg["train"]["betas"] == [0.9, 0.999] and cfg["train"]["amp"] is False
     assert main(["config", "show", "waymo", "--set", "model.head.cls_norm=positives"]) == 0
     assert "cls_norm: positives" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------ SST layer (FSD_sst)
+def test_sst_cosine_attention_and_batchnorm_over_real_tokens() -> None:
+    from fsd.models.config import SSTConfig
+    from fsd.models.encoders.sst import _AttentionLayer, _CosineAttention
+
+    torch.manual_seed(7)
+    d, h = 8, 2
+    attn = _CosineAttention(d, h, 0.0, 0.01)
+    with torch.no_grad():
+        attn.tau.copy_(torch.tensor([0.5, 0.001]).view(2, 1, 1))  # the second is clamped to 0.01
+    x = torch.randn(1, 4, d)
+    pad = torch.tensor([[False, False, False, True]])
+    out = attn(x, x, pad)
+    # dense reference for the 3 real tokens
+    q, k = attn.qk(x[0, :3]).split(d, dim=1)
+    v = attn.v(x[0, :3])
+    heads = []
+    for i, tau in enumerate((0.5, 0.01)):
+        sl = slice(i * d // h, (i + 1) * d // h)
+        qn = q[:, sl] / q[:, sl].norm(dim=1, keepdim=True)
+        kn = k[:, sl] / k[:, sl].norm(dim=1, keepdim=True)
+        heads.append(torch.softmax(qn @ kn.T / tau, dim=1) @ v[:, sl])
+    torch.testing.assert_close(out[0, :3], attn.out(torch.cat(heads, 1)))
+    # BatchNorm statistics from the real tokens only: padding does not change them
+    layer = _AttentionLayer(d, h, 16, SSTConfig(d_model=d, num_heads=h, attention="cosine", norm="batch"))
+    layer.train()
+    a = layer(x, torch.zeros_like(x), pad)
+    x2 = x.clone()
+    x2[0, 3] = 100.0
+    b = layer(x2, torch.zeros_like(x), pad)
+    torch.testing.assert_close(a[0, :3], b[0, :3])

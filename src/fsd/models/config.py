@@ -56,6 +56,12 @@ class SSTConfig:
     window: tuple[int, int] = (12, 12)
     out_channels: int = 64
     dropout: float = 0.0
+    # The release's SST layer (configs/fsd/fsd_waymoD1_1x_sst_encoder.py layer_cfg): cosine attention, the
+    # cosine similarity divided by a learned per-head temperature clamped at tau_min, and BatchNorm.
+    # "dot" / "layer": scaled dot-product attention with LayerNorm.
+    attention: Literal["dot", "cosine"] = "cosine"
+    tau_min: float = 0.01
+    norm: Literal["layer", "batch"] = "batch"
 
 
 @dataclass(frozen=True)
@@ -313,7 +319,14 @@ def small_config(**overrides: object) -> FSDConfig:
                 grid_z=None,
             ),
             sst=SSTConfig(
-                d_model=32, num_heads=4, num_layers=2, ffn_channels=64, window=(8, 8), out_channels=32
+                d_model=32,
+                num_heads=4,
+                num_layers=2,
+                ffn_channels=64,
+                window=(8, 8),
+                out_channels=32,
+                attention="dot",
+                norm="layer",
             ),
         ),
         seg=SegVoteConfig(hidden=(64,), seg_norm="foreground"),

@@ -16,20 +16,73 @@ from fsd.models.config import SSTConfig
 _BUCKETS = (16, 32, 64, 128, 256, 512, 1024, 1 << 30)
 
 
-class _AttentionLayer(nn.Module):
-    def __init__(self, d: int, heads: int, ffn: int, dropout: float) -> None:
+class _CosineAttention(nn.Module):
+    """Multi-head attention on the cosine similarity of queries and keys divided by a learned per-head
+    temperature clamped at ``tau_min`` (the release's SST layer, as Swin-V2)."""
+
+    def __init__(self, d: int, heads: int, dropout: float, tau_min: float) -> None:
         super().__init__()
-        self.attn = nn.MultiheadAttention(d, heads, dropout=dropout, batch_first=True)
-        self.norm1 = nn.LayerNorm(d)
-        self.norm2 = nn.LayerNorm(d)
+        if d % heads:
+            raise ValueError(f"SSTConfig: d_model {d} must be a multiple of num_heads {heads}")
+        self.heads, self.tau_min = heads, tau_min
+        self.qk = nn.Linear(d, 2 * d)
+        self.v = nn.Linear(d, d)
+        self.out = nn.Linear(d, d)
+        self.tau = nn.Parameter(torch.ones(heads, 1, 1))
+        self.drop = nn.Dropout(dropout)
+
+    def forward(self, q_in: torch.Tensor, v_in: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
+        """q_in (queries and keys), v_in: (W, T, d); pad (W, T) True = padding."""
+        w, t, d = q_in.shape
+        h = self.heads
+        q, k = self.qk(q_in).view(w, t, 2, h, d // h).permute(2, 0, 3, 1, 4)
+        v = self.v(v_in).view(w, t, h, d // h).transpose(1, 2)
+        cos = torch.nn.functional.normalize(q, dim=-1) @ torch.nn.functional.normalize(k, dim=-1).transpose(-2, -1)
+        logits = cos / self.tau.clamp(min=self.tau_min)
+        logits = logits.masked_fill(pad[:, None, None, :], float("-inf"))
+        attn = self.drop(torch.softmax(logits, dim=-1))
+        return self.out((attn @ v).transpose(1, 2).reshape(w, t, d))
+
+
+class _TokenNorm(nn.Module):
+    """LayerNorm, or BatchNorm1d over the real (unpadded) tokens only, of (W, T, d) window tokens."""
+
+    def __init__(self, d: int, kind: str) -> None:
+        super().__init__()
+        self.norm: nn.Module = nn.BatchNorm1d(d) if kind == "batch" else nn.LayerNorm(d)
+        self.batch = kind == "batch"
+
+    def forward(self, x: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
+        if not self.batch:
+            out: torch.Tensor = self.norm(x)
+            return out
+        real = ~pad
+        out = x.new_zeros(x.shape)
+        out[real] = self.norm(x[real])
+        return out
+
+
+class _AttentionLayer(nn.Module):
+    def __init__(self, d: int, heads: int, ffn: int, cfg: SSTConfig) -> None:
+        super().__init__()
+        self.attn: nn.Module
+        if cfg.attention == "cosine":
+            self.attn = _CosineAttention(d, heads, cfg.dropout, cfg.tau_min)
+        else:
+            self.attn = nn.MultiheadAttention(d, heads, dropout=cfg.dropout, batch_first=True)
+        self.norm1 = _TokenNorm(d, cfg.norm)
+        self.norm2 = _TokenNorm(d, cfg.norm)
         self.ffn = nn.Sequential(nn.Linear(d, ffn), nn.GELU(), nn.Linear(ffn, d))
 
     def forward(self, x: torch.Tensor, pos: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
         """x, pos: (W, T, d); pad: (W, T) bool, True = padding."""
         q = x + pos
-        y, _ = self.attn(q, q, x, key_padding_mask=pad, need_weights=False)
-        x = self.norm1(x + y)
-        return self.norm2(x + self.ffn(x))
+        if isinstance(self.attn, nn.MultiheadAttention):
+            y, _ = self.attn(q, q, x, key_padding_mask=pad, need_weights=False)
+        else:
+            y = self.attn(q, x, pad)
+        x = self.norm1(x + y, pad)
+        return self.norm2(x + self.ffn(x), pad)
 
 
 def window_partition(
@@ -59,7 +112,7 @@ class SSTEncoder(nn.Module):
         self.proj_in = nn.Linear(in_channels, d)
         self.pos = nn.Sequential(nn.Linear(3, d), nn.ReLU(inplace=True), nn.Linear(d, d))
         self.layers = nn.ModuleList(
-            [_AttentionLayer(d, cfg.num_heads, cfg.ffn_channels, cfg.dropout) for _ in range(cfg.num_layers)]
+            [_AttentionLayer(d, cfg.num_heads, cfg.ffn_channels, cfg) for _ in range(cfg.num_layers)]
         )
         self.proj_out = nn.Sequential(
             nn.Linear(d, cfg.out_channels), nn.LayerNorm(cfg.out_channels), nn.GELU()
