@@ -53,7 +53,14 @@ def test_every_class_head_scores_and_regresses_every_group() -> None:
     torch.testing.assert_close(own_codes, codes[rows, group_class])
     # every class's hidden layers: 2 x (Linear 8 -> LayerNorm -> ReLU) per attribute, then the output layer
     score = head.classes[0].score
-    assert [type(x).__name__ for x in score[0]] == ["Linear", "LayerNorm", "ReLU", "Linear", "LayerNorm", "ReLU"]
+    assert [type(x).__name__ for x in score[0]] == [
+        "Linear",
+        "LayerNorm",
+        "ReLU",
+        "Linear",
+        "LayerNorm",
+        "ReLU",
+    ]
     assert score[-1].out_features == 1 and head.classes[0].rot[-1].out_features == 2
 
 
@@ -64,7 +71,9 @@ def test_all_class_rows_assign_each_class_its_own_positives() -> None:
     logits = torch.zeros(2, 2)
     rows = all_class_rows(logits, torch.zeros(2, 2, 8), None, centres, torch.zeros(2, dtype=torch.long))
     assert rows.label.tolist() == [0, 1, 0, 1] and rows.group.tolist() == [0, 0, 1, 1]
-    pos, target = assign_groups_to_gt(rows.centre, rows.label, rows.batch, [gt], [torch.tensor([0, 1])], "first")
+    pos, target = assign_groups_to_gt(
+        rows.centre, rows.label, rows.batch, [gt], [torch.tensor([0, 1])], "first"
+    )
     assert pos.tolist() == [True, False, False, True]
     torch.testing.assert_close(target[3], gt[1])
 
@@ -85,7 +94,9 @@ def test_stage1_focal_and_regression_normalisations(cls_norm: str) -> None:
     k, m = 2, 5
     cfg = HeadConfig(shared=(8,), class_hidden=(), cls_norm=cls_norm, focal_gamma=2.0, focal_alpha=0.25)  # type: ignore[arg-type]
     head = SparseHead(6, k, cfg)
-    rows = all_class_rows(*head.forward_all(torch.randn(m, 6)), torch.randn(m, 3), torch.zeros(m, dtype=torch.long))
+    rows = all_class_rows(
+        *head.forward_all(torch.randn(m, 6)), torch.randn(m, 3), torch.zeros(m, dtype=torch.long)
+    )
     pos = torch.tensor([1, 0, 0, 1, 0, 1, 0, 0, 1, 0], dtype=torch.bool)  # class 0: 1 positive, class 1: 3
     target = torch.cat([rows.centre + 0.3, torch.full((2 * m, 3), 2.0), torch.full((2 * m, 1), 0.4)], dim=1)
     loss = head.loss(rows.logits, rows.codes, rows.centre, pos, target, None, rows.label, num_groups=m)
@@ -292,7 +303,9 @@ def test_unet_layer_list_and_padding_as_the_release() -> None:
     for d in downs:
         z = (z + 2 * d.padding[0] - 3) // 2 + 1
     assert z == 2
-    small = SparseUNet(8, UNetConfig((8, 16), (1, 1), 8, input_conv=False, lateral="subm", grid_z=None), (6, 40, 40))
+    small = SparseUNet(
+        8, UNetConfig((8, 16), (1, 1), 8, input_conv=False, lateral="subm", grid_z=None), (6, 40, 40)
+    )
     assert small.input_conv is None and small.spatial_shape == (6, 40, 40)
     with pytest.raises(ValueError, match="grid_z"):
         SparseUNet(8, UNetConfig(grid_z=16), (30, 64, 64))
@@ -312,7 +325,7 @@ def test_unet_forward_keeps_the_input_voxels() -> None:
 
 
 # ------------------------------------------------------------------ presets, config show, info --model
-PRESETS = ["waymo", "av2", "waymo_fsdpp", "av2_fsdpp", "waymo_sst"]
+PRESETS = ["waymo", "av2", "waymo_fsdpp", "av2_fsdpp", "waymo_sst", "av2_seg_pretrain"]
 
 
 @pytest.mark.parametrize("name", PRESETS)

@@ -203,16 +203,18 @@ def model_parameters(name: str, overrides: list[str] | None = None) -> dict[str,
 
 
 def _format_parameters(name: str, counts: dict[str, object]) -> str:
-    modules = counts["modules"]
-    assert isinstance(modules, dict)
-    rows = [[n, f"{int(c):,}"] for n, c in modules.items()]
-    return f"model of {name}\n" + _table(["module", "parameters"], rows + [["total", f"{int(counts['total']):,}"]])  # type: ignore[call-overload]
+    modules, total = counts["modules"], counts["total"]
+    assert isinstance(modules, dict) and isinstance(total, int)
+    rows = [[n, f"{int(c):,}"] for n, c in modules.items()] + [["total", f"{total:,}"]]
+    return f"model of {name}\n" + _table(["module", "parameters"], rows)
 
 
 def run(args: argparse.Namespace) -> int:
     if args.model is not None:
         if args.path is not None:
-            raise ValueError(f"fsd info: give a dataset path or --model, not both (got {args.path} and --model)")
+            raise ValueError(
+                f"fsd info: give a dataset path or --model, not both (got {args.path} and --model)"
+            )
         counts = model_parameters(args.model, args.overrides)
         print(json.dumps(counts, indent=2) if args.json else _format_parameters(args.model, counts))
         return 0

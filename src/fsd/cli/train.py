@@ -60,8 +60,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         seed_everything(cfg.train.seed)
         model = build_model(cfg)
-        if args.init and not args.resume:
-            _init_from(model, args.init, tuple(cfg.model.point_channels))
+        init = args.init or cfg.train.init_from
+        if init and not args.resume:
+            _init_from(model, init, tuple(cfg.model.point_channels))
         sequences = open_split(cfg.data.root, cfg.data.train_split)
         dataset = train_dataset(cfg, sequences)
         log.info("training on %d samples from %d logs; run folder %s", len(dataset), len(sequences), out)

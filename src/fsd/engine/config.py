@@ -61,6 +61,9 @@ class TrainConfig:
     betas: tuple[float, float] = (0.9, 0.99)
     # Parameters without weight decay: "norm_and_bias" or "norm" (the release: norm layers only).
     no_decay: Literal["norm", "norm_and_bias"] = "norm_and_bias"
+    # A checkpoint whose matching weights start the run (``fsd train --init`` overrides it), e.g. the AV2
+    # segmentation pretraining (preset av2_seg_pretrain) for the av2 detector; "" = none.
+    init_from: str = ""
     pct_start: float = 0.1
     div_factor: float = 100.0
     final_div_factor: float = 1000.0

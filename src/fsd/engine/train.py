@@ -72,10 +72,12 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def param_groups(model: nn.Module, weight_decay: float, no_decay: str = "norm_and_bias") -> list[dict[str, Any]]:
+def param_groups(
+    model: nn.Module, weight_decay: float, no_decay: str = "norm_and_bias"
+) -> list[dict[str, Any]]:
     """Two AdamW groups: weight decay on the rest, none on ``no_decay``: "norm_and_bias" (norm parameters
-    and every bias / 1-d parameter) or "norm" (the release's paramwise_cfg ``{'norm': decay_mult 0}``: only the
-    parameters of BatchNorm / LayerNorm layers; biases are decayed)."""
+    and every bias / 1-d parameter) or "norm" (the release's paramwise_cfg ``{'norm': decay_mult 0}``:
+    only the parameters of BatchNorm / LayerNorm layers; biases are decayed)."""
     if no_decay not in ("norm", "norm_and_bias"):
         raise ValueError(f"train.no_decay: {no_decay!r} is not one of norm / norm_and_bias")
     norm_types = (nn.modules.batchnorm._NormBase, nn.LayerNorm, nn.GroupNorm)

@@ -72,7 +72,9 @@ def encode_residual_release(boxes: torch.Tensor, rois: torch.Tensor) -> torch.Te
     h = rois[:, 5].clamp(min=_MIN_SIZE)
     offset = torch.stack([local[:, 0] / diag, local[:, 1] / diag, local[:, 2] / h], dim=1)
     ratio = (boxes[:, 3:6].clamp(min=_MIN_SIZE) / rois[:, 3:6].clamp(min=_MIN_SIZE)).log()
-    dyaw = wrap_angle(flip_to_nearest(boxes[:, 6], rois[:, 6]) - rois[:, 6]).clamp(-torch.pi / 2, torch.pi / 2)
+    dyaw = wrap_angle(flip_to_nearest(boxes[:, 6], rois[:, 6]) - rois[:, 6]).clamp(
+        -torch.pi / 2, torch.pi / 2
+    )
     return torch.cat([offset, ratio, dyaw[:, None]], dim=1)
 
 

@@ -235,7 +235,9 @@ class GroupCorrection(nn.Module):
         if self.raw_channels:
             assert raw is not None
             refeed = torch.cat([raw.index_select(0, pi), refeed], dim=1)
-            feats = torch.cat([refeed[:, : self.raw_channels], point_feats.index_select(0, pi), geo / 10.0], 1)
+            feats = torch.cat(
+                [refeed[:, : self.raw_channels], point_feats.index_select(0, pi), geo / 10.0], 1
+            )
         else:
             feats = torch.cat([point_feats.index_select(0, pi), refeed], dim=1)
         groups = Groups.from_ids(ri, r)

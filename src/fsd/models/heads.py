@@ -107,6 +107,12 @@ def all_class_rows(
     )
 
 
+def _out_layer(seq: nn.Sequential) -> nn.Linear:
+    last = seq[-1]
+    assert isinstance(last, nn.Linear)
+    return last
+
+
 def _attr_mlp(c_in: int, hidden: tuple[int, ...], c_out: int, act: str) -> nn.Sequential:
     """hidden Linear -> LayerNorm -> act layers, then a plain Linear to ``c_out`` (the release's build_mlp
     with is_head)."""
@@ -126,10 +132,10 @@ class ClassHead(nn.Module):
         self.size = _attr_mlp(c_in, hidden, 3, act)
         self.rot = _attr_mlp(c_in, hidden, 2, act)
         self.direction = _attr_mlp(c_in, hidden, 1, act) if direction else None
-        nn.init.constant_(self.score[-1].bias, -2.19)  # focal-loss prior (RetinaNet)
+        nn.init.constant_(_out_layer(self.score).bias, -2.19)  # focal-loss prior (RetinaNet)
         for reg in (self.center, self.size, self.rot):
-            nn.init.normal_(reg[-1].weight, std=1e-3)
-            nn.init.zeros_(reg[-1].bias)
+            nn.init.normal_(_out_layer(reg).weight, std=1e-3)
+            nn.init.zeros_(_out_layer(reg).bias)
 
     def forward(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         code = torch.cat([self.center(h), self.size(h), self.rot(h)], dim=1)
@@ -147,7 +153,8 @@ class SparseHead(nn.Module):
         self.shared = mlp([in_channels, *cfg.shared], norm="ln", act=cfg.activation)
         c = cfg.shared[-1] if cfg.shared else in_channels
         self.classes = nn.ModuleList(
-            ClassHead(c, cfg.class_hidden, cfg.activation, cfg.direction_weight > 0) for _ in range(num_classes)
+            ClassHead(c, cfg.class_hidden, cfg.activation, cfg.direction_weight > 0)
+            for _ in range(num_classes)
         )
         self.has_direction = cfg.direction_weight > 0
 
@@ -178,8 +185,8 @@ class SparseHead(nn.Module):
         outs = [head(h) for head in self.classes]
         logits = torch.stack([o[0] for o in outs], dim=1)
         codes = torch.stack([o[1] for o in outs], dim=1)
-        dirs = [o[2] for o in outs]
-        direction = torch.stack(dirs, dim=1) if self.has_direction and dirs[0] is not None else None  # type: ignore[misc]
+        dirs = [o[2] for o in outs if o[2] is not None]
+        direction = torch.stack(dirs, dim=1) if dirs else None
         return logits, codes, direction
 
     @staticmethod

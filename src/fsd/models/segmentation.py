@@ -1,9 +1,9 @@
 """Point segmentation and centre voting (paper Sec. 3.2, "Classification and Voting").
 
 Segmentation: K sigmoid logits per point (background = all zero), focal loss averaged over all N x K logits
-(``seg_norm: elements``, the release) or summed and divided by the foreground count (``foreground``). Voting: 3 offsets per class; the
-target is GT gravity centre minus point, encoded sign(d)*sqrt(|d|) (decode p*|p|); L1 only on foreground
-points and only on the channel of their class.
+(``seg_norm: elements``, the release) or summed and divided by the foreground count (``foreground``).
+Voting: 3 offsets per class; the target is GT gravity centre minus point, encoded sign(d)*sqrt(|d|)
+(decode p*|p|); L1 only on foreground points and only on the channel of their class.
 """
 
 from __future__ import annotations

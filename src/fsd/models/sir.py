@@ -37,7 +37,11 @@ def rel_position_mlp(rel_channels: int, c_out: int, normed: bool, eps: float) ->
     layers: list[nn.Module] = []
     for i in range(3):
         if normed:
-            layers += [nn.Linear(dims[i], dims[i + 1], bias=False), nn.LayerNorm(dims[i + 1], eps=eps), nn.GELU()]
+            layers += [
+                nn.Linear(dims[i], dims[i + 1], bias=False),
+                nn.LayerNorm(dims[i + 1], eps=eps),
+                nn.GELU(),
+            ]
         else:
             layers.append(nn.Linear(dims[i], dims[i + 1]))
             if i < 2:
@@ -53,7 +57,9 @@ class SIRBlock(nn.Module):
         self.concat_rel = cfg.concat_rel
         c = in_channels + (rel_channels if cfg.concat_rel else 0)
         self.in_channels = c
-        self.rel_mlp = rel_position_mlp(rel_channels, c, cfg.rel_mlp_norm, cfg.norm_eps) if cfg.rel_mlp else None
+        self.rel_mlp = (
+            rel_position_mlp(rel_channels, c, cfg.rel_mlp_norm, cfg.norm_eps) if cfg.rel_mlp else None
+        )
         self.hidden = hidden
         self.lin1 = LinNormAct(c, hidden, cfg.norm_eps)
         self.lin2 = LinNormAct(2 * hidden, hidden, cfg.norm_eps)

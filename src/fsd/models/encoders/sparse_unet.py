@@ -42,7 +42,8 @@ def _subm(c_in: int, c_out: int, key: str) -> _Conv:
 
 
 class _BasicBlock(nn.Module):
-    """Residual block of two submanifold convs (spconv's SparseBasicBlock): ReLU(x + BN(conv(ReLU(BN(conv x)))))."""
+    """Residual block of two submanifold convs (spconv's SparseBasicBlock):
+    ReLU(x + BN(conv(ReLU(BN(conv x)))))."""
 
     def __init__(self, c: int, key: str) -> None:
         super().__init__()
@@ -63,7 +64,9 @@ class SparseUNet(nn.Module):
         super().__init__()
         if cfg.grid_z is not None:
             if cfg.grid_z < spatial_shape[0]:
-                raise ValueError(f"UNetConfig.grid_z {cfg.grid_z} is below the {spatial_shape[0]} z cells of the range")
+                raise ValueError(
+                    f"UNetConfig.grid_z {cfg.grid_z} is below the {spatial_shape[0]} z cells of the range"
+                )
             spatial_shape = (cfg.grid_z, spatial_shape[1], spatial_shape[2])
         self.spatial_shape = spatial_shape
         ch = cfg.stage_channels

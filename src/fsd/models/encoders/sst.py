@@ -37,7 +37,9 @@ class _CosineAttention(nn.Module):
         h = self.heads
         q, k = self.qk(q_in).view(w, t, 2, h, d // h).permute(2, 0, 3, 1, 4)
         v = self.v(v_in).view(w, t, h, d // h).transpose(1, 2)
-        cos = torch.nn.functional.normalize(q, dim=-1) @ torch.nn.functional.normalize(k, dim=-1).transpose(-2, -1)
+        cos = torch.nn.functional.normalize(q, dim=-1) @ torch.nn.functional.normalize(k, dim=-1).transpose(
+            -2, -1
+        )
         logits = cos / self.tau.clamp(min=self.tau_min)
         logits = logits.masked_fill(pad[:, None, None, :], float("-inf"))
         attn = self.drop(torch.softmax(logits, dim=-1))
