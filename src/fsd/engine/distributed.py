@@ -59,9 +59,19 @@ def init_distributed(device_preference: str = "auto") -> DistInfo:
 
 
 def wrap_model(model: nn.Module, info: DistInfo) -> nn.Module:
-    """DDP around ``model`` in a multi-process job (unused parameters allowed: empty groups skip heads)."""
+    """DDP around ``model`` in a multi-process job (unused parameters allowed: empty groups skip heads).
+
+    On CUDA its BatchNorm layers become SyncBatchNorm first (in place: the same parameters and running
+    statistics, so an optimizer built before keeps them), as the release trains (naiveSyncBN1d): with 1-2
+    samples per GPU the per-GPU batch statistics of the sparse features are too noisy. CPU (gloo) jobs keep
+    BatchNorm (SyncBatchNorm needs CUDA)."""
     if not info.distributed:
         return model
+    if info.device.type == "cuda" and any(
+        isinstance(m, nn.modules.batchnorm._BatchNorm) for m in model.modules()
+    ):
+        synced = nn.SyncBatchNorm.convert_sync_batchnorm(model)
+        assert synced is model  # the root is not a BatchNorm: its children were replaced in place
     ids = [info.device.index] if info.device.type == "cuda" else None
     return nn.parallel.DistributedDataParallel(model, device_ids=ids, find_unused_parameters=True)
 
