@@ -162,12 +162,27 @@ def test_tiny_scene_overfits_loss_near_zero_and_boxes_are_recovered():
     # box outputs become constants); group correction on every proposal with all its points and no jittered
     # GT RoIs, so that nothing but the model changes between steps; the pedestrian's points stay as clutter
     # (its 0.1 m connection distance splits it into fragments whose membership keeps changing).
+    # The loss normalisations and codes this test's thresholds were set with are the small preset's (the
+    # release's mean-over-elements segmentation loss starts far lower, so "final < 0.2 x first" means
+    # something else under it).
     cfg = tiny_config("fsd")
     cfg = dataclasses.replace(
         cfg,
-        head=dataclasses.replace(cfg.head, activation="gelu"),
+        seg=dataclasses.replace(cfg.seg, seg_norm="foreground"),
+        head=dataclasses.replace(
+            cfg.head, activation="gelu", class_hidden=(), score_all_classes=False, cls_norm="positives"
+        ),
         gc=dataclasses.replace(
-            cfg.gc, activation="gelu", add_gt_rois=False, max_points_per_roi=2048, rois_per_sample=128
+            cfg.gc,
+            activation="gelu",
+            add_gt_rois=False,
+            max_points_per_roi=2048,
+            rois_per_sample=128,
+            residual_code="metric",
+            train_score_threshold=None,
+            train_max_proposals=None,
+            drop_empty_rois=False,
+            final_nms_iou=None,
         ),
     )
     model = FSD(cfg).train()
