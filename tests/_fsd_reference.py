@@ -85,7 +85,7 @@ def _tiny(variant: str) -> FSDConfig:
 def _small() -> FSDConfig:
     """The small preset (two refinement rounds, stage-1 score mix, flip-aware yaw, direction logit, a 0.7 NMS
     and the second NMS), thresholds lowered so that the untrained model proposes boxes."""
-    cfg = small_config(point_range=(-20.0, -20.0, -3.0, 20.0, 20.0, 3.0))
+    cfg = pre_release_switches(small_config(point_range=(-20.0, -20.0, -3.0, 20.0, 20.0, 3.0)))
     return dataclasses.replace(
         cfg,
         grouping=dataclasses.replace(cfg.grouping, score_thresholds=(0.05, 0.05, 0.05), warmup_iters=1),
@@ -120,10 +120,44 @@ def _waymo_like() -> FSDConfig:
     )
 
 
+def pre_release_switches(cfg: FSDConfig) -> FSDConfig:
+    """``cfg`` with every switch of issue #17's release components set to the value that reproduces the
+    model of cf14860 (the small preset's choices): the reference numbers were computed before those
+    components existed, and with these values the current code must compute them exactly."""
+    r = dataclasses.replace
+    enc = cfg.encoder
+    legacy_sir = {"refeed_raw": False, "concat_rel": True, "rel_mlp_norm": False}
+    return r(
+        cfg,
+        encoder=r(
+            enc,
+            unet=r(enc.unet, input_conv=False, lateral="subm", no_z_pad_stages=(), grid_z=None),
+            sst=r(enc.sst, attention="dot", norm="layer"),
+        ),
+        seg=r(cfg.seg, seg_norm="foreground"),
+        sir=r(cfg.sir, **legacy_sir),
+        head=r(
+            cfg.head, class_hidden=(), score_all_classes=False, cls_norm="positives", assign_rule="nearest"
+        ),
+        gc=r(
+            cfg.gc,
+            sir=r(cfg.gc.sir, **legacy_sir),
+            train_score_threshold=None,
+            train_max_proposals=None,
+            drop_empty_rois=False,
+            residual_code="metric",
+            raw_channels=False,
+            final_nms_iou=None,
+            final_nms_rank="final",
+            final_score_threshold=0.0,
+        ),
+    )
+
+
 def cases() -> dict[str, FSDConfig]:
-    out = {f"tiny_{v}": _tiny(v) for v in ("plain", "agg", "nogc", "fsd")}
+    out = {f"tiny_{v}": pre_release_switches(_tiny(v)) for v in ("plain", "agg", "nogc", "fsd")}
     out["small"] = _small()
-    out["waymo_like"] = _waymo_like()
+    out["waymo_like"] = pre_release_switches(_waymo_like())
     return out
 
 

@@ -140,7 +140,7 @@ def test_segmentation_focal_normalisation(seg_norm: str) -> None:
     t[np.arange(5), labels[:5].numpy()] = 1
     focal = np_focal(logits.detach().numpy().astype(np.float64), t, 3.0, 0.8).sum()
     want = focal / (n * k) if seg_norm == "elements" else focal / 5
-    np.testing.assert_allclose(float(loss["loss_seg"]), want, rtol=1e-5)
+    np.testing.assert_allclose(float(loss["loss_seg"].detach()), want, rtol=1e-5)
 
 
 # ------------------------------------------------------------------ 3. residual code

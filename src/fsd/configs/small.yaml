@@ -60,6 +60,8 @@ model:
     residual_code: metric
     raw_channels: false
     final_nms_iou: null
+    final_nms_rank: final      # (when final_nms_iou is set) ranked on the reported score, no threshold
+    final_score_threshold: 0.0
     gt_roi_copies: 8
     # Twice the release's weights (2, 1) on the residual L1 and the IoU-score BCE: group correction makes the
     # final boxes and scores, and in a few hundred steps it is what lags. Train seed 1, 400 steps: Vehicle

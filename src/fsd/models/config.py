@@ -364,6 +364,8 @@ def small_config(**overrides: object) -> FSDConfig:
             residual_code="metric",
             raw_channels=False,
             final_nms_iou=None,
+            final_nms_rank="final",
+            final_score_threshold=0.0,
             gt_roi_copies=8,
             reg_weight=4.0,
             iou_weight=2.0,

@@ -26,7 +26,7 @@ from torch import nn
 from fsd.models.config import FSDConfig
 from fsd.models.encoders import build_encoder
 from fsd.models.encoders.voxel_feature import DynamicVFE, VoxelGrid, grid_shape, make_grid
-from fsd.models.group_correction import GroupCorrection, sample_rois
+from fsd.models.group_correction import GroupCorrection, sample_rois, training_rois
 from fsd.models.group_features import (
     GroupFeatures,
     GroupRule,
@@ -37,9 +37,9 @@ from fsd.models.group_features import (
     point_groups,
 )
 from fsd.models.grouping import Grouping, select_foreground
-from fsd.models.heads import SparseHead, assign_groups_to_gt
+from fsd.models.heads import SparseHead, all_class_rows, assign_groups_to_gt
 from fsd.models.inputs import prepare_points
-from fsd.models.postprocess import select_boxes, to_detections
+from fsd.models.postprocess import refined_nms, select_boxes, to_detections
 from fsd.models.segmentation import SegVoteHead, point_targets
 from fsd.models.sir import SIR
 from fsd.models.stages import GroupPredictions, Intermediates, PointFields, Proposals
@@ -111,13 +111,16 @@ class FSD(nn.Module):
         elif cfg.variant == "agg":
             self.group_features = MaxPooledFields(self.field_channels)
         else:
-            self.sir = SIR(self.field_channels, 3, cfg.sir)
+            # the release re-feeds the raw channels (scaled xyz + input channels) to every SIR block
+            self.sir = SIR(self.field_channels, 3, cfg.sir, refeed_channels=c_in)
             self.group_features = SIRFeatures(self.sir)
         self.head = SparseHead(self.group_features.out_channels, k, cfg.head)
         self.gc: GroupCorrection | None = None
         if cfg.variant == "fsd":
             assert self.sir is not None
-            self.gc = GroupCorrection(self.sir.point_channels + self.point_feat_channels, cfg.gc)
+            self.gc = GroupCorrection(
+                self.sir.point_channels + self.point_feat_channels, cfg.gc, raw_channels=c_in
+            )
         keys = LOSS_KEYS_STAGE1 + (("loss_dir",) if cfg.head.direction_weight > 0 else ())
         if self.gc is not None:
             keys += LOSS_KEYS_GC + (("loss_corner",) if cfg.gc.corner_weight > 0 else ())
@@ -146,16 +149,23 @@ class FSD(nn.Module):
         del points, vote_codes  # pooled now (see predict)
         grouping = self.group(fields, batch.batch_size, step, training=True)
         preds = self.recognise(fields, grouping)
-        g = grouping
+        p = preds
         pos, target = assign_groups_to_gt(
-            g.group_centre, g.group_class, g.group_batch, batch.gt_boxes, batch.gt_labels
+            p.centres, p.labels, p.batch_idx, batch.gt_boxes, batch.gt_labels, self.config.head.assign_rule
         )
-        losses.update(self.head.loss(preds.logits, preds.codes, g.group_centre, pos, target, preds.direction))
+        losses.update(
+            self.head.loss(p.logits, p.codes, p.centres, pos, target, p.direction, p.labels, p.num_groups)
+        )
         if self.gc is not None:
-            # Every group's stage-1 box is a candidate RoI (no NMS in training); scores are not used.
-            rois = Proposals(
-                preds.boxes.detach(), torch.sigmoid(preds.logits.detach()), g.group_class, g.group_batch
-            )
+            # Stage-1 boxes are the candidate RoIs (no NMS in training): those scoring above
+            # gc.train_score_threshold, at most gc.train_max_proposals per sample (None: every one).
+            every = Proposals(p.boxes.detach(), torch.sigmoid(p.logits.detach()), p.labels, p.batch_idx)
+            gcc = self.config.gc
+            rois = every[
+                training_rois(
+                    every.scores, every.batch_idx, gcc.train_score_threshold, gcc.train_max_proposals
+                )
+            ]
             gc_feats = self.correction_features(fields, grouping, preds)
             del preds
             losses.update(self.correction_losses(rois, fields, gc_feats, batch))
@@ -184,8 +194,9 @@ class FSD(nn.Module):
         if targets.index.numel() == 0:
             return {}
         r = candidates[targets.index]
-        logits, codes, _ = self.gc(r.boxes, r.batch_idx, fields.xyz, fields.batch_idx, gc_feats)
-        return self.gc.loss(logits, codes, r.boxes, r.labels, targets)
+        raw = self.raw_fields(fields)
+        logits, codes, has_points = self.gc(r.boxes, r.batch_idx, fields.xyz, fields.batch_idx, gc_feats, raw)
+        return self.gc.loss(logits, codes, r.boxes, r.labels, targets, has_points)
 
     def _zero(self) -> torch.Tensor:
         # Touch every parameter so that each loss term has a gradient path (and DDP sees all parameters used).
@@ -315,18 +326,37 @@ class FSD(nn.Module):
         return self.group_rule(fields, pi, ci, len(cfg.class_names), cfg.grouping)
 
     def recognise(self, fields: PointFields, grouping: Grouping) -> GroupPredictions:
-        """Group features (the variant's extractor) and the stage-1 head: one box per group, of its class."""
-        point_features, feats = self.group_features(fields, grouping)
-        logits, codes, direction = self.head(feats, grouping.group_class)
-        boxes = self.head.decode(codes, grouping.group_centre, direction)
-        return GroupPredictions(logits, codes, direction, boxes, point_features)
+        """Group features (the variant's extractor) and the stage-1 head: one box per group of its class, or
+        (``head.score_all_classes``, the release) one per group and class."""
+        g = grouping
+        point_features, feats = self.group_features(fields, g)
+        m = int(g.group_centre.shape[0])
+        if self.config.head.score_all_classes:
+            rows = all_class_rows(*self.head.forward_all(feats), g.group_centre, g.group_batch)
+            boxes = self.head.decode(rows.codes, rows.centre, rows.direction)
+            return GroupPredictions(
+                rows.logits, rows.codes, rows.direction, boxes, rows.label, rows.batch, rows.centre, m,
+                point_features,
+            )  # fmt: skip
+        logits, codes, direction = self.head(feats, g.group_class)
+        boxes = self.head.decode(codes, g.group_centre, direction)
+        return GroupPredictions(
+            logits, codes, direction, boxes, g.group_class, g.group_batch, g.group_centre, m, point_features
+        )
+
+    def raw_fields(self, fields: PointFields) -> torch.Tensor | None:
+        """(P, C) the raw channels (scaled xyz, input channels) group correction's SIR2 re-reads, or None
+        where it does not (``gc.raw_channels``)."""
+        assert self.gc is not None
+        if not self.gc.raw_channels:
+            return None
+        return torch.cat([fields.scaled_xyz, fields.channels], dim=1)
 
     def propose(self, preds: GroupPredictions, grouping: Grouping) -> Proposals:
         """Stage-1 boxes above ``head.score_threshold`` after per-sample class-wise NMS (``head.nms_iou``),
         at most ``head.max_proposals`` per sample, grouped by sample and sorted by score."""
         cfg = self.config.head
-        g = grouping
-        every = Proposals(preds.boxes, torch.sigmoid(preds.logits), g.group_class, g.group_batch)
+        every = Proposals(preds.boxes, torch.sigmoid(preds.logits), preds.labels, preds.batch_idx)
         keep = select_boxes(
             every.boxes,
             every.scores,
@@ -366,7 +396,8 @@ class FSD(nn.Module):
         assert self.gc is not None
         timer = timer or _Timer(proposals.boxes.device, False)
         rois, rb, rc = proposals.boxes, proposals.batch_idx, proposals.labels
-        logits, codes, has_points = self.gc(rois, rb, fields.xyz, fields.batch_idx, gc_feats)
+        raw = self.raw_fields(fields)
+        logits, codes, has_points = self.gc(rois, rb, fields.xyz, fields.batch_idx, gc_feats, raw)
         boxes = self.gc.decode(codes, rois)  # RoIs without points are dropped below
         if cfg.gc.refine_rounds > 1:
             again = has_points.clone()
@@ -375,7 +406,7 @@ class FSD(nn.Module):
             idx = again.nonzero().squeeze(1)
             for _ in range(cfg.gc.refine_rounds - 1):
                 r_logits, r_codes, r_has = self.gc(
-                    boxes[idx], rb[idx], fields.xyz, fields.batch_idx, gc_feats
+                    boxes[idx], rb[idx], fields.xyz, fields.batch_idx, gc_feats, raw
                 )
                 # A box that lost its points in a later round keeps its earlier refinement and score.
                 idx = idx[r_has]
@@ -388,17 +419,19 @@ class FSD(nn.Module):
         refined = Proposals(boxes, scores, rc, rb)[has_points]
         timer.mark("group_correction")
         if cfg.gc.final_nms_iou is not None:
+            # The release's second class-wise NMS on the refined boxes, ranked on the stage-1 score.
             r = refined
-            refined = r[
-                select_boxes(
-                    r.boxes,
-                    r.scores,
-                    r.labels,
-                    r.batch_idx,
-                    cfg.gc.final_nms_iou,
-                    0.0,
-                    cfg.head.max_proposals,
-                )
-            ]
+            keep = refined_nms(
+                r.boxes,
+                r.scores,
+                proposals.scores[has_points],
+                r.labels,
+                r.batch_idx,
+                cfg.gc.final_nms_iou,
+                cfg.gc.final_nms_rank,
+                cfg.gc.final_score_threshold,
+                cfg.head.max_proposals,
+            )
+            refined = r[keep]
             timer.mark("nms")
         return refined

@@ -86,7 +86,9 @@ class MaxPooledFields:
 
 
 class SIRFeatures:
-    """FSD_nogc / FSD: SIR over each group's stacked fields with the offsets to the group centre."""
+    """FSD_nogc / FSD: SIR over each group's stacked fields with the offsets to the group centre; where SIR
+    re-feeds raw channels (``sir.refeed_channels``, the release) they are the first columns of the stacked
+    fields: the scaled xyz and the other input channels."""
 
     def __init__(self, sir: SIR) -> None:
         self.sir = sir
@@ -94,4 +96,6 @@ class SIRFeatures:
 
     def __call__(self, fields: PointFields, grouping: Grouping) -> tuple[Tensor | None, Tensor]:
         g = grouping
-        return self.sir(fields.rows(g.point_idx), _offsets(fields, g), g.group_ids, g.groups)
+        rows = fields.rows(g.point_idx)
+        refeed = rows[:, : self.sir.refeed_channels] if self.sir.refeed_channels else None
+        return self.sir(rows, _offsets(fields, g), g.group_ids, g.groups, refeed)

@@ -152,42 +152,61 @@ class SparseHead(nn.Module):
         self.num_classes = num_classes
         self.shared = mlp([in_channels, *cfg.shared], norm="ln", act=cfg.activation)
         c = cfg.shared[-1] if cfg.shared else in_channels
-        self.classes = nn.ModuleList(
-            ClassHead(c, cfg.class_hidden, cfg.activation, cfg.direction_weight > 0)
-            for _ in range(num_classes)
-        )
         self.has_direction = cfg.direction_weight > 0
+        self.classes: nn.ModuleList | None = None
+        if cfg.class_hidden:
+            self.classes = nn.ModuleList(
+                ClassHead(c, cfg.class_hidden, cfg.activation, self.has_direction) for _ in range(num_classes)
+            )
+        else:
+            # No hidden layers: one linear layer per class, stored as one Linear with K (score) and 8K (box)
+            # outputs (the layout, and so the initialisation and checkpoints, of the pre-#17 head).
+            self.cls = nn.Linear(c, num_classes)
+            self.reg = nn.Linear(c, num_classes * CODE_SIZE)
+            nn.init.constant_(self.cls.bias, -2.19)
+            nn.init.normal_(self.reg.weight, std=1e-3)
+            nn.init.zeros_(self.reg.bias)
+            self.direction = nn.Linear(c, num_classes) if self.has_direction else None
 
     def forward(
         self, feats: torch.Tensor, group_class: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """Outputs of each group's own class: logits (M,), codes (M, 8), direction (M,) or None. Each class
-        head runs only on its own groups."""
+        """Outputs of each group's own class: logits (M,), codes (M, 8), direction (M,) or None. With hidden
+        layers each class head runs only on its own groups."""
         h = self.shared(feats)
         m = feats.shape[0]
+        if self.classes is None:
+            rows = torch.arange(m, device=feats.device)
+            logits = self.cls(h)[rows, group_class]
+            codes = self.reg(h).view(m, self.num_classes, CODE_SIZE)[rows, group_class]
+            direction = self.direction(h)[rows, group_class] if self.direction is not None else None
+            return logits, codes, direction
         logits = h.new_zeros(m)
         codes = h.new_zeros(m, CODE_SIZE)
-        direction = h.new_zeros(m) if self.has_direction else None
+        dir_out = h.new_zeros(m) if self.has_direction else None
         for k, head in enumerate(self.classes):
-            rows = (group_class == k).nonzero().squeeze(1)
-            if rows.numel() == 0:
+            sel = (group_class == k).nonzero().squeeze(1)
+            if sel.numel() == 0:
                 continue
-            lk, ck, dk = head(h.index_select(0, rows))
-            logits = logits.index_put((rows,), lk)
-            codes = codes.index_put((rows,), ck)
-            if direction is not None and dk is not None:
-                direction = direction.index_put((rows,), dk)
-        return logits, codes, direction
+            lk, ck, dk = head(h.index_select(0, sel))
+            logits = logits.index_put((sel,), lk)
+            codes = codes.index_put((sel,), ck)
+            if dir_out is not None and dk is not None:
+                dir_out = dir_out.index_put((sel,), dk)
+        return logits, codes, dir_out
 
     def forward_all(self, feats: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Every class head on every group: logits (M, K), codes (M, K, 8), direction (M, K) or None."""
         h = self.shared(feats)
+        m = feats.shape[0]
+        if self.classes is None:
+            direction = self.direction(h) if self.direction is not None else None
+            return self.cls(h), self.reg(h).view(m, self.num_classes, CODE_SIZE), direction
         outs = [head(h) for head in self.classes]
         logits = torch.stack([o[0] for o in outs], dim=1)
         codes = torch.stack([o[1] for o in outs], dim=1)
         dirs = [o[2] for o in outs if o[2] is not None]
-        direction = torch.stack(dirs, dim=1) if dirs else None
-        return logits, codes, direction
+        return logits, codes, torch.stack(dirs, dim=1) if dirs else None
 
     @staticmethod
     def decode(
@@ -217,38 +236,49 @@ class SparseHead(nn.Module):
         cfg = self.cfg
         num_pos = pos.sum().clamp(min=1).to(logits.dtype)
         focal = sigmoid_focal_loss(logits, pos.to(logits.dtype), cfg.focal_gamma, cfg.focal_alpha)
+        # Per-positive row weights (P, 1) of the regression sums, or None with a division by num_pos after
+        # the sum (the "positives" normalisation, computed as before these options existed).
+        w: torch.Tensor | None = None
         if cfg.cls_norm == "clusters":
             cls = focal / max(int(num_groups if num_groups is not None else logits.shape[0]), 1)
             # the release's regression: per class, summed over the positives of that class / their count
             lab = labels[pos] if labels is not None else torch.zeros_like(pos.nonzero().squeeze(1))
             count = torch.bincount(lab, minlength=self.num_classes).clamp(min=1).to(logits.dtype)
             w = (1.0 / count)[lab][:, None]
+            norm = torch.ones((), dtype=logits.dtype, device=logits.device)
         else:
             cls = focal / num_pos
-            w = (1.0 / num_pos).expand(int(pos.sum()), 1)
+            norm = num_pos
         tcode = encode_group(target[pos], centres[pos])
         pcode = codes[pos]
         reg = self._reg_loss
         if cfg.yaw_loss == "flip_min":
-            rot = (flip_min_l1(pcode[:, 6:8], target[pos, 6])[:, None] * w).sum()
+            flip = flip_min_l1(pcode[:, 6:8], target[pos, 6])
+            rot = (flip * w[:, 0]).sum() if w is not None else flip.sum()
         else:
             rot = reg(pcode[:, 6:8], tcode[:, 6:8], w)
         out = {
             "loss_cls": cfg.cls_weight * cls,
-            "loss_center": cfg.center_weight * reg(pcode[:, :3], tcode[:, :3], w),
-            "loss_size": cfg.size_weight * reg(pcode[:, 3:6], tcode[:, 3:6], w),
-            "loss_rot": cfg.rot_weight * rot,
+            "loss_center": cfg.center_weight * reg(pcode[:, :3], tcode[:, :3], w) / norm,
+            "loss_size": cfg.size_weight * reg(pcode[:, 3:6], tcode[:, 3:6], w) / norm,
+            "loss_rot": cfg.rot_weight * rot / norm,
         }
         if direction is not None:
             # Target: the regressed heading points away from the GT heading (a flip fixes it).
             regressed = torch.atan2(pcode[:, 6], pcode[:, 7]).detach()
             backwards = (wrap_angle(regressed - target[pos, 6]).abs() > torch.pi / 2).to(logits.dtype)
-            bce = F.binary_cross_entropy_with_logits(direction[pos], backwards, reduction="none")
-            out["loss_dir"] = cfg.direction_weight * (bce * w[:, 0]).sum()
+            if w is None:
+                bce = F.binary_cross_entropy_with_logits(direction[pos], backwards, reduction="sum")
+            else:
+                bce = (
+                    F.binary_cross_entropy_with_logits(direction[pos], backwards, reduction="none") * w[:, 0]
+                ).sum()
+            out["loss_dir"] = cfg.direction_weight * bce / norm
         return out
 
-    def _reg_loss(self, pred: torch.Tensor, target: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-        """Sum of the configured regression loss, each row weighted by ``w`` (P, 1)."""
+    def _reg_loss(self, pred: torch.Tensor, target: torch.Tensor, w: torch.Tensor | None) -> torch.Tensor:
+        """Sum of the configured regression loss, each row weighted by ``w`` (P, 1) when given."""
+        weights = w.expand_as(pred) if w is not None else None
         if self.cfg.reg_loss == "smooth_l1":
-            return smooth_l1_sum(pred, target, self.cfg.smooth_l1_beta, w.expand_as(pred))
-        return l1_sum(pred, target, w.expand_as(pred))
+            return smooth_l1_sum(pred, target, self.cfg.smooth_l1_beta, weights)
+        return l1_sum(pred, target, weights)

@@ -73,14 +73,21 @@ class PointFields:
 
 @dataclass
 class GroupPredictions:
-    """Stage-1 outputs for M groups: score logits (M,); box codes (M, 8); direction logits (M,) or None;
-    decoded boxes (M, 7) (x, y, z, l, w, h, yaw; metres, radians); point_features (S, C) the per-copy SIR
-    features of the grouped points (in ``Grouping.point_idx`` order) where the model has SIR, else None."""
+    """Stage-1 outputs, M rows: one per group (its own class), or one per (group, class) where every class
+    head scores every group (``head.score_all_classes``, the release). Score logits (M,); box codes (M, 8);
+    direction logits (M,) or None; decoded boxes (M, 7) (x, y, z, l, w, h, yaw; metres, radians); labels (M,)
+    int64 the row's class; batch_idx (M,) int64 samples; centres (M, 3) the group centres the codes are
+    relative to; num_groups the number of groups; point_features (S, C) the per-copy SIR features of the
+    grouped points (in ``Grouping.point_idx`` order) where the model has SIR, else None."""
 
     logits: Tensor
     codes: Tensor
     direction: Tensor | None
     boxes: Tensor
+    labels: Tensor
+    batch_idx: Tensor
+    centres: Tensor
+    num_groups: int
     point_features: Tensor | None = None
 
 

@@ -46,22 +46,15 @@ class _CosineAttention(nn.Module):
         return self.out((attn @ v).transpose(1, 2).reshape(w, t, d))
 
 
-class _TokenNorm(nn.Module):
-    """LayerNorm, or BatchNorm1d over the real (unpadded) tokens only, of (W, T, d) window tokens."""
-
-    def __init__(self, d: int, kind: str) -> None:
-        super().__init__()
-        self.norm: nn.Module = nn.BatchNorm1d(d) if kind == "batch" else nn.LayerNorm(d)
-        self.batch = kind == "batch"
-
-    def forward(self, x: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
-        if not self.batch:
-            out: torch.Tensor = self.norm(x)
-            return out
-        real = ~pad
-        out = x.new_zeros(x.shape)
-        out[real] = self.norm(x[real])
+def _token_norm(norm: nn.Module, x: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
+    """LayerNorm of (W, T, d) window tokens, or BatchNorm1d over the real (unpadded) tokens only."""
+    if isinstance(norm, nn.LayerNorm):
+        out: torch.Tensor = norm(x)
         return out
+    real = ~pad
+    out = x.new_zeros(x.shape)
+    out[real] = norm(x[real])
+    return out
 
 
 class _AttentionLayer(nn.Module):
@@ -72,8 +65,8 @@ class _AttentionLayer(nn.Module):
             self.attn = _CosineAttention(d, heads, cfg.dropout, cfg.tau_min)
         else:
             self.attn = nn.MultiheadAttention(d, heads, dropout=cfg.dropout, batch_first=True)
-        self.norm1 = _TokenNorm(d, cfg.norm)
-        self.norm2 = _TokenNorm(d, cfg.norm)
+        self.norm1: nn.Module = nn.BatchNorm1d(d) if cfg.norm == "batch" else nn.LayerNorm(d)
+        self.norm2: nn.Module = nn.BatchNorm1d(d) if cfg.norm == "batch" else nn.LayerNorm(d)
         self.ffn = nn.Sequential(nn.Linear(d, ffn), nn.GELU(), nn.Linear(ffn, d))
 
     def forward(self, x: torch.Tensor, pos: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
@@ -83,8 +76,8 @@ class _AttentionLayer(nn.Module):
             y, _ = self.attn(q, q, x, key_padding_mask=pad, need_weights=False)
         else:
             y = self.attn(q, x, pad)
-        x = self.norm1(x + y, pad)
-        return self.norm2(x + self.ffn(x), pad)
+        x = _token_norm(self.norm1, x + y, pad)
+        return _token_norm(self.norm2, x + self.ffn(x), pad)
 
 
 def window_partition(
