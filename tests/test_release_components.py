@@ -383,3 +383,35 @@ def test_sst_cosine_attention_and_batchnorm_over_real_tokens() -> None:
     x2[0, 3] = 100.0
     b = layer(x2, torch.zeros_like(x), pad)
     torch.testing.assert_close(a[0, :3], b[0, :3])
+
+
+# ------------------------------------------------------------------ the staged FSD, release components
+def test_fsd_with_release_components_scores_every_group_per_class_and_trains() -> None:
+    from _fsd_reference import _tiny, reference_batch
+    from fsd.models.fsd import FSD
+
+    torch.manual_seed(0)
+    cfg = _tiny("fsd")  # the dataclass defaults: the release's switches
+    assert cfg.head.score_all_classes and cfg.sir.refeed_raw and cfg.gc.raw_channels
+    model = FSD(cfg).train()
+    c_in, k = len(cfg.point_channels), len(cfg.class_names)
+    # SIR block 2 sees [raw channels, block 1's features]; SIR2's first block [raw, SIR, point features, geo]
+    assert model.sir is not None and model.gc is not None
+    assert model.sir.blocks[1].lin1[0].in_features == c_in + cfg.sir.hidden
+    first = model.gc.sir.blocks[0].lin1[0].in_features
+    assert first == c_in + cfg.sir.hidden + model.point_feat_channels + 13
+    batch = reference_batch(k)
+    pts, bidx = model.prepare(batch)
+    grid = model.voxelize(pts, bidx, batch.batch_size)
+    fields = model.pre_voxelize(model.segment(pts, bidx, model.encode(pts, grid))[0])
+    grouping = model.group(fields, batch.batch_size, 0, training=True)
+    preds = model.recognise(fields, grouping)
+    m = int(grouping.group_centre.shape[0])
+    assert m > 0 and preds.num_groups == m and preds.logits.shape == (m * k,)
+    assert preds.labels.tolist() == list(range(k)) * m  # every group, every class
+    losses = model(batch, step=0)
+    assert torch.isfinite(losses["loss"])
+    losses["loss"].backward()
+    assert all(p.grad is not None for p in model.parameters())
+    dets = model.predict(batch)
+    assert len(dets) == batch.batch_size
