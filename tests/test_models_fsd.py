@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from _fsd_reference import pre_release_switches
 from fsd.config import from_dict, to_dict
 from fsd.models.config import (
     EncoderConfig,
@@ -167,28 +168,16 @@ def test_tiny_scene_overfits_loss_near_zero_and_boxes_are_recovered():
     # every step, and the centre / residual terms stall on them (0.2-0.3 / 0.4-1.0) in some runs and not in
     # others: whether such fragments survive 300 steps depends on the last bits of the float path, which the
     # CPU's vector width (torch's AVX2 / AVX512 kernels) changes.
-    # The loss normalisations and codes this test's thresholds were set with are the small preset's (the
-    # release's mean-over-elements segmentation loss starts far lower, so "final < 0.2 x first" means
-    # something else under it).
-    cfg = tiny_config("fsd")
+    # The thresholds of this test were set with the model before issue #17's release components: their
+    # switches at the values that reproduce it (the release's mean-over-elements segmentation loss alone
+    # starts far lower, so "final < 0.2 x first" would mean something else).
+    cfg = pre_release_switches(tiny_config("fsd"))
     cfg = dataclasses.replace(
         cfg,
         grouping=dataclasses.replace(cfg.grouping, min_votes=6),
-        seg=dataclasses.replace(cfg.seg, seg_norm="foreground"),
-        head=dataclasses.replace(
-            cfg.head, activation="gelu", class_hidden=(), score_all_classes=False, cls_norm="positives"
-        ),
+        head=dataclasses.replace(cfg.head, activation="gelu"),
         gc=dataclasses.replace(
-            cfg.gc,
-            activation="gelu",
-            add_gt_rois=False,
-            max_points_per_roi=2048,
-            rois_per_sample=128,
-            residual_code="metric",
-            train_score_threshold=None,
-            train_max_proposals=None,
-            drop_empty_rois=False,
-            final_nms_iou=None,
+            cfg.gc, activation="gelu", add_gt_rois=False, max_points_per_roi=2048, rois_per_sample=128
         ),
     )
     model = FSD(cfg).train()

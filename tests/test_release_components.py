@@ -415,3 +415,21 @@ def test_fsd_with_release_components_scores_every_group_per_class_and_trains() -
     assert all(p.grad is not None for p in model.parameters())
     dets = model.predict(batch)
     assert len(dets) == batch.batch_size
+
+
+# ------------------------------------------------------------------ optimiser
+def test_weight_decay_policies() -> None:
+    from fsd.engine.config import TrainConfig
+    from fsd.engine.train import build_optimizer, param_groups
+
+    model = torch.nn.Sequential(torch.nn.Linear(4, 8), torch.nn.LayerNorm(8), torch.nn.BatchNorm1d(8))
+    lin_w, lin_b, ln_w, ln_b, bn_w, bn_b = model.parameters()
+    decayed = {id(p) for p in param_groups(model, 0.05, "norm")[0]["params"]}
+    # the release: only the norm layers are exempt, the Linear's bias is decayed
+    assert decayed == {id(lin_w), id(lin_b)}
+    decayed = {id(p) for p in param_groups(model, 0.05, "norm_and_bias")[0]["params"]}
+    assert decayed == {id(lin_w)}
+    opt = build_optimizer(model, TrainConfig(betas=(0.9, 0.999), no_decay="norm"))
+    assert opt.param_groups[0]["betas"] == (0.9, 0.999) and opt.param_groups[1]["weight_decay"] == 0.0
+    with pytest.raises(ValueError, match="no_decay"):
+        param_groups(model, 0.05, "bias")
