@@ -433,3 +433,16 @@ def test_weight_decay_policies() -> None:
     assert opt.param_groups[0]["betas"] == (0.9, 0.999) and opt.param_groups[1]["weight_decay"] == 0.0
     with pytest.raises(ValueError, match="no_decay"):
         param_groups(model, 0.05, "bias")
+
+
+def test_waymo_preset_block_widths_equal_the_release_config() -> None:
+    # configs/fsd/fsd_waymoD1_1x.py: SIR in_channels [84, 133, 133], SIR2 [275 - 64 + 2, 131 + 13 + 2 x5],
+    # group feature 128 * 3 * 2, the seg head's input 67
+    from fsd.engine.config import load_run_config
+    from fsd.models.build import build_model
+
+    model = build_model(load_run_config("waymo"))
+    assert [b.lin1[0].in_features for b in model.sir.blocks] == [84, 133, 133]  # type: ignore[union-attr]
+    assert [b.lin1[0].in_features for b in model.gc.sir.blocks] == [213] + [146] * 5  # type: ignore[union-attr]
+    assert model.sir.out_channels == 768 and model.point_feat_channels == 67  # type: ignore[union-attr]
+    assert model.encoder.spatial_shape == (32, 640, 640)  # type: ignore[union-attr]
