@@ -120,37 +120,52 @@ def _waymo_like() -> FSDConfig:
     )
 
 
+# The switches of issue #17's release components, by config section; the small preset keeps the values that
+# reproduce the model of cf14860 for every one of them.
+RELEASE_SWITCHES = {
+    "unet": ("input_conv", "lateral", "no_z_pad_stages", "grid_z"),
+    "sst": ("attention", "norm"),
+    "seg": ("seg_norm",),
+    "sir": ("refeed_raw", "concat_rel", "rel_mlp_norm"),
+    "head": ("class_hidden", "score_all_classes", "cls_norm", "assign_rule"),
+    "gc": (
+        "train_score_threshold",
+        "train_max_proposals",
+        "drop_empty_rois",
+        "residual_code",
+        "raw_channels",
+        "final_nms_iou",
+        "final_nms_rank",
+        "final_score_threshold",
+    ),
+}
+
+
 def pre_release_switches(cfg: FSDConfig) -> FSDConfig:
-    """``cfg`` with every switch of issue #17's release components set to the value that reproduces the
-    model of cf14860 (the small preset's choices): the reference numbers were computed before those
+    """``cfg`` with every switch of issue #17's release components (:data:`RELEASE_SWITCHES`) at the small
+    preset's value, which reproduces the model of cf14860: the reference numbers were computed before those
     components existed, and with these values the current code must compute them exactly."""
-    r = dataclasses.replace
+    small = small_config()
+
+    def copy(target: object, source: object, names: tuple[str, ...]) -> object:
+        return dataclasses.replace(target, **{n: getattr(source, n) for n in names})  # type: ignore[type-var]
+
+    sw = RELEASE_SWITCHES
     enc = cfg.encoder
-    legacy_sir = {"refeed_raw": False, "concat_rel": True, "rel_mlp_norm": False}
-    return r(
+    encoder = dataclasses.replace(
+        enc,
+        unet=copy(enc.unet, small.encoder.unet, sw["unet"]),
+        sst=copy(enc.sst, small.encoder.sst, sw["sst"]),
+    )
+    gc = copy(cfg.gc, small.gc, sw["gc"])
+    gc = dataclasses.replace(gc, sir=copy(cfg.gc.sir, small.gc.sir, sw["sir"]))  # type: ignore[arg-type]
+    return dataclasses.replace(
         cfg,
-        encoder=r(
-            enc,
-            unet=r(enc.unet, input_conv=False, lateral="subm", no_z_pad_stages=(), grid_z=None),
-            sst=r(enc.sst, attention="dot", norm="layer"),
-        ),
-        seg=r(cfg.seg, seg_norm="foreground"),
-        sir=r(cfg.sir, **legacy_sir),
-        head=r(
-            cfg.head, class_hidden=(), score_all_classes=False, cls_norm="positives", assign_rule="nearest"
-        ),
-        gc=r(
-            cfg.gc,
-            sir=r(cfg.gc.sir, **legacy_sir),
-            train_score_threshold=None,
-            train_max_proposals=None,
-            drop_empty_rois=False,
-            residual_code="metric",
-            raw_channels=False,
-            final_nms_iou=None,
-            final_nms_rank="final",
-            final_score_threshold=0.0,
-        ),
+        encoder=encoder,
+        seg=copy(cfg.seg, small.seg, sw["seg"]),
+        sir=copy(cfg.sir, small.sir, sw["sir"]),
+        head=copy(cfg.head, small.head, sw["head"]),
+        gc=gc,
     )
 
 
