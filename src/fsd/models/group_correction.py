@@ -231,15 +231,15 @@ class GroupCorrection(nn.Module):
         pi, ri = points_in_rois(xyz, batch_idx, big, roi_batch, self.cfg.max_points_per_roi, self.training)
         has_points = torch.bincount(ri, minlength=r) > 0
         geo = roi_geometry(xyz[pi], rois[ri])
-        refeed = geo / 10.0
+        geo_in = geo / 10.0
         if self.raw_channels:
             assert raw is not None
-            refeed = torch.cat([raw.index_select(0, pi), refeed], dim=1)
-            feats = torch.cat(
-                [refeed[:, : self.raw_channels], point_feats.index_select(0, pi), geo / 10.0], 1
-            )
+            raw_pi = raw.index_select(0, pi)
+            feats = torch.cat([raw_pi, point_feats.index_select(0, pi), geo_in], dim=1)
+            refeed = torch.cat([raw_pi, geo_in], dim=1)
         else:
-            feats = torch.cat([point_feats.index_select(0, pi), refeed], dim=1)
+            feats = torch.cat([point_feats.index_select(0, pi), geo_in], dim=1)
+            refeed = geo_in
         groups = Groups.from_ids(ri, r)
         _, g = self.sir(feats, geo, ri, groups, refeed)
         return self.cls(g).squeeze(1), self.reg(g), has_points
