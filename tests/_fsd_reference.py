@@ -127,7 +127,7 @@ RELEASE_SWITCHES = {
     "sst": ("attention", "norm"),
     "seg": ("seg_norm",),
     "sir": ("refeed_raw", "concat_rel", "rel_mlp_norm"),
-    "head": ("class_hidden", "score_all_classes", "cls_norm", "assign_rule"),
+    "head": ("class_hidden", "score_all_classes", "cls_norm", "assign_rule", "max_proposals_per"),
     "gc": (
         "train_score_threshold",
         "train_max_proposals",

@@ -446,3 +446,17 @@ def test_waymo_preset_block_widths_equal_the_release_config() -> None:
     assert [b.lin1[0].in_features for b in model.gc.sir.blocks] == [213] + [146] * 5  # type: ignore[union-attr]
     assert model.sir.out_channels == 768 and model.point_feat_channels == 67  # type: ignore[union-attr]
     assert model.encoder.spatial_shape == (32, 640, 640)  # type: ignore[union-attr]
+
+
+def test_proposal_cap_per_class_or_per_sample() -> None:
+    from fsd.models.postprocess import select_boxes
+
+    # six far-apart boxes of one sample: classes 0, 0, 0, 1, 1, 1 with descending scores
+    boxes = torch.tensor([[10.0 * i, 0, 0, 2, 1, 1, 0] for i in range(6)])
+    scores = torch.tensor([0.9, 0.8, 0.7, 0.6, 0.5, 0.4])
+    labels = torch.tensor([0, 0, 0, 1, 1, 1])
+    batch = torch.zeros(6, dtype=torch.long)
+    per_class = select_boxes(boxes, scores, labels, batch, 0.25, 0.0, 2, cap_per_label=True)
+    assert per_class.tolist() == [0, 1, 3, 4]  # the 2 best of each class, still score-descending
+    per_sample = select_boxes(boxes, scores, labels, batch, 0.25, 0.0, 2)
+    assert per_sample.tolist() == [0, 1]

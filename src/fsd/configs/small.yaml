@@ -43,7 +43,7 @@ model:
   sir: {hidden: 64, refeed_raw: false, concat_rel: true, rel_mlp_norm: false}
   # Flip-aware yaw: most synthetic cars look the same from the front and the back (see box_coding).
   head: {shared: [128, 128], class_hidden: [], score_all_classes: false, cls_norm: positives,
-    assign_rule: nearest, yaw_loss: flip_min, direction_weight: 0.2, activation: gelu, nms_iou: 0.7}
+    assign_rule: nearest, max_proposals_per: sample, yaw_loss: flip_min, direction_weight: 0.2, activation: gelu, nms_iou: 0.7}
   # nms_iou 0.7 (authors 0.25): overlapping stage-1 proposals all reach group correction, which picks the
   # best; on held-out logs of another seed Vehicle AP@0.7 0.249 -> 0.298 with the same weights (docs/training.md).
   gc:

@@ -160,6 +160,8 @@ class HeadConfig:
     nms_iou: float = 0.25
     score_threshold: float = 0.1
     max_proposals: int = 500
+    # max_proposals per sample and class (the release: per task head, one class per Waymo task) or per sample.
+    max_proposals_per: Literal["class", "sample"] = "class"
     # Highest-scoring stage-1 boxes per sample that enter NMS (None: all). The release's FSD has no such cap;
     # a per-voxel head (variant "plain") needs one, since its NMS is quadratic in the foreground voxels.
     pre_nms_top_k: int | None = None
@@ -347,6 +349,7 @@ def small_config(**overrides: object) -> FSDConfig:
             score_all_classes=False,
             cls_norm="positives",
             assign_rule="nearest",
+            max_proposals_per="sample",
             yaw_loss="flip_min",
             direction_weight=0.2,
             activation="gelu",

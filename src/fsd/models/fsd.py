@@ -354,7 +354,8 @@ class FSD(nn.Module):
 
     def propose(self, preds: GroupPredictions, grouping: Grouping) -> Proposals:
         """Stage-1 boxes above ``head.score_threshold`` after per-sample class-wise NMS (``head.nms_iou``),
-        at most ``head.max_proposals`` per sample, grouped by sample and sorted by score."""
+        at most ``head.max_proposals`` per sample (and class, ``head.max_proposals_per``), grouped by sample
+        and sorted by score."""
         cfg = self.config.head
         every = Proposals(preds.boxes, torch.sigmoid(preds.logits), preds.labels, preds.batch_idx)
         keep = select_boxes(
@@ -366,6 +367,7 @@ class FSD(nn.Module):
             cfg.score_threshold,
             cfg.max_proposals,
             cfg.pre_nms_top_k,
+            cap_per_label=cfg.max_proposals_per == "class",
         )
         return every[keep]
 

@@ -17,6 +17,7 @@ def select_boxes(
     score_threshold: float,
     max_per_sample: int,
     pre_nms_top_k: int | None = None,
+    cap_per_label: bool = False,
 ) -> torch.Tensor:
     """Indices (K,) of boxes kept by score threshold, per-sample class-wise rotated BEV NMS and a per-sample
     cap.
@@ -24,7 +25,8 @@ def select_boxes(
     boxes (R, 7), scores / labels / batch_idx (R,). ``iou_threshold`` None skips NMS. ``pre_nms_top_k`` keeps
     only that many highest-scoring boxes of a sample before NMS (None: all), which bounds the NMS's quadratic
     cost when every voxel proposes a box (FSD_plain). Kept indices are grouped by sample and sorted by score
-    within each sample.
+    within each sample. ``cap_per_label``: the cap applies to each label of a sample separately (the
+    release's proposals: ``max_num`` per task head and sample).
     """
     keep_all = []
     for b in torch.unique(batch_idx).tolist():
@@ -39,7 +41,14 @@ def select_boxes(
             kept = idx[order]
         else:
             kept = idx[batched_nms_rotated(boxes[idx], scores[idx], labels[idx], iou_threshold)]
-        keep_all.append(kept[:max_per_sample])
+        if cap_per_label:
+            # kept is score-descending: a box's rank among the kept boxes of its label
+            lab = labels[kept]
+            onehot = lab[:, None] == torch.unique(lab)[None, :]
+            rank = (onehot.cumsum(0) * onehot).sum(1) - 1
+            keep_all.append(kept[rank < max_per_sample])
+        else:
+            keep_all.append(kept[:max_per_sample])
     if not keep_all:
         return torch.zeros(0, dtype=torch.long, device=boxes.device)
     return torch.cat(keep_all)
