@@ -219,7 +219,7 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(counts, indent=2) if args.json else _format_parameters(args.model, counts))
         return 0
     if args.path is None:
-        raise ValueError("fsd info: a dataset path (or --model NAME) is required")
+        raise ValueError("a dataset path (or --model NAME) is required")
     summary = summarize(args.path, args.max_sweeps).to_dict()
     print(json.dumps(summary, indent=2) if args.json else format_summary(summary))
     return 0
