@@ -212,9 +212,7 @@ def _format_parameters(name: str, counts: dict[str, object]) -> str:
 def run(args: argparse.Namespace) -> int:
     if args.model is not None:
         if args.path is not None:
-            raise ValueError(
-                f"fsd info: give a dataset path or --model, not both (got {args.path} and --model)"
-            )
+            raise ValueError(f"give a dataset path or --model, not both (got {args.path} and --model)")
         counts = model_parameters(args.model, args.overrides)
         print(json.dumps(counts, indent=2) if args.json else _format_parameters(args.model, counts))
         return 0
