@@ -85,7 +85,7 @@ def _tiny(variant: str) -> FSDConfig:
 def _small() -> FSDConfig:
     """The small preset (two refinement rounds, stage-1 score mix, flip-aware yaw, direction logit, a 0.7 NMS
     and the second NMS), thresholds lowered so that the untrained model proposes boxes."""
-    cfg = small_config(point_range=(-20.0, -20.0, -3.0, 20.0, 20.0, 3.0))
+    cfg = pre_release_switches(small_config(point_range=(-20.0, -20.0, -3.0, 20.0, 20.0, 3.0)))
     return dataclasses.replace(
         cfg,
         grouping=dataclasses.replace(cfg.grouping, score_thresholds=(0.05, 0.05, 0.05), warmup_iters=1),
@@ -120,10 +120,59 @@ def _waymo_like() -> FSDConfig:
     )
 
 
+# The switches of issue #17's release components, by config section; the small preset keeps the values that
+# reproduce the model of cf14860 for every one of them.
+RELEASE_SWITCHES = {
+    "unet": ("input_conv", "lateral", "no_z_pad_stages", "grid_z"),
+    "sst": ("attention", "norm"),
+    "seg": ("seg_norm",),
+    "sir": ("refeed_raw", "concat_rel", "rel_mlp_norm"),
+    "head": ("class_hidden", "score_all_classes", "cls_norm", "assign_rule", "max_proposals_per"),
+    "gc": (
+        "train_score_threshold",
+        "train_max_proposals",
+        "drop_empty_rois",
+        "residual_code",
+        "raw_channels",
+        "final_nms_iou",
+        "final_nms_rank",
+        "final_score_threshold",
+    ),
+}
+
+
+def pre_release_switches(cfg: FSDConfig) -> FSDConfig:
+    """``cfg`` with every switch of issue #17's release components (:data:`RELEASE_SWITCHES`) at the small
+    preset's value, which reproduces the model of cf14860: the reference numbers were computed before those
+    components existed, and with these values the current code must compute them exactly."""
+    small = small_config()
+
+    def copy(target: object, source: object, names: tuple[str, ...]) -> object:
+        return dataclasses.replace(target, **{n: getattr(source, n) for n in names})  # type: ignore[type-var]
+
+    sw = RELEASE_SWITCHES
+    enc = cfg.encoder
+    encoder = dataclasses.replace(
+        enc,
+        unet=copy(enc.unet, small.encoder.unet, sw["unet"]),
+        sst=copy(enc.sst, small.encoder.sst, sw["sst"]),
+    )
+    gc = copy(cfg.gc, small.gc, sw["gc"])
+    gc = dataclasses.replace(gc, sir=copy(cfg.gc.sir, small.gc.sir, sw["sir"]))  # type: ignore[arg-type]
+    return dataclasses.replace(
+        cfg,
+        encoder=encoder,
+        seg=copy(cfg.seg, small.seg, sw["seg"]),
+        sir=copy(cfg.sir, small.sir, sw["sir"]),
+        head=copy(cfg.head, small.head, sw["head"]),
+        gc=gc,
+    )
+
+
 def cases() -> dict[str, FSDConfig]:
-    out = {f"tiny_{v}": _tiny(v) for v in ("plain", "agg", "nogc", "fsd")}
+    out = {f"tiny_{v}": pre_release_switches(_tiny(v)) for v in ("plain", "agg", "nogc", "fsd")}
     out["small"] = _small()
-    out["waymo_like"] = _waymo_like()
+    out["waymo_like"] = pre_release_switches(_waymo_like())
     return out
 
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from _fsd_reference import pre_release_switches
 from fsd.config import from_dict, to_dict
 from fsd.models.config import (
     EncoderConfig,
@@ -167,7 +168,10 @@ def test_tiny_scene_overfits_loss_near_zero_and_boxes_are_recovered():
     # every step, and the centre / residual terms stall on them (0.2-0.3 / 0.4-1.0) in some runs and not in
     # others: whether such fragments survive 300 steps depends on the last bits of the float path, which the
     # CPU's vector width (torch's AVX2 / AVX512 kernels) changes.
-    cfg = tiny_config("fsd")
+    # The thresholds of this test were set with the model before issue #17's release components: their
+    # switches at the values that reproduce it (the release's mean-over-elements segmentation loss alone
+    # starts far lower, so "final < 0.2 x first" would mean something else).
+    cfg = pre_release_switches(tiny_config("fsd"))
     cfg = dataclasses.replace(
         cfg,
         grouping=dataclasses.replace(cfg.grouping, min_votes=6),

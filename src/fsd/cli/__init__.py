@@ -8,6 +8,7 @@ import sys
 import typing
 
 from fsd.cli import (
+    config,
     convert,
     demo,
     demo_temporal,
@@ -29,6 +30,7 @@ from fsd.cli import (
 COMMANDS = (
     synth,
     info,
+    config,
     viz,
     view,
     convert,

@@ -17,6 +17,7 @@ def select_boxes(
     score_threshold: float,
     max_per_sample: int,
     pre_nms_top_k: int | None = None,
+    cap_per_label: bool = False,
 ) -> torch.Tensor:
     """Indices (K,) of boxes kept by score threshold, per-sample class-wise rotated BEV NMS and a per-sample
     cap.
@@ -24,7 +25,8 @@ def select_boxes(
     boxes (R, 7), scores / labels / batch_idx (R,). ``iou_threshold`` None skips NMS. ``pre_nms_top_k`` keeps
     only that many highest-scoring boxes of a sample before NMS (None: all), which bounds the NMS's quadratic
     cost when every voxel proposes a box (FSD_plain). Kept indices are grouped by sample and sorted by score
-    within each sample.
+    within each sample. ``cap_per_label``: the cap applies to each label of a sample separately (the
+    release's proposals: ``max_num`` per task head and sample).
     """
     keep_all = []
     for b in torch.unique(batch_idx).tolist():
@@ -39,7 +41,14 @@ def select_boxes(
             kept = idx[order]
         else:
             kept = idx[batched_nms_rotated(boxes[idx], scores[idx], labels[idx], iou_threshold)]
-        keep_all.append(kept[:max_per_sample])
+        if cap_per_label:
+            # kept is score-descending: a box's rank among the kept boxes of its label
+            lab = labels[kept]
+            onehot = lab[:, None] == torch.unique(lab)[None, :]
+            rank = (onehot.cumsum(0) * onehot).sum(1) - 1
+            keep_all.append(kept[rank < max_per_sample])
+        else:
+            keep_all.append(kept[:max_per_sample])
     if not keep_all:
         return torch.zeros(0, dtype=torch.long, device=boxes.device)
     return torch.cat(keep_all)
@@ -66,3 +75,26 @@ def to_detections(
             )
         )
     return out
+
+
+def refined_nms(
+    boxes: torch.Tensor,
+    final_scores: torch.Tensor,
+    stage1_scores: torch.Tensor,
+    labels: torch.Tensor,
+    batch_idx: torch.Tensor,
+    iou_threshold: float,
+    rank: str,
+    score_threshold: float,
+    max_per_sample: int,
+) -> torch.Tensor:
+    """The release's second class-wise rotated NMS, on the boxes refined by group correction.
+
+    boxes (R, 7) refined, final_scores / stage1_scores / labels / batch_idx (R,). ``rank`` "stage1" (the
+    release's rcnn test_cfg: NMS ranked on the proposals' stage-1 score, kept where that score is
+    >= ``score_threshold``) or "final" (ranked on ``final_scores``, the same threshold on them). Returns the
+    kept indices (K,), grouped by sample, in NMS order; the caller reports ``final_scores[kept]``.
+    """
+    ranking = stage1_scores if rank == "stage1" else final_scores
+    # select_boxes keeps scores strictly above its threshold; the release keeps >= (a tie is immaterial).
+    return select_boxes(boxes, ranking, labels, batch_idx, iou_threshold, score_threshold, max_per_sample)
