@@ -233,7 +233,7 @@ def test_stream_parts_in_the_recording_are_the_streams_own(synthetic_log: Path, 
     for frame in open_log(next(synthetic_log.iterdir())):
         detector.frame = frame
         out = stream.step(frame)
-        step_parts = StreamParts.from_step(out, cfg)
+        step_parts = out.parts(cfg)
         rec.log_frame(frame, ScoredBoxes.from_detections(out.detections), step_parts)
         back = StreamParts.load(step_parts.save(tmp_path / "parts" / f"{frame.timestamp_ns}.npz"))
         np.testing.assert_array_equal(back.residual, step_parts.residual)

@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     from fsd.engine.predict import PredictionWriter, format_from_path
     from fsd.temporal.stream import Stream
     from fsd.viz.recording import Recording, ScoredBoxes
-    from fsd.viz.stream_parts import StreamParts, parts_path
+    from fsd.viz.stream_parts import parts_path
 
     if args.rrd:
         check_rrd_out(args.rrd, "--rrd")
@@ -131,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
                     named = replace(frame, class_names=names.reshape(-1))
                     if preds is not None:
                         preds.add(named, out.detections)
-                parts = StreamParts.from_step(out, stream_cfg) if keep else None
+                parts = out.parts(stream_cfg) if keep else None
                 if rec is not None:
                     rec.log_frame(named, ScoredBoxes.from_detections(out.detections), parts)
                 if args.parts_out and parts is not None:

@@ -18,9 +18,11 @@ from torch import nn
 from fsd.models.build import model_device
 from fsd.models.detector import Detector
 from fsd.structures.batch import Detections, PointBatch
+from fsd.structures.boxes import Boxes3D
 from fsd.structures.frame import Frame
 from fsd.temporal.skeleton import SkeletonConfig, sample_skeleton_points, select_seed_boxes
 from fsd.temporal.super_sparse import SuperSparseInput, TimedPoints, build_super_sparse_input
+from fsd.viz.stream_parts import StreamParts
 
 TIME_CHANNEL = "time"
 
@@ -117,6 +119,28 @@ class StreamOutput:
         sizes = [inp.num_residual, inp.num_past_residual, inp.num_skeleton, inp.num_padding]
         chunks = torch.split(inp.points, sizes, dim=0)
         return dict(zip(("residual", "past_residual", "skeleton", "padding"), chunks))
+
+    def parts(self, config: StreamConfig | None = None) -> StreamParts:
+        """What this step fed its model and the seeds it hands on, as host arrays for drawing: residual
+        points of this and the previous M − 1 steps, skeleton points, the seed boxes that ``config``'s score
+        threshold and NMS keep (``config`` None: the defaults). A seed step or ``keep_inputs`` off: no points.
+        """
+        empty = np.zeros((0, 3), np.float32)
+        residual, skeleton = empty, empty
+        if self.super_sparse is not None:
+            parts = self.input_parts()
+            residual = torch.cat([parts["residual"][:, :3], parts["past_residual"][:, :3]]).cpu().numpy()
+            skeleton = parts["skeleton"][:, :3].cpu().numpy()
+        cfg = config or StreamConfig()
+        d = self.detections
+        seeds = select_seed_boxes(
+            d.boxes, d.scores, d.labels, cfg.skeleton_score_threshold, cfg.skeleton_nms_iou
+        )
+        return StreamParts(
+            residual.astype(np.float32),
+            skeleton.astype(np.float32),
+            Boxes3D(seeds.detach().cpu().double().numpy().reshape(-1, 7)),
+        )
 
 
 def perturb_seed(

@@ -210,7 +210,7 @@ class Recording:
         stream_parts: StreamParts | None = None,
     ) -> None:
         """One sweep at its timestamp: pose, trajectory, points, GT boxes, predictions, FSD++ parts
-        (:meth:`StreamParts.from_step` of a ``Stream(..., keep_inputs=True)`` step, or a saved one)."""
+        (:meth:`StreamOutput.parts` of a ``Stream(..., keep_inputs=True)`` step, or a saved one)."""
         rr, rec = self.rr, self.rec
         rec.set_time(TIMELINE, timestamp=np.datetime64(int(frame.timestamp_ns), "ns"))
         if self._origin_T_city is None or frame.log_id != self._log_id:  # a new log: a new origin

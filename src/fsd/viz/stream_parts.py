@@ -6,15 +6,13 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from fsd.atomic import atomic_path
 from fsd.structures.boxes import Boxes3D
 
 
@@ -26,50 +24,19 @@ class StreamParts:
     skeleton:  (S, 3) float32 skeleton points fed to the model (from the previous skeleton_frames steps).
     seeds:     (K, 7) the step's detections that seed the next skeletons (score threshold, class-wise NMS).
     A seed step's input is the raw sweep: no residual or skeleton points.
+    Made from a stream step by :meth:`fsd.temporal.stream.StreamOutput.parts`.
     """
 
     residual: NDArray[np.float32]
     skeleton: NDArray[np.float32]
     seeds: Boxes3D
 
-    @staticmethod
-    def from_step(step: Any, config: Any | None = None) -> StreamParts:
-        """From a :class:`fsd.temporal.stream.StreamOutput` of ``Stream(..., keep_inputs=True)`` and its
-        :class:`StreamConfig` (None: the defaults)."""
-        from fsd.temporal.skeleton import select_seed_boxes
-        from fsd.temporal.stream import StreamConfig
-
-        empty = np.zeros((0, 3), np.float32)
-        if step.super_sparse is not None:
-            parts = step.input_parts()
-            residual = np.concatenate(
-                [parts["residual"][:, :3].cpu().numpy(), parts["past_residual"][:, :3].cpu().numpy()]
-            )
-            skeleton = parts["skeleton"][:, :3].cpu().numpy()
-        else:
-            residual, skeleton = empty, empty
-        cfg = config or StreamConfig()
-        d = step.detections
-        seeds = select_seed_boxes(
-            d.boxes, d.scores, d.labels, cfg.skeleton_score_threshold, cfg.skeleton_nms_iou
-        )
-        return StreamParts(
-            residual.astype(np.float32), skeleton.astype(np.float32),
-            Boxes3D(seeds.detach().cpu().double().numpy().reshape(-1, 7)),
-        )  # fmt: skip
-
     def save(self, path: Path | str) -> Path:
         """Write an ``.npz`` atomically (a temporary name in the same folder, then renamed)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".npz", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, residual=self.residual, skeleton=self.skeleton, seeds=self.seeds.tensor)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_path(path) as tmp, tmp.open("wb") as f:
+            np.savez(f, residual=self.residual, skeleton=self.skeleton, seeds=self.seeds.tensor)
         return path
 
     @staticmethod
