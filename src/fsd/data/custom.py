@@ -26,10 +26,10 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from fsd.structures.classes import AV2_CATEGORIES, KITTI_TYPES, WAYMO_TYPE_NAMES
 from fsd.data.kitti import count_points_in_boxes
 from fsd.data.point_files import read_points
 from fsd.structures.boxes import Boxes3D
+from fsd.structures.classes import AV2_CATEGORIES, KITTI_TYPES, WAYMO_TYPE_NAMES
 from fsd.structures.frame import Frame, Sequence
 
 POINTS_DIR = "points"
