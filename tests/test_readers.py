@@ -412,7 +412,7 @@ def test_waymo_layout_is_tried_first(tmp_path: Path) -> None:
 
     first = layouts()[0]
     assert first.name == "waymo" and first.detect is reader.is_waymo_root
-    assert [layout.name for layout in layouts()] == ["waymo", "av2", "kitti"]
+    assert [layout.name for layout in layouts()] == ["waymo", "av2", "kitti", "custom"]
     (tmp_path / "not_waymo").mkdir()
     assert not first.detect(tmp_path / "not_waymo")
 
