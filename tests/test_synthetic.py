@@ -28,7 +28,13 @@ from fsd.data.synthetic.ground import HeightField
 from fsd.data.synthetic.raycast import (
     BOX,
     CYLINDER,
+    FACADE,
+    GLASS,
+    MESH,
     NO_HIT,
+    RETRO,
+    SOLID,
+    VEGETATION,
     Primitives,
     RayGrid,
     _box_hits,
@@ -604,3 +610,184 @@ def test_parallel_writing_gives_the_same_files(tmp_path: Path) -> None:
 
 def feather_or_text(path: Path) -> object:
     return feather.read_table(path).to_pydict() if path.suffix == ".feather" else path.read_text()
+
+
+# --- heading cues, urban clutter, sensor presets ------------------------------------------------------------
+def _box_frame(points: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """(N, 3) points in a GT box's frame (x forward along its yaw)."""
+    c, s = np.cos(box[6]), np.sin(box[6])
+    d = points[:, :3] - box[:3]
+    return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], axis=1)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_car_front_and_rear_differ_in_the_points(seed: int) -> None:
+    """A car seen broadside at 8 m: its hood (front quarter) is lower than its roof whichever way it faces;
+    seen from behind it shows many more bright returns (plate, tail-light strip) than from the front:
+    heading is visible in one sweep."""
+    shape = vehicle_shape(np.random.default_rng(seed))
+    for yaw in (0.0, np.pi):
+        f = _sweep(_scene([(shape, 0.0, 8.0, yaw)]), seed=seed).frame
+        local = _box_frame(f.points[f.point_labels == 0], f.boxes.tensor[0])
+        half = f.boxes.tensor[0, 3] / 2
+        front = local[local[:, 0] > half / 2, 2].max()
+        middle = local[np.abs(local[:, 0]) < half / 4, 2].max()
+        assert front < middle - 0.25, (yaw, front, middle)
+    bright = {}
+    for name, yaw in (("rear", 0.0), ("front", np.pi)):  # at +x facing away from / towards the sensor
+        f = _sweep(_scene([(shape, 10.0, 0.0, yaw)]), seed=seed).frame
+        bright[name] = int((f.points[f.point_labels == 0, 3] > 140).sum())
+    assert bright["rear"] > 1.5 * bright["front"] + 5, bright
+
+
+def test_vehicle_shapes_have_their_heading_cues() -> None:
+    """Parts in the box frame: a car's glass steps rise from the hood back to the roof (the windshield
+    slopes), its retro-reflective rear lights span the rear face; a truck's cab is ahead of and lower than its
+    cargo box; every part stays inside the GT box."""
+    rng = np.random.default_rng(4)
+    for _ in range(10):
+        car = vehicle_shape(rng)
+        p = car.parts
+        top, front_edge = p.center[:, 2] + p.half[:, 2], p.center[:, 0] + p.half[:, 0]
+        glass = np.flatnonzero(p.material == GLASS)
+        assert len(glass) == 3
+        assert np.all(np.diff(top[glass]) > 0) and np.all(np.diff(front_edge[glass]) < 0)
+        retro = p.material == RETRO
+        assert (p.center[retro, 0] < 0).sum() == 2 and (p.center[retro, 0] > 0).sum() == 1
+    for cat in ("TRUCK", "BOX_TRUCK"):
+        truck = vehicle_shape(rng, cat)
+        p = truck.parts
+        solid_big = np.flatnonzero((p.half[:, 0] > 1.0) & (p.material == SOLID))
+        cab, cargo = (
+            solid_big[np.argmax(p.center[solid_big, 0])],
+            solid_big[np.argmin(p.center[solid_big, 0])],
+        )
+        assert p.center[cab, 0] > 0 > p.center[cargo, 0]
+        assert p.center[cab, 2] + p.half[cab, 2] < p.center[cargo, 2] + p.half[cargo, 2]
+    for cat in ("REGULAR_VEHICLE", *LARGE_CATEGORIES):
+        s = vehicle_shape(rng, cat)
+        lo, hi = s.parts.center - s.parts.half, s.parts.center + s.parts.half
+        assert np.all(hi[:, :2] <= s.dims[:2] / 2 + 1e-9) and np.all(lo[:, :2] >= -s.dims[:2] / 2 - 1e-9)
+
+
+def test_sensor_presets_follow_the_published_geometry() -> None:
+    """AV2: two VLP-32C (the manual's 32 elevations, -25..+15 deg; the lower one inverted), 10 Hz, 200 m,
+    laser numbers 0-63; Waymo top: 64 beams over -17.6..+2.4 deg, 2650 columns; KITTI-like: HDL-64E layout,
+    4000 columns, 1.73 m."""
+    av2 = WorldConfig.av2()
+    up, down = av2.lidars
+    assert up.beams == down.beams == 32 and up.rate_hz == down.rate_hz == 10.0
+    assert up.max_range_m == down.max_range_m == 200.0 and up.columns == 1800
+    assert up.elevations()[0] == -25.0 and up.elevations()[-1] == 15.0
+    assert down.elevations() == tuple(sorted(-e for e in up.elevations()))
+    assert np.diff(up.elevations()).min() == pytest.approx(1 / 3, abs=1e-3)
+    waymo = SensorConfig.waymo_top()
+    assert waymo.beams == 64 and waymo.columns == 2650
+    assert waymo.fov_down_deg == pytest.approx(-17.6) and waymo.fov_up_deg == pytest.approx(2.4)
+    assert np.diff(waymo.elevations())[-1] < np.diff(waymo.elevations())[0]  # denser at the horizon
+    kitti = SensorConfig.kitti()
+    assert kitti.elevations() == SensorConfig.hdl64().elevations() and kitti.columns == 4000
+    with pytest.raises(ValueError, match="rate_hz"):
+        WorldConfig(extra_sensors=(SensorConfig(rate_hz=20.0),))
+    # A rig's sweep merges both lidars: laser numbers 0-31 from the upper one, 32-63 from the lower one.
+    rig = replace(
+        av2,
+        sensor=replace(up, azimuth_resolution_deg=2.0, max_range_m=40.0),
+        extra_sensors=(replace(down, azimuth_resolution_deg=2.0, max_range_m=40.0),),
+        scene=replace(LIGHT.scene, num_vehicles=4, num_pedestrians=0),
+    )
+    sweep = next(make_log(rig, 0, 1).sweeps())
+    assert sweep.laser_number.min() == 0 and sweep.laser_number.max() == 63
+    assert (sweep.laser_number < 32).sum() > 100 and (sweep.laser_number >= 32).sum() > 100
+    assert len(sweep.frame.point_labels) == sweep.frame.num_points == len(sweep.offset_ns)
+
+
+def test_kerb_step_raises_sidewalks_and_what_stands_on_them() -> None:
+    """Ground returns beyond the kerb line are ``kerb_height_m`` above the carriageway's, the kerb face
+    returns points between the two heights, and a pedestrian on the sidewalk stands on the raised surface."""
+    ped = pedestrian_shape(np.random.default_rng(0))
+    scene = replace(_scene([(ped, 5.0, 11.0, 0.0)]), kerb_height_m=0.15)
+    f = _sweep(scene, sensor=replace(TEST_SENSOR, range_noise_m=0.0)).frame
+    ground = f.points[f.point_labels < 0]
+    lat = np.abs(ground[:, 1])
+    road = ground[(lat < 8.5) & (np.hypot(ground[:, 0], ground[:, 1]) < 30)]
+    walk = ground[(lat > 10.5) & (lat < 13) & (np.abs(ground[:, 0]) < 30)]
+    assert np.abs(road[:, 2]).max() < 0.02
+    assert np.abs(walk[:, 2] - 0.15).max() < 0.02
+    face = ground[np.abs(lat - 9.4) < 0.05]
+    assert len(face) > 0 and np.all((face[:, 2] > -0.01) & (face[:, 2] < 0.16))
+    box = f.boxes.tensor[0]
+    assert box[2] - box[5] / 2 == pytest.approx(0.15, abs=1e-6)
+
+
+def test_materials_scatter_pass_and_drop_returns() -> None:
+    """The same box as SOLID, VEGETATION, MESH and GLASS at 10 m: foliage returns spread into the volume and
+    let some rays through, a chain-link fence passes most rays, glass drops about half of them."""
+
+    def hits_of(material: int) -> tuple[int, np.ndarray]:
+        wall = _wall(10.0, 0.0, 4.0, 3.0)
+        wall = replace(wall, half=np.array([[0.5, 2.0, 1.5]]), material=np.array([material]))
+        f = _sweep(_scene([], static=wall), sensor=replace(TEST_SENSOR, range_noise_m=0.0)).frame
+        on = f.points[(np.abs(f.points[:, 1]) < 1.8) & (f.points[:, 2] > 0.2)]
+        return len(on), on[:, 0]
+
+    n_solid, x_solid = hits_of(SOLID)
+    n_leaf, x_leaf = hits_of(VEGETATION)
+    n_mesh, _ = hits_of(MESH)
+    n_glass, _ = hits_of(GLASS)
+    assert np.abs(x_solid - 9.5).max() < 0.02
+    assert 0.55 * n_solid < n_leaf < 0.85 * n_solid and x_leaf.mean() > 9.7
+    assert n_mesh < 0.5 * n_solid and 0.35 * n_solid < n_glass < 0.65 * n_solid
+
+
+def test_facades_have_window_openings() -> None:
+    """A FACADE wall returns fewer points than the same SOLID wall, from holes in a regular grid (the window
+    returns that are left come from behind the wall's face)."""
+
+    def xs(material: int) -> np.ndarray:
+        wall = _wall(12.0, 0.0, 30.0, 12.0, yaw=np.pi / 2)
+        wall = replace(wall, half=np.array([[15.0, 0.5, 6.0]]), material=np.array([material]))
+        upward = replace(TEST_SENSOR, range_noise_m=0.0, fov_up_deg=30.0, fov_down_deg=-10.0)
+        f = _sweep(_scene([], static=wall), sensor=upward).frame
+        return f.points[f.points[:, 2] > 2.5, 0]
+
+    solid, facade = xs(SOLID), xs(FACADE)
+    assert np.abs(solid - 11.5).max() < 0.02
+    assert 0.8 * len(solid) < len(facade) < 0.97 * len(solid)
+    assert (facade > 11.6).sum() > 0.02 * len(facade)
+
+
+def test_intensity_falls_with_range_and_rises_with_reflectivity() -> None:
+    """One material at 10 and 40 m: the far wall is dimmer by about the fall-off (1 + r / intensity_range_m);
+    a retro-reflective plate is brighter than paint at the same range."""
+    sensor = replace(TEST_SENSOR, range_noise_m=0.0, intensity_noise=0.0)
+
+    def median_intensity(x: float, refl: float) -> float:
+        wall = replace(_wall(x, 0.0, 6.0, 3.0, yaw=np.pi / 2), reflectivity=np.array([refl]))
+        f = _sweep(_scene([], static=wall), sensor=sensor).frame
+        on = f.points[(np.abs(f.points[:, 0] - (x - 0.15)) < 0.05) & (np.abs(f.points[:, 1]) < 0.3)]
+        return float(np.median(on[:, 3]))
+
+    near, far = median_intensity(10.0, 0.4), median_intensity(40.0, 0.4)
+    expected = (1 + 10 / sensor.intensity_range_m) / (1 + 40 / sensor.intensity_range_m)
+    assert far / near == pytest.approx(expected, rel=0.1)
+    assert median_intensity(10.0, 1.6) > 3 * near
+
+
+def test_urban_layouts_vary_by_seed_and_clutter_is_unlabelled() -> None:
+    """Logs draw their street type by seed; every layout has facades, vegetation and signs (and fences or
+    hedges somewhere); static scenery is never a labelled object, and ground returns on the sidewalks sit on
+    the kerb step."""
+    scene_cfg = replace(LIGHT.scene, num_vehicles=6, num_pedestrians=2, num_cyclists=1)
+    cfg = replace(LIGHT, scene=scene_cfg)
+    layouts, materials = set(), set()
+    for i in range(8):
+        scene = make_log(cfg, 5, 1, i).scene
+        layouts.add(scene.layout)
+        materials |= set(scene.static.material.tolist())
+        assert np.all(scene.static.owner == -1)
+        assert {FACADE, VEGETATION, RETRO} <= set(scene.static.material.tolist())
+    assert len(layouts) >= 2 and MESH in materials
+    f = next(make_log(cfg, 5, 1, 0).sweeps()).frame
+    assert set(f.class_names.tolist()) <= set(SIZES)
+    assert (f.point_labels == -1).sum() > 0.5 * f.num_points

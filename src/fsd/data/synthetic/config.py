@@ -2,7 +2,23 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+# Range at which a VLP-32C detects a 0.3-echo return with probability 1/e (tuned so that the AV2 preset's
+# density by range matches the real AV2 sample's: benchmarks/synthetic_density.py).
+VLP32C_DETECTION_RANGE_M = 200.0
+LAYOUTS = ("downtown", "residential", "arterial")
+# AV2's six cities are mostly dense urban streets: its preset draws downtown for 3 logs in 5.
+AV2_LAYOUTS = ("downtown", "downtown", "downtown", "residential", "arterial")
+
+# Velodyne VLP-32C vertical angles (degrees), the table of its user manual, sorted ascending.
+VLP32C_ELEVATIONS_DEG = (
+    -25.0, -15.639, -11.31, -8.843, -7.254, -6.148, -5.333, -4.667, -4.0, -3.667, -3.333, -3.0, -2.667,
+    -2.333, -2.0, -1.667, -1.333, -1.0, -0.667, -0.333, 0.0, 0.333, 0.667, 1.0, 1.333, 1.667, 2.333, 3.333,
+    4.667, 7.0, 10.333, 15.0,
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -18,6 +34,11 @@ class SensorConfig:
     dropout:            probability that a return is lost regardless of range.
     far_dropout:        extra loss probability at max range, growing with (range / max_range) ** 2.
     intensity_noise:    std of the log-normal multiplicative noise on intensity.
+    intensity_range_m:  range at which a return's intensity has fallen to half of its near value (the
+                        received power falls with range; 0 = no fall-off).
+    detection_range_m:  range at which a return of echo 0.3 (reflectivity x (0.25 + 0.75 cos incidence))
+                        is detected with probability 1/e, scaling with sqrt(echo): dark or grazing surfaces
+                        (the ground far away) fade first, as in real lidars (0 = off, the default).
     rate_hz:            rotation rate: sweeps per second (the log's frame rate).
     elevations_deg:     explicit laser elevations in degrees (any order), overriding the uniform spread; its
                         length must equal ``beams`` and its extremes are the fov (see :meth:`hdl64`).
@@ -37,6 +58,8 @@ class SensorConfig:
     dropout: float = 0.01
     far_dropout: float = 0.15
     intensity_noise: float = 0.2
+    intensity_range_m: float = 80.0
+    detection_range_m: float = 0.0
     rate_hz: float = 10.0
     quantize_float16: bool = True
     elevations_deg: tuple[float, ...] | None = None
@@ -74,7 +97,7 @@ class SensorConfig:
             v = getattr(self, name)
             if not 0 <= v < 1:
                 raise ValueError(f"SensorConfig.{name} must be in [0, 1), got {v}")
-        if self.range_noise_m < 0 or self.intensity_noise < 0:
+        if min(self.range_noise_m, self.intensity_noise, self.intensity_range_m, self.detection_range_m) < 0:
             raise ValueError("SensorConfig noise levels must be >= 0")
         if self.rate_hz <= 0:
             raise ValueError(f"SensorConfig.rate_hz must be > 0, got {self.rate_hz}")
@@ -87,6 +110,44 @@ class SensorConfig:
         upper = [2.0 - i / 3 for i in range(32)]
         lower = [-8.83 - 0.5 * i for i in range(32)]
         return SensorConfig(beams=64, elevations_deg=tuple(upper + lower), max_range_m=max_range_m)
+
+    @staticmethod
+    def vlp32c(
+        inverted: bool = False, mount_height_m: float = 1.97, max_range_m: float = 200.0
+    ) -> SensorConfig:
+        """One Velodyne VLP-32C (the published laser table: 32 elevations from -25 to +15 deg, densest at
+        1/3 deg around the horizon; 0.2 deg azimuth at 10 Hz, 200 m range). ``inverted``: mounted upside down
+        (elevations negated), as AV2's lower lidar."""
+        table = tuple(-e for e in VLP32C_ELEVATIONS_DEG) if inverted else VLP32C_ELEVATIONS_DEG
+        return SensorConfig(
+            beams=32,
+            elevations_deg=table,
+            azimuth_resolution_deg=0.2,
+            max_range_m=max_range_m,
+            mount_height_m=mount_height_m,
+            detection_range_m=VLP32C_DETECTION_RANGE_M,
+        )
+
+    @staticmethod
+    def waymo_top(max_range_m: float = 75.0) -> SensorConfig:
+        """Waymo's top lidar as the Waymo Open Dataset describes it: 64 beams over -17.6..+2.4 deg, 75 m,
+        2650 firings per revolution at 10 Hz. The per-beam inclinations are not published as a fixed table
+        (each segment carries its own); the spacing here tightens quadratically towards the horizon."""
+        u = np.linspace(0.0, 1.0, 64)
+        elev = 2.4 - 20.0 * (0.45 * u + 0.55 * u * u)
+        return SensorConfig(
+            beams=64,
+            elevations_deg=tuple(float(e) for e in elev),
+            azimuth_resolution_deg=360.0 / 2650,
+            max_range_m=max_range_m,
+            mount_height_m=2.2,
+        )
+
+    @staticmethod
+    def kitti(max_range_m: float = 120.0) -> SensorConfig:
+        """KITTI-like: the HDL-64E two-block layout (:meth:`hdl64`) at KITTI's mount (1.73 m) and 10 Hz with
+        about 4000 firings per revolution (0.09 deg)."""
+        return replace(SensorConfig.hdl64(max_range_m), azimuth_resolution_deg=0.09, mount_height_m=1.73)
 
     def elevations(self) -> tuple[float, ...]:
         """Laser elevations in degrees, ascending."""
@@ -125,6 +186,12 @@ class SceneConfig:
     relief_m:              amplitude scale of the gentle ground height field, metres.
     ego_speed_range:       (min, max) ego speed, m/s.
     junction:              add a cross street (a gap in the frontage) for turning traffic.
+    kerb_height_m:         step from the carriageway up to the sidewalks and everything beyond them.
+    num_signs:             traffic signs (a post and a retro-reflective plate) along the kerbs, per log.
+    layouts:               the street types a log's layout is drawn from, uniformly by its seed:
+                           "downtown" (continuous tall facades near the kerb, parked rows, few trees),
+                           "residential" (low houses set back behind hedges and fences, many trees),
+                           "arterial" (sparse wide low buildings, fences, parking lots' rows, poles).
     """
 
     num_vehicles: int = 28
@@ -141,8 +208,17 @@ class SceneConfig:
     relief_m: float = 0.3
     ego_speed_range: tuple[float, float] = (4.0, 12.0)
     junction: bool = True
+    kerb_height_m: float = 0.15
+    num_signs: int = 6
+    layouts: tuple[str, ...] = LAYOUTS
 
     def __post_init__(self) -> None:
+        if not self.layouts or any(lay not in LAYOUTS for lay in self.layouts):
+            raise ValueError(
+                f"SceneConfig.layouts must be a non-empty subset of {LAYOUTS}, got {self.layouts}"
+            )
+        if not 0 <= self.kerb_height_m <= 0.4:
+            raise ValueError(f"SceneConfig.kerb_height_m must be in [0, 0.4], got {self.kerb_height_m}")
         for name in (
             "num_vehicles",
             "num_pedestrians",
@@ -150,6 +226,7 @@ class SceneConfig:
             "num_parked_bicycles",
             "num_bollards",
             "num_cone_groups",
+            "num_signs",
         ):
             if getattr(self, name) < 0:
                 raise ValueError(f"SceneConfig.{name} must be >= 0, got {getattr(self, name)}")
@@ -168,10 +245,65 @@ class SceneConfig:
 
 @dataclass(frozen=True)
 class WorldConfig:
-    """Sensor plus scene: everything :func:`fsd.data.synthetic.simulate_log` needs besides the seed."""
+    """Sensor plus scene: everything :func:`fsd.data.synthetic.simulate_log` needs besides the seed.
+
+    sensor:        the (first) lidar; its rate and range also set the log's frame rate and the scene's extent.
+    extra_sensors: further lidars of the rig (same rate), e.g. AV2's inverted lower VLP-32C; their points are
+                   merged into one sweep, laser numbers continuing after the previous lidar's.
+    """
 
     sensor: SensorConfig = field(default_factory=SensorConfig)
     scene: SceneConfig = field(default_factory=SceneConfig)
+    extra_sensors: tuple[SensorConfig, ...] = ()
+
+    def __post_init__(self) -> None:
+        for i, extra in enumerate(self.extra_sensors):
+            if extra.rate_hz != self.sensor.rate_hz:
+                raise ValueError(
+                    f"WorldConfig.extra_sensors[{i}].rate_hz is {extra.rate_hz}, the first lidar's "
+                    f"{self.sensor.rate_hz}: a rig's lidars sweep together"
+                )
+
+    @property
+    def lidars(self) -> tuple[SensorConfig, ...]:
+        """Every lidar of the rig, the first one first."""
+        return (self.sensor, *self.extra_sensors)
+
+    @staticmethod
+    def av2(max_range_m: float = 200.0, scene: SceneConfig | None = None) -> WorldConfig:
+        """Argoverse 2's rig: two VLP-32C stacked on the roof, the upper one upright (1.97 m above the
+        ground), the lower one upside down (1.86 m), both at 10 Hz with 200 m range (heights from the AV2
+        sample log's calibration less its ego origin's ~0.33 m above the ground). The default scene has its
+        counts scaled to the longer road and downtown streets for 3 logs in 5 (``AV2_LAYOUTS``)."""
+        if scene is None:
+            # Counts are per log and spread over the road the sensor sees: scale them with the range so that
+            # a 200 m log is as busy near the ego as a 75 m one.
+            k = (2 * max_range_m + 30) / (2 * 75.0 + 30)
+            base = SceneConfig()
+            scene = replace(
+                base,
+                num_vehicles=int(round(base.num_vehicles * k)),
+                num_pedestrians=int(round(base.num_pedestrians * k)),
+                num_cyclists=int(round(base.num_cyclists * k)),
+                num_parked_bicycles=int(round(base.num_parked_bicycles * k)),
+                num_signs=int(round(base.num_signs * k)),
+                layouts=AV2_LAYOUTS,
+            )
+        return WorldConfig(
+            sensor=SensorConfig.vlp32c(False, 1.97, max_range_m),
+            scene=scene,
+            extra_sensors=(SensorConfig.vlp32c(True, 1.86, max_range_m),),
+        )
+
+    @staticmethod
+    def waymo(max_range_m: float = 75.0) -> WorldConfig:
+        """Waymo's top lidar (:meth:`SensorConfig.waymo_top`) over the default scene."""
+        return WorldConfig(sensor=SensorConfig.waymo_top(max_range_m))
+
+    @staticmethod
+    def kitti(max_range_m: float = 120.0) -> WorldConfig:
+        """A KITTI-like HDL-64E (:meth:`SensorConfig.kitti`) over the default scene."""
+        return WorldConfig(sensor=SensorConfig.kitti(max_range_m))
 
     @staticmethod
     def cpu_demo(max_range_m: float = 75.0) -> WorldConfig:
@@ -189,7 +321,5 @@ class WorldConfig:
     @staticmethod
     def large_vehicles_rich(base: WorldConfig | None = None) -> WorldConfig:
         """``base`` (default world) with about half of the vehicles 8-18 m long and fewer parked."""
-        from dataclasses import replace
-
         base = base or WorldConfig()
         return replace(base, scene=replace(base.scene, large_vehicle_fraction=0.5, parked_fraction=0.35))

@@ -29,6 +29,14 @@ ELLIPSOID = 2  # z-aligned spheroid: half = (radius, radius, half height)
 NO_HIT = -1
 GROUND = -2
 
+# Surface materials: how the sensor model treats a return (see fsd.data.synthetic.simulate.apply_materials).
+SOLID = 0  # paint, concrete, metal: one return at the surface
+GLASS = 1  # windows: often no return, else a dark one
+FACADE = 2  # building walls with window openings (glass in a per-building grid of floors and bays)
+VEGETATION = 3  # canopies, bushes, hedges: returns scattered inside the volume, some rays pass through
+MESH = 4  # chain-link fences: many rays pass through to what lies behind
+RETRO = 5  # retro-reflective plates (licence plates, tail lights, signs): bright
+
 
 @dataclass(frozen=True)
 class Primitives:
@@ -40,6 +48,7 @@ class Primitives:
     yaw:          (P,) float64, radians CCW from +x (boxes only; round shapes ignore it).
     reflectivity: (P,) float64 in [0, 1], drives the intensity channel.
     owner:        (P,) int64 actor index the primitive belongs to, -1 for static scenery.
+    material:     (P,) int64 SOLID / GLASS / FACADE / VEGETATION / MESH / RETRO (default all SOLID).
     """
 
     kind: NDArray[np.int64]
@@ -48,13 +57,16 @@ class Primitives:
     yaw: NDArray[np.float64]
     reflectivity: NDArray[np.float64]
     owner: NDArray[np.int64]
+    material: NDArray[np.int64] = None  # type: ignore[assignment]  # None -> all SOLID in __post_init__
 
     def __post_init__(self) -> None:
         p = len(self.kind)
+        if self.material is None:
+            object.__setattr__(self, "material", np.zeros(p, dtype=np.int64))
         for name in ("center", "half"):
             if getattr(self, name).shape != (p, 3):
                 raise ValueError(f"Primitives.{name} must be ({p}, 3), got {getattr(self, name).shape}")
-        for name in ("yaw", "reflectivity", "owner"):
+        for name in ("yaw", "reflectivity", "owner", "material"):
             if getattr(self, name).shape != (p,):
                 raise ValueError(f"Primitives.{name} must be ({p},), got {getattr(self, name).shape}")
 
@@ -83,6 +95,7 @@ class Primitives:
             np.concatenate([p.yaw for p in parts]),
             np.concatenate([p.reflectivity for p in parts]),
             np.concatenate([p.owner for p in parts]),
+            np.concatenate([p.material for p in parts]),
         )
 
     def select(self, mask: NDArray[np.bool_] | NDArray[np.integer]) -> Primitives:
@@ -93,6 +106,7 @@ class Primitives:
             self.yaw[mask],
             self.reflectivity[mask],
             self.owner[mask],
+            self.material[mask],
         )
 
     def bev_radius(self) -> NDArray[np.float64]:
@@ -110,7 +124,9 @@ class Primitives:
         x = self.center[:, 0] - dx
         y = self.center[:, 1] - dy
         center = np.stack([c * x - s * y, s * x + c * y, self.center[:, 2] - dz], axis=1)
-        return Primitives(self.kind, center, self.half, self.yaw + yaw, self.reflectivity, self.owner)
+        return Primitives(
+            self.kind, center, self.half, self.yaw + yaw, self.reflectivity, self.owner, self.material
+        )
 
 
 @dataclass(frozen=True)

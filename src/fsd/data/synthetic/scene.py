@@ -34,13 +34,55 @@ from fsd.data.synthetic.actors import (
 from fsd.data.synthetic.config import SceneConfig
 from fsd.data.synthetic.geometry import rectangles_overlap
 from fsd.data.synthetic.ground import HeightField
-from fsd.data.synthetic.raycast import BOX, CYLINDER, ELLIPSOID, Primitives
+from fsd.data.synthetic.raycast import (
+    BOX,
+    CYLINDER,
+    ELLIPSOID,
+    FACADE,
+    MESH,
+    RETRO,
+    SOLID,
+    VEGETATION,
+    Primitives,
+)
 from fsd.data.synthetic.road import Road
 
 log = logging.getLogger(__name__)
 
 EGO_DIMS = (4.9, 2.0, 1.7)
 EGO_LANE = rd.LANES_FORWARD[0]
+
+
+@dataclass(frozen=True)
+class LayoutParams:
+    """How a street type fills its frontage: (low, high) ranges in metres and multipliers on the counts."""
+
+    building_scale: float  # x SceneConfig.building_density: share of frontage slots that hold a building
+    building_length: tuple[float, float]
+    building_depth: tuple[float, float]
+    building_height: tuple[float, float]
+    setback: tuple[float, float]  # behind the frontage line (14 m from the centreline)
+    building_gap: tuple[float, float]
+    gap_wall: float  # share of the other slots with a wall or fence
+    fence_share: float  # of those, chain-link fences (see-through) rather than walls
+    front_boundary: float  # hedge or fence in front of set-back buildings
+    tree_scale: float
+    bush_scale: float
+    pole_spacing: tuple[float, float]
+    parked_row_gap: tuple[float, float]  # bumper-to-bumper gap in a row of parked cars
+
+
+LAYOUT_PARAMS = {
+    "downtown": LayoutParams(
+        1.4, (12, 35), (10, 20), (8, 30), (0, 0.3), (0, 1), 0.4, 0.2, 0.0, 0.4, 0.3, (18, 28), (0.6, 2.0)
+    ),
+    "residential": LayoutParams(
+        1.0, (8, 16), (8, 14), (4, 10), (1.5, 5), (2, 6), 0.5, 0.5, 0.7, 1.6, 1.6, (25, 40), (1.0, 6.0)
+    ),
+    "arterial": LayoutParams(
+        0.6, (20, 50), (15, 30), (4, 9), (3, 10), (4, 15), 0.7, 0.8, 0.3, 0.7, 0.8, (15, 25), (1.0, 4.0)
+    ),
+}
 
 # (s(t), l(t), psi(t)) of a motion: psi is the heading relative to the road direction +s.
 Motion = Callable[[NDArray[np.float64]], tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]]
@@ -79,6 +121,25 @@ class Scene:
     ego_yaw: NDArray[np.float64]
     junction_s: float | None
     s_range: tuple[float, float]
+    kerb_height_m: float = 0.0
+    layout: str = "street"
+
+    def surface_height(self, xy: NDArray[np.floating]) -> NDArray[np.float64]:
+        """(...,) height of what an actor at city ``xy`` (..., 2) stands on: the ground, plus the kerb step on
+        the sidewalks and beyond them (not across the cross street)."""
+        xy = np.asarray(xy, dtype=np.float64)
+        z = self.ground.height(xy[..., 0], xy[..., 1])
+        if self.kerb_height_m > 0:
+            z = z + self.kerb_height_m * self.raised(xy)
+        return z
+
+    def raised(self, xy: NDArray[np.floating]) -> NDArray[np.bool_]:
+        """(...,) True where city ``xy`` (..., 2) lies above the kerb step."""
+        s, lat = self.road.coordinates(xy)
+        up = np.abs(lat) >= rd.KERB_L
+        if self.junction_s is not None:
+            up &= np.abs(s - self.junction_s) >= rd.JUNCTION_HALF_WIDTH
+        return up
 
     @cached_property
     def actor_parts(self) -> Primitives:
@@ -217,7 +278,7 @@ def build_scene(
         return junction_s is not None and abs(s - junction_s) < rd.JUNCTION_HALF_WIDTH + pad
 
     occ = _Occupancy(num_frames)
-    static_rows: list[tuple[int, float, float, float, float, float, float, float, float]] = []
+    static_rows: list[tuple[float, ...]] = []
 
     def add_static(
         kind: int,
@@ -228,27 +289,34 @@ def build_scene(
         yaw_rel: float,
         refl: float,
         footprint: tuple[float, float] | None,
+        material: int = SOLID,
     ) -> None:
         xy = road.point(s, lat)
         z0 = float(ground.height(xy[0], xy[1])) + z_bottom
+        if abs(lat) >= rd.KERB_L and not in_junction(s):
+            z0 += config.kerb_height_m  # on the sidewalk or beyond: above the kerb step
         yaw = float(road.heading(s)) + yaw_rel
-        static_rows.append((kind, float(xy[0]), float(xy[1]), z0 + half[2], *half, yaw, refl))
+        static_rows.append((kind, float(xy[0]), float(xy[1]), z0 + half[2], *half, yaw, refl, material))
         if footprint is not None:
             occ.static.append(np.array([xy[0], xy[1], footprint[0], footprint[1], yaw]))
 
+    layout = str(rng.choice(config.layouts))
+    lay = LAYOUT_PARAMS[layout]
     density = config.clutter_density
+    building_p = min(1.0, config.building_density * lay.building_scale)
     for side in (-1, 1):
-        # Frontage: buildings, walls and gaps in slots along the road.
+        # Frontage: buildings (facades with windows), walls, fences and hedges in slots along the road.
         s = s_lo + rng.uniform(0, 10)
         while s < s_hi:
-            length = rng.uniform(8, 30)
+            length = rng.uniform(*lay.building_length)
             if in_junction(s + length / 2, length / 2 + 3):
                 s = float(junction_s) + rd.JUNCTION_HALF_WIDTH + 3  # type: ignore[arg-type]
                 continue
             u = rng.uniform()
-            if u < config.building_density:
-                depth, height = rng.uniform(8, 20), rng.uniform(4, 22)
-                lat = side * (rd.FRONTAGE_L + rng.uniform(0, 5) + depth / 2)
+            setback = rng.uniform(*lay.setback)
+            if u < building_p:
+                depth, height = rng.uniform(*lay.building_depth), rng.uniform(*lay.building_height)
+                lat = side * (rd.FRONTAGE_L + setback + depth / 2)
                 add_static(
                     BOX,
                     s + length / 2,
@@ -258,21 +326,41 @@ def build_scene(
                     0.0,
                     float(rng.uniform(0.12, 0.4)),
                     (length, depth),
+                    FACADE,
                 )
-            elif u < config.building_density + (1 - config.building_density) * 0.4:
-                height = rng.uniform(1.2, 2.6)
+                # In front of a set-back building: a hedge or a fence along the property line.
+                if setback > 2.5 and rng.uniform() < lay.front_boundary:
+                    hedge = rng.uniform() < 0.5
+                    h = rng.uniform(0.8, 1.8) if hedge else rng.uniform(1.0, 2.0)
+                    half_d = rng.uniform(0.3, 0.6) if hedge else 0.03
+                    add_static(
+                        BOX,
+                        s + length / 2,
+                        side * (rd.FRONTAGE_L + 0.5 + half_d),
+                        -0.1,
+                        (length / 2 - 0.5, half_d, h / 2 + 0.05),
+                        0.0,
+                        float(rng.uniform(0.2, 0.4)),
+                        None,
+                        VEGETATION if hedge else MESH,
+                    )
+            elif u < building_p + (1 - building_p) * lay.gap_wall:
+                # A wall (solid) or a chain-link fence (mostly see-through) at the back of the sidewalk.
+                fence = rng.uniform() < lay.fence_share
+                height = rng.uniform(1.5, 2.4) if fence else rng.uniform(1.2, 2.6)
                 add_static(
                     BOX,
                     s + length / 2,
                     side * (rd.SIDEWALK_OUTER_L + 0.3),
                     -0.3,
-                    (length / 2, 0.15, height / 2 + 0.15),
+                    (length / 2, 0.03 if fence else 0.15, height / 2 + 0.15),
                     0.0,
                     float(rng.uniform(0.15, 0.35)),
                     (length, 0.3),
+                    MESH if fence else SOLID,
                 )
-            s += length + rng.uniform(0, 6)
-        # Street lights / sign poles along the kerb.
+            s += length + rng.uniform(*lay.building_gap)
+        # Street lights along the kerb.
         s = s_lo + rng.uniform(0, 20)
         while s < s_hi and density > 0:
             if not in_junction(s, 1.0):
@@ -287,9 +375,10 @@ def build_scene(
                     0.35,
                     (0.3, 0.3),
                 )
-            s += rng.uniform(18, 32) / density
-        # Trees at the back of the sidewalk: trunk + canopy kept above 2.3 m (clear of people and cars).
-        for _ in range(rng.poisson(density * (s_hi - s_lo) / 14)):
+            s += rng.uniform(*lay.pole_spacing) / density
+        # Trees at the back of the sidewalk: trunk + canopy kept above 2.3 m (clear of people and cars); the
+        # canopy scatters returns through its volume.
+        for _ in range(rng.poisson(density * lay.tree_scale * (s_hi - s_lo) / 14)):
             s = rng.uniform(s_lo, s_hi)
             if in_junction(s, 2.0):
                 continue
@@ -308,10 +397,18 @@ def build_scene(
                 (2 * r + 0.1, 2 * r + 0.1),
             )
             add_static(
-                ELLIPSOID, s, lat, trunk + c / 2 - c, (a, a, c), 0.0, float(rng.uniform(0.25, 0.45)), None
+                ELLIPSOID,
+                s,
+                lat,
+                trunk + c / 2 - c,
+                (a, a, c),
+                0.0,
+                float(rng.uniform(0.25, 0.45)),
+                None,
+                VEGETATION,
             )
         # Bushes between sidewalk and buildings, partly sunk into the ground.
-        for _ in range(rng.poisson(density * (s_hi - s_lo) / 10)):
+        for _ in range(rng.poisson(density * lay.bush_scale * (s_hi - s_lo) / 10)):
             s = rng.uniform(s_lo, s_hi)
             if in_junction(s, 1.5):
                 continue
@@ -325,6 +422,7 @@ def build_scene(
                 0.0,
                 float(rng.uniform(0.2, 0.45)),
                 None,
+                VEGETATION,
             )
         # Bins / boxes on the sidewalk near the kerb.
         for _ in range(rng.poisson(density * (s_hi - s_lo) / 45)):
@@ -343,6 +441,30 @@ def build_scene(
                 float(rng.uniform(0.1, 0.6)),
                 (w, w),
             )
+    # Traffic signs on the kerbs: a post and a retro-reflective plate facing the traffic; stop signs at the
+    # junction's corners.
+    sign_s = [float(rng.uniform(s_lo, s_hi)) for _ in range(config.num_signs)]
+    if junction_s is not None:
+        sign_s += [junction_s - rd.JUNCTION_HALF_WIDTH - 1.0, junction_s + rd.JUNCTION_HALF_WIDTH + 1.0]
+    for s in sign_s:
+        if in_junction(s, 0.5):
+            continue
+        side = int(rng.choice([-1, 1]))
+        post = rng.uniform(2.0, 2.6)
+        plate_w, plate_h = rng.uniform(0.5, 0.9), rng.uniform(0.5, 0.9)
+        lat = side * (rd.KERB_L + 0.35)
+        add_static(CYLINDER, s, lat, -0.1, (0.04, 0.04, post / 2 + 0.05), 0.0, 0.3, (0.15, 0.15))
+        add_static(
+            BOX,
+            s,
+            lat,
+            post,
+            (0.02, plate_w / 2, plate_h / 2),
+            0.0,
+            float(rng.uniform(1.0, 1.8)),
+            None,
+            RETRO,
+        )
 
     if static_rows:
         table = np.asarray(static_rows, dtype=np.float64)
@@ -353,6 +475,7 @@ def build_scene(
             table[:, 7],
             table[:, 8],
             np.full(len(table), -1, dtype=np.int64),
+            table[:, 9].astype(np.int64),
         )
     else:
         static = Primitives.empty()
@@ -383,6 +506,8 @@ def build_scene(
                 return
         dropped += 1
 
+    row_end = {side: s_lo + float(rng.uniform(0, 30)) for side in (-1, 1)}
+    row_tries = {-1: 0, 1: 0}
     num_large = int(round(config.num_vehicles * config.large_vehicle_fraction))
     kinds = [True] * num_large + [False] * (config.num_vehicles - num_large)
     # Large vehicles first: they are the hardest to fit.
@@ -392,14 +517,22 @@ def build_scene(
         u = rng.uniform()
         if u < config.parked_fraction:
             side = int(rng.choice([-1, 1]))
+            length = float(shape.dims[0])
 
-            def parked(side: int = side) -> Motion:
+            def parked(side: int = side, length: float = length) -> Motion:
+                # Parked rows: the next car a short gap behind the last one of its side's row; where that
+                # is taken the row goes on a few metres further (wrapping to the start of the street).
+                gap = float(rng.uniform(*lay.parked_row_gap))
+                s0 = row_end[side] + gap + length / 2
+                if s0 + length / 2 > s_hi:
+                    s0 = s_lo + float(rng.uniform(0, 10)) + length / 2
+                row_end[side] = s0 + length / 2 + (0.0 if not row_tries[side] else float(rng.uniform(2, 12)))
+                row_tries[side] += 1
                 return _static_motion(
-                    float(rng.uniform(s_lo, s_hi)),
-                    side * rd.PARKING_L,
-                    (0.0 if side < 0 else np.pi) + float(rng.normal(0, 0.03)),
+                    s0, side * rd.PARKING_L, (0.0 if side < 0 else np.pi) + float(rng.normal(0, 0.03))
                 )
 
+            row_tries[side] = 0
             try_place(shape, parked, 0.3)
         elif junction_s is not None and not large and rng.uniform() < config.turning_fraction:
             try_place(shape, lambda: _sample_turn(rng, float(junction_s), duration), 0.3)
@@ -485,7 +618,19 @@ def build_scene(
 
     if dropped:
         log.debug("scene: %d actors could not be placed without overlap and were dropped", dropped)
-    return Scene(road, ground, static, tuple(actors), times, ego_xy, ego_yaw, junction_s, (s_lo, s_hi))
+    return Scene(
+        road,
+        ground,
+        static,
+        tuple(actors),
+        times,
+        ego_xy,
+        ego_yaw,
+        junction_s,
+        (s_lo, s_hi),
+        config.kerb_height_m,
+        layout,
+    )
 
 
 def _sample_turn(rng: np.random.Generator, s_j: float, duration: float) -> Motion:

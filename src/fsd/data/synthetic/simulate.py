@@ -12,7 +12,18 @@ from numpy.typing import NDArray
 from fsd.data.synthetic import road as rd
 from fsd.data.synthetic.config import SensorConfig, WorldConfig
 from fsd.data.synthetic.geometry import points_in_box_mask
-from fsd.data.synthetic.raycast import GROUND, NO_HIT, Hits, Primitives, RayGrid, cast
+from fsd.data.synthetic.raycast import (
+    FACADE,
+    GLASS,
+    GROUND,
+    MESH,
+    NO_HIT,
+    VEGETATION,
+    Hits,
+    Primitives,
+    RayGrid,
+    cast,
+)
 from fsd.data.synthetic.scene import Scene, build_scene
 from fsd.structures import Boxes3D, Frame, make_se3
 
@@ -20,6 +31,8 @@ CHANNELS = ("x", "y", "z", "intensity")
 # First timestamp of synthetic logs (ns); logs are spaced far apart so that timestamps never collide.
 BASE_TIMESTAMP_NS = 315_900_000_000_000_000
 INTENSITY_GAIN = 150.0
+# The echo (reflectivity x (0.25 + 0.75 cos incidence)) that SensorConfig.detection_range_m refers to.
+DETECTION_REFERENCE_ECHO = 0.3
 
 
 @dataclass(frozen=True)
@@ -47,7 +60,7 @@ def actor_primitives(scene: Scene, k: int) -> Primitives:
         return parts
     xy = np.stack([a.xy[k] for a in scene.actors])  # (K, 2)
     yaw = np.array([a.yaw[k] for a in scene.actors])
-    zc = scene.ground.height(xy[:, 0], xy[:, 1]) + np.array([a.shape.dims[2] / 2 for a in scene.actors])
+    zc = scene.surface_height(xy) + np.array([a.shape.dims[2] / 2 for a in scene.actors])
     o = parts.owner
     c, s = np.cos(yaw)[o], np.sin(yaw)[o]
     centre = np.stack(
@@ -58,7 +71,9 @@ def actor_primitives(scene: Scene, k: int) -> Primitives:
         ],
         axis=1,
     )
-    return Primitives(parts.kind, centre, parts.half, parts.yaw + yaw[o], parts.reflectivity, o)
+    return Primitives(
+        parts.kind, centre, parts.half, parts.yaw + yaw[o], parts.reflectivity, o, parts.material
+    )
 
 
 def ground_reflectivity(scene: Scene, xy: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -77,58 +92,214 @@ def ground_reflectivity(scene: Scene, xy: NDArray[np.float64]) -> NDArray[np.flo
     return refl
 
 
-def simulate_sweep(
+# Sensor-model constants of the materials (see raycast's material codes).
+GLASS_DROP = 0.5  # share of rays that a window returns nothing for
+VEGETATION_PASS = 0.3  # share of rays that pass through foliage to what lies behind (ground here)
+VEGETATION_DEPTH_M = 0.35  # mean depth of a foliage return behind the canopy's outer surface
+MESH_PASS = 0.65  # share of rays that pass through a chain-link fence
+WINDOW_DROP = 0.25  # facade windows: no return; else one from the room behind, 0.2-1.5 m deeper
+
+
+def _kerb_step(
+    scene: Scene,
+    origin: NDArray[np.float64],
+    dirs: NDArray[np.float64],
+    t: NDArray[np.float64],
+    cos: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Ground hits (B, A) with the kerb step: the sidewalks and beyond are ``scene.kerb_height_m`` higher, so
+    a ray meets them earlier, or meets the kerb's vertical face when it drops below the raised surface before
+    crossing the kerb line. ``origin`` (3,) and ``dirs`` (B, A, 3) in the city frame."""
+    h = scene.kerb_height_m
+    flat = np.flatnonzero(np.isfinite(t).ravel())
+    if h <= 0 or len(flat) == 0:
+        return t, cos
+    d = dirs.reshape(-1, 3)[flat]
+    tt = t.ravel()[flat]
+    p = origin + tt[:, None] * d
+    ok = scene.raised(p[:, :2]) & (d[:, 2] < -1e-3)
+    if not ok.any():
+        return t, cos
+    flat, d, tt, p = flat[ok], d[ok], tt[ok], p[ok]
+    t_up = np.maximum(tt - h / -d[:, 2], 0.0)
+    # Where the ray is already below the raised surface when it reaches the raised area, it meets the step's
+    # vertical face (the kerb, or the sidewalk's edge along the cross street): found by bisection on
+    # ``raised`` between t_up (not raised) and the flat-ground hit (raised).
+    face = ~scene.raised((origin + t_up[:, None] * d)[:, :2])
+    lo, hi = t_up[face], tt[face]
+    df = d[face]
+    for _ in range(7):
+        mid = (lo + hi) / 2
+        up = scene.raised((origin + mid[:, None] * df)[:, :2])
+        lo, hi = np.where(up, lo, mid), np.where(up, mid, hi)
+    t_hit = t_up.copy()
+    t_hit[face] = hi
+    t_out, cos_out = t.copy().ravel(), cos.copy().ravel()
+    t_out[flat] = t_hit
+    cos_out[flat] = np.where(face, np.hypot(d[:, 0], d[:, 1]), cos_out[flat])
+    return t_out.reshape(t.shape), cos_out.reshape(cos.shape)
+
+
+def apply_materials(
+    hits: Hits, ground: Hits, prims: Primitives, grid: RayGrid, rng: np.random.Generator
+) -> tuple[Hits, NDArray[np.float64]]:
+    """The nearest hits with what their materials do to a return, and a (B, A) reflectivity factor.
+
+    GLASS: some rays return nothing. VEGETATION: some rays pass through to the ground behind, the rest return
+    from inside the foliage (exponential depth), with varied brightness. MESH: most rays pass through.
+    FACADE: windows in a grid of floors and bays (per building, from its position) return nothing or a dim
+    return from the room behind. Everything in the sensor frame, as ``cast``.
+    """
+    t, prim, cos = hits.t.copy(), hits.prim.copy(), hits.cos_inc.copy()
+    scale = np.ones_like(t)
+    rows, cols = np.nonzero(prim >= 0)
+    if len(rows) == 0:
+        return hits, scale
+    idx = prim[rows, cols]
+    mat = prims.material[idx]
+    u = rng.uniform(size=len(rows))
+
+    def to_ground(sel: NDArray[np.bool_]) -> None:
+        r, c = rows[sel], cols[sel]
+        t[r, c], prim[r, c], cos[r, c] = ground.t[r, c], ground.prim[r, c], ground.cos_inc[r, c]
+
+    def drop(sel: NDArray[np.bool_]) -> None:
+        r, c = rows[sel], cols[sel]
+        t[r, c], prim[r, c], cos[r, c] = np.inf, NO_HIT, 0.0
+
+    drop((mat == GLASS) & (u < GLASS_DROP))
+    to_ground(((mat == VEGETATION) & (u < VEGETATION_PASS)) | ((mat == MESH) & (u < MESH_PASS)))
+    leaf = (mat == VEGETATION) & (u >= VEGETATION_PASS)
+    if leaf.any():
+        r, c = rows[leaf], cols[leaf]
+        depth = np.minimum(rng.exponential(VEGETATION_DEPTH_M, leaf.sum()), prims.half[idx[leaf], 0])
+        t[r, c] += depth
+        scale[r, c] = rng.uniform(0.4, 1.3, leaf.sum())
+    wall = mat == FACADE
+    if wall.any():
+        r, c, i = rows[wall], cols[wall], idx[wall]
+        ce, se = np.cos(grid.elevation[r]), np.sin(grid.elevation[r])
+        az = grid.azimuth[c]
+        p = t[r, c, None] * np.stack([ce * np.cos(az), ce * np.sin(az), se], axis=1) - prims.center[i]
+        cy, sy = np.cos(prims.yaw[i]), np.sin(prims.yaw[i])
+        lx, ly = cy * p[:, 0] + sy * p[:, 1], -sy * p[:, 0] + cy * p[:, 1]
+        half = prims.half[i]
+        side = np.abs(p[:, 2] - half[:, 2]) > 0.05  # not the roof
+        along = np.where(np.abs(np.abs(lx) - half[:, 0]) < np.abs(np.abs(ly) - half[:, 1]), ly, lx)
+        # Per-building grid: floor height 3-3.8 m, bay 2.4-4 m, from the building's own centre.
+        key = np.abs(np.sin(prims.center[i, 0] * 12.9898 + prims.center[i, 1] * 78.233)) * 43758.5453 % 1.0
+        floor, bay = 3.0 + 0.8 * key, 2.4 + 1.6 * ((key * 7.0) % 1.0)
+        zb = p[:, 2] + half[:, 2] - 1.5  # above the ground floor's sill (the box is sunk 0.5 m)
+        in_window = (
+            side
+            & (zb > 0)
+            & ((zb % floor) > 0.9)
+            & ((zb % floor) < floor - 0.6)
+            & (((along + key * bay) % bay) > 0.5)
+            & (((along + key * bay) % bay) < bay - 0.6)
+        )
+        v = rng.uniform(size=len(r))
+        gone = in_window & (v < WINDOW_DROP)
+        room = in_window & ~gone
+        t[r[gone], c[gone]], prim[r[gone], c[gone]], cos[r[gone], c[gone]] = np.inf, NO_HIT, 0.0
+        t[r[room], c[room]] += rng.uniform(0.2, 1.5, room.sum())
+        scale[r[room], c[room]] = 0.3
+    return Hits(t, prim, cos), scale
+
+
+@dataclass(frozen=True)
+class _Returns:
+    """One lidar's points of a sweep: xyz (N, 3) ego frame, intensity (N,), primitive index or GROUND (N,),
+    ray rows / columns (N,) of its grid, and the grid and sensor position (ego frame) they came from."""
+
+    xyz: NDArray[np.float64]
+    intensity: NDArray[np.float64]
+    prim: NDArray[np.int64]
+    rows: NDArray[np.int64]
+    cols: NDArray[np.int64]
+    grid: RayGrid
+    sensor_ego: NDArray[np.float64]
+
+
+def _scan(
     scene: Scene,
     sensor: SensorConfig,
+    city_T_ego: NDArray[np.float64],
+    eyaw: float,
+    prims_city: Primitives,
+    rng: np.random.Generator,
+) -> tuple[_Returns, Primitives]:
+    """Ray-cast one lidar of the rig through the scene at one frame: hits, materials, sensor model."""
+    sensor_ego = np.array([sensor.mount_x_m, 0.0, sensor.mount_height_m])
+    sensor_city = city_T_ego[:3, :3] @ sensor_ego + city_T_ego[:3, 3]
+    grid = RayGrid.from_elevations(sensor.elevations(), sensor.columns, float(rng.uniform()))
+    dirs = grid.directions()  # (B, A, 3) sensor frame == ego axes
+    dirs_city = dirs @ _rz(eyaw).T
+    t_ground, cos_ground = scene.ground.intersect(sensor_city, dirs_city, sensor.max_range_m * 1.05)
+    t_ground, cos_ground = _kerb_step(scene, sensor_city, dirs_city, t_ground, cos_ground)
+    ground = Hits(t_ground, np.where(np.isfinite(t_ground), GROUND, NO_HIT), cos_ground)
+
+    prims = prims_city.moved(sensor_city[0], sensor_city[1], sensor_city[2], -eyaw)
+    hits, refl_scale = apply_materials(
+        cast(grid, prims, sensor.max_range_m, ground), ground, prims, grid, rng
+    )
+
+    # Reflectivity (material) and incidence of every hit ray: they set both the intensity and, with
+    # ``detection_range_m``, whether a faint return is detected at all.
+    rows, cols = np.nonzero(hits.prim != NO_HIT)
+    t_true = hits.t[rows, cols]
+    prim = hits.prim[rows, cols]
+    refl = np.empty(len(prim))
+    on_ground = prim == GROUND
+    refl[~on_ground] = prims.reflectivity[prim[~on_ground]]
+    if on_ground.any():
+        gxy = sensor_city[:2] + (t_true[on_ground, None] * dirs_city[rows[on_ground], cols[on_ground]])[:, :2]
+        refl[on_ground] = ground_reflectivity(scene, gxy)
+    refl *= refl_scale[rows, cols]
+    echo = refl * (0.25 + 0.75 * hits.cos_inc[rows, cols])
+
+    # Sensor model: range noise, range limits, random and range-dependent dropout (drawn for hit rays only).
+    t = t_true + rng.normal(0.0, sensor.range_noise_m, len(t_true)) if sensor.range_noise_m > 0 else t_true
+    keep_p = (1 - sensor.dropout) * (1 - sensor.far_dropout * np.clip(t_true / sensor.max_range_m, 0, 1) ** 2)
+    if sensor.detection_range_m > 0:
+        reach = sensor.detection_range_m * np.sqrt(np.maximum(echo, 1e-6) / DETECTION_REFERENCE_ECHO)
+        keep_p = keep_p * np.exp(-((t_true / reach) ** 2))
+    valid = (t >= sensor.min_range_m) & (t <= sensor.max_range_m) & (rng.uniform(size=len(t)) < keep_p)
+    rows, cols, tv, prim, echo = rows[valid], cols[valid], t[valid], prim[valid], echo[valid]
+    xyz = sensor_ego + tv[:, None] * dirs[rows, cols]
+    if sensor.quantize_float16:
+        xyz = xyz.astype(np.float16).astype(np.float64)
+
+    # Intensity: reflectivity x (ambient + Lambertian) x range fall-off, with log-normal speckle, in AV2's
+    # 0-255 scale; the gain puts the quartiles near a real AV2 sweep's (about 5 / 12 / 30).
+    speckle = (
+        np.exp(rng.normal(0.0, sensor.intensity_noise, len(prim))) if sensor.intensity_noise > 0 else 1.0
+    )
+    falloff = 1.0 / (1.0 + tv / sensor.intensity_range_m) if sensor.intensity_range_m > 0 else 1.0
+    intensity = np.clip(np.round(INTENSITY_GAIN * echo * falloff * speckle), 0, 255)
+    return _Returns(xyz, intensity, prim, rows, cols, grid, sensor_ego), prims
+
+
+def simulate_sweep(
+    scene: Scene,
+    sensor: SensorConfig | tuple[SensorConfig, ...],
     k: int,
     rng: np.random.Generator,
     log_id: str = "",
     timestamp_ns: int = 0,
 ) -> Sweep:
-    """Simulate frame ``k`` of ``scene``: points, GT boxes with velocity (ego frame), labels."""
+    """Simulate frame ``k`` of ``scene`` with one lidar or a rig of them (``WorldConfig.lidars``): points
+    (merged, laser numbers continuing from one lidar to the next), GT boxes with velocity (ego frame), labels.
+    GT boxes are those of actors within the first lidar's range."""
+    lidars = (sensor,) if isinstance(sensor, SensorConfig) else tuple(sensor)
+    if not lidars:
+        raise ValueError("simulate_sweep needs at least one SensorConfig")
+    first = lidars[0]
     ex, ey = scene.ego_xy[k]
     eyaw = float(scene.ego_yaw[k])
     ez = float(scene.ground.height(np.array(ex), np.array(ey)))
     city_T_ego = make_se3(_rz(eyaw), np.array([ex, ey, ez]))
-    sensor_ego = np.array([sensor.mount_x_m, 0.0, sensor.mount_height_m])
-    sensor_city = city_T_ego[:3, :3] @ sensor_ego + city_T_ego[:3, 3]
-
-    grid = RayGrid.from_elevations(sensor.elevations(), sensor.columns, float(rng.uniform()))
-    dirs = grid.directions()  # (B, A, 3) sensor frame == ego axes
-    dirs_city = dirs @ _rz(eyaw).T
-    t_ground, cos_ground = scene.ground.intersect(sensor_city, dirs_city, sensor.max_range_m * 1.05)
-    ground = Hits(t_ground, np.where(np.isfinite(t_ground), GROUND, NO_HIT), cos_ground)
-
     prims_city = Primitives.concat([scene.static, actor_primitives(scene, k)])
-    prims = prims_city.moved(sensor_city[0], sensor_city[1], sensor_city[2], -eyaw)
-    hits = cast(grid, prims, sensor.max_range_m, ground)
-
-    # Sensor model: range noise, range limits, random and range-dependent dropout (drawn for hit rays only).
-    rows, cols = np.nonzero(hits.prim != NO_HIT)
-    t_true = hits.t[rows, cols]
-    t = t_true + rng.normal(0.0, sensor.range_noise_m, len(t_true)) if sensor.range_noise_m > 0 else t_true
-    keep_p = (1 - sensor.dropout) * (1 - sensor.far_dropout * np.clip(t_true / sensor.max_range_m, 0, 1) ** 2)
-    valid = (t >= sensor.min_range_m) & (t <= sensor.max_range_m) & (rng.uniform(size=len(t)) < keep_p)
-    rows, cols, tv = rows[valid], cols[valid], t[valid]
-    xyz = sensor_ego + tv[:, None] * dirs[rows, cols]
-    if sensor.quantize_float16:
-        xyz = xyz.astype(np.float16).astype(np.float64)
-    prim = hits.prim[rows, cols]
-
-    # Intensity: reflectivity x (ambient + Lambertian) with log-normal speckle, in AV2's 0-255 scale; the gain
-    # puts the quartiles near a real AV2 sweep's (about 5 / 12 / 30).
-    refl = np.empty(len(prim))
-    on_ground = prim == GROUND
-    refl[~on_ground] = prims.reflectivity[prim[~on_ground]]
-    if on_ground.any():
-        gxy = sensor_city[:2] + (tv[on_ground, None] * dirs_city[rows[on_ground], cols[on_ground]])[:, :2]
-        refl[on_ground] = ground_reflectivity(scene, gxy)
-    speckle = (
-        np.exp(rng.normal(0.0, sensor.intensity_noise, len(prim))) if sensor.intensity_noise > 0 else 1.0
-    )
-    intensity = np.clip(
-        np.round(INTENSITY_GAIN * refl * (0.25 + 0.75 * hits.cos_inc[rows, cols]) * speckle), 0, 255
-    )
 
     # Ground truth: actors whose centre is within range, in the ego frame.
     ego_R = _rz(-eyaw)
@@ -138,12 +309,9 @@ def simulate_sweep(
     label_of_actor = np.full(len(scene.actors), -1, dtype=np.int64)
     for i, actor in enumerate(scene.actors):
         d = actor.xy[k] - np.array([ex, ey])
-        if np.hypot(*d) > sensor.max_range_m:
+        if np.hypot(*d) > first.max_range_m:
             continue
-        zc = (
-            float(scene.ground.height(np.array(actor.xy[k, 0]), np.array(actor.xy[k, 1])))
-            + actor.shape.dims[2] / 2
-        )
+        zc = float(scene.surface_height(actor.xy[k])) + actor.shape.dims[2] / 2
         centre = ego_R @ np.array([d[0], d[1], zc - ez])
         vel = ego_R[:2, :2] @ actor.velocity[k]
         yaw = (actor.yaw[k] - eyaw + np.pi) % (2 * np.pi) - np.pi
@@ -153,17 +321,24 @@ def simulate_sweep(
         tracks.append(actor.track_id)
     box_arr = np.asarray(boxes, dtype=np.float64).reshape(-1, 9)
 
-    # Lookups with a trailing -1 so that ground hits (and empty tables) map to -1 without special cases.
-    owner = np.append(prims.owner, -1)[np.where(on_ground, -1, prim)]
-    point_labels = np.append(label_of_actor, -1)[owner]
-    counts = _count_interior(grid, xyz, rows, cols, box_arr, sensor_ego)
-
-    # Firing time within the revolution and laser index (0 = top beam), as AV2 stores them.
-    period_ns = 1e9 / sensor.rate_hz
-    offset_ns = np.round(cols / grid.shape[1] * period_ns).astype(np.int32)
-    laser = (grid.shape[0] - 1 - rows).astype(np.uint8)
+    period_ns = 1e9 / first.rate_hz
+    counts = np.zeros(len(box_arr), dtype=np.int64)
+    pts, lasers, offsets, labels = [], [], [], []
+    laser_base = 0
+    for lidar in lidars:
+        ret, prims = _scan(scene, lidar, city_T_ego, eyaw, prims_city, rng)
+        # Lookups with a trailing -1 so that ground hits (and empty tables) map to -1 without special cases.
+        owner = np.append(prims.owner, -1)[np.where(ret.prim == GROUND, -1, ret.prim)]
+        labels.append(np.append(label_of_actor, -1)[owner])
+        counts += _count_interior(ret.grid, ret.xyz, ret.rows, ret.cols, box_arr, ret.sensor_ego)
+        # Firing time within the revolution and laser index (0 = top beam), as AV2 stores them.
+        offsets.append(np.round(ret.cols / ret.grid.shape[1] * period_ns).astype(np.int32))
+        lasers.append((laser_base + ret.grid.shape[0] - 1 - ret.rows).astype(np.uint8))
+        laser_base += ret.grid.shape[0]
+        pts.append(np.concatenate([ret.xyz, ret.intensity[:, None]], axis=1))
+    offset_ns = np.concatenate(offsets)
     order = np.argsort(offset_ns, kind="stable")
-    points = np.concatenate([xyz, intensity[:, None]], axis=1)[order].astype(np.float32)
+    points = np.concatenate(pts)[order].astype(np.float32)
     frame = Frame(
         points=points,
         timestamp_ns=int(timestamp_ns),
@@ -174,9 +349,9 @@ def simulate_sweep(
         track_ids=np.array(tracks, dtype=str),
         num_interior_pts=counts,
         log_id=log_id,
-        point_labels=point_labels[order].astype(np.int64),
+        point_labels=np.concatenate(labels)[order].astype(np.int64),
     )
-    return Sweep(frame, laser[order], offset_ns[order])
+    return Sweep(frame, np.concatenate(lasers)[order], offset_ns[order])
 
 
 def _count_interior(
@@ -242,7 +417,7 @@ class SyntheticLog:
         """The log's sweeps in time order (sensor noise seeded by (seed, log_index, 1))."""
         sensor_rng = np.random.default_rng([int(self.seed), int(self.log_index), 1])
         for k, ts in enumerate(self.timestamps_ns()):
-            yield simulate_sweep(self.scene, self.config.sensor, k, sensor_rng, self.log_id, int(ts))
+            yield simulate_sweep(self.scene, self.config.lidars, k, sensor_rng, self.log_id, int(ts))
 
 
 def make_log(config: WorldConfig, seed: int, num_frames: int, log_index: int = 0) -> SyntheticLog:
