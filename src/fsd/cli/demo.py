@@ -18,12 +18,14 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from fsd.data.dataset import DetectionDataset
+    from fsd.data.synthetic import WorldConfig
     from fsd.engine.config import RunConfig
     from fsd.structures import Detections, Frame
 
 log = logging.getLogger(__name__)
 
 TARGET_AP = 0.5
+TARGET_APH_RATIO = 0.9  # Vehicle L1 APH / AP: heading learned (real FSD on Waymo: within 1-2 % of AP)
 LATE_STEP_FACTOR = 1.5  # cost of a training step after the warm-up / cost of the first steps (measured)
 
 
@@ -55,10 +57,19 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _synthesize(args: argparse.Namespace, data: Path) -> dict[str, float]:
-    from fsd.data.synthetic import WorldConfig, write_dataset
+def demo_world(max_range_m: float) -> WorldConfig:
+    """The demo's synthetic world: AV2's rig (two VLP-32C, one inverted) and ego frame at half its azimuth
+    resolution (``WorldConfig.av2_light``), so that a model trained on it can be run on real AV2 sweeps
+    (benchmarks/sim_to_real.py) at a CPU demo's ~33k points per sweep."""
+    from fsd.data.synthetic import WorldConfig
 
-    world = WorldConfig.cpu_demo(args.max_range)
+    return WorldConfig.av2_light(max_range_m)
+
+
+def _synthesize(args: argparse.Namespace, data: Path) -> dict[str, float]:
+    from fsd.data.synthetic import write_dataset
+
+    world = demo_world(args.max_range)
     t0 = time.monotonic()
     if not (args.keep_data and (data / "train").is_dir() and (data / "val").is_dir()):
         kw = {"config": world, "progress": log.info, "workers": args.workers}
@@ -97,6 +108,25 @@ def _seconds_per_step(cfg: RunConfig, dataset: DetectionDataset, steps: int = 3,
             times.append(time.monotonic() - t0)
     torch.set_rng_state(state)  # the real run starts from the same RNG state as without calibration
     return float(sorted(times)[len(times) // 2])
+
+
+def _fmt(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.4f}"
+
+
+def heading_summary(metrics: dict) -> dict:
+    """Vehicle L1 APH, APH / AP and the AV2-style AOE per category from ``evaluate``'s metrics."""
+    from fsd.engine.evaluate import HEADLINE
+
+    out: dict = {}
+    w = metrics.get("waymo") or {}
+    if HEADLINE in w:
+        ap, aph = float(w[HEADLINE]["AP"]), float(w[HEADLINE]["APH"])
+        out["aph"] = aph
+        out["aph_ratio"] = aph / ap if ap > 0 else None
+    a = metrics.get("av2") or {}
+    out["aoe"] = {k: float(v["AOE"]) for k, v in a.items() if k != "AVERAGE_METRICS" and "AOE" in v}
+    return out
 
 
 def _bev_images(out: Path, frames: list[Frame], dets: list[Detections], count: int, thr: float) -> list[Path]:
@@ -216,19 +246,33 @@ def run(args: argparse.Namespace) -> int:
     timings["total_s"] = time.monotonic() - t_start
 
     ap = ev.vehicle_l1_ap
+    heading = heading_summary(ev.metrics)
     first = result.history[0]["loss"] if result.history else float("nan")
     last = result.history[-1]["loss"] if result.history else float("nan")
+    loss_dir = [h["loss_dir"] for h in result.history if "loss_dir" in h]
     verdict = "n/a" if ap is None else ("meets" if ap >= TARGET_AP else "does NOT meet")
+    ratio = heading.get("aph_ratio")
+    h_verdict = "n/a" if ratio is None else ("meets" if ratio >= TARGET_APH_RATIO else "does NOT meet")
     lines = [
         "# fsd demo: small FSD trained on CPU on synthetic LiDAR logs",
         "",
         f"**Vehicle LEVEL_1 3D AP at IoU 0.7 on held-out logs: {'n/a' if ap is None else f'{ap:.4f}'}** "
         f"({verdict} the target of {TARGET_AP}).",
         "",
+        f"**Heading: Vehicle L1 APH {_fmt(heading.get('aph'))}, APH / AP {_fmt(ratio)}** ({h_verdict} the "
+        f"target of {TARGET_APH_RATIO}); AV2-style AOE (rad): "
+        + ", ".join(f"{k} {v:.3f}" for k, v in heading.get("aoe", {}).items())
+        + (
+            f"; direction loss {loss_dir[0]:.4f} -> {loss_dir[-1]:.4f} (chance 0.2 ln 2 = 0.1386)"
+            if loss_dir
+            else ""
+        )
+        + ".",
+        "",
         f"- data: {args.train_logs} training logs x {args.frames} sweeps, {args.val_logs} held-out logs x "
-        f"{args.val_frames} sweeps (seed {args.seed} / {args.seed + 1000}), 32-beam sensor, "
-        f"{args.max_range:.0f} m "
-        "range, occlusion / clutter / range falloff on",
+        f"{args.val_frames} sweeps (seed {args.seed} / {args.seed + 1000}), AV2's rig (two VLP-32C, one "
+        f"inverted) at 0.4 deg azimuth, AV2's ego frame, {args.max_range:.0f} m range, urban layouts drawn "
+        "per log, occlusion / clutter / range falloff on",
         f"- training: {result.step} steps of batch {cfg.train.batch_size}"
         + (f" (step count calibrated to the budget: {calibrated})" if calibrated else "")
         + (" (stopped early: time budget spent)" if result.stopped_early else "")
@@ -248,12 +292,20 @@ def run(args: argparse.Namespace) -> int:
     report.write_text("\n".join(lines))
     (out / "demo.json").write_text(
         json.dumps(
-            {"vehicle_l1_ap": ap, "timings": timings, "steps": result.step, "config": to_dict(cfg)}, indent=2
+            {
+                "vehicle_l1_ap": ap,
+                "heading": heading,
+                "timings": timings,
+                "steps": result.step,
+                "config": to_dict(cfg),
+            },
+            indent=2,
         )
     )
     print(
         f"Vehicle LEVEL_1 3D AP (IoU 0.7) on held-out logs: {'n/a' if ap is None else f'{ap:.4f}'} "
-        f"(target {TARGET_AP}: {verdict}); total {timings['total_s']:.0f} s"
+        f"(target {TARGET_AP}: {verdict}); APH / AP {_fmt(ratio)} (target {TARGET_APH_RATIO}: {h_verdict}); "
+        f"total {timings['total_s']:.0f} s"
     )
     print(f"wrote {report}")
     return 0

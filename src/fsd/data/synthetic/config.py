@@ -9,6 +9,8 @@ import numpy as np
 # Range at which a VLP-32C detects a 0.3-echo return with probability 1/e (tuned so that the AV2 preset's
 # density by range matches the real AV2 sample's: benchmarks/synthetic_density.py).
 VLP32C_DETECTION_RANGE_M = 200.0
+# AV2's ego frame: origin at the rear axle, 1.35 m behind the lidars, 0.38 m above the ground (sample log).
+AV2_EGO_ORIGIN_M = (-1.35, 0.38)
 LAYOUTS = ("downtown", "residential", "arterial")
 # AV2's six cities are mostly dense urban streets: its preset draws downtown for 3 logs in 5.
 AV2_LAYOUTS = ("downtown", "downtown", "downtown", "residential", "arterial")
@@ -250,11 +252,16 @@ class WorldConfig:
     sensor:        the (first) lidar; its rate and range also set the log's frame rate and the scene's extent.
     extra_sensors: further lidars of the rig (same rate), e.g. AV2's inverted lower VLP-32C; their points are
                    merged into one sweep, laser numbers continuing after the previous lidar's.
+    ego_origin_m:  (forward offset from the ego vehicle's centre, height above the ground) of the ego frame's
+                   origin, metres: (0, 0) puts it on the ground under the centre; AV2's is its rear axle,
+                   (-1.35, 0.38) (the sample log: lidar 1.35 m ahead of it, ground 0.38 m below it). Lidar
+                   mounts stay given from the vehicle centre and the ground.
     """
 
     sensor: SensorConfig = field(default_factory=SensorConfig)
     scene: SceneConfig = field(default_factory=SceneConfig)
     extra_sensors: tuple[SensorConfig, ...] = ()
+    ego_origin_m: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
         for i, extra in enumerate(self.extra_sensors):
@@ -271,9 +278,10 @@ class WorldConfig:
 
     @staticmethod
     def av2(max_range_m: float = 200.0, scene: SceneConfig | None = None) -> WorldConfig:
-        """Argoverse 2's rig: two VLP-32C stacked on the roof, the upper one upright (1.97 m above the
-        ground), the lower one upside down (1.86 m), both at 10 Hz with 200 m range (heights from the AV2
-        sample log's calibration less its ego origin's ~0.33 m above the ground). The default scene has its
+        """Argoverse 2's rig and ego frame: two VLP-32C stacked on the roof, the upper one upright (2.02 m
+        above the ground), the lower one upside down (1.91 m), both at 10 Hz with 200 m range, and the ego
+        frame's origin at the rear axle (``AV2_EGO_ORIGIN_M``; heights from the AV2 sample log's calibration,
+        1.64 / 1.53 m above that origin, plus its 0.38 m above the ground). The default scene has its
         counts scaled to the longer road and downtown streets for 3 logs in 5 (``AV2_LAYOUTS``)."""
         if scene is None:
             # Counts are per log and spread over the road the sensor sees: scale them with the range so that
@@ -290,9 +298,21 @@ class WorldConfig:
                 layouts=AV2_LAYOUTS,
             )
         return WorldConfig(
-            sensor=SensorConfig.vlp32c(False, 1.97, max_range_m),
+            sensor=SensorConfig.vlp32c(False, 2.02, max_range_m),
             scene=scene,
-            extra_sensors=(SensorConfig.vlp32c(True, 1.86, max_range_m),),
+            extra_sensors=(SensorConfig.vlp32c(True, 1.91, max_range_m),),
+            ego_origin_m=AV2_EGO_ORIGIN_M,
+        )
+
+    @staticmethod
+    def av2_light(max_range_m: float = 75.0) -> WorldConfig:
+        """AV2's rig and ego frame (:meth:`av2`) at half its azimuth resolution (0.4 deg): the real sensor's
+        beam layout at a CPU demo's point count (~33k points per sweep at 40 m), over the default scene."""
+        rig = WorldConfig.av2(max_range_m, scene=SceneConfig())
+        return replace(
+            rig,
+            sensor=replace(rig.sensor, azimuth_resolution_deg=0.4),
+            extra_sensors=tuple(replace(s, azimuth_resolution_deg=0.4) for s in rig.extra_sensors),
         )
 
     @staticmethod

@@ -16,7 +16,7 @@ from fsd.data.av2_writer import write_log
 from fsd.data.synthetic import road as rd
 from fsd.data.synthetic.config import WorldConfig
 from fsd.data.synthetic.scene import Scene
-from fsd.data.synthetic.simulate import SyntheticLog, make_log
+from fsd.data.synthetic.simulate import SyntheticLog, lidar_in_ego, make_log
 from fsd.structures import Frame, make_se3
 
 log = logging.getLogger(__name__)
@@ -76,8 +76,8 @@ def vector_map(scene: Scene, spacing_m: float = 5.0) -> dict[str, Any]:
 
 def write_synthetic_log(root: str | Path, split: str, synthetic_log: SyntheticLog) -> tuple[Path, int, int]:
     """Simulate and write one log; returns (log directory, sweeps written, points written)."""
-    sensor = synthetic_log.config.sensor
-    ego_T_lidar = make_se3(np.eye(3), np.array([sensor.mount_x_m, 0.0, sensor.mount_height_m]))
+    config = synthetic_log.config
+    ego_T_lidar = make_se3(np.eye(3), lidar_in_ego(config.sensor, config.ego_origin_m))
     points = 0
     sweeps = 0
 

@@ -100,6 +100,11 @@ MESH_PASS = 0.65  # share of rays that pass through a chain-link fence
 WINDOW_DROP = 0.25  # facade windows: no return; else one from the room behind, 0.2-1.5 m deeper
 
 
+def lidar_in_ego(sensor: SensorConfig, ego_origin: tuple[float, float] = (0.0, 0.0)) -> NDArray[np.float64]:
+    """(3,) the lidar's optical centre in the ego frame with origin ``ego_origin`` (see simulate_sweep)."""
+    return np.array([sensor.mount_x_m - ego_origin[0], 0.0, sensor.mount_height_m - ego_origin[1]])
+
+
 def _kerb_step(
     scene: Scene,
     origin: NDArray[np.float64],
@@ -228,9 +233,10 @@ def _scan(
     eyaw: float,
     prims_city: Primitives,
     rng: np.random.Generator,
+    ego_origin: tuple[float, float],
 ) -> tuple[_Returns, Primitives]:
     """Ray-cast one lidar of the rig through the scene at one frame: hits, materials, sensor model."""
-    sensor_ego = np.array([sensor.mount_x_m, 0.0, sensor.mount_height_m])
+    sensor_ego = lidar_in_ego(sensor, ego_origin)
     sensor_city = city_T_ego[:3, :3] @ sensor_ego + city_T_ego[:3, 3]
     grid = RayGrid.from_elevations(sensor.elevations(), sensor.columns, float(rng.uniform()))
     dirs = grid.directions()  # (B, A, 3) sensor frame == ego axes
@@ -287,17 +293,20 @@ def simulate_sweep(
     rng: np.random.Generator,
     log_id: str = "",
     timestamp_ns: int = 0,
+    ego_origin: tuple[float, float] = (0.0, 0.0),
 ) -> Sweep:
     """Simulate frame ``k`` of ``scene`` with one lidar or a rig of them (``WorldConfig.lidars``): points
     (merged, laser numbers continuing from one lidar to the next), GT boxes with velocity (ego frame), labels.
-    GT boxes are those of actors within the first lidar's range."""
+    GT boxes are those of actors within the first lidar's range. ``ego_origin``: where the ego frame's origin
+    is, (forward offset from the ego vehicle's centre, height above the ground) in metres
+    (``WorldConfig.ego_origin_m``); lidar mounts are given from the vehicle centre and the ground."""
     lidars = (sensor,) if isinstance(sensor, SensorConfig) else tuple(sensor)
     if not lidars:
         raise ValueError("simulate_sweep needs at least one SensorConfig")
     first = lidars[0]
-    ex, ey = scene.ego_xy[k]
     eyaw = float(scene.ego_yaw[k])
-    ez = float(scene.ground.height(np.array(ex), np.array(ey)))
+    ex, ey = scene.ego_xy[k] + ego_origin[0] * np.array([np.cos(eyaw), np.sin(eyaw)])
+    ez = float(scene.ground.height(np.array(ex), np.array(ey))) + ego_origin[1]
     city_T_ego = make_se3(_rz(eyaw), np.array([ex, ey, ez]))
     prims_city = Primitives.concat([scene.static, actor_primitives(scene, k)])
 
@@ -326,7 +335,7 @@ def simulate_sweep(
     pts, lasers, offsets, labels = [], [], [], []
     laser_base = 0
     for lidar in lidars:
-        ret, prims = _scan(scene, lidar, city_T_ego, eyaw, prims_city, rng)
+        ret, prims = _scan(scene, lidar, city_T_ego, eyaw, prims_city, rng, ego_origin)
         # Lookups with a trailing -1 so that ground hits (and empty tables) map to -1 without special cases.
         owner = np.append(prims.owner, -1)[np.where(ret.prim == GROUND, -1, ret.prim)]
         labels.append(np.append(label_of_actor, -1)[owner])
@@ -417,7 +426,9 @@ class SyntheticLog:
         """The log's sweeps in time order (sensor noise seeded by (seed, log_index, 1))."""
         sensor_rng = np.random.default_rng([int(self.seed), int(self.log_index), 1])
         for k, ts in enumerate(self.timestamps_ns()):
-            yield simulate_sweep(self.scene, self.config.lidars, k, sensor_rng, self.log_id, int(ts))
+            yield simulate_sweep(
+                self.scene, self.config.lidars, k, sensor_rng, self.log_id, int(ts), self.config.ego_origin_m
+            )
 
 
 def make_log(config: WorldConfig, seed: int, num_frames: int, log_index: int = 0) -> SyntheticLog:
