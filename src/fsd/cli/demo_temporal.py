@@ -27,13 +27,25 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
+    from fsd.data.synthetic import WorldConfig
     from fsd.engine.config import RunConfig
     from fsd.structures import Detections, Frame
     from fsd.temporal.stream import StreamConfig, StreamOutput
 
 log = logging.getLogger(__name__)
 
+SENSORS = {
+    "av2": "AV2's rig (two VLP-32C, one inverted) at its real density (0.2 deg azimuth)",
+    "av2-light": "AV2's rig at half its azimuth resolution (0.4 deg), as `fsd demo` trains on",
+    "cpu-demo": "32 uniform beams at 0.3 deg",
+}
 DEMO_CHECKPOINT = Path("runs/demo/train/last.pt")
+# The release seeds skeleton points with a trained FSD's final detections, a few confident boxes per object.
+# An FSD trained for minutes on CPU predicts many low-score boxes instead (about 90 per sweep at the stream's
+# 0.1), and their skeleton points then dominate the input; at 0.3 its seeds number about the objects in view.
+DEMO_SEED_SCORE = 0.3
+# Sweeps the FSD_6f baseline concatenates (the current one and 5 before it), as the paper's FSD_6f.
+CONCAT_FRAMES = 6
 # Held-out worlds: `fsd demo` uses seeds S (train) and S + 1000 (val); this log uses S + 2000.
 HELD_OUT_SEED_OFFSET = 2000
 VEHICLE_L1 = "OBJECT_TYPE_TYPE_VEHICLE_LEVEL_1"
@@ -68,6 +80,20 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--retrain", action="store_true", help="train a fresh FSD even when a checkpoint exists")
     p.add_argument("--frames", type=int, default=20, help="sweeps of the held-out log")
+    p.add_argument(
+        "--sensor",
+        choices=sorted(SENSORS),
+        default="av2",
+        help="held-out log's lidar: av2 (AV2's two VLP-32C at their real density, the default), av2-light "
+        "(the same at half the azimuth resolution, as `fsd demo` trains on), cpu-demo (32 uniform beams)",
+    )
+    p.add_argument(
+        "--seed-score",
+        type=float,
+        default=DEMO_SEED_SCORE,
+        help="score a single-frame FSD box needs to seed skeleton points (default %(default)s; "
+        "--set skeleton_score_threshold=... overrides it)",
+    )
     p.add_argument("--range", type=float, default=40.0, dest="max_range", help="sensor range, metres")
     p.add_argument("--seed", type=int, default=0, help="seed of the worlds (the held-out log uses SEED+2000)")
     p.add_argument("--budget-minutes", type=float, default=10.0, help="whole-command wall-clock budget")
@@ -97,16 +123,31 @@ class Checkpoint:
     step: int | None
 
 
-def synthesize_held_out(out: Path, num_frames: int, max_range: float, seed: int) -> Path:
-    """Write one synthetic log of ``num_frames`` sweeps (CPU-demo sensor) to ``out/val``; -> the split dir."""
-    from fsd.data.synthetic import WorldConfig, write_dataset
+def held_out_world(sensor: str, max_range: float) -> WorldConfig:
+    """The held-out log's world for ``--sensor`` (``SENSORS``)."""
+    from fsd.data.synthetic import WorldConfig
+
+    if sensor == "av2":
+        return WorldConfig.av2(max_range)
+    if sensor == "av2-light":
+        return WorldConfig.av2_light(max_range)
+    if sensor == "cpu-demo":
+        return WorldConfig.cpu_demo(max_range)
+    raise ValueError(f"--sensor must be one of {sorted(SENSORS)}, got {sensor!r}")
+
+
+def synthesize_held_out(out: Path, num_frames: int, max_range: float, seed: int, sensor: str = "av2") -> Path:
+    """Write one synthetic log of ``num_frames`` sweeps (``sensor``'s world) to ``out/val``; -> the split
+    dir."""
+    from fsd.data.synthetic import write_dataset
 
     if num_frames < 2:
         raise ValueError(f"--frames must be >= 2 (a seed sweep and one FSD++ step), got {num_frames}")
+    world = held_out_world(sensor, max_range)
     split = out / "val"
     if split.exists():
         shutil.rmtree(split)  # a stale log of another length or seed would be evaluated too
-    write_dataset(out, "val", 1, num_frames, seed=seed, config=WorldConfig.cpu_demo(max_range), progress=None)
+    write_dataset(out, "val", 1, num_frames, seed=seed, config=world, progress=None)
     return split
 
 
@@ -249,22 +290,76 @@ def _warm_up_fsdpp(model: Any, frame: Frame, config: StreamConfig) -> None:
         model.predict(PointBatch(pts, torch.zeros(pts.shape[0], dtype=torch.long), 1, channels))
 
 
+@dataclass(frozen=True)
+class Baselines:
+    """Per sweep, next to the stream: single-frame FSD on the raw sweep and FSD_6f on the last
+    ``CONCAT_FRAMES`` sweeps (detections, latency ms, input points)."""
+
+    fsd: list[Detections]
+    fsd_ms: list[float]
+    fsd6f: list[Detections]
+    fsd6f_ms: list[float]
+    fsd6f_points: list[int]
+
+
 def run_side_by_side(
-    detector: Any, seed_detector: Any, config: StreamConfig, frames: list[Frame], channels: tuple[str, ...]
-) -> tuple[list[StreamOutput], list[Detections], list[float]]:
-    """The online FSD++ stream over ``frames`` in order (keeping each step's input for drawing), and
-    single-frame FSD (``seed_detector``) on each sweep right after its stream step, so that both latencies
-    see the same machine load; -> stream outputs, single-frame detections, single-frame latency (ms)."""
+    detector: Any,
+    seed_detector: Any,
+    config: StreamConfig,
+    frames: list[Frame],
+    channels: tuple[str, ...],
+    fsd6f: Any | None = None,
+) -> tuple[list[StreamOutput], Baselines]:
+    """The online FSD++ stream over ``frames`` in order (keeping each step's input for drawing), and right
+    after each stream step single-frame FSD (``seed_detector``) on the sweep and FSD_6f (``fsd6f``, default
+    the single-frame weights) on it concatenated with the previous sweeps moved into its frame, so that all
+    latencies see the same machine load."""
+    from collections import deque
+
+    import torch
+
     from fsd.temporal.stream import Stream
+    from fsd.temporal.super_sparse import TimedPoints
 
     stream = Stream(detector, seed_detector, config, keep_inputs=True)
-    outputs, single, single_ms = [], [], []
+    outputs: list[StreamOutput] = []
+    base = Baselines([], [], [], [], [])
+    previous: deque[TimedPoints] = deque(maxlen=CONCAT_FRAMES - 1)
     for f in frames:
         outputs.append(stream.step(f))
         d, ms = single_frame_predictions(seed_detector, [f], channels)
-        single += d
-        single_ms += ms
-    return outputs, single, single_ms
+        base.fsd.extend(d)
+        base.fsd_ms.extend(ms)
+        cols = [f.channels.index(c) for c in channels]
+        current = TimedPoints(
+            torch.from_numpy(np.ascontiguousarray(f.points[:, cols])), f.city_T_ego, f.timestamp_ns
+        )
+        d6, ms6, n6 = _fsd6f_prediction(fsd6f or seed_detector, current, list(previous)[::-1], channels)
+        base.fsd6f.append(d6)
+        base.fsd6f_ms.append(ms6)
+        base.fsd6f_points.append(n6)
+        previous.append(current)
+    return outputs, base
+
+
+def _fsd6f_prediction(
+    model: Any, current: Any, previous: list[Any], channels: tuple[str, ...]
+) -> tuple[Detections, float, int]:
+    """FSD_6f on ``current`` and ``previous`` (newest first) -> detections, latency (ms, including the
+    concatenation), input points."""
+    import torch
+
+    from fsd.structures import PointBatch
+    from fsd.temporal.stream import TIME_CHANNEL
+    from fsd.temporal.super_sparse import concat_frames
+
+    with torch.no_grad():
+        t0 = time.perf_counter()
+        pts = concat_frames(current, previous)
+        batch = PointBatch(pts, torch.zeros(pts.shape[0], dtype=torch.long), 1, (*channels, TIME_CHANNEL))
+        d = model.predict(batch)[0]
+        ms = (time.perf_counter() - t0) * 1e3
+    return _cpu(d), ms, int(pts.shape[0])
 
 
 def vehicle_ap(frames: list[Frame], dets: list[Detections]) -> dict[str, float] | None:
@@ -278,12 +373,16 @@ def vehicle_ap(frames: list[Frame], dets: list[Detections]) -> dict[str, float] 
 
 
 def frame_rows(
-    outputs: list[StreamOutput], single: list[Detections], single_ms: list[float], thr: float
+    outputs: list[StreamOutput], base: Baselines, thr: float, seed_score: float, seed_nms: float | None
 ) -> list[dict[str, Any]]:
-    """Per-frame figures of the stream (and single-frame FSD on the same sweep)."""
+    """Per-frame figures of the stream (and single-frame FSD and FSD_6f on the same sweep)."""
+    from fsd.temporal.skeleton import select_seed_boxes
+
     rows = []
-    for i, (o, d, ms) in enumerate(zip(outputs, single, single_ms)):
+    for i, (o, d, ms) in enumerate(zip(outputs, base.fsd, base.fsd_ms)):
         parts = {} if o.super_sparse is None else {k: int(v.shape[0]) for k, v in o.input_parts().items()}
+        dets = o.detections
+        seeds = select_seed_boxes(dets.boxes, dets.scores, dets.labels, seed_score, seed_nms).shape[0]
         rows.append(
             {
                 "frame": i,
@@ -292,14 +391,58 @@ def frame_rows(
                 "input_points": o.num_input_points,
                 "residual_ratio": o.residual_ratio if not o.is_seed else None,
                 "input_parts": parts,
-                "detections": len(o.detections),
-                "confident_detections": int((o.detections.scores >= thr).sum()),
+                "detections": len(dets),
+                "confident_detections": int((dets.scores >= thr).sum()),
+                "skeleton_seed_boxes": int(seeds),
                 "latency_ms": {k: round(v, 1) for k, v in o.latency_ms.items()},
                 "fsd_detections": len(d),
                 "fsd_confident_detections": int((d.scores >= thr).sum()),
                 "fsd_latency_ms": round(ms, 1),
+                "fsd6f_input_points": base.fsd6f_points[i],
+                "fsd6f_latency_ms": round(base.fsd6f_ms[i], 1),
+                "fsd6f_confident_detections": int((base.fsd6f[i].scores >= thr).sum()),
             }
         )
+    return rows
+
+
+def claims(summary: dict[str, Any], trained_fsdpp: bool) -> list[tuple[str, str, str]]:
+    """(claim, what this run measured, shown / not shown) for the paper's FSD++ claims this run can test."""
+    ratio, lat, lat_fsd = (
+        summary["median_input_ratio"],
+        summary["median_latency_ms"],
+        summary["median_fsd_latency_ms"],
+    )
+    rows = [
+        (
+            "super sparse input: at most 50 % of the raw sweep",
+            f"median {ratio:.1%} of {summary['median_raw_points']} points",
+            "shown" if ratio <= 0.5 else "NOT shown",
+        ),
+        (
+            "stream latency at most 1.2x single-frame FSD's",
+            f"{lat:.0f} ms vs {lat_fsd:.0f} ms ({lat / lat_fsd:.2f}x)",
+            "shown" if lat <= 1.2 * lat_fsd else "NOT shown",
+        ),
+        (
+            "FSD++ far cheaper than FSD_6f (the multi-frame baseline)",
+            f"input {summary['median_input_points']} vs {summary['median_fsd6f_input_points']} points, "
+            f"latency {lat:.0f} vs {summary['median_fsd6f_latency_ms']:.0f} ms",
+            "shown" if lat < summary["median_fsd6f_latency_ms"] else "NOT shown",
+        ),
+        (
+            "FSD++ more accurate than FSD (and on par with FSD_6f)",
+            "the FSD++ detector here is "
+            + (
+                "the given FSD++ model"
+                if trained_fsdpp
+                else "the single-frame FSD weights on the sparse input"
+            )
+            + "; FSD_6f is the single-frame weights on 6 sweeps (no FSD_6f trained)",
+            "cannot be shown within this budget"
+            + ("" if trained_fsdpp else " (no FSD++ or FSD_6f model trained)"),
+        ),
+    ]
     return rows
 
 
@@ -416,6 +559,7 @@ def render_report(
         )
     thr = summary["score_threshold"]
     s = summary
+    claim_rows = [list(c) for c in summary.get("claims", [])]
     lines = [
         "# fsd demo-temporal: FSD++ online on a held-out synthetic log",
         "",
@@ -425,16 +569,46 @@ def render_report(
         "",
         *[f"- {x}" for x in settings],
         "",
+        "## The paper's claims: what this run shows",
+        "",
+        *_table(["claim", "measured here", "verdict"], claim_rows),
+        "",
         "## Steady state (FSD++ steps, medians)",
         "",
         *_table(
-            ["figure", "FSD++ stream", "single-frame FSD"],
+            ["figure", "FSD++ stream", "single-frame FSD", f"FSD_{CONCAT_FRAMES}f (single-frame weights)"],
             [
-                ["input points", s["median_input_points"], s["median_raw_points"]],
-                ["input / raw sweep", f"{s['median_input_ratio']:.1%}", "100%"],
-                ["residual ratio (ΔP_t / raw sweep)", f"{s['median_residual_ratio']:.1%}", "-"],
-                ["latency, total (ms)", f"{s['median_latency_ms']:.0f}", f"{s['median_fsd_latency_ms']:.0f}"],
-                [f"detections (all / score >= {thr:g})", s["median_detections"], s["median_fsd_detections"]],
+                [
+                    "input points",
+                    s["median_input_points"],
+                    s["median_raw_points"],
+                    s["median_fsd6f_input_points"],
+                ],
+                [
+                    "input / raw sweep",
+                    f"{s['median_input_ratio']:.1%}",
+                    "100%",
+                    f"{s['median_fsd6f_input_points'] / max(s['median_raw_points'], 1):.0%}",
+                ],
+                ["residual ratio (ΔP_t / raw sweep)", f"{s['median_residual_ratio']:.1%}", "-", "-"],
+                [
+                    "latency, total (ms)",
+                    f"{s['median_latency_ms']:.0f}",
+                    f"{s['median_fsd_latency_ms']:.0f}",
+                    f"{s['median_fsd6f_latency_ms']:.0f}",
+                ],
+                [
+                    f"detections (all / score >= {thr:g})",
+                    s["median_detections"],
+                    s["median_fsd_detections"],
+                    "-",
+                ],
+                [
+                    "skeleton seed boxes per sweep / GT boxes per sweep",
+                    f"{s['median_skeleton_seed_boxes']:.0f} / {s['median_gt_boxes']:.0f}",
+                    "-",
+                    "-",
+                ],
             ],
         ),
         "",
@@ -498,7 +672,7 @@ def run(args: argparse.Namespace) -> int:
 
     t0 = time.monotonic()
     held_out_seed = args.seed + HELD_OUT_SEED_OFFSET
-    split = synthesize_held_out(out / "data", args.frames, args.max_range, held_out_seed)
+    split = synthesize_held_out(out / "data", args.frames, args.max_range, held_out_seed, args.sensor)
     timings["synthesize_s"] = time.monotonic() - t0
 
     # What training may use: the budget less what is spent, an allowance for the stream, the single-frame
@@ -525,6 +699,10 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(
             f"{ckpt.path}: a model with a time channel cannot seed the stream; pass a single-frame FSD"
         )
+    # Seeds as confident as the release's (DEMO_SEED_SCORE); an explicit --set wins.
+    base_stream = replace(
+        base_stream, skeleton_score_threshold=max(base_stream.skeleton_score_threshold, args.seed_score)
+    )
     sc = stream_config(base_stream, args.overrides)
     frames = held_out_frames(cfg, split)
 
@@ -534,15 +712,17 @@ def run(args: argparse.Namespace) -> int:
         _warm_up_fsdpp(fsdpp_model, frames[0], sc)
     t0 = time.monotonic()
     channels = tuple(cfg.model.point_channels)
-    outputs, single, single_ms = run_side_by_side(fsdpp_model, seed_model, sc, frames, channels)
+    outputs, base = run_side_by_side(fsdpp_model, seed_model, sc, frames, channels)
+    single = base.fsd
     timings["inference_s"] = time.monotonic() - t0
     fsdpp_dets = [_cpu(o.detections) for o in outputs]
     t0 = time.monotonic()
     ap_fsdpp, ap_fsd = vehicle_ap(frames, fsdpp_dets), vehicle_ap(frames, single)
+    ap_fsd6f = vehicle_ap(frames, base.fsd6f)
     timings["metrics_s"] = time.monotonic() - t0
 
     thr = args.score_threshold
-    rows = frame_rows(outputs, single, single_ms, thr)
+    rows = frame_rows(outputs, base, thr, sc.skeleton_score_threshold, sc.skeleton_nms_iou)
     t0 = time.monotonic()
     extent = float(np.ceil(args.max_range / 10.0) * 10.0)
     images = [
@@ -564,41 +744,33 @@ def run(args: argparse.Namespace) -> int:
     steady = [r for r in rows if not r["seed"]]
     summary: dict[str, Any] = {
         "frames": len(frames),
+        "sensor": args.sensor,
         "score_threshold": thr,
         "ap_fsdpp": ap_fsdpp,
         "ap_fsd": ap_fsd,
+        "ap_fsd6f_single_frame_weights": ap_fsd6f,
         "median_raw_points": int(_median([r["raw_points"] for r in steady])),
         "median_input_points": int(_median([r["input_points"] for r in steady])),
         "median_input_ratio": _median([r["input_points"] / max(r["raw_points"], 1) for r in steady]),
         "median_residual_ratio": _median([r["residual_ratio"] for r in steady]),
         "median_latency_ms": _median([r["latency_ms"]["total"] for r in steady]),
         "median_fsd_latency_ms": _median([r["fsd_latency_ms"] for r in steady]),
+        "median_fsd6f_latency_ms": _median([r["fsd6f_latency_ms"] for r in steady]),
+        "median_fsd6f_input_points": int(_median([r["fsd6f_input_points"] for r in steady])),
         "median_detections": f"{_median([r['detections'] for r in steady]):.0f} / "
         f"{_median([r['confident_detections'] for r in steady]):.0f}",
         "median_fsd_detections": f"{_median([r['fsd_detections'] for r in steady]):.0f} / "
         f"{_median([r['fsd_confident_detections'] for r in steady]):.0f}",
+        "median_skeleton_seed_boxes": _median([r["skeleton_seed_boxes"] for r in rows]),
+        "median_gt_boxes": _median([len(f.boxes) for f in frames]),
     }
+    summary["claims"] = claims(summary, bool(args.fsdpp_ckpt))
     gt_boxes = sum(len(f.boxes) for f in frames)
-    from fsd.temporal.skeleton import select_seed_boxes
-
-    seeds = _median(
-        [
-            int(
-                select_seed_boxes(
-                    o.detections.boxes,
-                    o.detections.scores,
-                    o.detections.labels,
-                    sc.skeleton_score_threshold,
-                    sc.skeleton_nms_iou,
-                ).shape[0]
-            )
-            for o in outputs
-        ]
-    )
-    summary["median_skeleton_seed_boxes"] = seeds
+    seeds = summary["median_skeleton_seed_boxes"]
     settings = [
         f"held-out log: 1 synthetic log x {len(frames)} sweeps (seed {held_out_seed}: a world no training "
-        f"run uses), 32-beam CPU-demo sensor, {args.max_range:.0f} m range, {gt_boxes} GT boxes in all",
+        f"run uses), {SENSORS[args.sensor]} (`--sensor {args.sensor}`), {args.max_range:.0f} m range, "
+        f"{gt_boxes} GT boxes in all",
         f"single-frame FSD (and seed detector): {ckpt.origin}; training step "
         f"{ckpt.step if ckpt.step is not None else '?'}, config classes {list(cfg.model.class_names)}",
         f"FSD++ detector: {detector_note}",
@@ -607,9 +779,15 @@ def run(args: argparse.Namespace) -> int:
         f"{sc.skeleton.max_points_per_box} per box, boxes + {sc.skeleton.enlarge} m per side, seeds: score > "
         f"{sc.skeleton_score_threshold:g} then rotated NMS {sc.skeleton_nms_iou}, as the release's final "
         f"detections), min points {sc.min_points}, keyframes {sc.keyframe_interval or 'off'}; median "
-        f"{seeds:.0f} boxes per sweep seed skeleton points (an under-trained FSD predicts many low-score "
-        "boxes, and their skeleton points then dominate the input; `--set skeleton_score_threshold=0.3` "
-        "raises the bar)",
+        f"{seeds:.0f} boxes per sweep seed skeleton points against {summary['median_gt_boxes']:.0f} GT "
+        f"boxes (seed score {sc.skeleton_score_threshold:g}: an FSD trained for minutes predicts many "
+        "low-score boxes, whose skeleton points would dominate the input; the release's trained FSD gives "
+        "few confident ones; `--seed-score` sets it)",
+        f"FSD_{CONCAT_FRAMES}f: the single-frame FSD weights on the current sweep concatenated with the "
+        f"{CONCAT_FRAMES - 1} before it (moved into its frame, time channel ignored): its input size and "
+        "latency are those of the paper's baseline, its accuracy is not (no FSD_6f is trained here); Vehicle "
+        "L1 AP "
+        f"{_fmt_ap(ap_fsd6f)}",
         "latency: single-frame FSD runs on each sweep right after the stream step on it (same machine load); "
         "wall time on this CPU",
         "timings (s): " + ", ".join(f"{k[:-2]} {v:.0f}" for k, v in timings.items()),

@@ -96,8 +96,8 @@ def ground_reflectivity(scene: Scene, xy: NDArray[np.float64]) -> NDArray[np.flo
 GLASS_DROP = 0.5  # share of rays that a window returns nothing for
 VEGETATION_PASS = 0.3  # share of rays that pass through foliage to what lies behind (ground here)
 VEGETATION_DEPTH_M = 0.35  # mean depth of a foliage return behind the canopy's outer surface
-MESH_PASS = 0.65  # share of rays that pass through a chain-link fence
-WINDOW_DROP = 0.25  # facade windows: no return; else one from the room behind, 0.2-1.5 m deeper
+WINDOW_DROP = 0.25  # share of windows with no return; the others return from the room, 0.2-1.5 m deeper
+MESH_PASS = 0.65  # share of a chain-link fence's 10 cm cells that rays pass through
 
 
 def lidar_in_ego(sensor: SensorConfig, ego_origin: tuple[float, float] = (0.0, 0.0)) -> NDArray[np.float64]:
@@ -145,15 +145,44 @@ def _kerb_step(
     return t_out.reshape(t.shape), cos_out.reshape(cos.shape)
 
 
+def _hash01(*keys: NDArray[np.int64]) -> NDArray[np.float64]:
+    """A fixed pseudo-random number in [0, 1) per tuple of integer keys (same shapes): static surfaces get
+    the same window / mesh pattern in every sweep."""
+    h = np.zeros(np.broadcast(*keys).shape, dtype=np.uint64)
+    with np.errstate(over="ignore"):
+        for k, mult in zip(keys, (73856093, 19349663, 83492791, 2654435761)):
+            h = (h ^ (np.asarray(k).astype(np.int64).astype(np.uint64) * np.uint64(mult))) * np.uint64(
+                0x9E3779B97F4A7C15
+            )
+            h ^= h >> np.uint64(29)
+    return (h >> np.uint64(11)).astype(np.float64) / float(2**53)
+
+
+def _local(
+    t: NDArray[np.float64],
+    el: NDArray[np.float64],
+    az: NDArray[np.float64],
+    prims: Primitives,
+    i: NDArray[np.int64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Hit points at range ``t`` along rays (elevation, azimuth) in the frame of primitive ``i`` (x, y, z)."""
+    ce = np.cos(el)
+    p = t[:, None] * np.stack([ce * np.cos(az), ce * np.sin(az), np.sin(el)], axis=1) - prims.center[i]
+    cy, sy = np.cos(prims.yaw[i]), np.sin(prims.yaw[i])
+    return cy * p[:, 0] + sy * p[:, 1], -sy * p[:, 0] + cy * p[:, 1], p[:, 2]
+
+
 def apply_materials(
     hits: Hits, ground: Hits, prims: Primitives, grid: RayGrid, rng: np.random.Generator
 ) -> tuple[Hits, NDArray[np.float64]]:
     """The nearest hits with what their materials do to a return, and a (B, A) reflectivity factor.
 
     GLASS: some rays return nothing. VEGETATION: some rays pass through to the ground behind, the rest return
-    from inside the foliage (exponential depth), with varied brightness. MESH: most rays pass through.
-    FACADE: windows in a grid of floors and bays (per building, from its position) return nothing or a dim
-    return from the room behind. Everything in the sensor frame, as ``cast``.
+    from inside the foliage (exponential depth), with varied brightness (foliage flickers from sweep to
+    sweep). MESH: most rays pass through the holes of a fixed 10 cm pattern. FACADE: windows in a grid of
+    floors and bays (per primitive); each window either returns nothing or a dim return from the room behind
+    at its own depth. Static primitives keep their index from sweep to sweep (they come first), so their
+    patterns are fixed. Everything in the sensor frame, as ``cast``.
     """
     t, prim, cos = hits.t.copy(), hits.prim.copy(), hits.cos_inc.copy()
     scale = np.ones_like(t)
@@ -173,6 +202,14 @@ def apply_materials(
         t[r, c], prim[r, c], cos[r, c] = np.inf, NO_HIT, 0.0
 
     drop((mat == GLASS) & (u < GLASS_DROP))
+    mesh = np.flatnonzero(mat == MESH)
+    if len(mesh):
+        i = idx[mesh]
+        lx, ly, lz = _local(t[rows[mesh], cols[mesh]], grid.elevation[rows[mesh]], grid.azimuth[cols[mesh]],
+                            prims, i)  # fmt: skip
+        along = np.where(prims.half[i, 0] >= prims.half[i, 1], lx, ly)
+        hole = _hash01(i, np.floor(along / 0.1).astype(np.int64), np.floor(lz / 0.1).astype(np.int64))
+        u[mesh] = hole  # passes where the fixed pattern has a hole
     to_ground(((mat == VEGETATION) & (u < VEGETATION_PASS)) | ((mat == MESH) & (u < MESH_PASS)))
     leaf = (mat == VEGETATION) & (u >= VEGETATION_PASS)
     if leaf.any():
@@ -183,31 +220,28 @@ def apply_materials(
     wall = mat == FACADE
     if wall.any():
         r, c, i = rows[wall], cols[wall], idx[wall]
-        ce, se = np.cos(grid.elevation[r]), np.sin(grid.elevation[r])
-        az = grid.azimuth[c]
-        p = t[r, c, None] * np.stack([ce * np.cos(az), ce * np.sin(az), se], axis=1) - prims.center[i]
-        cy, sy = np.cos(prims.yaw[i]), np.sin(prims.yaw[i])
-        lx, ly = cy * p[:, 0] + sy * p[:, 1], -sy * p[:, 0] + cy * p[:, 1]
+        lx, ly, lz = _local(t[r, c], grid.elevation[r], grid.azimuth[c], prims, i)
         half = prims.half[i]
-        side = np.abs(p[:, 2] - half[:, 2]) > 0.05  # not the roof
+        side = np.abs(lz - half[:, 2]) > 0.05  # not the roof
         along = np.where(np.abs(np.abs(lx) - half[:, 0]) < np.abs(np.abs(ly) - half[:, 1]), ly, lx)
-        # Per-building grid: floor height 3-3.8 m, bay 2.4-4 m, from the building's own centre.
-        key = np.abs(np.sin(prims.center[i, 0] * 12.9898 + prims.center[i, 1] * 78.233)) * 43758.5453 % 1.0
+        # Per-building grid: floor height 3-3.8 m, bay 2.4-4 m.
+        key = _hash01(i)
         floor, bay = 3.0 + 0.8 * key, 2.4 + 1.6 * ((key * 7.0) % 1.0)
-        zb = p[:, 2] + half[:, 2] - 1.5  # above the ground floor's sill (the box is sunk 0.5 m)
+        zb = lz + half[:, 2] - 1.5  # above the ground floor's sill (the box is sunk 0.5 m)
+        a = along + half[:, 0] + half[:, 1] + key * bay
         in_window = (
             side
             & (zb > 0)
             & ((zb % floor) > 0.9)
             & ((zb % floor) < floor - 0.6)
-            & (((along + key * bay) % bay) > 0.5)
-            & (((along + key * bay) % bay) < bay - 0.6)
+            & ((a % bay) > 0.5)
+            & ((a % bay) < bay - 0.6)
         )
-        v = rng.uniform(size=len(r))
-        gone = in_window & (v < WINDOW_DROP)
+        window = _hash01(i, np.floor(zb / floor).astype(np.int64), np.floor(a / bay).astype(np.int64))
+        gone = in_window & (window < WINDOW_DROP)
         room = in_window & ~gone
         t[r[gone], c[gone]], prim[r[gone], c[gone]], cos[r[gone], c[gone]] = np.inf, NO_HIT, 0.0
-        t[r[room], c[room]] += rng.uniform(0.2, 1.5, room.sum())
+        t[r[room], c[room]] += 0.2 + 1.3 * ((window[room] * 13.0) % 1.0)
         scale[r[room], c[room]] = 0.3
     return Hits(t, prim, cos), scale
 
