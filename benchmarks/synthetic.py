@@ -40,12 +40,13 @@ def measure(name: str, config: WorldConfig, sweeps: int, seed: int = 0) -> list[
         points.append(sweep.frame.num_points)
     wall, cpu, pts = float(np.median(walls)), float(np.median(cpus)), float(np.median(points))
     s = config.sensor
+    lidars = len(config.lidars)
     print(
         f"{name}: {pts:.0f} points, {wall * 1e3:.0f} ms wall / {cpu * 1e3:.0f} ms CPU per sweep", flush=True
     )
     return [
         name,
-        f"{s.beams} x {s.columns}",
+        (f"{lidars} x " if lidars > 1 else "") + f"{s.beams} x {s.columns}",
         f"{s.max_range_m:.0f}",
         int(pts),
         round(wall * 1e3, 1),
@@ -68,6 +69,9 @@ def main() -> None:
         ("HDL-64E layout", WorldConfig(sensor=SensorConfig.hdl64())),
         ("long range 200 m", replace(WorldConfig(), sensor=SensorConfig(max_range_m=200.0))),
         ("large-vehicle rich", WorldConfig.large_vehicles_rich()),
+        ("AV2 preset (2 x VLP-32C)", WorldConfig.av2()),
+        ("Waymo top lidar preset", WorldConfig.waymo()),
+        ("KITTI-like preset", WorldConfig.kitti()),
     ]
     load = os.getloadavg()[0]
     rows = [measure(name, cfg, args.sweeps) for name, cfg in configs]

@@ -791,3 +791,20 @@ def test_urban_layouts_vary_by_seed_and_clutter_is_unlabelled() -> None:
     f = next(make_log(cfg, 5, 1, 0).sweeps()).frame
     assert set(f.class_names.tolist()) <= set(SIZES)
     assert (f.point_labels == -1).sum() > 0.5 * f.num_points
+
+
+def test_cli_synth_presets(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`fsd synth --preset av2` writes both lidars' points (laser numbers 0-63) in AV2's ego frame (ground
+    about 0.38 m below the origin); a preset refuses sensor flags that would change it."""
+    from fsd.cli import main
+
+    args = ["synth", "--out", str(tmp_path), "--split", "val", "--logs", "1", "--frames", "1", "--quiet"]
+    assert main([*args, "--preset", "av2", "--range", "25"]) == 0
+    (sweep,) = (tmp_path / "val").glob("*/sensors/lidar/*.feather")
+    table = feather.read_table(sweep).to_pandas()
+    assert table.laser_number.min() == 0 and table.laser_number.max() == 63
+    near = np.hypot(table.x - 1.35, table.y).between(4, 8)
+    assert np.percentile(table.z[near].astype(float), 20) == pytest.approx(-0.38, abs=0.15)
+    capsys.readouterr()
+    assert main([*args, "--preset", "waymo", "--beams", "8"]) == 2
+    assert "--preset waymo fixes the sensor: drop --beams" in capsys.readouterr().err
