@@ -140,6 +140,7 @@ def test_demo_temporal_end_to_end_untrained(tmp_path: Path) -> None:
     assert main([*args, "--threads", "1", "--workers", "1", "--images", "1", "--set", "max_age=1"]) == 0
     report = (out / "report.md").read_text()
     assert "FSD++ stream" in report and "single-frame FSD" in report and "max age M = 1" in report
+    assert "## The paper's claims: what this run shows" in report and "FSD_6f" in report
     assert f"given with --ckpt ({ckpt})" in report
     assert (out / "bev_0.png").stat().st_size > 10_000 and "![bev_0](bev_0.png)" in report
     result = json.loads((out / "demo_temporal.json").read_text())
@@ -150,6 +151,11 @@ def test_demo_temporal_end_to_end_untrained(tmp_path: Path) -> None:
         assert sum(r["input_parts"].values()) == r["input_points"]
         assert r["input_parts"]["past_residual"] == 0  # max age 1
         assert {"input", "detector", "skeleton", "total"} <= set(r["latency_ms"])
+        # FSD_6f: this sweep and the ones before it (at most 5), concatenated.
+        assert r["fsd6f_input_points"] > r["raw_points"] and r["fsd6f_latency_ms"] > 0
+    summary = result["summary"]
+    assert {"median_input_ratio", "median_latency_ms", "median_fsd_latency_ms"} <= set(summary)
+    assert summary["sensor"] == "av2" and len(summary["claims"]) == 4
     # Bad input: a clear error naming the flag.
     assert main([*args[:-4], "--frames", "1"]) == 2
 
