@@ -44,6 +44,9 @@ DEMO_CHECKPOINT = Path("runs/demo/train/last.pt")
 # An FSD trained for minutes on CPU predicts many low-score boxes instead (about 90 per sweep at the stream's
 # 0.1), and their skeleton points then dominate the input; at 0.3 its seeds number about the objects in view.
 DEMO_SEED_SCORE = 0.3
+# The release feeds the residual points of the current step only (max age 1; the paper's analysis uses 2, the
+# StreamConfig default).
+RELEASE_MAX_AGE = 1
 # Sweeps the FSD_6f baseline concatenates (the current one and 5 before it), as the paper's FSD_6f.
 CONCAT_FRAMES = 6
 # Held-out worlds: `fsd demo` uses seeds S (train) and S + 1000 (val); this log uses S + 2000.
@@ -699,10 +702,13 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(
             f"{ckpt.path}: a model with a time channel cannot seed the stream; pass a single-frame FSD"
         )
-    # Seeds as confident as the release's (DEMO_SEED_SCORE); an explicit --set wins.
+    # Seeds as confident as the release's (DEMO_SEED_SCORE) and, for the single-frame weights (no FSD++
+    # model whose training fixed them), the release's max age; an explicit --set wins.
     base_stream = replace(
         base_stream, skeleton_score_threshold=max(base_stream.skeleton_score_threshold, args.seed_score)
     )
+    if not args.fsdpp_ckpt:
+        base_stream = replace(base_stream, max_age=RELEASE_MAX_AGE)
     sc = stream_config(base_stream, args.overrides)
     frames = held_out_frames(cfg, split)
 
