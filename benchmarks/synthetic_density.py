@@ -17,9 +17,13 @@ from numpy.typing import NDArray
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import markdown_table, write_section  # noqa: E402
-from fsd.data.synthetic import WorldConfig, make_log  # noqa: E402
+from fsd.data.synthetic import WorldConfig, make_log, simulate_sweep  # noqa: E402
+from fsd.data.synthetic.simulate import lidar_in_ego  # noqa: E402
 
 BINS_M = ((0.0, 10.0), (10.0, 20.0), (20.0, 40.0), (40.0, 60.0), (60.0, 100.0))
+# Sweeps taken from each synthetic log: at its start, middle and end (fractions of its length).
+SAMPLED_AT = (0.0, 0.5, 1.0)
+LOG_FRAMES = 150
 DEFAULT_AV2 = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "av2" / "val"
 
 
@@ -50,21 +54,30 @@ def real_av2_density(root: Path) -> tuple[NDArray[np.float64], int]:
     return np.mean(out, axis=0), len(files)
 
 
-def synthetic_density(config: WorldConfig, logs: int, seed: int) -> tuple[NDArray[np.float64], float]:
-    """Mean density per bin over one sweep of each of ``logs`` logs (around the first lidar), and the median
-    points per sweep."""
+def synthetic_density(
+    config: WorldConfig, logs: int, seed: int, frames: int = LOG_FRAMES
+) -> tuple[NDArray[np.float64], float]:
+    """Mean density per bin over ``SAMPLED_AT`` sweeps (start, middle, end) of each of ``logs`` logs of
+    ``frames`` sweeps (an AV2 log's 15 s; the junction lies near the middle), around the first lidar; and the
+    median points per sweep."""
     out, points = [], []
     for i in range(logs):
-        frame = next(make_log(config, seed, 1, i).sweeps()).frame
-        out.append(density_by_range(frame.points[:, :2], np.array([config.sensor.mount_x_m, 0.0])))
-        points.append(frame.num_points)
+        log = make_log(config, seed, frames, i)
+        rng = np.random.default_rng([seed, i, 1])
+        for at in SAMPLED_AT:
+            k = int(round(at * (frames - 1)))
+            frame = simulate_sweep(log.scene, config.lidars, k, rng, ego_origin=config.ego_origin_m).frame
+            out.append(
+                density_by_range(frame.points[:, :2], lidar_in_ego(config.sensor, config.ego_origin_m))
+            )
+            points.append(frame.num_points)
     return np.mean(out, axis=0), float(np.median(points))
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--av2", type=Path, default=DEFAULT_AV2, help="the real AV2 split (log folders)")
-    parser.add_argument("--logs", type=int, default=6, help="synthetic logs per preset (one sweep each)")
+    parser.add_argument("--logs", type=int, default=6, help="synthetic logs per preset (3 sweeps each)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-write", action="store_true", help="print only, do not touch docs/benchmarks.md")
     args = parser.parse_args()
@@ -112,8 +125,9 @@ def main() -> None:
     rows[0][-1] = f"{real_ratio:.0f}x"
     text = (
         "Points per m² of ground area by horizontal range from the (upper) lidar: the real AV2 sample "
-        f"(`{args.av2}`, read at run time) against one sweep of each of {args.logs} synthetic logs per "
-        f"preset (seed {args.seed}, each preset's default scene, layouts drawn per log). Ratio = synthetic / "
+        f"(`{args.av2}`, read at run time) against the first, middle and last sweep of each of {args.logs} "
+        f"synthetic logs of {LOG_FRAMES} sweeps (15 s, as an AV2 log) per preset (seed {args.seed}, each "
+        "preset's default scene, street types drawn per log). Ratio = synthetic / "
         "real; the worst ratio is max(r, 1/r) over the bins (inf where a sensor's range ends before the "
         f"bin).\n\n{verdict}\n\n" + markdown_table(headers, rows)
     )

@@ -36,6 +36,7 @@ FACADE = 2  # building walls with window openings (glass in a per-building grid 
 VEGETATION = 3  # canopies, bushes, hedges: returns scattered inside the volume, some rays pass through
 MESH = 4  # chain-link fences: many rays pass through to what lies behind
 RETRO = 5  # retro-reflective plates (licence plates, tail lights, signs): bright
+SELF = 6  # the ego vehicle's own body: blocks rays, its returns are removed (as datasets remove them)
 
 
 @dataclass(frozen=True)
@@ -48,7 +49,7 @@ class Primitives:
     yaw:          (P,) float64, radians CCW from +x (boxes only; round shapes ignore it).
     reflectivity: (P,) float64 in [0, 1], drives the intensity channel.
     owner:        (P,) int64 actor index the primitive belongs to, -1 for static scenery.
-    material:     (P,) int64 SOLID / GLASS / FACADE / VEGETATION / MESH / RETRO (default all SOLID).
+    material:     (P,) int64 SOLID / GLASS / FACADE / VEGETATION / MESH / RETRO / SELF (default all SOLID).
     """
 
     kind: NDArray[np.int64]

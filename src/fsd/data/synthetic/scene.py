@@ -50,7 +50,6 @@ from fsd.data.synthetic.road import Road
 log = logging.getLogger(__name__)
 
 EGO_DIMS = (4.9, 2.0, 1.7)
-EGO_LANE = rd.LANES_FORWARD[0]
 
 
 @dataclass(frozen=True)
@@ -70,17 +69,19 @@ class LayoutParams:
     bush_scale: float
     pole_spacing: tuple[float, float]
     parked_row_gap: tuple[float, float]  # bumper-to-bumper gap in a row of parked cars
+    parked_occupancy: float  # share of the kerbs' parking slots (PARKING_SLOT_M) taken by parked cars
 
 
+PARKING_SLOT_M = 6.5  # kerb length per parked car (a car and its gaps)
 LAYOUT_PARAMS = {
     "downtown": LayoutParams(
-        1.4, (12, 35), (10, 20), (8, 30), (0, 0.3), (0, 1), 0.4, 0.2, 0.0, 0.4, 0.3, (18, 28), (0.6, 2.0)
+        1.4, (12, 35), (10, 20), (8, 30), (0, 0.3), (0, 1), 0.8, 0.2, 0.0, 0.4, 0.3, (18, 28), (0.6, 2.0), 0.6
     ),
     "residential": LayoutParams(
-        1.0, (8, 16), (8, 14), (4, 10), (1.5, 5), (2, 6), 0.5, 0.5, 0.7, 1.6, 1.6, (25, 40), (1.0, 6.0)
+        1.0, (8, 16), (8, 14), (4, 10), (1.5, 5), (2, 6), 0.8, 0.5, 1.0, 1.6, 1.6, (25, 40), (1.0, 6.0), 0.35
     ),
     "arterial": LayoutParams(
-        0.6, (20, 50), (15, 30), (4, 9), (3, 10), (4, 15), 0.7, 0.8, 0.3, 0.7, 0.8, (15, 25), (1.0, 4.0)
+        0.6, (20, 50), (15, 30), (4, 9), (3, 10), (4, 15), 0.9, 0.6, 0.8, 0.7, 0.8, (15, 25), (1.0, 4.0), 0.2
     ),
 }
 
@@ -329,7 +330,7 @@ def build_scene(
                     FACADE,
                 )
                 # In front of a set-back building: a hedge or a fence along the property line.
-                if setback > 2.5 and rng.uniform() < lay.front_boundary:
+                if setback > 1.4 and rng.uniform() < lay.front_boundary:
                     hedge = rng.uniform() < 0.5
                     h = rng.uniform(0.8, 1.8) if hedge else rng.uniform(1.0, 2.0)
                     half_d = rng.uniform(0.3, 0.6) if hedge else 0.03
@@ -480,12 +481,16 @@ def build_scene(
     else:
         static = Primitives.empty()
 
-    # Ego: its lane at constant speed, its footprint reserved so that no actor overlaps it.
-    ego_xy, ego_yaw, _ = _city_track(road, _lane_motion(0.0, EGO_LANE, 1, ego_speed), times)
+    # Ego: either forward lane (by seed) at constant speed; its footprint is reserved so that no actor
+    # overlaps it.
+    ego_lane = float(rng.choice(rd.LANES_FORWARD))
+    ego_xy, ego_yaw, _ = _city_track(road, _lane_motion(0.0, ego_lane, 1, ego_speed), times)
     occ.dynamic.append(_footprint(ego_xy, ego_yaw, np.array(EGO_DIMS), 0.5))
 
-    lane_speed = {EGO_LANE: ego_speed}
-    for lane in (rd.LANES_FORWARD[1], *rd.LANES_BACKWARD):
+    lane_speed = {ego_lane: ego_speed}
+    for lane in (*rd.LANES_FORWARD, *rd.LANES_BACKWARD):
+        if lane == ego_lane:
+            continue
         lane_speed[lane] = 0.0 if rng.uniform() < 0.1 else float(rng.uniform(3, 14))
 
     actors: list[Actor] = []
@@ -508,6 +513,30 @@ def build_scene(
 
     row_end = {side: s_lo + float(rng.uniform(0, 30)) for side in (-1, 1)}
     row_tries = {-1: 0, 1: 0}
+    parked_count = [0]
+
+    def place_parked(shape: ActorShape) -> None:
+        side = int(rng.choice([-1, 1]))
+        length = float(shape.dims[0])
+
+        def parked(side: int = side, length: float = length) -> Motion:
+            # Parked rows: the next car a short gap behind the last one of its side's row; where that is
+            # taken the row goes on a few metres further (wrapping to the start of the street).
+            gap = float(rng.uniform(*lay.parked_row_gap))
+            s0 = row_end[side] + gap + length / 2
+            if s0 + length / 2 > s_hi:
+                s0 = s_lo + float(rng.uniform(0, 10)) + length / 2
+            row_end[side] = s0 + length / 2 + (0.0 if not row_tries[side] else float(rng.uniform(2, 12)))
+            row_tries[side] += 1
+            return _static_motion(
+                s0, side * rd.PARKING_L, (0.0 if side < 0 else np.pi) + float(rng.normal(0, 0.03))
+            )
+
+        row_tries[side] = 0
+        before = len(actors)
+        try_place(shape, parked, 0.3)
+        parked_count[0] += len(actors) - before
+
     num_large = int(round(config.num_vehicles * config.large_vehicle_fraction))
     kinds = [True] * num_large + [False] * (config.num_vehicles - num_large)
     # Large vehicles first: they are the hardest to fit.
@@ -516,24 +545,7 @@ def build_scene(
         shape = vehicle_shape(rng, category)
         u = rng.uniform()
         if u < config.parked_fraction:
-            side = int(rng.choice([-1, 1]))
-            length = float(shape.dims[0])
-
-            def parked(side: int = side, length: float = length) -> Motion:
-                # Parked rows: the next car a short gap behind the last one of its side's row; where that
-                # is taken the row goes on a few metres further (wrapping to the start of the street).
-                gap = float(rng.uniform(*lay.parked_row_gap))
-                s0 = row_end[side] + gap + length / 2
-                if s0 + length / 2 > s_hi:
-                    s0 = s_lo + float(rng.uniform(0, 10)) + length / 2
-                row_end[side] = s0 + length / 2 + (0.0 if not row_tries[side] else float(rng.uniform(2, 12)))
-                row_tries[side] += 1
-                return _static_motion(
-                    s0, side * rd.PARKING_L, (0.0 if side < 0 else np.pi) + float(rng.normal(0, 0.03))
-                )
-
-            row_tries[side] = 0
-            try_place(shape, parked, 0.3)
+            place_parked(shape)
         elif junction_s is not None and not large and rng.uniform() < config.turning_fraction:
             try_place(shape, lambda: _sample_turn(rng, float(junction_s), duration), 0.3)
         else:
@@ -548,6 +560,15 @@ def build_scene(
                 )
 
             try_place(shape, driving, 0.4)
+
+    # The street type's kerbside occupancy: parked vehicles on top of the configured ones until that share of
+    # both kerbs' parking slots is taken (downtown kerbs are lined with cars); large ones in the configured
+    # share.
+    slots = 2 * (s_hi - s_lo) / PARKING_SLOT_M
+    for _ in range(int(max(0.0, lay.parked_occupancy * slots * config.clutter_density - parked_count[0]))):
+        large = rng.uniform() < config.large_vehicle_fraction
+        category = str(rng.choice(LARGE_CATEGORIES, p=LARGE_WEIGHTS)) if large else REGULAR_VEHICLE
+        place_parked(vehicle_shape(rng, category))
 
     for _ in range(config.num_cyclists):
         shape = bicycle_shape(rng, with_rider=True)

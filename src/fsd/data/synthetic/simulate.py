@@ -13,11 +13,13 @@ from fsd.data.synthetic import road as rd
 from fsd.data.synthetic.config import SensorConfig, WorldConfig
 from fsd.data.synthetic.geometry import points_in_box_mask
 from fsd.data.synthetic.raycast import (
+    BOX,
     FACADE,
     GLASS,
     GROUND,
     MESH,
     NO_HIT,
+    SELF,
     VEGETATION,
     Hits,
     Primitives,
@@ -31,6 +33,9 @@ CHANNELS = ("x", "y", "z", "intensity")
 # First timestamp of synthetic logs (ns); logs are spaced far apart so that timestamps never collide.
 BASE_TIMESTAMP_NS = 315_900_000_000_000_000
 INTENSITY_GAIN = 150.0
+# The ego vehicle's body (length, width, height), metres: a mid-size sedan, as AV2's (its lidars sit about
+# 0.5 m above its roof).
+EGO_BODY_M = (4.9, 1.9, 1.5)
 # The echo (reflectivity x (0.25 + 0.75 cos incidence)) that SensorConfig.detection_range_m refers to.
 DETECTION_REFERENCE_ECHO = 0.3
 
@@ -73,6 +78,23 @@ def actor_primitives(scene: Scene, k: int) -> Primitives:
     )
     return Primitives(
         parts.kind, centre, parts.half, parts.yaw + yaw[o], parts.reflectivity, o, parts.material
+    )
+
+
+def ego_body(scene: Scene, k: int) -> Primitives:
+    """The ego vehicle's body at frame ``k`` (city frame): a box of ``EGO_BODY_M`` that shadows the ground
+    around the ego (the lowest beams hit its roof) and whose own returns are removed."""
+    length, width, height = EGO_BODY_M
+    x, y = scene.ego_xy[k]
+    z = float(scene.ground.height(np.array(x), np.array(y))) + height / 2
+    return Primitives(
+        np.array([BOX]),
+        np.array([[x, y, z]]),
+        np.array([[length / 2, width / 2, height / 2]]),
+        np.array([float(scene.ego_yaw[k])]),
+        np.array([0.0]),
+        np.array([-1]),
+        np.array([SELF]),
     )
 
 
@@ -177,12 +199,13 @@ def apply_materials(
 ) -> tuple[Hits, NDArray[np.float64]]:
     """The nearest hits with what their materials do to a return, and a (B, A) reflectivity factor.
 
-    GLASS: some rays return nothing. VEGETATION: some rays pass through to the ground behind, the rest return
-    from inside the foliage (exponential depth), with varied brightness (foliage flickers from sweep to
-    sweep). MESH: most rays pass through the holes of a fixed 10 cm pattern. FACADE: windows in a grid of
-    floors and bays (per primitive); each window either returns nothing or a dim return from the room behind
-    at its own depth. Static primitives keep their index from sweep to sweep (they come first), so their
-    patterns are fixed. Everything in the sensor frame, as ``cast``.
+    SELF: the ego's body blocks the ray and its return is removed. GLASS: some rays return nothing.
+    VEGETATION: some rays pass through to the ground behind, the rest return from inside the foliage
+    (exponential depth), with varied brightness (foliage flickers from sweep to sweep). MESH: most rays pass
+    through the holes of a fixed 10 cm pattern. FACADE: windows in a grid of floors and bays (per primitive);
+    each window either returns nothing or a dim return from the room behind at its own depth. Static
+    primitives keep their index from sweep to sweep (they come first), so their patterns are fixed.
+    Everything in the sensor frame, as ``cast``.
     """
     t, prim, cos = hits.t.copy(), hits.prim.copy(), hits.cos_inc.copy()
     scale = np.ones_like(t)
@@ -201,7 +224,7 @@ def apply_materials(
         r, c = rows[sel], cols[sel]
         t[r, c], prim[r, c], cos[r, c] = np.inf, NO_HIT, 0.0
 
-    drop((mat == GLASS) & (u < GLASS_DROP))
+    drop(((mat == GLASS) & (u < GLASS_DROP)) | (mat == SELF))
     mesh = np.flatnonzero(mat == MESH)
     if len(mesh):
         i = idx[mesh]
@@ -342,7 +365,7 @@ def simulate_sweep(
     ex, ey = scene.ego_xy[k] + ego_origin[0] * np.array([np.cos(eyaw), np.sin(eyaw)])
     ez = float(scene.ground.height(np.array(ex), np.array(ey))) + ego_origin[1]
     city_T_ego = make_se3(_rz(eyaw), np.array([ex, ey, ez]))
-    prims_city = Primitives.concat([scene.static, actor_primitives(scene, k)])
+    prims_city = Primitives.concat([scene.static, actor_primitives(scene, k), ego_body(scene, k)])
 
     # Ground truth: actors whose centre is within range, in the ego frame.
     ego_R = _rz(-eyaw)
