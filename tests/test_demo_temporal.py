@@ -155,7 +155,7 @@ def test_demo_temporal_end_to_end_untrained(tmp_path: Path) -> None:
         assert r["fsd6f_input_points"] > r["raw_points"] and r["fsd6f_latency_ms"] > 0
     summary = result["summary"]
     assert {"median_input_ratio", "median_latency_ms", "median_fsd_latency_ms"} <= set(summary)
-    assert summary["sensor"] == "av2" and len(summary["claims"]) == 4
+    assert summary["sensor"] == "waymo" and len(summary["claims"]) == 4
     # Bad input: a clear error naming the flag.
     assert main([*args[:-4], "--frames", "1"]) == 2
 

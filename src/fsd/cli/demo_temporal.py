@@ -38,6 +38,7 @@ SENSORS = {
     "av2": "AV2's rig (two VLP-32C, one inverted) at its real density (0.2 deg azimuth)",
     "av2-light": "AV2's rig at half its azimuth resolution (0.4 deg), as `fsd demo` trains on",
     "cpu-demo": "32 uniform beams at 0.3 deg",
+    "waymo": "Waymo's top lidar (64 beams, 2650 firings per revolution), the sensor of the paper's claims",
 }
 DEMO_CHECKPOINT = Path("runs/demo/train/last.pt")
 # The release seeds skeleton points with a trained FSD's final detections, a few confident boxes per object.
@@ -86,9 +87,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--sensor",
         choices=sorted(SENSORS),
-        default="av2",
-        help="held-out log's lidar: av2 (AV2's two VLP-32C at their real density, the default), av2-light "
-        "(the same at half the azimuth resolution, as `fsd demo` trains on), cpu-demo (32 uniform beams)",
+        default="waymo",
+        help="held-out log's lidar: waymo (the top lidar of the paper's claims, 64 beams; the default), av2 "
+        "(AV2's two VLP-32C at their real density), av2-light (the same at half the azimuth resolution, as "
+        "`fsd demo` trains on), cpu-demo (32 uniform beams)",
     )
     p.add_argument(
         "--seed-score",
@@ -136,6 +138,8 @@ def held_out_world(sensor: str, max_range: float) -> WorldConfig:
         return WorldConfig.av2_light(max_range)
     if sensor == "cpu-demo":
         return WorldConfig.cpu_demo(max_range)
+    if sensor == "waymo":
+        return WorldConfig.waymo(max_range)
     raise ValueError(f"--sensor must be one of {sorted(SENSORS)}, got {sensor!r}")
 
 
