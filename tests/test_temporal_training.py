@@ -27,7 +27,9 @@ def tiny_logs(tmp_path_factory: pytest.TempPathFactory) -> Path:
         sensor=SensorConfig(beams=16, azimuth_resolution_deg=1.0, max_range_m=30.0),
         scene=SceneConfig(num_vehicles=8, num_pedestrians=3, num_cyclists=2),
     )
-    write_dataset(root, "train", num_logs=1, num_frames=4, seed=3, config=world, progress=None)
+    # Seed 4: the one 4-sweep log must hold an object that copy-paste can move without overlapping itself
+    # (seed 3's world stopped doing so when the synthetic world's draws changed).
+    write_dataset(root, "train", num_logs=1, num_frames=4, seed=4, config=world, progress=None)
     write_dataset(root, "val", num_logs=1, num_frames=4, seed=9, config=world, progress=None)
     return root
 

@@ -190,6 +190,10 @@ class SceneConfig:
     junction:              add a cross street (a gap in the frontage) for turning traffic.
     kerb_height_m:         step from the carriageway up to the sidewalks and everything beyond them.
     num_signs:             traffic signs (a post and a retro-reflective plate) along the kerbs, per log.
+    kerbside_parking:      multiplier on the street type's kerbside occupancy: parked vehicles added on top of
+                           num_vehicles until that share of the kerbs' parking slots is taken (downtown 60 %,
+                           residential 35 %, arterial 20 %); 0 (the default) keeps num_vehicles exact, the
+                           AV2 / Waymo / KITTI presets and the demo world use 1.
     layouts:               the street types a log's layout is drawn from, uniformly by its seed:
                            "downtown" (continuous tall facades near the kerb, parked rows, few trees),
                            "residential" (low houses set back behind hedges and fences, many trees),
@@ -212,6 +216,7 @@ class SceneConfig:
     junction: bool = True
     kerb_height_m: float = 0.15
     num_signs: int = 6
+    kerbside_parking: float = 0.0
     layouts: tuple[str, ...] = LAYOUTS
 
     def __post_init__(self) -> None:
@@ -236,8 +241,8 @@ class SceneConfig:
             v = getattr(self, name)
             if not 0 <= v <= 1:
                 raise ValueError(f"SceneConfig.{name} must be in [0, 1], got {v}")
-        if self.clutter_density < 0 or self.relief_m < 0:
-            raise ValueError("SceneConfig.clutter_density and relief_m must be >= 0")
+        if self.clutter_density < 0 or self.relief_m < 0 or self.kerbside_parking < 0:
+            raise ValueError("SceneConfig.clutter_density, relief_m and kerbside_parking must be >= 0")
         lo, hi = self.ego_speed_range
         if not 0 <= lo <= hi:
             raise ValueError(
@@ -296,6 +301,7 @@ class WorldConfig:
                 num_parked_bicycles=int(round(base.num_parked_bicycles * k)),
                 num_signs=int(round(base.num_signs * k)),
                 layouts=AV2_LAYOUTS,
+                kerbside_parking=1.0,
             )
         return WorldConfig(
             sensor=SensorConfig.vlp32c(False, 2.02, max_range_m),
@@ -307,8 +313,9 @@ class WorldConfig:
     @staticmethod
     def av2_light(max_range_m: float = 75.0) -> WorldConfig:
         """AV2's rig and ego frame (:meth:`av2`) at half its azimuth resolution (0.4 deg): the real sensor's
-        beam layout at a CPU demo's point count (~33k points per sweep at 40 m), over the default scene."""
-        rig = WorldConfig.av2(max_range_m, scene=SceneConfig())
+        beam layout at a CPU demo's point count (~33k points per sweep at 40 m), over the default scene with
+        kerbside parking."""
+        rig = WorldConfig.av2(max_range_m, scene=SceneConfig(kerbside_parking=1.0))
         return replace(
             rig,
             sensor=replace(rig.sensor, azimuth_resolution_deg=0.4),
@@ -317,13 +324,15 @@ class WorldConfig:
 
     @staticmethod
     def waymo(max_range_m: float = 75.0) -> WorldConfig:
-        """Waymo's top lidar (:meth:`SensorConfig.waymo_top`) over the default scene."""
-        return WorldConfig(sensor=SensorConfig.waymo_top(max_range_m))
+        """Waymo's top lidar (:meth:`SensorConfig.waymo_top`) over the default scene with kerbside parking."""
+        return WorldConfig(
+            sensor=SensorConfig.waymo_top(max_range_m), scene=SceneConfig(kerbside_parking=1.0)
+        )
 
     @staticmethod
     def kitti(max_range_m: float = 120.0) -> WorldConfig:
-        """A KITTI-like HDL-64E (:meth:`SensorConfig.kitti`) over the default scene."""
-        return WorldConfig(sensor=SensorConfig.kitti(max_range_m))
+        """A KITTI-like HDL-64E (:meth:`SensorConfig.kitti`) over the default scene with kerbside parking."""
+        return WorldConfig(sensor=SensorConfig.kitti(max_range_m), scene=SceneConfig(kerbside_parking=1.0))
 
     @staticmethod
     def cpu_demo(max_range_m: float = 75.0) -> WorldConfig:

@@ -561,11 +561,11 @@ def build_scene(
 
             try_place(shape, driving, 0.4)
 
-    # The street type's kerbside occupancy: parked vehicles on top of the configured ones until that share of
-    # both kerbs' parking slots is taken (downtown kerbs are lined with cars); large ones in the configured
-    # share.
+    # The street type's kerbside occupancy (x SceneConfig.kerbside_parking): parked vehicles on top of the
+    # configured ones until that share of both kerbs' parking slots is taken (downtown kerbs are lined with
+    # cars); large ones in the configured share.
     slots = 2 * (s_hi - s_lo) / PARKING_SLOT_M
-    for _ in range(int(max(0.0, lay.parked_occupancy * slots * config.clutter_density - parked_count[0]))):
+    for _ in range(int(max(0.0, lay.parked_occupancy * slots * config.kerbside_parking - parked_count[0]))):
         large = rng.uniform() < config.large_vehicle_fraction
         category = str(rng.choice(LARGE_CATEGORIES, p=LARGE_WEIGHTS)) if large else REGULAR_VEHICLE
         place_parked(vehicle_shape(rng, category))
