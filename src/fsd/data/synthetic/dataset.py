@@ -16,7 +16,7 @@ from fsd.data.av2_writer import write_log
 from fsd.data.synthetic import road as rd
 from fsd.data.synthetic.config import WorldConfig
 from fsd.data.synthetic.scene import Scene
-from fsd.data.synthetic.simulate import SyntheticLog, make_log, synthetic_log_id
+from fsd.data.synthetic.simulate import SyntheticLog, lidar_in_ego, make_log, synthetic_log_id
 from fsd.structures import Frame, make_se3
 
 log = logging.getLogger(__name__)
@@ -79,8 +79,8 @@ def write_synthetic_log(
 ) -> tuple[Path, int, int]:
     """Simulate and write one log; returns (log directory, sweeps written, points written). A log of the same
     id already there is replaced only with ``overwrite`` (else ``FileExistsError``)."""
-    sensor = synthetic_log.config.sensor
-    ego_T_lidar = make_se3(np.eye(3), np.array([sensor.mount_x_m, 0.0, sensor.mount_height_m]))
+    config = synthetic_log.config
+    ego_T_lidar = make_se3(np.eye(3), lidar_in_ego(config.sensor, config.ego_origin_m))
     points = 0
     sweeps = 0
 
