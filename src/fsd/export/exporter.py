@@ -88,23 +88,31 @@ def export_fsd(
     example = example if example is not None else example_batch(model)
     calls: dict[str, tuple[tuple[Any, ...], Any]] = {}
 
-    def hook(name: str) -> Any:
-        def record(module: torch.nn.Module, args: tuple[Any, ...], output: Any) -> None:
+    def recorder(name: str, method: Any) -> Any:
+        def record(*args: Any, **kwargs: Any) -> Any:
+            if kwargs:  # the graphs take positional inputs only
+                raise TypeError(f"export: stage {name} was called with keyword arguments {sorted(kwargs)}")
+            output = method(*args)
             # copies: FSD updates some outputs in place afterwards (refinement rounds)
             if name not in calls:
                 calls[name] = (_copy(args), _copy(output))
+            return output
 
         return record
 
-    handles = [submodule(model, s.name).register_forward_hook(hook(s.name)) for s in stages]
+    # The method each stage computes is wrapped on the instance (as the runtime replaces it), so that
+    # methods other than ``forward`` (``SparseHead.forward_all``) are recorded too.
+    wrapped = [submodule(model, s.name) for s in stages]
+    for s, module in zip(stages, wrapped):
+        setattr(module, s.method, recorder(s.name, getattr(module, s.method)))
     saved = model.config
     model.config = _capture_config(model)
     try:
         model.predict(example.to("cpu"))
     finally:
         model.config = saved
-        for h in handles:
-            h.remove()
+        for s, module in zip(stages, wrapped):
+            delattr(module, s.method)
     not_called = [s.name for s in stages if s.name not in calls]
     if not_called:
         raise ValueError(

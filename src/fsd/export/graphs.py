@@ -9,16 +9,18 @@ instead of the library's kernels (numba / Triton / sorted segments), which no ex
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from torch import nn
 
 from fsd.models.box_coding import CODE_SIZE
-from fsd.models.encoders.sparse_unet import SparseUNet, _Conv
+from fsd.models.encoders.sparse_unet import SparseUNet, _BasicBlock, _Conv
 from fsd.models.encoders.sst import SSTEncoder
 from fsd.models.encoders.voxel_feature import DynamicVFE
 from fsd.models.heads import SparseHead
-from fsd.models.segmentation import SegVoteHead
 from fsd.models.sir import SIR, SIRBlock
+from fsd.nn import SparseConv3d, SparseInverseConv3d, SubMConv3d
 
 
 def pool_max(values: torch.Tensor, ids: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
@@ -133,7 +135,11 @@ def apply_map(
 class UNetGraph(nn.Module):
     """SparseUNet: voxel features (V, F) and its kernel maps (host inputs, see
     ``fsd.export.stages.unet_plan``: per map and offset k ``{map}_in_{k}`` / ``{map}_out_{k}`` (P_k,), and
-    ``{map}_rows`` (M,)) -> (V, out_channels). The maps depend on the voxels only, not on features."""
+    ``{map}_rows`` (M,)) -> (V, out_channels). The maps depend on the voxels only, not on features.
+
+    A rewrite of :meth:`SparseUNet.forward` on these maps, layer type by layer type (``_Conv`` of a
+    submanifold / strided / inverse conv, the residual ``_BasicBlock``); any other layer type is an error,
+    and ``tests/test_export.py`` compares it with the module's forward for every preset's U-Net."""
 
     def __init__(self, unet: nn.Module) -> None:
         super().__init__()
@@ -161,52 +167,67 @@ class UNetGraph(nn.Module):
         u = self.unet
         maps = self._maps(plan)
 
-        def conv(layer: nn.Module, x: torch.Tensor, key: str, inverse_of: str | None = None) -> torch.Tensor:
-            assert isinstance(layer, _Conv)
-            weight = layer.conv.weight
+        def sparse(conv: nn.Module, x: torch.Tensor, key: str, inverse_of: str | None = None) -> torch.Tensor:
+            """One sparse conv (no norm) on the map ``key`` (or the map ``inverse_of`` read backwards)."""
+            if not isinstance(conv, SubMConv3d | SparseConv3d | SparseInverseConv3d) or conv.bias is not None:
+                raise NotImplementedError(f"export: no ONNX form of {conv!r} (a bias-free sparse conv)")
+            weight = conv.weight
             assert isinstance(weight, torch.Tensor)
             if inverse_of is None:
                 pairs, rows = maps[key]
-                y = apply_map(x, weight, pairs, rows, key.startswith("subm"))
-            else:  # the strided map read backwards, onto the sites of ``key``
-                fwd, _ = maps[inverse_of]
-                y = apply_map(x, weight, [(o, i) for i, o in fwd], maps[key][1], False)
-            out: torch.Tensor = layer.post.act(layer.post.norm(y))
-            return out
+                return apply_map(x, weight, pairs, rows, key.startswith("subm"))
+            # the strided map read backwards, onto the sites of ``key``
+            fwd, _ = maps[inverse_of]
+            return apply_map(x, weight, [(o, i) for i, o in fwd], maps[key][1], False)
+
+        def layer(m: nn.Module, x: torch.Tensor, key: str, inverse_of: str | None = None) -> torch.Tensor:
+            if isinstance(m, _Conv):  # conv -> BatchNorm -> ReLU
+                out: torch.Tensor = m.post.act(m.post.norm(sparse(m.conv, x, key, inverse_of)))
+                return out
+            if isinstance(m, _BasicBlock):  # ReLU(x + BN(conv2(conv1 x))), both submanifold on ``key``
+                y = sparse(m.conv2, layer(m.conv1, x, key), key)
+                return torch.relu(m.norm2(y) + x)
+            raise NotImplementedError(f"export: no ONNX form of U-Net layer {type(m).__name__}")
 
         x = feats
+        if u.input_conv is not None:
+            x = layer(u.input_conv, x, "subm0")
         skips = []
         for i, stage in enumerate(u.encoder):
             assert isinstance(stage, nn.Sequential)
-            for j, layer in enumerate(stage):
-                x = conv(layer, x, f"down{i}" if i > 0 and j == 0 else f"subm{i}")
+            for j, m in enumerate(stage):
+                x = layer(m, x, f"down{i}" if i > 0 and j == 0 else f"subm{i}")
             skips.append(x)
         for i in range(len(skips) - 1, -1, -1):
-            lat = conv(u.lateral[i], skips[i], f"subm{i}")
+            lat = layer(u.lateral[i], skips[i], f"subm{i}")
             cat = torch.cat([x, lat], dim=1)
-            merged = conv(u.merge[i], cat, f"subm{i}")
+            merged = layer(u.merge[i], cat, f"subm{i}")
             c = merged.shape[1]
             x = merged + cat.reshape(-1, c, 2).sum(dim=2)
             if i > 0:
-                x = conv(u.up[i - 1], x, f"subm{i - 1}", inverse_of=f"down{i}")
-        return conv(u.out, x, "subm0")
+                x = layer(u.up[i - 1], x, f"subm{i - 1}", inverse_of=f"down{i}")
+        return layer(u.out, x, "subm0")
 
 
-class SegVoteGraph(nn.Module):
-    """SegVoteHead: point features (N, F) -> segmentation logits (N, K), vote codes (N, 3K)."""
+class ModuleGraph(nn.Module):
+    """A submodule's own method (``forward`` or e.g. ``SparseHead.forward_all``) on dense inputs, as it is:
+    for the row-wise stages (segmentation head, every-class head, group correction's MLPs), whose code the
+    exporter traces directly, so that no rewrite can drift from it."""
 
-    def __init__(self, head: nn.Module) -> None:
+    def __init__(self, module: nn.Module, method: str = "forward") -> None:
         super().__init__()
-        assert isinstance(head, SegVoteHead)
-        self.head = head
+        self.module_ = module
+        self.method = method
 
-    def forward(self, feats: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        h = self.head.trunk(feats)
-        return self.head.seg(h), self.head.vote(h)
+    def forward(self, *inputs: torch.Tensor) -> Any:
+        return getattr(self.module_, self.method)(*inputs)
 
 
 class HeadGraph(nn.Module):
-    """SparseHead: group features (M, F), group class (M,) -> logits (M,), codes (M, 8)[, direction (M,)]."""
+    """SparseHead.forward: group features (M, F), group class (M,) -> logits (M,), codes (M, 8)[, direction
+    (M,)], as the outputs of the group's class among :meth:`SparseHead.forward_all`'s (the module runs each
+    class head on its own groups only, a data-dependent split; rows are independent, so the values are the
+    same)."""
 
     def __init__(self, head: nn.Module) -> None:
         super().__init__()
@@ -214,20 +235,23 @@ class HeadGraph(nn.Module):
         self.head = head
 
     def forward(self, feats: torch.Tensor, group_class: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        head = self.head
-        h = head.shared(feats)
+        logits, codes, direction = self.head.forward_all(feats)
         cls = group_class[:, None]
-        logits = head.cls(h).gather(1, cls).squeeze(1)
-        codes = head.reg(h).reshape(-1, head.num_classes, CODE_SIZE)
-        codes = codes.gather(1, cls[:, :, None].expand(-1, 1, CODE_SIZE)).squeeze(1)
-        if head.direction is None:
-            return logits, codes
-        return logits, codes, head.direction(h).gather(1, cls).squeeze(1)
+        own_logits = logits.gather(1, cls).squeeze(1)
+        own_codes = codes.gather(1, cls[:, :, None].expand(-1, 1, CODE_SIZE)).squeeze(1)
+        if direction is None:
+            return own_logits, own_codes
+        return own_logits, own_codes, direction.gather(1, cls).squeeze(1)
 
 
 class SIRGraph(nn.Module):
     """SIR: point features (S, C), relative positions (S, R), group ids (S,), a (M,) tensor giving the number
-    of groups -> point features (S, hidden), group features (M, 2 hidden blocks)."""
+    of groups[, re-fed channels (S, F) where ``sir.refeed_channels``] -> point features (S, hidden), group
+    features (M, 2 hidden blocks).
+
+    :meth:`SIR.forward` with its block's own layers (``SIRBlock._first``: the input with or without R, times
+    the relative MLP, LinNormAct; ``lin2``) and ScatterElements pooling instead of ``scatter_amax`` on
+    :class:`Groups`; ``tests/test_export.py`` compares it with the module for every preset's SIR and SIR2."""
 
     def __init__(self, sir: nn.Module) -> None:
         super().__init__()
@@ -235,28 +259,18 @@ class SIRGraph(nn.Module):
         self.sir = sir
 
     def forward(
-        self, feats: torch.Tensor, rel: torch.Tensor, ids: torch.Tensor, group_rows: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+        self, feats: torch.Tensor, rel: torch.Tensor, ids: torch.Tensor, group_rows: torch.Tensor,
+        *refeed: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+        if bool(self.sir.refeed_channels) != bool(refeed):
+            raise ValueError(f"SIRGraph: refeed_channels {self.sir.refeed_channels}, {len(refeed)} refeed inputs")
         pooled = []
-        for block in self.sir.blocks:
+        for i, block in enumerate(self.sir.blocks):
             assert isinstance(block, SIRBlock)
-            x = torch.cat([feats, rel], dim=1)
-            if block.rel_mlp is not None:
-                x = x * block.rel_mlp(rel / 10.0)
-            f1 = block.lin1(x)
+            if i > 0 and refeed:
+                feats = torch.cat([refeed[0], feats], dim=1)
+            f1 = block._first(feats, rel)
             g1 = pool_max(f1, ids, group_rows)
             feats = block.lin2(torch.cat([f1, g1[ids]], dim=1))
             pooled += [g1, pool_max(feats, ids, group_rows)]
         return feats, torch.cat(pooled, dim=1)
-
-
-class DenseGraph(nn.Module):
-    """A row-wise module (an MLP): (M, F) -> (M, F')."""
-
-    def __init__(self, module: nn.Module) -> None:
-        super().__init__()
-        self.module_ = module
-
-    def forward(self, feats: torch.Tensor) -> torch.Tensor:
-        out: torch.Tensor = self.module_(feats)
-        return out

@@ -41,7 +41,7 @@ def ort_session(path: Path, threads: int | None = None) -> Any:
 
 
 class OrtForward:
-    """The ``forward`` of one FSD submodule, run as its graph: host inputs -> onnxruntime -> the submodule's
+    """The ``forward`` (or the stage's other method) of one FSD submodule, run as its graph: host inputs -> onnxruntime -> the submodule's
     return value. Bound on the submodule itself, so that every holder of it (``FSD.sir`` and the group
     features that call it, ``GroupCorrection.sir``) runs the graph; its other methods (``decode``,
     ``decoded_votes``: no learned weights) stay as they are."""
@@ -89,7 +89,7 @@ class OnnxDetector:
             if not file.is_file():
                 raise FileNotFoundError(f"{folder}: graph {file.name} of stage {stage.name} is missing")
             module = submodule(model, stage.name)
-            setattr(module, "forward", OrtForward(stage, module, ort_session(file, threads)))  # noqa: B010
+            setattr(module, stage.method, OrtForward(stage, module, ort_session(file, threads)))
         self.model = model
         self.manifest = manifest
 

@@ -23,6 +23,7 @@ from fsd.models.encoders.sparse_unet import SparseUNet
 from fsd.models.encoders.sst import SSTEncoder, window_partition
 from fsd.models.encoders.voxel_feature import VoxelGrid
 from fsd.models.fsd import FSD
+from fsd.models.sir import SIR
 from fsd.nn import SparseConv3d
 from fsd.ops.groups import Groups
 from fsd.ops.sparse_conv import KernelMap, build_strided_map, build_subm_map
@@ -41,6 +42,8 @@ class Stage:
     wrap: Callable[[list[torch.Tensor]], Any]
     # axes of each input that vary with the sweep (rows, voxels, groups, windows)
     dynamic: Callable[[Feeds], dict[str, dict[int, str]]]
+    # the submodule's method FSD calls, that the graph computes (and the runtime replaces)
+    method: str = "forward"
 
 
 def _rows(feeds: Feeds) -> dict[str, dict[int, str]]:
@@ -121,10 +124,16 @@ def _unet_inputs(module: nn.Module, args: tuple[Any, ...]) -> Feeds:
 
 
 def _sir_inputs(module: nn.Module, args: tuple[Any, ...]) -> Feeds:
-    feats, rel, ids, groups = args
-    assert isinstance(groups, Groups)
+    feats, rel, ids, groups = args[:4]
+    refeed = args[4] if len(args) > 4 else None
+    assert isinstance(groups, Groups) and isinstance(module, SIR)
     # a (M,) tensor whose length is the number of groups (ONNX takes sizes from shapes)
-    return {"feats": feats, "rel": rel, "ids": ids, "group_rows": torch.zeros(groups.num_groups)}
+    feeds = {"feats": feats, "rel": rel, "ids": ids, "group_rows": torch.zeros(groups.num_groups)}
+    if module.refeed_channels:
+        if refeed is None:
+            raise ValueError(f"SIR: refeed needs {module.refeed_channels} channels, got None")
+        feeds["refeed"] = refeed
+    return feeds
 
 
 def _one(outs: list[torch.Tensor]) -> torch.Tensor:
@@ -139,12 +148,40 @@ def _head_outputs(outs: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor,
     return outs[0], outs[1], (outs[2] if len(outs) > 2 else None)
 
 
+def _module_graph(method: str) -> Callable[[nn.Module], nn.Module]:
+    return lambda m: graphs.ModuleGraph(m, method)
+
+
 def _dense(name: str) -> Stage:
-    return Stage(name, graphs.DenseGraph, lambda m, a: {"feats": a[0]}, ("out",), _one, _rows)
+    return Stage(name, _module_graph("forward"), lambda m, a: {"feats": a[0]}, ("out",), _one, _rows)
+
+
+def _head(model: FSD) -> Stage:
+    direction = ("direction",) if model.head.has_direction else ()
+    if model.config.head.score_all_classes:  # the release: every class head on every group
+        return Stage(
+            "head",
+            _module_graph("forward_all"),
+            lambda m, a: {"feats": a[0]},
+            ("logits", "codes", *direction),
+            _head_outputs,
+            _rows,
+            method="forward_all",
+        )
+    return Stage(
+        "head",
+        graphs.HeadGraph,
+        lambda m, a: {"feats": a[0], "group_class": a[1]},
+        ("logits", "codes", *direction),
+        _head_outputs,
+        _rows,
+    )
 
 
 def stages_of(model: FSD) -> list[Stage]:
     """The graphs of ``model``: what its configuration uses, in call order."""
+    if model.config.variant not in ("fsd", "nogc"):
+        raise NotImplementedError(f"ONNX export covers the fsd / nogc variants, not {model.config.variant!r}")
     if isinstance(model.encoder, SSTEncoder):
         encoder = Stage("encoder", graphs.SSTGraph, _sst_inputs, ("voxel_feats",), _one, _rows)
     else:
@@ -153,29 +190,21 @@ def stages_of(model: FSD) -> list[Stage]:
         Stage("vfe", graphs.VFEGraph, _vfe_inputs, ("voxel_feats",), _one, _rows),
         encoder,
         Stage(
-            "seg_head", graphs.SegVoteGraph, lambda m, a: {"feats": a[0]}, ("logits", "votes"), _pair, _rows
+            "seg_head",
+            _module_graph("forward"),
+            lambda m, a: {"feats": a[0]},
+            ("logits", "votes"),
+            _pair,
+            _rows,
         ),
     ]
+    sir = ("point_feats", "group_feats")
     if model.sir is not None:
-        out.append(Stage("sir", graphs.SIRGraph, _sir_inputs, ("point_feats", "group_feats"), _pair, _rows))
-    head_out = ("logits", "codes") + (("direction",) if model.head.direction is not None else ())
-    out.append(
-        Stage(
-            "head",
-            graphs.HeadGraph,
-            lambda m, a: {"feats": a[0], "group_class": a[1]},
-            head_out,
-            _head_outputs,
-            _rows,
-        )
-    )
+        out.append(Stage("sir", graphs.SIRGraph, _sir_inputs, sir, _pair, _rows))
+    out.append(_head(model))
     if model.gc is not None:
-        out.append(
-            Stage("gc.sir", graphs.SIRGraph, _sir_inputs, ("point_feats", "group_feats"), _pair, _rows)
-        )
+        out.append(Stage("gc.sir", graphs.SIRGraph, _sir_inputs, sir, _pair, _rows))
         out += [_dense("gc.cls"), _dense("gc.reg")]
-    if model.config.variant not in ("fsd", "nogc"):
-        raise NotImplementedError(f"ONNX export covers the fsd / nogc variants, not {model.config.variant!r}")
     return out
 
 
