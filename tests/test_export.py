@@ -26,6 +26,8 @@ from fsd.export.exporter import example_batch, export_fsd  # noqa: E402
 from fsd.export.runtime import OnnxDetector  # noqa: E402
 from fsd.models.build import build_model  # noqa: E402
 from fsd.models.fsd import FSD  # noqa: E402
+from fsd.models.group_correction import GEOMETRY_CHANNELS  # noqa: E402
+from fsd.models.sir import SIR, SIRBlock  # noqa: E402
 from fsd.structures import PointBatch  # noqa: E402
 
 # An untrained model scores every point about 0.1: with these thresholds every point is foreground and every
@@ -199,6 +201,157 @@ def test_sparse_unet_exports_with_host_kernel_maps(unet: tuple[FSD, Path]) -> No
     assert "subm0_in_0" in names and "down1_out_26" in names and "subm0_in_13" not in names
     det = OnnxDetector(folder)
     assert assert_same_detections(model, det, example_batch(model, 2500, 3)) > 0
+
+
+# ------------------------------------------------------------------ every graph against its module
+# The SIR and U-Net graphs rewrite their module's forward on host-built indices (ONNX cannot take the
+# library's pooling kernels or kernel-map builders); the other graphs trace the module's own method. Each is
+# compared here with the method FSD calls, on random inputs, for every release preset's configuration (full
+# size, a few hundred rows), so that a component change the rewrite does not follow fails here.
+PRESETS = ["small", "waymo", "waymo_sst", "av2"]
+
+
+def _random_norm_statistics(model: torch.nn.Module, gen: torch.Generator) -> None:
+    # Fresh BatchNorm statistics are the identity; random ones make a missed or misplaced norm show.
+    for m in model.modules():
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            assert m.running_mean is not None and m.running_var is not None
+            m.running_mean.copy_(torch.randn(m.running_mean.shape, generator=gen) * 0.1)
+            m.running_var.copy_(torch.rand(m.running_var.shape, generator=gen) + 0.5)
+        if isinstance(m, torch.nn.LayerNorm | torch.nn.BatchNorm1d) and m.weight is not None:
+            m.weight.data.copy_(torch.rand(m.weight.shape, generator=gen) + 0.5)
+
+
+def _stage_calls(model: FSD, gen: torch.Generator) -> dict[str, tuple[object, ...]]:
+    """Random call arguments of each stage's method, shaped as FSD calls it."""
+    from fsd.ops.groups import Groups
+
+    batch = example_batch(model, 1500, 7)
+    points, batch_idx = model.prepare(batch)
+    grid = model.voxelize(points, batch_idx, 1)
+    v = grid.coords.shape[0]
+    calls: dict[str, tuple[object, ...]] = {
+        "vfe": (points, grid),
+        "encoder": (torch.randn(v, model.vfe.out_channels, generator=gen), grid.coords, 1),
+        "seg_head": (torch.randn(300, model.point_feat_channels, generator=gen),),
+    }
+
+    def sir_args(sir: torch.nn.Module, rows: int, groups: int) -> tuple[object, ...]:
+        assert isinstance(sir, SIR)
+        rel_c = 3 if sir is model.sir else GEOMETRY_CHANNELS
+        first = sir.blocks[0]
+        assert isinstance(first, SIRBlock)
+        c = first.in_channels - (rel_c if first.concat_rel else 0)
+        ids = torch.sort(torch.randint(0, groups, (rows,), generator=gen)).values
+        ids[:groups] = torch.arange(groups)  # every group has a row
+        ids = torch.sort(ids).values
+        feats = torch.randn(rows, c, generator=gen)
+        refeed = feats[:, : sir.refeed_channels] if sir.refeed_channels else None
+        return feats, torch.randn(rows, rel_c, generator=gen), ids, Groups.from_ids(ids, groups), refeed
+
+    if model.sir is not None:
+        calls["sir"] = sir_args(model.sir, 400, 37)
+    m = 37
+    head_in = torch.randn(m, model.group_features.out_channels, generator=gen)
+    calls["head"] = (head_in,) if model.config.head.score_all_classes else (
+        head_in, torch.randint(0, len(model.config.class_names), (m,), generator=gen)
+    )  # fmt: skip
+    if model.gc is not None:
+        calls["gc.sir"] = sir_args(model.gc.sir, 500, 23)
+        c = model.gc.sir.out_channels
+        calls["gc.cls"] = (torch.randn(23, c, generator=gen),)
+        calls["gc.reg"] = (torch.randn(23, c, generator=gen),)
+    return calls
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_every_graph_computes_its_modules_method(preset: str) -> None:
+    from fsd.export.graphs import HeadGraph
+    from fsd.export.stages import stages_of, submodule
+
+    gen = torch.Generator().manual_seed(3)
+    torch.manual_seed(3)
+    model = build_model(load_run_config(preset))
+    assert isinstance(model, FSD)
+    model.eval()
+    with torch.no_grad():
+        _random_norm_statistics(model, gen)
+        calls = _stage_calls(model, gen)
+        stages = stages_of(model)
+        assert {s.name for s in stages} == set(calls)
+        for stage in stages:
+            module = submodule(model, stage.name)
+            args = calls[stage.name]
+            ref = [t for t in _flat(getattr(module, stage.method)(*args))]
+            feeds = stage.inputs(module, args)
+            got = _flat(stage.twin(module).eval()(*feeds.values()))
+            assert len(got) == len(ref), f"{preset} {stage.name}: {len(got)} outputs, module {len(ref)}"
+            for g, r in zip(got, ref):
+                torch.testing.assert_close(g, r, atol=1e-4, rtol=1e-4, msg=lambda e: f"{preset} {stage.name}: {e}")
+        # the gather form of the class-split head forward, for every preset's head
+        labels = torch.randint(0, len(model.config.class_names), (37,), generator=gen)
+        feats = torch.randn(37, model.group_features.out_channels, generator=gen)
+        want = [t for t in model.head(feats, labels) if t is not None]
+        for g, r in zip(HeadGraph(model.head)(feats, labels), want, strict=True):
+            torch.testing.assert_close(g, r, atol=1e-5, rtol=1e-5)
+
+
+def _flat(x: object) -> list[torch.Tensor]:
+    if isinstance(x, torch.Tensor):
+        return [x]
+    if isinstance(x, tuple | list):
+        return [t for v in x for t in _flat(v)]
+    return []
+
+
+# ------------------------------------------------------------------ the release's components in CI
+# The waymo preset's switches (U-Net with input conv, residual laterals, z grid 32 and unpadded z at stage 3;
+# SIR with re-fed raw channels and the normed relative MLP; per-class heads scoring every group; SIR2 with raw
+# channels, the release's residual code and the second NMS) at small widths and a 40 m range: the full-size
+# export (below) takes minutes, this one seconds.
+WAYMO_SMALL = [
+    *LOW,
+    "model.point_range=[-20.0, -20.0, -2.0, 20.0, 20.0, 4.0]",
+    "model.encoder.voxel_size=[0.4, 0.4, 0.2]",
+    "model.encoder.vfe.channels=[16, 16]",
+    "model.encoder.unet.stage_channels=[8, 8, 16, 16, 16]",
+    "model.encoder.unet.stage_blocks=[1, 2, 2, 2, 2]",
+    "model.encoder.unet.out_channels=16",
+    "model.seg.hidden=[32, 32]",
+    "model.sir.hidden=32",
+    "model.head.shared=[64, 64]",
+    "model.head.class_hidden=[32, 32]",
+    "model.gc.sir.hidden=32",
+    "model.gc.mlp=[64, 64]",
+]
+
+
+def test_waymo_switches_at_small_width_onnxruntime_equals_pytorch(tmp_path: Path, av2_log: Path) -> None:
+    from fsd.data.av2 import read_sweep
+
+    cfg = load_run_config("waymo", WAYMO_SMALL)
+    release = load_run_config("waymo").model
+    for name in ("unet", "sst"):
+        a, b = getattr(cfg.model.encoder, name), getattr(release.encoder, name)
+        assert {k: v for k, v in vars(a).items() if "channels" not in k and k != "stage_blocks"} == {
+            k: v for k, v in vars(b).items() if "channels" not in k and k != "stage_blocks"
+        }
+    assert (cfg.model.sir.refeed_raw, cfg.model.sir.concat_rel, cfg.model.sir.rel_mlp_norm) == (True, False, True)
+    assert cfg.model.head.score_all_classes and cfg.model.gc.raw_channels
+    assert cfg.model.gc.residual_code == "release" and cfg.model.gc.final_nms_iou is not None
+    torch.manual_seed(0)
+    model = build_model(cfg)
+    assert isinstance(model, FSD)
+    model.eval()
+    with torch.no_grad():
+        _random_norm_statistics(model, torch.Generator().manual_seed(4))
+    det = OnnxDetector(export_fsd(model, cfg, tmp_path / "waymo_small", example_batch(model, 1500, 0)))
+    assert assert_same_detections(model, det, example_batch(model, 3000, 2)) > 0
+    sweep = sorted((av2_log / "sensors" / "lidar").glob("*.feather"))[0]
+    pts = read_sweep(sweep, ("x", "y", "z", "intensity"))
+    pts = np.concatenate([pts, np.zeros((len(pts), 1), np.float32)], axis=1)  # AV2 has no elongation
+    near = np.abs(pts[:, :2]).max(axis=1) < 15.0
+    assert assert_same_detections(model, det, PointBatch.from_points(pts[near], cfg.model.point_channels)) > 0
 
 
 @pytest.mark.skipif(
