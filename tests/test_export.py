@@ -211,15 +211,31 @@ def test_sparse_unet_exports_with_host_kernel_maps(unet: tuple[FSD, Path]) -> No
 PRESETS = ["small", "waymo", "waymo_sst", "av2"]
 
 
-def _random_norm_statistics(model: torch.nn.Module, gen: torch.Generator) -> None:
-    # Fresh BatchNorm statistics are the identity; random ones make a missed or misplaced norm show.
-    for m in model.modules():
-        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
-            assert m.running_mean is not None and m.running_var is not None
-            m.running_mean.copy_(torch.randn(m.running_mean.shape, generator=gen) * 0.1)
-            m.running_var.copy_(torch.rand(m.running_var.shape, generator=gen) + 0.5)
-        if isinstance(m, torch.nn.LayerNorm | torch.nn.BatchNorm1d) and m.weight is not None:
-            m.weight.data.copy_(torch.rand(m.weight.shape, generator=gen) + 0.5)
+def calibrate_norms(model: FSD, batch: PointBatch) -> None:
+    """BatchNorm statistics of ``batch``'s own activations (VFE, encoder, segmentation trunk), so that an
+    untrained model's features are O(1) at every layer: with fresh statistics a deep untrained U-Net's output
+    shrinks to ~1e-4, and then any graph would pass an absolute 1e-4 comparison."""
+    norms = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    for m in norms:
+        m.momentum = 1.0  # the running statistics become those of this batch
+    points, batch_idx = model.prepare(batch)
+    grid = model.voxelize(points, batch_idx, 1)
+    model.train()
+    with torch.no_grad():
+        model.seg_head(model.encode(points, grid))
+    model.eval()
+    for m in norms:
+        m.momentum = 0.1
+
+
+def assert_close_to_scale(got: torch.Tensor, ref: torch.Tensor, rel: float, what: str) -> None:
+    """max |got - ref| <= rel * max |ref|: a missed layer shows at the outputs' own scale, whatever it is."""
+    assert got.shape == ref.shape, f"{what}: {tuple(got.shape)} != {tuple(ref.shape)}"
+    if ref.numel() == 0:
+        return
+    scale = float(ref.abs().max())
+    err = float((got - ref).abs().max())
+    assert scale > 0 and err <= rel * scale, f"{what}: max difference {err:.3g}, outputs up to {scale:.3g}"
 
 
 def _stage_calls(model: FSD, gen: torch.Generator) -> dict[str, tuple[object, ...]]:
@@ -273,9 +289,8 @@ def test_every_graph_computes_its_modules_method(preset: str) -> None:
     torch.manual_seed(3)
     model = build_model(load_run_config(preset))
     assert isinstance(model, FSD)
-    model.eval()
+    calibrate_norms(model, example_batch(model, 1500, 7))
     with torch.no_grad():
-        _random_norm_statistics(model, gen)
         calls = _stage_calls(model, gen)
         stages = stages_of(model)
         assert {s.name for s in stages} == set(calls)
@@ -287,13 +302,13 @@ def test_every_graph_computes_its_modules_method(preset: str) -> None:
             got = _flat(stage.twin(module).eval()(*feeds.values()))
             assert len(got) == len(ref), f"{preset} {stage.name}: {len(got)} outputs, module {len(ref)}"
             for g, r in zip(got, ref):
-                torch.testing.assert_close(g, r, atol=1e-4, rtol=1e-4, msg=lambda e: f"{preset} {stage.name}: {e}")
+                assert_close_to_scale(g, r, 1e-5, f"{preset} {stage.name}")
         # the gather form of the class-split head forward, for every preset's head
         labels = torch.randint(0, len(model.config.class_names), (37,), generator=gen)
         feats = torch.randn(37, model.group_features.out_channels, generator=gen)
         want = [t for t in model.head(feats, labels) if t is not None]
         for g, r in zip(HeadGraph(model.head)(feats, labels), want, strict=True):
-            torch.testing.assert_close(g, r, atol=1e-5, rtol=1e-5)
+            assert_close_to_scale(g, r, 1e-5, f"{preset} head.forward")
 
 
 def _flat(x: object) -> list[torch.Tensor]:
@@ -342,15 +357,13 @@ def test_waymo_switches_at_small_width_onnxruntime_equals_pytorch(tmp_path: Path
     torch.manual_seed(0)
     model = build_model(cfg)
     assert isinstance(model, FSD)
-    model.eval()
-    with torch.no_grad():
-        _random_norm_statistics(model, torch.Generator().manual_seed(4))
+    calibrate_norms(model, example_batch(model, 3000, 1))
     det = OnnxDetector(export_fsd(model, cfg, tmp_path / "waymo_small", example_batch(model, 1500, 0)))
     assert assert_same_detections(model, det, example_batch(model, 3000, 2)) > 0
     sweep = sorted((av2_log / "sensors" / "lidar").glob("*.feather"))[0]
     pts = read_sweep(sweep, ("x", "y", "z", "intensity"))
     pts = np.concatenate([pts, np.zeros((len(pts), 1), np.float32)], axis=1)  # AV2 has no elongation
-    near = np.abs(pts[:, :2]).max(axis=1) < 15.0
+    near = np.abs(pts[:, :2]).max(axis=1) < 10.0  # 15k points
     assert assert_same_detections(model, det, PointBatch.from_points(pts[near], cfg.model.point_channels)) > 0
 
 
