@@ -336,29 +336,53 @@ WAYMO_SMALL = [
     "model.sir.hidden=32",
     "model.head.shared=[64, 64]",
     "model.head.class_hidden=[32, 32]",
+    # num_blocks restated: an override of one gc.sir field resets the others to SIRConfig's defaults
+    # (num_blocks 3; fsd.config's nested overrides of a default-factory field, see the report of this branch)
+    "model.gc.sir.num_blocks=6",
     "model.gc.sir.hidden=32",
     "model.gc.mlp=[64, 64]",
 ]
 
 
-def test_waymo_switches_at_small_width_onnxruntime_equals_pytorch(tmp_path: Path, av2_log: Path) -> None:
+# waymo_sst's switches (SST with cosine attention and BatchNorm, the rest as waymo) at small width
+WAYMO_SST_SMALL = [
+    *LOW,
+    "model.point_range=[-20.0, -20.0, -2.0, 20.0, 20.0, 4.0]",
+    "model.encoder.vfe.channels=[16, 16, 32]",
+    "model.encoder.sst.d_model=32",
+    "model.encoder.sst.num_heads=4",
+    "model.encoder.sst.num_layers=4",
+    "model.encoder.sst.ffn_channels=64",
+    "model.encoder.sst.out_channels=32",
+    *WAYMO_SMALL[-7:],
+]
+SIZES = ("channels", "stage_blocks", "d_model", "num_heads", "num_layers", "hidden")
+
+
+def _switches(c: object) -> dict[str, object]:
+    return {k: v for k, v in vars(c).items() if not any(w in k for w in SIZES)}
+
+
+@pytest.mark.parametrize(("preset", "overrides"), [("waymo", WAYMO_SMALL), ("waymo_sst", WAYMO_SST_SMALL)])
+def test_release_switches_at_small_width_onnxruntime_equals_pytorch(
+    tmp_path: Path, av2_log: Path, preset: str, overrides: list[str]
+) -> None:
     from fsd.data.av2 import read_sweep
 
-    cfg = load_run_config("waymo", WAYMO_SMALL)
-    release = load_run_config("waymo").model
+    cfg = load_run_config(preset, overrides)
+    release = load_run_config(preset).model
+    # the same components as the preset: only widths, depths and the range differ
     for name in ("unet", "sst"):
-        a, b = getattr(cfg.model.encoder, name), getattr(release.encoder, name)
-        assert {k: v for k, v in vars(a).items() if "channels" not in k and k != "stage_blocks"} == {
-            k: v for k, v in vars(b).items() if "channels" not in k and k != "stage_blocks"
-        }
-    assert (cfg.model.sir.refeed_raw, cfg.model.sir.concat_rel, cfg.model.sir.rel_mlp_norm) == (True, False, True)
+        assert _switches(getattr(cfg.model.encoder, name)) == _switches(getattr(release.encoder, name))
+    for a, b in [(cfg.model.sir, release.sir), (cfg.model.gc.sir, release.gc.sir)]:
+        assert _switches(a) == _switches(b)
     assert cfg.model.head.score_all_classes and cfg.model.gc.raw_channels
     assert cfg.model.gc.residual_code == "release" and cfg.model.gc.final_nms_iou is not None
     torch.manual_seed(0)
     model = build_model(cfg)
     assert isinstance(model, FSD)
     calibrate_norms(model, example_batch(model, 3000, 1))
-    det = OnnxDetector(export_fsd(model, cfg, tmp_path / "waymo_small", example_batch(model, 1500, 0)))
+    det = OnnxDetector(export_fsd(model, cfg, tmp_path / preset, example_batch(model, 1500, 0)))
     assert assert_same_detections(model, det, example_batch(model, 3000, 2)) > 0
     sweep = sorted((av2_log / "sensors" / "lidar").glob("*.feather"))[0]
     pts = read_sweep(sweep, ("x", "y", "z", "intensity"))
