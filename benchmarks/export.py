@@ -25,7 +25,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import markdown_table, write_section  # noqa: E402
 from fsd.engine.config import load_run_config  # noqa: E402
-from fsd.export.exporter import example_batch, export_fsd  # noqa: E402
+from fsd.export.exporter import example_batch, export_fsd, record_calls  # noqa: E402
 from fsd.export.runtime import OnnxDetector, OrtForward  # noqa: E402
 from fsd.export.stages import stages_of, submodule  # noqa: E402
 from fsd.models.build import build_model  # noqa: E402
@@ -47,19 +47,7 @@ def interleaved_ms(calls: dict[str, tuple[Any, tuple[Any, ...]]], repeats: int) 
 
 
 def stage_calls(model: FSD, batch: Any) -> dict[str, tuple[Any, ...]]:
-    calls: dict[str, tuple[Any, ...]] = {}
-    handles = [
-        submodule(model, s.name).register_forward_pre_hook(
-            lambda m, a, name=s.name: calls.setdefault(name, a) and None
-        )
-        for s in stages_of(model)
-    ]
-    try:
-        model.predict(batch)
-    finally:
-        for h in handles:
-            h.remove()
-    return calls
+    return {name: args for name, (args, _) in record_calls(model, stages_of(model), batch).items()}
 
 
 def main() -> None:
@@ -90,10 +78,10 @@ def main() -> None:
                         continue
                     a = calls[stage.name]
                     torch_mod = submodule(model, stage.name)
-                    ort_fwd = submodule(det.model, stage.name).forward
+                    ort_fwd = getattr(submodule(det.model, stage.name), stage.method)
                     assert isinstance(ort_fwd, OrtForward)
                     prep = (stage.inputs, (torch_mod, a))
-                    fns = {"torch": (torch_mod, a), "ort": (ort_fwd, a), "prep": prep}
+                    fns = {"torch": (getattr(torch_mod, stage.method), a), "ort": (ort_fwd, a), "prep": prep}
                     t = interleaved_ms(fns, args.repeats)
                     rows.append([n, stage.name, t["torch"], t["ort"], t["prep"], t["ort"] / t["torch"]])
                     print(rows[-1], flush=True)

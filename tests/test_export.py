@@ -402,7 +402,7 @@ def test_waymo_preset_onnxruntime_equals_pytorch(tmp_path: Path, av2_log: Path) 
     torch.manual_seed(0)
     model = build_model(cfg)
     assert isinstance(model, FSD)
-    model.eval()
+    calibrate_norms(model, example_batch(model, 3000, 1))
     det = OnnxDetector(export_fsd(model, cfg, tmp_path / "waymo", example_batch(model, 1200, 0)))
     assert assert_same_detections(model, det, example_batch(model, 2500, 2)) > 0
     sweep = sorted((av2_log / "sensors" / "lidar").glob("*.feather"))[0]

@@ -24,7 +24,7 @@ import torch
 from fsd.config import to_dict
 from fsd.engine.config import RunConfig
 from fsd.export.runtime import FORMAT_VERSION, MANIFEST, ort_session
-from fsd.export.stages import stages_of, submodule
+from fsd.export.stages import Stage, stages_of, submodule
 from fsd.models.fsd import FSD
 from fsd.structures.batch import PointBatch
 
@@ -66,6 +66,38 @@ def _capture_config(model: FSD) -> Any:
     return dataclasses.replace(cfg, grouping=grouping, head=head)
 
 
+def record_calls(
+    model: FSD, stages: list[Stage], batch: PointBatch
+) -> dict[str, tuple[tuple[Any, ...], Any]]:
+    """One ``model.predict(batch)`` on the CPU; per stage, the arguments and output of its first call.
+
+    The method each stage computes is wrapped on the instance (as the runtime replaces it), so that methods
+    other than ``forward`` (``SparseHead.forward_all``) are recorded too."""
+    calls: dict[str, tuple[tuple[Any, ...], Any]] = {}
+
+    def recorder(name: str, method: Any) -> Any:
+        def record(*args: Any, **kwargs: Any) -> Any:
+            if kwargs:  # the graphs take positional inputs only
+                raise TypeError(f"export: stage {name} was called with keyword arguments {sorted(kwargs)}")
+            output = method(*args)
+            # copies: FSD updates some outputs in place afterwards (refinement rounds)
+            if name not in calls:
+                calls[name] = (_copy(args), _copy(output))
+            return output
+
+        return record
+
+    modules = [submodule(model, s.name) for s in stages]
+    for s, module in zip(stages, modules):
+        setattr(module, s.method, recorder(s.name, getattr(module, s.method)))
+    try:
+        model.predict(batch.to("cpu"))
+    finally:
+        for s, module in zip(stages, modules):
+            delattr(module, s.method)
+    return calls
+
+
 def export_fsd(
     model: FSD,
     run_config: RunConfig,
@@ -86,33 +118,12 @@ def export_fsd(
     model = copy.deepcopy(model).cpu().eval()
     stages = stages_of(model)
     example = example if example is not None else example_batch(model)
-    calls: dict[str, tuple[tuple[Any, ...], Any]] = {}
-
-    def recorder(name: str, method: Any) -> Any:
-        def record(*args: Any, **kwargs: Any) -> Any:
-            if kwargs:  # the graphs take positional inputs only
-                raise TypeError(f"export: stage {name} was called with keyword arguments {sorted(kwargs)}")
-            output = method(*args)
-            # copies: FSD updates some outputs in place afterwards (refinement rounds)
-            if name not in calls:
-                calls[name] = (_copy(args), _copy(output))
-            return output
-
-        return record
-
-    # The method each stage computes is wrapped on the instance (as the runtime replaces it), so that
-    # methods other than ``forward`` (``SparseHead.forward_all``) are recorded too.
-    wrapped = [submodule(model, s.name) for s in stages]
-    for s, module in zip(stages, wrapped):
-        setattr(module, s.method, recorder(s.name, getattr(module, s.method)))
     saved = model.config
     model.config = _capture_config(model)
     try:
-        model.predict(example.to("cpu"))
+        calls = record_calls(model, stages, example)
     finally:
         model.config = saved
-        for s, module in zip(stages, wrapped):
-            delattr(module, s.method)
     not_called = [s.name for s in stages if s.name not in calls]
     if not_called:
         raise ValueError(

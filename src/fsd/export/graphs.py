@@ -263,7 +263,9 @@ class SIRGraph(nn.Module):
         *refeed: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
         if bool(self.sir.refeed_channels) != bool(refeed):
-            raise ValueError(f"SIRGraph: refeed_channels {self.sir.refeed_channels}, {len(refeed)} refeed inputs")
+            raise ValueError(
+                f"SIRGraph: refeed_channels {self.sir.refeed_channels}, {len(refeed)} refeed inputs"
+            )
         pooled = []
         for i, block in enumerate(self.sir.blocks):
             assert isinstance(block, SIRBlock)

@@ -41,10 +41,10 @@ def ort_session(path: Path, threads: int | None = None) -> Any:
 
 
 class OrtForward:
-    """The ``forward`` (or the stage's other method) of one FSD submodule, run as its graph: host inputs -> onnxruntime -> the submodule's
-    return value. Bound on the submodule itself, so that every holder of it (``FSD.sir`` and the group
-    features that call it, ``GroupCorrection.sir``) runs the graph; its other methods (``decode``,
-    ``decoded_votes``: no learned weights) stay as they are."""
+    """The method of one FSD submodule that its stage computes (``forward``, or ``SparseHead.forward_all``),
+    run as its graph: host inputs -> onnxruntime -> the method's return value. Bound on the submodule itself,
+    so that every holder of it (``FSD.sir`` and the group features that call it, ``GroupCorrection.sir``)
+    runs the graph; its other methods (``decode``, ``decoded_votes``: no learned weights) stay as they are."""
 
     def __init__(self, stage: Stage, module: nn.Module, session: Any) -> None:
         self.stage = stage
