@@ -290,8 +290,14 @@ def test_every_graph_computes_its_modules_method(preset: str) -> None:
     model = build_model(load_run_config(preset))
     assert isinstance(model, FSD)
     calibrate_norms(model, example_batch(model, 1500, 7))
+    # In float64, so that a rewrite is held to its module's arithmetic (they agree to ~1e-15 of the outputs'
+    # scale), not to float32 rounding, which grows with depth and would hide a small drift.
+    model.double()
     with torch.no_grad():
-        calls = _stage_calls(model, gen)
+        calls = {
+            name: tuple(a.double() if isinstance(a, torch.Tensor) and a.is_floating_point() else a for a in args)
+            for name, args in _stage_calls(model, gen).items()
+        }
         stages = stages_of(model)
         assert {s.name for s in stages} == set(calls)
         for stage in stages:
@@ -302,13 +308,13 @@ def test_every_graph_computes_its_modules_method(preset: str) -> None:
             got = _flat(stage.twin(module).eval()(*feeds.values()))
             assert len(got) == len(ref), f"{preset} {stage.name}: {len(got)} outputs, module {len(ref)}"
             for g, r in zip(got, ref):
-                assert_close_to_scale(g, r, 1e-5, f"{preset} {stage.name}")
+                assert_close_to_scale(g, r, 1e-10, f"{preset} {stage.name}")
         # the gather form of the class-split head forward, for every preset's head
         labels = torch.randint(0, len(model.config.class_names), (37,), generator=gen)
-        feats = torch.randn(37, model.group_features.out_channels, generator=gen)
+        feats = torch.randn(37, model.group_features.out_channels, generator=gen, dtype=torch.float64)
         want = [t for t in model.head(feats, labels) if t is not None]
         for g, r in zip(HeadGraph(model.head)(feats, labels), want, strict=True):
-            assert_close_to_scale(g, r, 1e-5, f"{preset} head.forward")
+            assert_close_to_scale(g, r, 1e-10, f"{preset} head.forward")
 
 
 def _flat(x: object) -> list[torch.Tensor]:
