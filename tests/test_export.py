@@ -214,7 +214,8 @@ PRESETS = ["small", "waymo", "waymo_sst", "av2"]
 def calibrate_norms(model: FSD, batch: PointBatch) -> None:
     """BatchNorm statistics of ``batch``'s own activations (VFE, encoder, segmentation trunk), so that an
     untrained model's features are O(1) at every layer: with fresh statistics a deep untrained U-Net's output
-    shrinks to ~1e-4, and then any graph would pass an absolute 1e-4 comparison."""
+    shrinks to ~1e-4, and then any graph would pass an absolute 1e-4 comparison. Then O(1) regression
+    outputs (below)."""
     norms = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
     for m in norms:
         m.momentum = 1.0  # the running statistics become those of this batch
@@ -226,6 +227,13 @@ def calibrate_norms(model: FSD, batch: PointBatch) -> None:
     model.eval()
     for m in norms:
         m.momentum = 0.1
+    # The regression outputs start at std 1e-3 (so that training starts at the group centre / RoI): their
+    # (sin, cos) yaw codes are then ~1e-2 long, and atan2 magnifies float32 rounding ~100-fold (1e-4 rad on
+    # the full-size waymo model). A trained head's codes are O(1): give the untrained one such outputs.
+    with torch.no_grad():
+        for m in model.modules():
+            if isinstance(m, torch.nn.Linear) and float(m.weight.std()) < 1e-2:
+                m.reset_parameters()
 
 
 def assert_close_to_scale(got: torch.Tensor, ref: torch.Tensor, rel: float, what: str) -> None:
@@ -295,7 +303,9 @@ def test_every_graph_computes_its_modules_method(preset: str) -> None:
     model.double()
     with torch.no_grad():
         calls = {
-            name: tuple(a.double() if isinstance(a, torch.Tensor) and a.is_floating_point() else a for a in args)
+            name: tuple(
+                a.double() if isinstance(a, torch.Tensor) and a.is_floating_point() else a for a in args
+            )
             for name, args in _stage_calls(model, gen).items()
         }
         stages = stages_of(model)
