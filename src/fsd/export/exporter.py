@@ -31,11 +31,12 @@ from fsd.structures.batch import PointBatch
 OPSET = 18
 
 
-def _flat(x: Any) -> list[torch.Tensor]:
+def flat_tensors(x: Any) -> list[torch.Tensor]:
+    """The tensors of a (nested) tuple / list output, in order; None and other values are left out."""
     if isinstance(x, torch.Tensor):
         return [x]
     if isinstance(x, tuple | list):
-        return [t for v in x for t in _flat(v)]
+        return [t for v in x for t in flat_tensors(v)]
     return []
 
 
@@ -141,8 +142,8 @@ def export_fsd(
             feeds = stage.inputs(module, args)
             twin = stage.twin(module).eval()
             with torch.no_grad():
-                mine = _flat(twin(*feeds.values()))
-            ref = [t for t in _flat(reference)]
+                mine = flat_tensors(twin(*feeds.values()))
+            ref = flat_tensors(reference)
             err = max((float((a - b).abs().max()) for a, b in zip(mine, ref) if a.numel()), default=0.0)
             if len(mine) != len(ref) or err > 1e-4:
                 raise RuntimeError(f"export: graph {stage.name} differs from its submodule by {err:.3g}")
