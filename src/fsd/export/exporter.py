@@ -24,18 +24,19 @@ import torch
 from fsd.config import to_dict
 from fsd.engine.config import RunConfig
 from fsd.export.runtime import FORMAT_VERSION, MANIFEST, ort_session
-from fsd.export.stages import stages_of, submodule
+from fsd.export.stages import Stage, stages_of, submodule
 from fsd.models.fsd import FSD
 from fsd.structures.batch import PointBatch
 
 OPSET = 18
 
 
-def _flat(x: Any) -> list[torch.Tensor]:
+def flat_tensors(x: Any) -> list[torch.Tensor]:
+    """The tensors of a (nested) tuple / list output, in order; None and other values are left out."""
     if isinstance(x, torch.Tensor):
         return [x]
     if isinstance(x, tuple | list):
-        return [t for v in x for t in _flat(v)]
+        return [t for v in x for t in flat_tensors(v)]
     return []
 
 
@@ -66,6 +67,38 @@ def _capture_config(model: FSD) -> Any:
     return dataclasses.replace(cfg, grouping=grouping, head=head)
 
 
+def record_calls(
+    model: FSD, stages: list[Stage], batch: PointBatch
+) -> dict[str, tuple[tuple[Any, ...], Any]]:
+    """One ``model.predict(batch)`` on the CPU; per stage, the arguments and output of its first call.
+
+    The method each stage computes is wrapped on the instance (as the runtime replaces it), so that methods
+    other than ``forward`` (``SparseHead.forward_all``) are recorded too."""
+    calls: dict[str, tuple[tuple[Any, ...], Any]] = {}
+
+    def recorder(name: str, method: Any) -> Any:
+        def record(*args: Any, **kwargs: Any) -> Any:
+            if kwargs:  # the graphs take positional inputs only
+                raise TypeError(f"export: stage {name} was called with keyword arguments {sorted(kwargs)}")
+            output = method(*args)
+            # copies: FSD updates some outputs in place afterwards (refinement rounds)
+            if name not in calls:
+                calls[name] = (_copy(args), _copy(output))
+            return output
+
+        return record
+
+    modules = [submodule(model, s.name) for s in stages]
+    for s, module in zip(stages, modules):
+        setattr(module, s.method, recorder(s.name, getattr(module, s.method)))
+    try:
+        model.predict(batch.to("cpu"))
+    finally:
+        for s, module in zip(stages, modules):
+            delattr(module, s.method)
+    return calls
+
+
 def export_fsd(
     model: FSD,
     run_config: RunConfig,
@@ -86,25 +119,12 @@ def export_fsd(
     model = copy.deepcopy(model).cpu().eval()
     stages = stages_of(model)
     example = example if example is not None else example_batch(model)
-    calls: dict[str, tuple[tuple[Any, ...], Any]] = {}
-
-    def hook(name: str) -> Any:
-        def record(module: torch.nn.Module, args: tuple[Any, ...], output: Any) -> None:
-            # copies: FSD updates some outputs in place afterwards (refinement rounds)
-            if name not in calls:
-                calls[name] = (_copy(args), _copy(output))
-
-        return record
-
-    handles = [submodule(model, s.name).register_forward_hook(hook(s.name)) for s in stages]
     saved = model.config
     model.config = _capture_config(model)
     try:
-        model.predict(example.to("cpu"))
+        calls = record_calls(model, stages, example)
     finally:
         model.config = saved
-        for h in handles:
-            h.remove()
     not_called = [s.name for s in stages if s.name not in calls]
     if not_called:
         raise ValueError(
@@ -122,8 +142,8 @@ def export_fsd(
             feeds = stage.inputs(module, args)
             twin = stage.twin(module).eval()
             with torch.no_grad():
-                mine = _flat(twin(*feeds.values()))
-            ref = [t for t in _flat(reference)]
+                mine = flat_tensors(twin(*feeds.values()))
+            ref = flat_tensors(reference)
             err = max((float((a - b).abs().max()) for a, b in zip(mine, ref) if a.numel()), default=0.0)
             if len(mine) != len(ref) or err > 1e-4:
                 raise RuntimeError(f"export: graph {stage.name} differs from its submodule by {err:.3g}")
