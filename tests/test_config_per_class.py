@@ -3,6 +3,7 @@ errors, class-index lists may name classes; the task description is derived, not
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -80,3 +81,15 @@ def test_task_is_derived_from_the_model_section() -> None:
     with pytest.raises(ValueError, match="start with x, y, z"):
         Task(("A",), ("intensity",), (0, 0, 0, 1, 1, 1))
     assert FSDConfig().task.class_names == ("Vehicle", "Pedestrian", "Cyclist")
+
+
+def test_an_override_inside_a_section_keeps_the_sections_other_defaults() -> None:
+    # gc.sir defaults to SIR2's six blocks (GroupCorrectionConfig's default factory), not SIRConfig()'s three:
+    # setting its width alone must not reset its depth.
+    from fsd.models.config import GroupCorrectionConfig
+
+    base = GroupCorrectionConfig().sir
+    cfg = load_config(RunConfig, "waymo", ["model.gc.sir.hidden=32"])
+    assert cfg.model.gc.sir.hidden == 32
+    assert cfg.model.gc.sir.num_blocks == base.num_blocks == 6
+    assert dataclasses.replace(cfg.model.gc.sir, hidden=base.hidden) == base

@@ -123,11 +123,26 @@ def _convert(tp: Any, value: Any, where: str, class_names: ClassNames = None) ->
 
 
 def from_dict(cls: type[T], data: dict[str, Any], where: str = "") -> T:
-    """Build dataclass ``cls`` from a nested mapping; unknown keys are an error naming the key."""
+    """Build dataclass ``cls`` from a nested mapping; unknown keys are an error naming the key.
+
+    A key the mapping leaves out keeps the default of the field that holds the section, not of the section's
+    class: ``gc.sir`` defaults to six SIR2 blocks although ``SIRConfig()`` has three, and ``--set
+    model.gc.sir.hidden=32`` changes the width only."""
     return _from_dict(cls, data, where, None)
 
 
-def _from_dict(cls: type[T], data: dict[str, Any], where: str, class_names: ClassNames) -> T:
+def _field_default(f: dataclasses.Field[Any]) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return None
+
+
+def _from_dict(
+    cls: type[T], data: dict[str, Any], where: str, class_names: ClassNames, base: Any = None
+) -> T:
+    """``base``: the instance whose values the keys ``data`` leaves out keep (None: the class defaults)."""
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = set(data) - names
@@ -145,9 +160,20 @@ def _from_dict(cls: type[T], data: dict[str, Any], where: str, class_names: Clas
             class_names = tuple(kwargs["class_names"])
         elif field.default is not dataclasses.MISSING:
             class_names = tuple(field.default)
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     for k, v in data.items():
-        if k not in kwargs:
-            kwargs[k] = _convert(hints[k], v, f"{where}.{k}" if where else k, class_names)
+        if k in kwargs:
+            continue
+        at = f"{where}.{k}" if where else k
+        tp = hints[k]
+        if isinstance(v, dict) and isinstance(tp, type) and dataclasses.is_dataclass(tp):
+            sub_base = getattr(base, k) if base is not None else _field_default(fields[k])
+            kwargs[k] = _from_dict(tp, v, at, class_names, sub_base if isinstance(sub_base, tp) else None)
+        else:
+            kwargs[k] = _convert(tp, v, at, class_names)
+    if base is not None:
+        for k in names - set(kwargs):
+            kwargs[k] = getattr(base, k)
     return cls(**kwargs)
 
 
