@@ -213,10 +213,11 @@ def test_demo_temporal_predictions_move_to_the_models_device(
     frames = _log(2)
     dets, _ = single_frame_predictions(seed, frames, ("x", "y", "z", "intensity"))
     assert len(dets) == 2 and not list(device_tensors([d.boxes for d in dets]))
-    outputs, single, _ = run_side_by_side(
+    outputs, base = run_side_by_side(
         fsdpp, seed, StreamConfig(min_points=100), frames, ("x", "y", "z", "intensity")
     )
-    assert len(outputs) == len(single) == 2
+    assert len(outputs) == len(base.fsd) == len(base.fsd6f) == 2
+    assert not list(device_tensors([d.boxes for d in (*base.fsd, *base.fsd6f)]))
 
 
 def test_stream_cli_takes_the_models_channels_and_checks_the_seed(ckpts: dict[str, Path]) -> None:

@@ -358,6 +358,7 @@ def _fsd6f_prediction(
     concatenation), input points."""
     import torch
 
+    from fsd.models.build import model_device
     from fsd.structures import PointBatch
     from fsd.temporal.stream import TIME_CHANNEL
     from fsd.temporal.super_sparse import concat_frames
@@ -366,7 +367,7 @@ def _fsd6f_prediction(
         t0 = time.perf_counter()
         pts = concat_frames(current, previous)
         batch = PointBatch(pts, torch.zeros(pts.shape[0], dtype=torch.long), 1, (*channels, TIME_CHANNEL))
-        d = model.predict(batch)[0]
+        d = model.predict(batch.to(model_device(model)))[0]
         ms = (time.perf_counter() - t0) * 1e3
     return _cpu(d), ms, int(pts.shape[0])
 
