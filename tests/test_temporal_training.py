@@ -11,6 +11,7 @@ import pyarrow as pa
 import pyarrow.feather as feather
 import pytest
 
+from _synthetic_data import write_tiny_dataset
 from fsd.cli import main
 from fsd.data.loading import open_dataset
 from fsd.structures.se3 import yaw_to_quat
@@ -20,18 +21,10 @@ from fsd.temporal.training import OfflinePredictions, temporal_training_frame
 
 @pytest.fixture(scope="module")
 def tiny_logs(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from fsd.data.synthetic import SceneConfig, SensorConfig, WorldConfig, write_dataset
-
-    root = tmp_path_factory.mktemp("synthetic_temporal")
-    world = WorldConfig(
-        sensor=SensorConfig(beams=16, azimuth_resolution_deg=1.0, max_range_m=30.0),
-        scene=SceneConfig(num_vehicles=8, num_pedestrians=3, num_cyclists=2),
-    )
     # Seed 4: the one 4-sweep log must hold an object that copy-paste can move without overlapping itself
     # (seed 3's world stopped doing so when the synthetic world's draws changed).
-    write_dataset(root, "train", num_logs=1, num_frames=4, seed=4, config=world, progress=None)
-    write_dataset(root, "val", num_logs=1, num_frames=4, seed=9, config=world, progress=None)
-    return root
+    root = tmp_path_factory.mktemp("synthetic_temporal")
+    return write_tiny_dataset(root, {"train": (4, 4), "val": (4, 9)}, vehicles=8, pedestrians=3)
 
 
 def _offline_predictions_from_gt(root: Path, out: Path) -> Path:
@@ -183,15 +176,22 @@ def test_init_from_single_frame_reproduces_fsd_at_time_zero(tiny_logs: Path) -> 
         )
     pts = torch.from_numpy(np.ascontiguousarray(open_dataset(tiny_logs / "val")[0][0].points[:, :4]))
     zeros = torch.zeros(len(pts), dtype=torch.long)
-    d4 = fsd.predict(PointBatch(pts, zeros, 1, single))[0]
-    d5 = fsdpp.predict(PointBatch(torch.cat([pts, torch.zeros(len(pts), 1)], 1), zeros, 1, multi))[0]
+    # One thread: FSD's CPU inference at two threads is not repeatable to the last bit (reduction order), and
+    # the untrained net magnifies that to ~1e-3; the equality tested here is the weights', not the threads'.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        d4 = fsd.predict(PointBatch(pts, zeros, 1, single))[0]
+        d5 = fsdpp.predict(PointBatch(torch.cat([pts, torch.zeros(len(pts), 1)], 1), zeros, 1, multi))[0]
+        # At initialisation the time channel has no effect at all (its input columns are zero); training
+        # learns those columns (their gradient is the time offset times the upstream gradient).
+        late = torch.cat([pts, torch.full((len(pts), 1), -0.1)], 1)
+        d6 = fsdpp.predict(PointBatch(late, zeros, 1, multi))[0]
+    finally:
+        torch.set_num_threads(threads)
     assert len(d4) > 10 and len(d4) == len(d5)
     torch.testing.assert_close(d5.boxes, d4.boxes)
     torch.testing.assert_close(d5.scores, d4.scores)
-    # At initialisation the time channel has no effect at all (its input columns are zero); training learns
-    # those columns (their gradient is the time offset times the upstream gradient).
-    late = torch.cat([pts, torch.full((len(pts), 1), -0.1)], 1)
-    d6 = fsdpp.predict(PointBatch(late, zeros, 1, multi))[0]
     assert len(d6) == len(d4) and torch.equal(d6.scores, d4.scores)
     with pytest.raises(ValueError, match="single-frame channels"):
         init_from_single_frame(fsdpp, fsd.state_dict(), ("x", "y", "z", "intensity"), ("x", "y", "time", "z"))
