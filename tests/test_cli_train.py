@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from _synthetic_data import write_tiny_dataset
 from fsd.cli import main
 from fsd.config import to_dict
 from fsd.engine.checkpoint import load_checkpoint, save_checkpoint
@@ -18,16 +19,7 @@ from fsd.models.build import build_model
 
 @pytest.fixture(scope="module")
 def tiny_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from fsd.data.synthetic import SceneConfig, SensorConfig, WorldConfig, write_dataset
-
-    root = tmp_path_factory.mktemp("synthetic")
-    world = WorldConfig(
-        sensor=SensorConfig(beams=16, azimuth_resolution_deg=1.0, max_range_m=30.0),
-        scene=SceneConfig(num_vehicles=10, num_pedestrians=4, num_cyclists=2),
-    )
-    write_dataset(root, "train", num_logs=1, num_frames=3, seed=0, config=world, progress=None)
-    write_dataset(root, "val", num_logs=1, num_frames=2, seed=7, config=world, progress=None)
-    return root
+    return write_tiny_dataset(tmp_path_factory.mktemp("synthetic"), {"train": (3, 0), "val": (2, 7)})
 
 
 @pytest.fixture(scope="module")

@@ -16,6 +16,7 @@ import torch
 import fsd
 import fsd.engine.checkpoint as checkpoint
 from _device_guard import DeviceGuard, DeviceMixError, device_tensors, on_device
+from _synthetic_data import write_tiny_dataset
 from fsd.cli import main
 from fsd.config import to_dict
 from fsd.engine.checkpoint import save_checkpoint
@@ -29,15 +30,7 @@ DEVICE = "meta"  # the guard's stand-in for the model's device
 
 @pytest.fixture(scope="module")
 def tiny_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from fsd.data.synthetic import SceneConfig, SensorConfig, WorldConfig, write_dataset
-
-    root = tmp_path_factory.mktemp("synthetic")
-    world = WorldConfig(
-        sensor=SensorConfig(beams=16, azimuth_resolution_deg=1.0, max_range_m=30.0),
-        scene=SceneConfig(num_vehicles=10, num_pedestrians=4, num_cyclists=2),
-    )
-    write_dataset(root, "val", num_logs=1, num_frames=2, seed=7, config=world, progress=None)
-    return root
+    return write_tiny_dataset(tmp_path_factory.mktemp("synthetic"), {"val": (2, 7)})
 
 
 def _checkpoint(path: Path, overrides: list[str], config: str = "small") -> Path:

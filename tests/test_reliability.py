@@ -20,6 +20,7 @@ import torch
 from torch import nn
 
 from _engine_helpers import TinyDetector, make_dataset, make_sequences
+from _synthetic_data import write_tiny_dataset
 from fsd import atomic
 from fsd.config import ConfigError
 from fsd.engine.checkpoint import load_checkpoint
@@ -34,15 +35,16 @@ CLI = "import sys; from fsd.cli import main; sys.exit(main())"
 
 @pytest.fixture(scope="module")
 def tiny_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from fsd.data.synthetic import SceneConfig, SensorConfig, WorldConfig, write_dataset
-
-    root = tmp_path_factory.mktemp("tiny")
-    world = WorldConfig(
-        sensor=SensorConfig(beams=8, azimuth_resolution_deg=2.0, max_range_m=25.0),
-        scene=SceneConfig(num_vehicles=6, num_pedestrians=2, num_cyclists=1),
+    return write_tiny_dataset(
+        tmp_path_factory.mktemp("tiny"),
+        {"train": (2, 0)},
+        beams=8,
+        azimuth_deg=2.0,
+        max_range_m=25.0,
+        vehicles=6,
+        pedestrians=2,
+        cyclists=1,
     )
-    write_dataset(root, "train", num_logs=1, num_frames=2, seed=0, config=world, progress=None)
-    return root
 
 
 def _train_cmd(data: Path, out: Path, *extra: str) -> list[str]:

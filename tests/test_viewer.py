@@ -12,6 +12,7 @@ import pyarrow.feather as feather
 import pytest
 import torch
 
+from _synthetic_data import write_tiny_dataset
 from fsd.cli import main
 from fsd.config import to_dict
 from fsd.data import open_log
@@ -28,15 +29,8 @@ from fsd.viz.recording import ENTITIES, read_recording  # noqa: E402
 
 @pytest.fixture(scope="module")
 def synthetic_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from fsd.data.synthetic import SceneConfig, SensorConfig, WorldConfig, write_dataset
-
     root = tmp_path_factory.mktemp("synthetic")
-    world = WorldConfig(
-        sensor=SensorConfig(beams=16, azimuth_resolution_deg=1.0, max_range_m=30.0),
-        scene=SceneConfig(num_vehicles=6, num_pedestrians=3, num_cyclists=1),
-    )
-    write_dataset(root, "val", num_logs=1, num_frames=4, seed=3, config=world, progress=None)
-    return root / "val"
+    return write_tiny_dataset(root, {"val": (4, 3)}, vehicles=6, pedestrians=3, cyclists=1) / "val"
 
 
 def _predictions_from_gt(log_dir: Path, out: Path) -> tuple[Path, list[int]]:
