@@ -252,6 +252,13 @@ def _broken_log(c: Ctx, t: Path, damage: Callable[[Path], None]) -> str:
     return str(dst)
 
 
+def _parts_of_val_log(c: Ctx, t: Path) -> Path:
+    """A --parts-out folder that already holds the steps of the val split's log."""
+    log_id = next((c.root / "val").iterdir()).name
+    (t / "parts" / log_id).mkdir(parents=True)
+    return t / "parts"
+
+
 def _first_sweep(log: Path) -> Path:
     return sorted((log / "sensors" / "lidar").glob("*.feather"))[0]
 
@@ -898,6 +905,14 @@ CASES: list[Case] = [
     ("viz:out-no-extension", lambda c, t: _viz(c, t, out=str(t / "v")), ("--out", "(none)")),
     ("viz:out-exists", lambda c, t: _viz(c, t, out=str(_existing(t, "v.png"))), ("v.png", "--overwrite")),
     ("viz:out-unwritable", lambda c, t: _viz(c, t, out="/sys/v.png"), ("--out", "/sys")),
+    # fsd view: its recording is checked as every output file is
+    ("view:out-extension", lambda c, t: ["view", str(c.log), "--out", str(t / "v.txt")], ("--out", ".txt")),
+    (
+        "view:out-exists",
+        lambda c, t: ["view", str(c.log), "--out", str(_existing(t, "v.rrd"))],
+        ("v.rrd", "--overwrite"),
+    ),
+    ("view:out-unwritable", lambda c, t: ["view", str(c.log), "--out", "/sys/v.rrd"], ("--out", "/sys")),
     ("viz:out-folder", lambda c, t: _viz(c, t, out=str(_folder(t, "v.png"))), ("--out", "folder")),
     ("viz:pred-missing", lambda c, t: _viz(c, t, "--pred", str(t / "no.feather")), ("--pred", "no.feather")),
     ("viz:pred-garbage", lambda c, t: _viz(c, t, "--pred", str(c.garbage)), ("garbage.bin",)),
@@ -944,6 +959,12 @@ CASES: list[Case] = [
         ("d.png", "--overwrite"),
     ),
     ("detect:out-unwritable", lambda c, t: _detect(c, t, out="/sys/d.png"), ("--out", "/sys")),
+    ("detect:rrd-extension", lambda c, t: _detect(c, t, "--rrd", str(t / "d.txt")), ("--rrd", ".txt")),
+    (
+        "detect:rrd-exists",
+        lambda c, t: _detect(c, t, "--rrd", str(_existing(t, "d.rrd"))),
+        ("--rrd", "d.rrd", "--overwrite"),
+    ),
     ("detect:device", lambda c, t: _detect(c, t, "--device", "quantum"), ("quantum",)),
     # ------------------------------------------------------------------------------------------- stream
     ("stream:out-extension", lambda c, t: _stream(c, t, "--out", str(t / "st.txt")), ("--out", ".txt")),
@@ -969,6 +990,22 @@ CASES: list[Case] = [
         ("--stats",),
     ),
     ("stream:out-unwritable", lambda c, t: _stream(c, t, "--out", "/sys/st.feather"), ("--out", "/sys")),
+    (
+        "stream:rrd-exists",
+        lambda c, t: _stream(c, t, "--rrd", str(_existing(t, "st.rrd"))),
+        ("--rrd", "st.rrd", "--overwrite"),
+    ),
+    ("stream:rrd-extension", lambda c, t: _stream(c, t, "--rrd", str(t / "st.png")), ("--rrd", ".png")),
+    (
+        "stream:parts-out-holds-the-log",
+        lambda c, t: _stream(c, t, "--parts-out", str(_parts_of_val_log(c, t))),
+        ("--parts-out", "already holds", "--overwrite"),
+    ),
+    (
+        "stream:parts-out-a-file",
+        lambda c, t: _stream(c, t, "--parts-out", str(c.file)),
+        ("--parts-out", "is a file"),
+    ),
     (
         "stream:ckpt-missing",
         lambda c, t: [

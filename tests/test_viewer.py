@@ -113,6 +113,9 @@ def test_view_of_a_custom_root_and_bad_inputs(
     )
     assert main(["view", str(tmp_path / "custom"), "--out", str(out)]) == 2  # exists: never overwritten
     assert "exists" in capsys.readouterr().err
+    again = ["view", str(tmp_path / "custom"), "--out", str(out), "--max-sweeps", "1", "--overwrite"]
+    assert main(again) == 0
+    assert read_recording(out).counts(ENTITIES["points"]) == points[:1]
 
 
 def test_missing_rerun_is_one_line_naming_what_to_install(
@@ -171,6 +174,16 @@ def test_stream_rrd_holds_residual_skeleton_and_seeds(synthetic_log: Path, tmp_p
     for part in ("residual", "skeleton", "seeds"):
         assert view.counts(ENTITIES[part]) == summary.counts(ENTITIES[part])
     assert main(["view", str(log_dir), "--stream-out", str(tmp_path), "--out", str(tmp_path / "v2.rrd")]) == 2
+    # a second run refuses the recording and the log's parts folder; with --overwrite it replaces both, and
+    # steps of the earlier run that this one does not write are gone (they would mix into fsd view)
+    again = [*args, "--rrd", str(rrd), "--parts-out", str(parts), "--stats", str(tmp_path / "s2.jsonl")]
+    again += temporal
+    assert main(again) == 2
+    stale = parts / log_dir.name / "1.npz"
+    stale.write_bytes(b"")
+    assert main([*again, "--overwrite"]) == 0
+    assert not stale.exists() and len(list((parts / log_dir.name).glob("*.npz"))) == len(stats)
+    assert read_recording(rrd).counts(ENTITIES["residual"]) == residual
 
 
 def test_detect_rrd_on_a_pcd_sweep(av2_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -18,6 +18,8 @@ from fsd.atomic import clean_stale_temps, temp_path
 
 # What matplotlib writes (``fsd viz``, ``fsd detect``).
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pdf", ".svg")
+# A rerun recording (``fsd view --out``, ``--rrd`` of ``fsd detect`` / ``fsd stream``).
+RECORDING_SUFFIXES = (".rrd",)
 
 
 class UsageError(ValueError):

@@ -9,7 +9,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from fsd.cli.checks import IMAGE_SUFFIXES, add_overwrite_flag, input_file, input_path, output_file
+from fsd.cli.checks import (
+    IMAGE_SUFFIXES,
+    RECORDING_SUFFIXES,
+    add_overwrite_flag,
+    distinct_outputs,
+    input_file,
+    input_path,
+    output_file,
+)
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -35,7 +43,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--score-threshold", type=float, default=0.1, help="boxes below this score are not shown")
     p.add_argument("--rrd", help="also write a rerun recording (.rrd) of the sweep and its boxes")
     p.add_argument("--device", default="auto")
-    add_overwrite_flag(p, "images")
+    add_overwrite_flag(p, "image and recording")
     p.set_defaults(func=run)
 
 
@@ -43,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from fsd.api import load
-    from fsd.cli.view import check_rrd_out, rerun_missing
+    from fsd.cli.view import rerun_missing
     from fsd.data.point_files import read_points
     from fsd.structures import Frame
     from fsd.viz.bev import draw_bev
@@ -57,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path(sweep.stem + ".png")
     output_file(out, "--out", overwrite=args.overwrite, suffixes=IMAGE_SUFFIXES)
     if args.rrd:
-        check_rrd_out(args.rrd, "--rrd")
+        rrd = output_file(args.rrd, "--rrd", overwrite=args.overwrite, suffixes=RECORDING_SUFFIXES)
+        distinct_outputs(("--out", out), ("--rrd", rrd))
         if rerun_missing("detect"):
             return 2
     det = load(ckpt, device=args.device)

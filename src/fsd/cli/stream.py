@@ -13,7 +13,15 @@ from typing import Any
 import numpy as np
 
 from fsd.atomic import atomic_path
-from fsd.cli.checks import add_overwrite_flag, distinct_outputs, input_file, input_path, output_file
+from fsd.cli.checks import (
+    RECORDING_SUFFIXES,
+    add_overwrite_flag,
+    distinct_outputs,
+    input_file,
+    input_path,
+    output_file,
+    output_folder,
+)
 from fsd.engine.config import RunConfig
 from fsd.structures import Sequence
 
@@ -56,7 +64,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--device", default="auto")
-    add_overwrite_flag(p, "prediction and statistics files")
+    add_overwrite_flag(p, "prediction, statistics and recording files and --parts-out log folders")
     p.set_defaults(func=run)
 
 
@@ -83,7 +91,7 @@ def stream_channels(model_cfg: RunConfig, seed_cfg: RunConfig, args: argparse.Na
 def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from fsd.cli.view import check_rrd_out, rerun_missing
+    from fsd.cli.view import rerun_missing
     from fsd.data.dataset import ClassMap, keep_mapped_boxes
     from fsd.data.transforms import range_crop
     from fsd.engine.checkpoint import model_from_checkpoint
@@ -94,17 +102,13 @@ def run(args: argparse.Namespace) -> int:
     from fsd.viz.recording import Recording, ScoredBoxes
     from fsd.viz.stream_parts import parts_path
 
-    if args.rrd:
-        check_rrd_out(args.rrd, "--rrd")
-        if rerun_missing("stream"):
-            return 2
-    if args.parts_out and Path(args.parts_out).exists():
-        raise ValueError(f"--parts-out {args.parts_out} exists; choose a new folder (nothing is overwritten)")
     cfg = load_run_config(args.config, args.overrides)
     seed_path = args.seed_ckpt or cfg.temporal.seed_checkpoint
     if not seed_path:
         raise ValueError("no seed detector: pass --seed-ckpt or set temporal.seed_checkpoint in the config")
     stats_path, logs = _check_stream_args(args, seed_path)
+    if args.rrd and rerun_missing("stream"):
+        return 2
     device = pick_device(args.device)
     model, model_cfg = model_from_checkpoint(args.ckpt, device)
     seed_model, seed_cfg = model_from_checkpoint(seed_path, device)
@@ -119,6 +123,11 @@ def run(args: argparse.Namespace) -> int:
         outputs.enter_context(PredictionWriter(args.out, format_from_path(args.out))) if args.out else None
     )
     stats = outputs.enter_context(_LineWriter(stats_path)) if stats_path is not None else None
+    if args.parts_out and args.overwrite:
+        # asked to replace: an earlier run's steps of these logs must not mix with this run's
+        for seq in logs:
+            for stale in (Path(args.parts_out) / seq.log_id).glob("*.npz"):
+                stale.unlink()
     seeds, ratios, latencies = 0, [], []
     t0 = time.monotonic()
     with outputs:
@@ -189,13 +198,21 @@ def _check_stream_args(args: argparse.Namespace, seed_path: str) -> tuple[Path |
     stats_path = Path(args.stats) if args.stats else (out.with_suffix(".stats.jsonl") if out else None)
     if stats_path is not None:
         output_file(stats_path, "--stats", overwrite=args.overwrite, suffixes=(".jsonl", ".json", ".txt"))
-        distinct_outputs(("--out", out), ("--stats", stats_path))
+    rrd = (
+        output_file(args.rrd, "--rrd", overwrite=args.overwrite, suffixes=RECORDING_SUFFIXES)
+        if args.rrd
+        else None
+    )
+    distinct_outputs(("--out", out), ("--stats", stats_path), ("--rrd", rrd))
     input_file(args.ckpt, "--ckpt")
     input_file(seed_path, "--seed-ckpt" if args.seed_ckpt else "temporal.seed_checkpoint")
     logs = open_dataset(input_path(args.data, "DATA"))
     require_timed(logs, f"fsd stream {args.data}")
     if sum(len(s) for s in logs) == 0:
         raise ValueError(f"{args.data}: no sweeps found")
+    if args.parts_out:
+        # the run writes PARTS_OUT/<log_id>/<timestamp_ns>.npz: those log folders must not exist yet
+        output_folder(args.parts_out, "--parts-out", overwrite=args.overwrite, holds=[s.log_id for s in logs])
     return stats_path, logs
 
 

@@ -14,6 +14,8 @@ import sys
 import time
 from pathlib import Path
 
+from fsd.cli.checks import RECORDING_SUFFIXES, add_overwrite_flag, output_file
+
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -31,13 +33,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="the --parts-out folder of an fsd stream run: its FSD++ residual / skeleton points and seeds",
     )
     target = p.add_mutually_exclusive_group(required=True)
-    target.add_argument("--out", help="recording file to write (.rrd; must not exist)")
+    target.add_argument("--out", help="recording file to write (.rrd; an existing one needs --overwrite)")
     target.add_argument("--serve", action="store_true", help="serve rerun's web viewer on --web-port")
     p.add_argument("--web-port", type=int, default=9090, help="web viewer port with --serve")
     p.add_argument("--grpc-port", type=int, default=9876, help="data port the web viewer reads with --serve")
     p.add_argument("--color-by", choices=("height", "intensity"), default="height")
     p.add_argument("--max-sweeps", type=int, help="only the first N sweeps")
     p.add_argument("--score-threshold", type=float, default=0.1, help="predictions below this are not shown")
+    add_overwrite_flag(p, "recording")
     p.set_defaults(func=run)
 
 
@@ -53,20 +56,9 @@ def check_args(args: argparse.Namespace) -> None:
     if args.stream_out is not None and not Path(args.stream_out).is_dir():
         raise FileNotFoundError(f"--stream-out {args.stream_out}: no such folder")
     if args.out is not None:
-        check_rrd_out(args.out, "--out")
+        output_file(args.out, "--out", overwrite=args.overwrite, suffixes=RECORDING_SUFFIXES)
     if args.max_sweeps is not None and args.max_sweeps < 1:
         raise ValueError(f"--max-sweeps must be >= 1, got {args.max_sweeps}")
-
-
-def check_rrd_out(path: str, flag: str) -> None:
-    """A recording path to write: ends in .rrd, does not exist, its folder does."""
-    out = Path(path)
-    if out.suffix != ".rrd":
-        raise ValueError(f"{flag} {out}: a rerun recording must end in .rrd")
-    if out.exists():
-        raise ValueError(f"{flag} {out} exists; choose a new file (nothing is overwritten)")
-    if not out.parent.is_dir():
-        raise FileNotFoundError(f"{flag} {out}: folder {out.parent} not found")
 
 
 def rerun_missing(command: str) -> bool:

@@ -188,8 +188,7 @@ class Recording:
         self.rec = self.rr.RecordingStream("fsd", make_default=False)
         self.rec.send_recording_name(name)
         if self.out is not None:
-            if not self.out.parent.is_dir():
-                raise FileNotFoundError(f"{self.out}: folder {self.out.parent} not found")
+            self.out.parent.mkdir(parents=True, exist_ok=True)  # as fsd.atomic's writers do
             fd, tmp = tempfile.mkstemp(prefix=f".{self.out.name}.", suffix=".rrd", dir=self.out.parent)
             os.close(fd)
             self._tmp = Path(tmp)
