@@ -27,6 +27,7 @@ from fsd.export.runtime import OnnxDetector  # noqa: E402
 from fsd.models.build import build_model  # noqa: E402
 from fsd.models.fsd import FSD  # noqa: E402
 from fsd.models.group_correction import GEOMETRY_CHANNELS  # noqa: E402
+from fsd.models.grouping import Grouping  # noqa: E402
 from fsd.models.sir import SIR, SIRBlock  # noqa: E402
 from fsd.structures import PointBatch  # noqa: E402
 
@@ -398,29 +399,72 @@ def test_release_switches_at_small_width_onnxruntime_equals_pytorch(
     assert assert_same_detections(model, det, PointBatch.from_points(pts[near], cfg.model.point_channels)) > 0
 
 
+# The full-size waymo preset groups the points of one class only (Vehicle; the others' thresholds are 1.0,
+# above any sigmoid score). With every class's threshold at 0, every class would group the same points (the
+# untrained model scores every point alike), and the release's head scores each of those near-identical
+# groups for every class: NMS then chooses between near-duplicate boxes whose scores differ by a few float32
+# ulps, and which one survives depends on the last bit, in PyTorch itself too (measured on the synthetic
+# 2.5k sweep of seed 2: two class-2 candidates of the groups of classes 0 and 2, scores 0.199539006 /
+# 0.199539080, yaws 1.03e-4 rad apart; onnxruntime keeps the other one, and so does PyTorch at 2 threads
+# against itself at 1). That case is checked before NMS below; after NMS it is not the same detections
+# for any two float32 runs, whatever the backend.
+ONE_GROUPING_CLASS = ["model.head.score_threshold=0.0", "model.grouping.score_thresholds=[0.0, 1.0, 1.0]"]
+
+
+def stage1_candidates(model: FSD, batch: PointBatch) -> tuple[Grouping, torch.Tensor, torch.Tensor]:
+    """The grouping and every stage-1 candidate before NMS (boxes (R, 7), scores (R,)): FSD's stages up to
+    the head, as :meth:`FSD._detect` calls them."""
+    with torch.no_grad():
+        pts, bidx = model.prepare(batch)
+        grid = model.voxelize(pts, bidx, 1)
+        points, _ = model.segment(pts, bidx, model.encode(pts, grid))
+        fields = model.pre_voxelize(points)
+        grouping = model.group(fields, 1, 0, training=False)
+        preds = model.recognise(fields, grouping)
+    return grouping, preds.boxes, torch.sigmoid(preds.logits)
+
+
 @pytest.mark.skipif(
     not os.environ.get("FSD_EXPORT_WAYMO"),
-    reason="the waymo preset's export takes about 3 minutes on 2 cores; set FSD_EXPORT_WAYMO=1 to run it",
+    reason="the waymo preset's export and checks take about 4 minutes on 2 cores; set FSD_EXPORT_WAYMO=1 to "
+    "run it",
 )
 def test_waymo_preset_onnxruntime_equals_pytorch(tmp_path: Path, av2_log: Path) -> None:
+    import dataclasses
+
     from fsd.data.av2 import read_sweep
 
-    cfg = load_run_config("waymo", LOW)
+    cfg = load_run_config("waymo", ONE_GROUPING_CLASS)
     torch.manual_seed(0)
     model = build_model(cfg)
     assert isinstance(model, FSD)
     calibrate_norms(model, example_batch(model, 3000, 1))
-    det = OnnxDetector(export_fsd(model, cfg, tmp_path / "waymo", example_batch(model, 1200, 0)))
-    # The detections only, and 2e-4 / 2e-5 on this sweep, not 1e-4 / 1e-5: the untrained full-size model's
-    # float32 differences (5-stage U-Net, calibrated statistics, SIR, the 1024-wide head) reach 1.03e-4 rad
-    # in one yaw and 1.26e-5 in one score here, and 1.5e-4 in the segmentation scores of the AV2 sweep; the
-    # graphs equal their modules to 1e-15 in float64 (test_every_graph_computes_its_modules_method). The AV2
-    # sweep's detections and the small-width tests hold 1e-4 / 1e-5.
-    batch = example_batch(model, 2500, 2)
-    assert assert_same_detections(model, det, batch, 2e-4, 2e-5, intermediates=False) > 0
+    # one onnxruntime thread as one torch thread: the test runs under the team's one-thread lock
+    det = OnnxDetector(export_fsd(model, cfg, tmp_path / "waymo", example_batch(model, 1200, 0)), threads=1)
+    for points, seed in [(2500, 2), (2500, 3), (4000, 4)]:
+        assert assert_same_detections(model, det, example_batch(model, points, seed)) > 0
     sweep = sorted((av2_log / "sensors" / "lidar").glob("*.feather"))[0]
     pts = read_sweep(sweep, ("x", "y", "z", "intensity"))
     pts = np.concatenate([pts, np.zeros((len(pts), 1), np.float32)], axis=1)  # AV2 has no elongation
     near = np.abs(pts[:, :2]).max(axis=1) < 12.0
     av2 = PointBatch.from_points(pts[near], cfg.model.point_channels)
+    # The detections only: on the real sweep's density the untrained U-Net (statistics calibrated on a
+    # synthetic 3k sweep) outputs features up to ~5e3 and segmentation logits up to ~1.6e3, where float32 is
+    # ~1e-3 absolute: on the same inputs PyTorch's own logits differ from float64 by 6.9e-4, onnxruntime's by
+    # 7.6e-4, so a point's score may differ by 1.5e-4 in either. The boxes and scores after SIR and group
+    # correction (LayerNorm'd, O(1)) hold 1e-4 / 1e-5.
     assert assert_same_detections(model, det, av2, intermediates=False) > 0
+
+    # Every class grouped (the near-ties above): the same groups and the same candidates before NMS, row by
+    # row, within the same tolerances.
+    every = dataclasses.replace(
+        model.config, grouping=dataclasses.replace(model.config.grouping, score_thresholds=(0.0, 0.0, 0.0))
+    )
+    model.config = det.model.config = every
+    batch = example_batch(model, 2500, 2)
+    g_ref, boxes_ref, scores_ref = stage1_candidates(model, batch)
+    g, boxes, scores = stage1_candidates(det.model, batch)
+    assert torch.equal(g.group_ids, g_ref.group_ids) and torch.equal(g.point_idx, g_ref.point_idx)
+    assert boxes.shape[0] > 100
+    torch.testing.assert_close(boxes, boxes_ref, atol=1e-4, rtol=0)
+    torch.testing.assert_close(scores, scores_ref, atol=1e-5, rtol=0)
