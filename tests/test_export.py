@@ -426,7 +426,7 @@ def stage1_candidates(model: FSD, batch: PointBatch) -> tuple[Grouping, torch.Te
 
 @pytest.mark.skipif(
     not os.environ.get("FSD_EXPORT_WAYMO"),
-    reason="the waymo preset's export and checks take about 4 minutes on 2 cores; set FSD_EXPORT_WAYMO=1 to "
+    reason="the waymo preset's export and checks take about 2 minutes on 2 cores; set FSD_EXPORT_WAYMO=1 to "
     "run it",
 )
 def test_waymo_preset_onnxruntime_equals_pytorch(tmp_path: Path, av2_log: Path) -> None:
