@@ -13,7 +13,6 @@ from fsd.cli.checks import (
     IMAGE_SUFFIXES,
     RECORDING_SUFFIXES,
     add_overwrite_flag,
-    distinct_outputs,
     input_file,
     input_path,
     output_file,
@@ -65,8 +64,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path(sweep.stem + ".png")
     output_file(out, "--out", overwrite=args.overwrite, suffixes=IMAGE_SUFFIXES)
     if args.rrd:
-        rrd = output_file(args.rrd, "--rrd", overwrite=args.overwrite, suffixes=RECORDING_SUFFIXES)
-        distinct_outputs(("--out", out), ("--rrd", rrd))
+        output_file(args.rrd, "--rrd", overwrite=args.overwrite, suffixes=RECORDING_SUFFIXES)
         if rerun_missing("detect"):
             return 2
     det = load(ckpt, device=args.device)

@@ -198,12 +198,9 @@ def _check_stream_args(args: argparse.Namespace, seed_path: str) -> tuple[Path |
     stats_path = Path(args.stats) if args.stats else (out.with_suffix(".stats.jsonl") if out else None)
     if stats_path is not None:
         output_file(stats_path, "--stats", overwrite=args.overwrite, suffixes=(".jsonl", ".json", ".txt"))
-    rrd = (
+        distinct_outputs(("--out", out), ("--stats", stats_path))
+    if args.rrd:
         output_file(args.rrd, "--rrd", overwrite=args.overwrite, suffixes=RECORDING_SUFFIXES)
-        if args.rrd
-        else None
-    )
-    distinct_outputs(("--out", out), ("--stats", stats_path), ("--rrd", rrd))
     input_file(args.ckpt, "--ckpt")
     input_file(seed_path, "--seed-ckpt" if args.seed_ckpt else "temporal.seed_checkpoint")
     logs = open_dataset(input_path(args.data, "DATA"))
