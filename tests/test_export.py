@@ -408,7 +408,10 @@ def test_release_switches_at_small_width_onnxruntime_equals_pytorch(
 # 0.199539080, yaws 1.03e-4 rad apart; onnxruntime keeps the other one, and so does PyTorch at 2 threads
 # against itself at 1). That case is checked before NMS below; after NMS it is not the same detections
 # for any two float32 runs, whatever the backend.
-ONE_GROUPING_CLASS = ["model.head.score_threshold=0.0", "model.grouping.score_thresholds=[0.0, 1.0, 1.0]"]
+ONE_GROUPING_CLASS = [
+    "model.head.score_threshold=0.0",
+    "model.grouping.score_thresholds={Vehicle: 0.0, Pedestrian: 1.0, Cyclist: 1.0}",
+]
 
 
 def stage1_candidates(model: FSD, batch: PointBatch) -> tuple[Grouping, torch.Tensor, torch.Tensor]:
