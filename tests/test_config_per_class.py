@@ -93,3 +93,42 @@ def test_an_override_inside_a_section_keeps_the_sections_other_defaults() -> Non
     assert cfg.model.gc.sir.hidden == 32
     assert cfg.model.gc.sir.num_blocks == base.num_blocks == 6
     assert dataclasses.replace(cfg.model.gc.sir, hidden=base.hidden) == base
+
+
+# Every packaged preset with per-class settings: each per-class field is written by class name in the YAML, so that
+# reordering class_names moves each value with its class (tuple lists by position would silently change meaning).
+_PER_CLASS = {
+    "grouping": ("score_thresholds", "warmup_topk", "vote_voxel_sizes", "connect_dists"),
+    "gc": ("assign_iou", "release_pos_iou", "release_neg_iou"),
+}
+_FSD_PRESETS = ("small", "waymo", "waymo_fsdpp", "waymo_sst", "av2", "av2_fsdpp", "av2_seg_pretrain")
+
+
+@pytest.mark.parametrize("name", _FSD_PRESETS)
+def test_packaged_presets_key_every_per_class_setting_by_class_name(name: str) -> None:
+    import yaml
+
+    path = Path(__file__).resolve().parents[1] / f"src/fsd/configs/{name}.yaml"
+    model = yaml.safe_load(path.read_text())["model"]
+    names = list(model["class_names"])
+    for section, keys in _PER_CLASS.items():
+        for key in keys:
+            value = model[section][key]
+            assert isinstance(value, dict) and list(value) == names, f"{name}: model.{section}.{key}"
+    assert all(isinstance(c, str) for c in model["gc"]["corner_classes"]), f"{name}: gc.corner_classes"
+
+
+@pytest.mark.parametrize("name", _FSD_PRESETS)
+def test_reordered_class_names_keep_each_class_value(name: str) -> None:
+    base = load_run_config(name).model
+    names = list(base.class_names)
+    order = names[::-1]
+    moved = load_run_config(name, [f"model.class_names=[{', '.join(order)}]"]).model
+    assert moved.class_names == tuple(order)
+    for section, keys in _PER_CLASS.items():
+        for key in keys:
+            before = dict(zip(names, getattr(getattr(base, section), key)))
+            after = dict(zip(order, getattr(getattr(moved, section), key)))
+            assert before == after, f"{name}: model.{section}.{key}"
+    corner = [names[i] for i in base.gc.corner_classes]
+    assert [order[i] for i in moved.gc.corner_classes] == corner

@@ -35,6 +35,9 @@ model:
   seg: {hidden: [64], seg_norm: foreground}
   grouping:
     pre_voxel_size: 0.2
+    score_thresholds: {Vehicle: 0.3, Pedestrian: 0.25, Cyclist: 0.25}
+    vote_voxel_sizes: {Vehicle: 0.3, Pedestrian: 0.05, Cyclist: 0.2}
+    connect_dists: {Vehicle: 0.6, Pedestrian: 0.1, Cyclist: 0.4}
     warmup_iters: 100
     warmup_topk: {Vehicle: 300, Pedestrian: 100, Cyclist: 100}  # per-class settings by class name
     buffer_start: 0.2
@@ -49,6 +52,10 @@ model:
     # Group correction is what makes boxes tight enough for IoU 0.7, and it learns from its RoI samples: many
     # RoIs (jittered GT copies) of few points each learned fastest per CPU second (docs/training.md).
     max_points_per_roi: 64
+    assign_iou: {Vehicle: 0.45, Pedestrian: 0.35, Cyclist: 0.35}
+    release_pos_iou: {Vehicle: 0.8, Pedestrian: 0.65, Cyclist: 0.65}
+    release_neg_iou: {Vehicle: 0.2, Pedestrian: 0.15, Cyclist: 0.15}
+    corner_classes: [Vehicle]
     sir: {num_blocks: 3, hidden: 64, refeed_raw: false, concat_rel: true, rel_mlp_norm: false}
     mlp: [128, 128]
     dropout: 0.0

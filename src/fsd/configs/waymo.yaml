@@ -28,6 +28,17 @@ model:
   tanh_channels: [intensity, elongation]
   point_range: [-80.0, -80.0, -2.0, 80.0, 80.0, 4.0]
   variant: fsd
+  # Per-class settings by class name (reordering class_names keeps each class's value).
+  grouping:
+    score_thresholds: {Vehicle: 0.3, Pedestrian: 0.25, Cyclist: 0.25}
+    warmup_topk: {Vehicle: 600, Pedestrian: 200, Cyclist: 200}
+    vote_voxel_sizes: {Vehicle: 0.3, Pedestrian: 0.05, Cyclist: 0.2}
+    connect_dists: {Vehicle: 0.6, Pedestrian: 0.1, Cyclist: 0.4}
+  gc:
+    assign_iou: {Vehicle: 0.45, Pedestrian: 0.35, Cyclist: 0.35}
+    release_pos_iou: {Vehicle: 0.8, Pedestrian: 0.65, Cyclist: 0.65}
+    release_neg_iou: {Vehicle: 0.2, Pedestrian: 0.15, Cyclist: 0.15}
+    corner_classes: [Vehicle]
 train:
   epochs: 12
   batch_size: 2            # per GPU; the authors train on 8 GPUs (global batch 16)

@@ -36,9 +36,15 @@ model:
     kind: unet
     voxel_size: [0.2, 0.2, 0.2]
   grouping:
-    score_thresholds: [0.5, 0.25, 0.15]
-    warmup_topk: [1200, 400, 400]
+    score_thresholds: {Vehicle: 0.5, Pedestrian: 0.25, Cyclist: 0.15}
+    warmup_topk: {Vehicle: 1200, Pedestrian: 400, Cyclist: 400}
+    vote_voxel_sizes: {Vehicle: 0.3, Pedestrian: 0.05, Cyclist: 0.2}
+    connect_dists: {Vehicle: 0.6, Pedestrian: 0.1, Cyclist: 0.4}
   gc:
+    assign_iou: {Vehicle: 0.45, Pedestrian: 0.35, Cyclist: 0.35}
+    release_pos_iou: {Vehicle: 0.8, Pedestrian: 0.65, Cyclist: 0.65}
+    release_neg_iou: {Vehicle: 0.2, Pedestrian: 0.15, Cyclist: 0.15}
+    corner_classes: [Vehicle]
     sir: {num_blocks: 3}
     dropout: 0.0
     rois_per_sample: 512

@@ -35,9 +35,17 @@ model:
     vfe: {channels: [64, 64, 128]}
     sst: {d_model: 128, num_heads: 8, num_layers: 8, ffn_channels: 256, window: [12, 12], out_channels: 128}
   grouping:
-    score_thresholds: [0.5, 0.25, 0.25]
+    score_thresholds: {Vehicle: 0.5, Pedestrian: 0.25, Cyclist: 0.25}
+    warmup_topk: {Vehicle: 600, Pedestrian: 200, Cyclist: 200}
+    vote_voxel_sizes: {Vehicle: 0.3, Pedestrian: 0.05, Cyclist: 0.2}
+    connect_dists: {Vehicle: 0.6, Pedestrian: 0.1, Cyclist: 0.4}
     warmup_iters: 9000
     buffer_decay_iters: 20000
+  gc:
+    assign_iou: {Vehicle: 0.45, Pedestrian: 0.35, Cyclist: 0.35}
+    release_pos_iou: {Vehicle: 0.8, Pedestrian: 0.65, Cyclist: 0.65}
+    release_neg_iou: {Vehicle: 0.2, Pedestrian: 0.15, Cyclist: 0.15}
+    corner_classes: [Vehicle]
 train:
   epochs: 12
   batch_size: 1
