@@ -95,8 +95,8 @@ def test_an_override_inside_a_section_keeps_the_sections_other_defaults() -> Non
     assert dataclasses.replace(cfg.model.gc.sir, hidden=base.hidden) == base
 
 
-# Every packaged preset with per-class settings: each per-class field is written by class name in the YAML, so that
-# reordering class_names moves each value with its class (tuple lists by position would silently change meaning).
+# Every packaged FSD preset writes each per-class field by class name, so that reordering class_names moves
+# each value with its class (lists by position would silently change their meaning).
 _PER_CLASS = {
     "grouping": ("score_thresholds", "warmup_topk", "vote_voxel_sizes", "connect_dists"),
     "gc": ("assign_iou", "release_pos_iou", "release_neg_iou"),

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -460,3 +461,307 @@ def test_proposal_cap_per_class_or_per_sample() -> None:
     assert per_class.tolist() == [0, 1, 3, 4]  # the 2 best of each class, still score-descending
     per_sample = select_boxes(boxes, scores, labels, batch, 0.25, 0.0, 2)
     assert per_sample.tolist() == [0, 1]
+
+
+# ------------------------------------------------------------------ AV2: softmax segmentation, task heads
+def _np_softmax(z: np.ndarray) -> np.ndarray:
+    e = np.exp(z - z.max(1, keepdims=True))
+    return e / e.sum(1, keepdims=True)
+
+
+def test_softmax_segmentation_cross_entropy_matches_formula() -> None:
+    from fsd.models.segmentation import BACKGROUND, IGNORE, SoftmaxSegVoteHead, build_seg_head
+
+    torch.manual_seed(11)
+    n, k = 40, 4
+    cfg = SegVoteConfig(hidden=(8,), loss="softmax_ce", background_weight=0.1, seg_weight=3.0)
+    head = build_seg_head(6, k, cfg)
+    assert isinstance(head, SoftmaxSegVoteHead)
+    logits, votes = head(torch.randn(n, 6))
+    assert logits.shape == (n, k + 1) and votes.shape == (n, 3 * (k + 1))  # background logit last
+    labels = torch.full((n,), BACKGROUND, dtype=torch.long)
+    labels[:12] = torch.tensor([0, 1, 2, 3, 0, 1, 2, 3, 0, 0, IGNORE, IGNORE])
+    loss = head.loss(logits, votes, labels, torch.zeros(n, 3))
+    # (1 / N) sum_i w[y_i] * -log softmax(z_i)[y_i]; background is class k with weight 0.1; ignored points
+    # count 0 but stay in N (mmseg's cross_entropy with class_weight, then a plain mean)
+    z = logits.detach().numpy().astype(np.float64)
+    y = np.where(labels.numpy() == BACKGROUND, k, labels.numpy())
+    w = np.array([1.0] * k + [0.1])
+    keep = labels.numpy() != IGNORE
+    nll = -np.log(_np_softmax(z)[np.arange(n), np.where(keep, y, 0)])
+    want = (w[np.where(keep, y, 0)] * nll * keep).sum() / n
+    np.testing.assert_allclose(float(loss["loss_seg"].detach()), 3.0 * want, rtol=1e-5)
+    # the class scores are the softmax probabilities of the K classes, background left out
+    scores = head.class_scores(logits).detach().numpy()
+    np.testing.assert_allclose(scores, _np_softmax(z)[:, :k], rtol=1e-5)
+    assert head.exclusive_scores and not build_seg_head(6, k, SegVoteConfig(hidden=(8,))).exclusive_scores
+
+
+def test_class_groups_select_foreground_by_summed_softmax_and_vote_with_the_argmax_member() -> None:
+    from fsd.models.config import GroupingConfig
+    from fsd.models.grouping import ClassGroups, select_foreground
+
+    torch.manual_seed(12)
+    p, k = 30, 5
+    groups = ClassGroups(((0,), (1, 3, 4), (2,)))  # members out of class order on purpose
+    logits = torch.randn(p, k + 1) * 2
+    probs = torch.softmax(logits, 1)[:, :k]
+    votes = torch.randn(p, 3 * (k + 1))
+    scores = groups.scores(probs, exclusive=True)
+    pr = probs.numpy()
+    want = np.stack([pr[:, 0], pr[:, [1, 3, 4]].sum(1), pr[:, 2]], 1)
+    np.testing.assert_allclose(scores.numpy(), want, rtol=1e-6)
+    # sigmoid scores are not exclusive: their max
+    np.testing.assert_allclose(groups.scores(probs, exclusive=False)[:, 1].numpy(), pr[:, [1, 3, 4]].max(1))
+    thr = (0.3, 0.2, 0.1)
+    cfg = GroupingConfig(score_thresholds=thr, warmup_topk=(1, 1, 1), warmup_iters=0, buffer_start=0.0,
+                         vote_voxel_sizes=(0.1,) * 3, connect_dists=(0.2,) * 3)  # fmt: skip
+    pi, gi = select_foreground(scores, torch.zeros(p, dtype=torch.long), 1, cfg, 10, training=False)
+    sel = {(int(a), int(b)) for a, b in zip(pi, gi)}
+    assert sel == {(i, g) for i in range(p) for g in range(3) if want[i, g] > thr[g]}
+    # each point's vote for a group: the offsets of its member with the highest logit
+    gv = groups.votes(logits, votes).numpy()
+    for i in range(p):
+        for g, members in enumerate(groups.members):
+            best = members[int(np.argmax(logits.numpy()[i, list(members)]))]
+            np.testing.assert_array_equal(gv[i, 3 * g : 3 * g + 3], votes.numpy()[i, 3 * best : 3 * best + 3])
+    # every class its own group, in class order: the inputs come back as they are
+    ident = ClassGroups(((0,), (1,), (2,)))
+    assert ident.identity and ident.scores(probs, True) is probs
+    assert ident.votes(logits, votes) is votes and ident.grouping_config(cfg) is cfg
+
+
+def _grouped_config(**seg: object):  # type: ignore[no-untyped-def]
+    import dataclasses
+
+    from _fsd_reference import _tiny
+    from fsd.models.config import ClassGroup
+
+    base = _tiny("nogc")
+    return dataclasses.replace(
+        base,
+        class_names=("Vehicle", "Pedestrian", "Cyclist"),
+        seg=dataclasses.replace(base.seg, loss="softmax_ce", seg_weight=3.0, **seg),
+        grouping=dataclasses.replace(
+            base.grouping,
+            score_thresholds=(0.05, 0.05, 0.05),
+            warmup_topk=(200, 50, 50),
+            vote_voxel_sizes=(0.3, 0.05, 0.05),
+            connect_dists=(0.6, 0.1, 0.1),
+        ),
+        gc=dataclasses.replace(
+            base.gc,
+            assign_iou=(0.45, 0.35, 0.35),
+            release_pos_iou=(0.8, 0.65, 0.65),
+            release_neg_iou=(0.2,) * 3,
+        ),
+        class_groups=(ClassGroup("vehicle", ("Vehicle",)), ClassGroup("vru", ("Cyclist", "Pedestrian"))),
+    )
+
+
+def test_fsd_groups_by_class_group_with_the_argmax_members_votes() -> None:
+    from fsd.models.fsd import FSD
+    from fsd.models.stages import PointFields
+
+    torch.manual_seed(13)
+    model = FSD(_grouped_config()).eval()
+    p, k = 12, 3
+    xyz = torch.randn(p, 3) * 3
+    logits = torch.full((p, k + 1), -5.0)
+    logits[:4, 0] = 5.0  # vehicle
+    logits[4:8, 1] = 5.0  # pedestrian (group vru)
+    logits[8:10, 2] = 5.0  # cyclist (group vru)
+    logits[10:, 3] = 5.0  # background
+    votes = torch.randn(p, 3 * (k + 1))
+    # each point's arg-max member votes for one centre per class (so that CCL keeps them: >= 2 votes per cell)
+    member = torch.tensor([0] * 4 + [1] * 4 + [2] * 2)
+    centre = torch.tensor([[5.0, 5.0, 0.0], [-5.0, 5.0, 0.0], [-5.0, -5.0, 0.0]])
+    for i in range(10):
+        c = int(member[i])
+        votes[i, 3 * c : 3 * c + 3] = centre[c] - xyz[i]
+    fields = PointFields(
+        xyz, torch.zeros(p, dtype=torch.long), xyz / 20, torch.zeros(p, 1), logits, votes, torch.zeros(p, 4)
+    )
+    g = model.group(fields, 1, 10**6, training=False)
+    chosen = {int(i): int(c) for i, c in zip(g.point_idx, g.class_idx)}
+    assert chosen == {**{i: 0 for i in range(4)}, **{i: 1 for i in range(4, 10)}}  # class-group indices
+    chan = 3 * member[g.point_idx][:, None] + torch.arange(3)[None]
+    torch.testing.assert_close(g.centres, xyz[g.point_idx] + votes[g.point_idx[:, None], chan])
+    # one group per class group here: the pedestrians and cyclists share the "vru" group's CCL run
+    assert sorted(g.group_class.tolist()) == [0, 1, 1]
+
+
+def test_task_heads_score_every_class_of_their_task_for_every_cluster() -> None:
+    from fsd.models.heads import TaskHead
+
+    torch.manual_seed(14)
+    k, m = 5, 9
+    members = ((2, 0), (1,), (3, 4))
+    cfg = HeadConfig(shared=(16,), class_hidden=(8, 8), direction_weight=0.2)
+    head = SparseHead(10, k, cfg, members).eval()
+    assert head.classes is None and head.tasks is not None and len(head.tasks) == 3
+    feats = torch.randn(m, 10)
+    logits, codes, direction = head.forward_all(feats)
+    assert logits.shape == (m, k) and codes.shape == (m, k, 8) and direction is not None
+    h = head.shared(feats)
+    for task, cls in zip(head.tasks, members):
+        assert isinstance(task, TaskHead) and task.score[-1].out_features == len(cls)
+        ref_code = torch.cat([task.center(h), task.size(h), task.rot(h)], dim=1)
+        for j, c in enumerate(cls):
+            torch.testing.assert_close(logits[:, c], task.score(h)[:, j])  # its own score for every cluster
+            torch.testing.assert_close(codes[:, c], ref_code)  # one box for the task's classes
+            torch.testing.assert_close(direction[:, c], task.direction(h)[:, 0])  # type: ignore[misc]
+    rows = all_class_rows(logits, codes, direction, torch.randn(m, 3), torch.zeros(m, dtype=torch.long))
+    assert rows.label.tolist() == list(range(k)) * m and rows.group.tolist() == sorted(list(range(m)) * k)
+    with pytest.raises(ValueError, match="forward_all"):
+        head(feats, torch.zeros(m, dtype=torch.long))
+
+
+def test_task_assignment_and_per_task_regression_normaliser() -> None:
+    from fsd.models.heads import assign_groups_to_task_gt
+
+    members = ((0,), (1, 2))
+    # GT of sample 0: a class-2 box then a class-1 box both containing cluster 0; a class-0 box at cluster 1
+    gt = torch.tensor([[0.0, 0, 0, 4, 4, 2, 0], [0.5, 0, 0, 4, 4, 2, 0], [10.0, 0, 0, 4, 2, 2, 0]])
+    lab = torch.tensor([2, 1, 0])
+    centres = torch.tensor([[0.2, 0.0, 0.0], [10.0, 0.0, 0.0], [30.0, 0.0, 0.0]])
+    k = 3
+    rows = all_class_rows(
+        torch.zeros(3, k), torch.zeros(3, k, 8), None, centres, torch.zeros(3, dtype=torch.long)
+    )
+    pos, target = assign_groups_to_task_gt(rows.centre, rows.label, rows.batch, [gt], [lab], members, "first")
+    # cluster 0: task (1, 2) takes the first box in the task's order: class 1 before class 2 (the release's
+    # modify_gt_for_single_task reorders the GT by the task's classes), so only (0, class 1) is positive
+    assert pos.view(3, k).tolist() == [[False, True, False], [True, False, False], [False, False, False]]
+    torch.testing.assert_close(target[1], gt[1])
+    _, near = assign_groups_to_task_gt(rows.centre, rows.label, rows.batch, [gt], [lab], members, "nearest")
+    # nearest centre instead: the class-2 box (0.2 m away, the class-1 box 0.3 m), so (0, class 2) is positive
+    assert near[1].abs().sum() == 0 and torch.equal(near[2], gt[0])
+    # regression normalised per task: the sum over a task's positives / their count, summed over tasks
+    torch.manual_seed(15)
+    head = SparseHead(6, k, HeadConfig(shared=(8,), class_hidden=(4,)), members)
+    rows = all_class_rows(
+        *head.forward_all(torch.randn(4, 6)), torch.randn(4, 3), torch.zeros(4, dtype=torch.long)
+    )
+    pos = torch.zeros(12, dtype=torch.bool)
+    pos[[0, 4, 7, 11]] = True  # task 0: 1 positive (class 0); task 1: 3 (classes 1, 1, 2)
+    target = torch.cat([rows.centre + 0.3, torch.full((12, 3), 2.0), torch.full((12, 1), 0.4)], dim=1)
+    loss = head.loss(rows.logits, rows.codes, rows.centre, pos, target, None, rows.label, num_groups=4)
+    d = (rows.codes[pos, :3] - (target[pos, :3] - rows.centre[pos])).abs().sum(1).detach().numpy()
+    task = np.array([0, 1, 1])[rows.label[pos].numpy()]
+    want = d[task == 0].sum() / 1 + d[task == 1].sum() / 3
+    np.testing.assert_allclose(float(loss["loss_center"].detach()), 0.5 * want, rtol=1e-5)
+
+
+def test_proposal_cap_per_task_head() -> None:
+    from fsd.models.postprocess import select_boxes
+
+    boxes = torch.tensor([[10.0 * i, 0, 0, 2, 1, 1, 0] for i in range(6)])
+    scores = torch.tensor([0.9, 0.8, 0.7, 0.6, 0.5, 0.4])
+    labels = torch.tensor([0, 1, 0, 1, 2, 2])
+    task = torch.tensor([0, 0, 1])[labels]  # classes 0 and 1 share a task head, class 2 has its own
+    keep = select_boxes(
+        boxes,
+        scores,
+        labels,
+        torch.zeros(6, dtype=torch.long),
+        0.25,
+        0.0,
+        2,
+        cap_per_label=True,
+        cap_labels=task,
+    )
+    assert keep.tolist() == [0, 1, 4, 5]
+
+
+def test_class_groups_are_checked() -> None:
+    import dataclasses
+
+    from fsd.models.config import ClassGroup
+
+    cfg = _grouped_config()
+    with pytest.raises(ValueError, match="exactly one group"):
+        dataclasses.replace(
+            cfg, class_groups=(ClassGroup("a", ("Vehicle", "Pedestrian")), ClassGroup("b", ("Pedestrian",)))
+        )
+    with pytest.raises(ValueError, match="unknown class"):
+        dataclasses.replace(cfg, class_groups=(ClassGroup("a", ("Vehicle", "Pedestrian", "Cyclist", "Dog")),))
+    with pytest.raises(ValueError, match=r"grouping.connect_dists: the classes of group 'vru'"):
+        dataclasses.replace(cfg, grouping=dataclasses.replace(cfg.grouping, connect_dists=(0.6, 0.1, 0.2)))
+    with pytest.raises(ValueError, match="score_all_classes"):
+        dataclasses.replace(cfg, head=dataclasses.replace(cfg.head, score_all_classes=False))
+
+
+def _mlp_params(c_in: int, hidden: list[int], out: int) -> int:
+    """The release's build_mlp: bias-free Linear -> norm (weight + bias) per hidden layer, a biased output."""
+    n, c = 0, c_in
+    for h in hidden:
+        n += c * h + 2 * h
+        c = h
+    return n + c * out + out
+
+
+def test_av2_preset_builds_the_release_model_widths() -> None:
+    # configs/argo2/argo_onestage_12e.py: VoteSegHead in_channel 67, hidden [128, 128], 26 + 1 logits and
+    # (26 + 1) x 3 votes; SIR in_channels [179, 132, 132]; SparseClusterHeadV2 in_channel 768, shared
+    # [1024, 1024], six tasks with score (n, 2, 128) and centre / dim / rot (3 / 3 / 2, 2, 128)
+    from fsd.engine.config import load_run_config
+    from fsd.models.build import build_model
+
+    model = build_model(load_run_config("av2"))
+    cfg = model.config
+    groups = [len(g.classes) for g in cfg.class_groups]
+    assert groups == [1, 4, 6, 9, 5, 1] and cfg.seg.loss == "softmax_ce" and cfg.seg.seg_weight == 3.0
+    assert model.seg_head.num_logits == 27 and model.seg_head.vote.out_features == 81
+    # two bias-free Linear -> BatchNorm -> ReLU layers, then the seg (27) and vote (81) Linears
+    trunk = 67 * 128 + 2 * 128 + 128 * 128 + 2 * 128
+    assert sum(p.numel() for p in model.seg_head.parameters()) == trunk + 129 * 27 + 129 * 81 == 39_404
+    assert [b.lin1[0].in_features for b in model.sir.blocks] == [179, 132, 132]  # type: ignore[union-attr]
+    shared = 768 * 1024 + 2 * 1024 + 1024 * 1024 + 2 * 1024  # two bias-free Linear -> LN -> ReLU layers
+    tasks = sum(
+        _mlp_params(1024, [128, 128], n) + sum(_mlp_params(1024, [128, 128], o) for o in (3, 3, 2))
+        for n in groups
+    )
+    assert sum(p.numel() for p in model.head.parameters()) == shared + tasks == 5_399_882
+    assert tasks == 3_560_778
+    assert model.head.tasks is not None and len(model.head.tasks) == 6
+
+
+def test_av2_presets_train_a_few_steps_on_a_tiny_synthetic_set(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # the release's route: segmentation-only pretraining, then the detector from its weights
+    from _synthetic_data import write_tiny_dataset
+    from fsd.cli import main
+    from fsd.config import from_dict
+    from fsd.engine.checkpoint import load_checkpoint
+    from fsd.engine.config import RunConfig
+    from fsd.models.build import build_model
+    from fsd.structures.batch import PointBatch
+
+    data = write_tiny_dataset(tmp_path / "data", {"train": (2, 0)})
+
+    def train(preset: str, out: Path, *extra: str) -> list[dict[str, float]]:
+        args = ["train", preset, "--data", str(data), "--out", str(out), "--set", "train.max_steps=2"]
+        assert main([*args, "--set", "train.log_every=1", *extra]) == 0
+        seen = capsys.readouterr()
+        steps = [line for line in (seen.out + seen.err).splitlines() if line.startswith("step ")]
+        parsed = []
+        for line in steps:
+            inner = line.split("[", 1)[1].split("]", 1)[0].split()
+            parsed.append({inner[i]: float(inner[i + 1]) for i in range(0, len(inner), 2)})
+        return parsed
+
+    pre = train("av2_seg_pretrain", tmp_path / "pre")
+    assert len(pre) == 2 and all(math.isfinite(v) for s in pre for v in s.values())
+    assert all(s["loss_seg"] > 0 and s["loss_cls"] == 0 for s in pre)  # segmentation only
+    det = train("av2", tmp_path / "det", "--set", f"train.init_from={tmp_path / 'pre' / 'last.pt'}")
+    assert len(det) == 2 and all(math.isfinite(v) for s in det for v in s.values())
+    assert all(s["loss_seg"] > 0 and s["loss_cls"] > 0 for s in det)
+    state = load_checkpoint(tmp_path / "det" / "last.pt")
+    model = build_model(from_dict(RunConfig, state["config"]))
+    model.load_state_dict(state["model"])
+    pts = torch.from_numpy(np.random.default_rng(0).uniform(-20, 20, (3000, 4)).astype(np.float32))
+    pts[:, 2] = pts[:, 2] / 10
+    dets = model.predict(PointBatch.from_points([pts], ("x", "y", "z", "intensity")))
+    assert len(dets) == 1 and bool((dets[0].labels < 26).all())

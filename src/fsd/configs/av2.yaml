@@ -8,15 +8,21 @@
 #     ARTICULATED_BUS, MESSAGE_BOARD_TRAILER
 #   two_wheeler_device: BICYCLE, MOTORCYCLE, WHEELED_DEVICE, WHEELCHAIR, STROLLER
 #   dog: DOG
-# Per-class values below repeat their group's value (grouping score thresholds 0.4/0.25/..., vote voxel sizes
-# 0.3/0.05/0.08/0.5/0.1/0.08 m, connection distances 0.6/0.1/0.15/1.0/0.2/0.15 m).
+# The groups are `model.class_groups` (the release's group_names / bbox-head tasks): a group's points are
+# selected by their summed softmax probability of its classes, vote with their arg-max class's offsets, are
+# grouped by one CCL run and scored by one task head (a score per class, one box for the group's classes).
+# The per-class grouping values below repeat their group's value (FSDConfig checks that a group's agree):
+# score thresholds 0.4/0.25/..., vote voxel sizes 0.3/0.05/0.08/0.5/0.1/0.08 m, distances
+# 0.6/0.1/0.15/1.0/0.2/0.15 m.
+# Segmentation: softmax over the 26 classes + background, cross entropy with background weight 0.1, loss
+# weight 3 (`seg.loss: softmax_ce`). No foreground warm-up (top-k) and no threshold buffer: the release's AV2
+# run starts from the segmentation pretraining and sets neither (no train_cfg disable_pretrain, no
+# EnableFSDDetectionHookIter).
 # Release: configs/argo2/argo_onestage_12e.py with configs/_base_/datasets/argo2-3d-26class.py.
 # The authors' lr is 1e-5 base (x100 peak = 1e-3), batch 1 per GPU on 8 GPUs, 12 epochs, initialised from a
-# segmentation-only pretraining (configs/argo2/argo_segmentation_pretrain.py; not reproduced here yet).
+# segmentation-only pretraining (configs/argo2/argo_segmentation_pretrain.py: the av2_seg_pretrain preset,
+# then `fsd train av2 --set train.init_from=RUN/last.pt`).
 # Evaluation: AV2 metrics at max range 200 m.
-# Not expressible in FSDConfig yet (docs/model.md, "Settings"): the release's softmax segmentation over 26
-# classes + background (cross entropy, background weight 0.1, loss weight 3), the grouping of the six tasks
-# and one head per task; here each class has its own sigmoid channel, grouping and head.
 data:
   root: data/av2
   train_split: train
@@ -55,7 +61,19 @@ model:
       stage_blocks: [1, 3, 3, 3]
       out_channels: 64
       grid_z: 32                          # sparse_shape [32, 2048, 2048]
+  class_groups:
+    - {name: vehicle, classes: [REGULAR_VEHICLE]}
+    - {name: pedestrian_like, classes: [PEDESTRIAN, BICYCLIST, MOTORCYCLIST, WHEELED_RIDER]}
+    - {name: small_static, classes: [BOLLARD, CONSTRUCTION_CONE, SIGN, CONSTRUCTION_BARREL, STOP_SIGN,
+        MOBILE_PEDESTRIAN_CROSSING_SIGN]}
+    - {name: large_vehicle, classes: [LARGE_VEHICLE, BUS, BOX_TRUCK, TRUCK, VEHICULAR_TRAILER, TRUCK_CAB,
+        SCHOOL_BUS, ARTICULATED_BUS, MESSAGE_BOARD_TRAILER]}
+    - {name: two_wheeler_device, classes: [BICYCLE, MOTORCYCLE, WHEELED_DEVICE, WHEELCHAIR, STROLLER]}
+    - {name: dog, classes: [DOG]}
+  seg: {loss: softmax_ce, background_weight: 0.1, seg_weight: 3.0}
   grouping:
+    warmup_iters: 0
+    buffer_start: 0.0
     score_thresholds: {REGULAR_VEHICLE: 0.4, PEDESTRIAN: 0.25, BICYCLIST: 0.25, MOTORCYCLIST: 0.25,
       WHEELED_RIDER: 0.25, BOLLARD: 0.25, CONSTRUCTION_CONE: 0.25, SIGN: 0.25, CONSTRUCTION_BARREL: 0.25,
       STOP_SIGN: 0.25, MOBILE_PEDESTRIAN_CROSSING_SIGN: 0.25, LARGE_VEHICLE: 0.25, BUS: 0.25, BOX_TRUCK: 0.25,
@@ -80,6 +98,7 @@ model:
       MESSAGE_BOARD_TRAILER: 1.0, BICYCLE: 0.2, MOTORCYCLE: 0.2, WHEELED_DEVICE: 0.2, WHEELCHAIR: 0.2,
       STROLLER: 0.2, DOG: 0.15}
   head:
+    max_proposals_per: task   # 500 per task head and sample
     focal_gamma: 1.0
     focal_alpha: 0.25
     cls_weight: 4.0

@@ -77,9 +77,16 @@ class EncoderConfig:
 
 @dataclass(frozen=True)
 class SegVoteConfig:
-    """Point segmentation (sigmoid focal) and centre voting (L1 on sign*sqrt-encoded offsets) heads."""
+    """Point segmentation (sigmoid focal or softmax cross entropy) and centre voting (L1 on sign*sqrt-encoded
+    offsets) heads."""
 
     hidden: tuple[int, ...] = (128, 128)
+    # "sigmoid_focal": K sigmoid logits (background: all of them low), the focal loss below (the release's
+    # Waymo). "softmax_ce": K + 1 logits, background last, under a softmax; cross entropy with class weight 1
+    # for the K classes and ``background_weight`` for background, averaged over all points (the release's AV2
+    # VoteSegHead with mmseg's CrossEntropyLoss). The vote head has 3 outputs per logit either way.
+    loss: Literal["sigmoid_focal", "softmax_ce"] = "sigmoid_focal"
+    background_weight: float = 0.1
     focal_gamma: float = 3.0
     focal_alpha: float = 0.8
     seg_weight: float = 1.0
@@ -162,8 +169,9 @@ class HeadConfig:
     nms_iou: float = 0.25
     score_threshold: float = 0.1
     max_proposals: int = 500
-    # max_proposals per sample and class (the release: per task head, one class per Waymo task) or per sample.
-    max_proposals_per: Literal["class", "sample"] = "class"
+    # max_proposals per sample and class, per sample and task head ("task": per class group, ``class_groups``;
+    # the release caps each task head, and a Waymo task is one class) or per sample.
+    max_proposals_per: Literal["class", "task", "sample"] = "class"
     # Highest-scoring stage-1 boxes per sample that enter NMS (None: all). The release's FSD has no such cap;
     # a per-voxel head (variant "plain") needs one, since its NMS is quadratic in the foreground voxels.
     pre_nms_top_k: int | None = None
@@ -230,6 +238,17 @@ class GroupCorrectionConfig:
 
 
 @dataclass(frozen=True)
+class ClassGroup:
+    """Classes that share foreground selection, one CCL run and one stage-1 task head (the release's AV2
+    ``group_names`` / bbox-head ``tasks``): the group's segmentation score is the sum of its classes'
+    probabilities, its points vote with the arg-max class's offsets, and its head scores each of its classes
+    with one box for all of them."""
+
+    name: str
+    classes: tuple[str, ...]
+
+
+@dataclass(frozen=True)
 class FSDConfig:
     """The whole detector. ``variant`` switches the paper's ablations:
 
@@ -248,6 +267,9 @@ class FSDConfig:
     sir: SIRConfig = field(default_factory=SIRConfig)
     head: HeadConfig = field(default_factory=HeadConfig)
     gc: GroupCorrectionConfig = field(default_factory=GroupCorrectionConfig)
+    # () : every class is its own group (the release's Waymo: a task head per class). The grouping settings
+    # stay per class (by class name in YAML) and must agree within a group.
+    class_groups: tuple[ClassGroup, ...] = ()
 
     def __post_init__(self) -> None:
         k = len(self.class_names)
@@ -284,6 +306,48 @@ class FSDConfig:
         if not 0.0 <= self.gc.stage1_score_weight <= 1.0:
             w = self.gc.stage1_score_weight
             raise ValueError(f"FSDConfig.gc.stage1_score_weight must lie in [0, 1], got {w}")
+        self._check_class_groups()
+
+    def _check_class_groups(self) -> None:
+        if not self.class_groups:
+            return
+        listed = [c for g in self.class_groups for c in g.classes]
+        unknown = sorted(set(listed) - set(self.class_names))
+        if unknown:
+            raise ValueError(f"FSDConfig.class_groups: unknown class(es) {unknown}")
+        twice = sorted({c for c in listed if listed.count(c) > 1})
+        missing = [c for c in self.class_names if c not in listed]
+        if twice or missing:
+            raise ValueError(
+                f"FSDConfig.class_groups: every class in exactly one group (twice: {twice}, "
+                f"missing: {missing})"
+            )
+        if not self.head.score_all_classes:
+            raise ValueError(
+                "FSDConfig.class_groups: task heads score every group (head.score_all_classes true)"
+            )
+        g = self.grouping
+        per_group = {
+            "score_thresholds": g.score_thresholds,
+            "warmup_topk": g.warmup_topk,
+            "vote_voxel_sizes": g.vote_voxel_sizes,
+            "connect_dists": g.connect_dists,
+        }
+        for group, members in zip(self.class_groups, self.group_members()):
+            for name, values in per_group.items():
+                if len({values[i] for i in members}) > 1:
+                    got = {self.class_names[i]: values[i] for i in members}
+                    raise ValueError(
+                        f"FSDConfig.grouping.{name}: the classes of group {group.name!r} share one "
+                        f"foreground selection and CCL run, so one value, got {got}"
+                    )
+
+    def group_members(self) -> tuple[tuple[int, ...], ...]:
+        """Class indices of each class group, in group order (one group per class, in class order, where
+        ``class_groups`` is empty)."""
+        if not self.class_groups:
+            return tuple((i,) for i in range(len(self.class_names)))
+        return tuple(tuple(self.class_names.index(c) for c in g.classes) for g in self.class_groups)
 
     @property
     def task(self) -> Task:

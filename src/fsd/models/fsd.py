@@ -36,11 +36,11 @@ from fsd.models.group_features import (
     ccl_groups,
     point_groups,
 )
-from fsd.models.grouping import Grouping, select_foreground
-from fsd.models.heads import SparseHead, all_class_rows, assign_groups_to_gt
+from fsd.models.grouping import ClassGroups, Grouping, select_foreground
+from fsd.models.heads import SparseHead, all_class_rows
 from fsd.models.inputs import prepare_points
 from fsd.models.postprocess import refined_nms, select_boxes, to_detections
-from fsd.models.segmentation import SegVoteHead, point_targets
+from fsd.models.segmentation import build_seg_head, point_targets
 from fsd.models.sir import SIR
 from fsd.models.stages import GroupPredictions, Intermediates, PointFields, Proposals
 from fsd.structures.batch import Detections, PointBatch
@@ -99,9 +99,13 @@ class FSD(nn.Module):
         self.vfe = DynamicVFE(c_in, enc.vfe.channels)
         self.encoder = build_encoder(self.vfe.out_channels, enc, self.spatial_shape)
         self.point_feat_channels = int(self.encoder.out_channels) + 3
-        self.seg_head = SegVoteHead(self.point_feat_channels, k, cfg.seg)
+        self.seg_head = build_seg_head(self.point_feat_channels, k, cfg.seg)
         # Channels of PointFields.stacked(): scaled xyz, other channels, seg logits, votes, point features.
-        self.field_channels = c_in + 4 * k + self.point_feat_channels
+        self.field_channels = c_in + 4 * self.seg_head.num_logits + self.point_feat_channels
+        # Classes that select foreground, vote and run CCL together, and the grouping settings per group
+        # (every class its own group unless ``class_groups``).
+        self.class_groups = ClassGroups(cfg.group_members())
+        self.group_config = self.class_groups.grouping_config(cfg.grouping)
         # The variant, chosen once here: grouping rule, group-feature extractor, group correction or not.
         self.group_rule: GroupRule = point_groups if cfg.variant == "plain" else ccl_groups
         self.sir: SIR | None = None
@@ -114,7 +118,8 @@ class FSD(nn.Module):
             # the release re-feeds the raw channels (scaled xyz + input channels) to every SIR block
             self.sir = SIR(self.field_channels, 3, cfg.sir, refeed_channels=c_in)
             self.group_features = SIRFeatures(self.sir)
-        self.head = SparseHead(self.group_features.out_channels, k, cfg.head)
+        tasks = None if self.class_groups.identity else self.class_groups.members
+        self.head = SparseHead(self.group_features.out_channels, k, cfg.head, tasks)
         self.gc: GroupCorrection | None = None
         if cfg.variant == "fsd":
             assert self.sir is not None
@@ -127,6 +132,12 @@ class FSD(nn.Module):
         self.loss_keys: tuple[str, ...] = keys
         self._coord_scale: torch.Tensor
         self.register_buffer("_coord_scale", torch.tensor(cfg.sir.coord_scale), persistent=False)
+        # What the stage-1 cap (head.max_proposals) counts by, per class: the class, its task head, or None
+        # (per sample).
+        per = cfg.head.max_proposals_per
+        cap = {"class": torch.arange(k), "task": self.class_groups.group_of(), "sample": None}[per]
+        self._cap_group: torch.Tensor | None
+        self.register_buffer("_cap_group", cap, persistent=False)
 
     # ------------------------------------------------------------------ training
     def forward(self, batch: PointBatch, step: int = 0) -> dict[str, torch.Tensor]:
@@ -150,9 +161,7 @@ class FSD(nn.Module):
         grouping = self.group(fields, batch.batch_size, step, training=True)
         preds = self.recognise(fields, grouping)
         p = preds
-        pos, target = assign_groups_to_gt(
-            p.centres, p.labels, p.batch_idx, batch.gt_boxes, batch.gt_labels, self.config.head.assign_rule
-        )
+        pos, target = self.head.targets(p.centres, p.labels, p.batch_idx, batch.gt_boxes, batch.gt_labels)
         losses.update(
             self.head.loss(p.logits, p.codes, p.centres, pos, target, p.direction, p.labels, p.num_groups)
         )
@@ -257,8 +266,16 @@ class FSD(nn.Module):
         points, _ = self.segment(pts, bidx, feats)
         del feats, grid
         timer.mark("seg+vote")
+        k = len(cfg.class_names)
         seen = (
-            (points.xyz, points.batch_idx, torch.sigmoid(points.seg_logits), points.votes) if keep else None
+            (
+                points.xyz,
+                points.batch_idx,
+                self.seg_head.class_scores(points.seg_logits),
+                points.votes[:, : 3 * k],
+            )
+            if keep
+            else None
         )
         fields = self.pre_voxelize(points)
         # The per-point fields are pooled now: drop them (about 30 MB on an 80k-point sweep) before SIR and
@@ -305,7 +322,7 @@ class FSD(nn.Module):
         self, points: torch.Tensor, batch_idx: torch.Tensor, features: torch.Tensor
     ) -> tuple[PointFields, torch.Tensor]:
         """Segmentation logits and centre votes from the point features (N, F) -> the points' fields and the
-        (N, 3K) encoded vote codes (what the vote loss reads)."""
+        (N, 3L) encoded vote codes (what the vote loss reads)."""
         logits, vote_codes = self.seg_head(features)
         votes = self.seg_head.decoded_votes(vote_codes)
         xyz = points[:, :3]
@@ -318,12 +335,16 @@ class FSD(nn.Module):
         return points.pool(cfg.grouping.pre_voxel_size, cfg.point_range)
 
     def group(self, fields: PointFields, batch_size: int, step: int, training: bool) -> Grouping:
-        """Foreground (point, class) copies by score (top-k warm-up and buffer in training), then the
-        variant's grouping rule (CCL on voted centres; FSD_plain: one group per copy)."""
-        cfg = self.config
-        scores = torch.sigmoid(fields.seg_logits.detach())
-        pi, ci = select_foreground(scores, fields.batch_idx, batch_size, cfg.grouping, step, training)
-        return self.group_rule(fields, pi, ci, len(cfg.class_names), cfg.grouping)
+        """Foreground (point, class group) copies by score (top-k warm-up and buffer in training), then the
+        variant's grouping rule (CCL on voted centres; FSD_plain: one group per copy). Every class is its own
+        group unless ``class_groups``: then a group's score is its classes' summed softmax probability and its
+        points vote with their arg-max member's offsets (``ClassGroups``)."""
+        cg = self.class_groups
+        logits = fields.seg_logits.detach()
+        scores = cg.scores(self.seg_head.class_scores(logits), self.seg_head.exclusive_scores)
+        pi, gi = select_foreground(scores, fields.batch_idx, batch_size, self.group_config, step, training)
+        voting = fields if cg.identity else fields.with_votes(cg.votes(logits, fields.votes.detach()))
+        return self.group_rule(voting, pi, gi, cg.num_groups, self.group_config)
 
     def recognise(self, fields: PointFields, grouping: Grouping) -> GroupPredictions:
         """Group features (the variant's extractor) and the stage-1 head: one box per group of its class, or
@@ -354,10 +375,11 @@ class FSD(nn.Module):
 
     def propose(self, preds: GroupPredictions, grouping: Grouping) -> Proposals:
         """Stage-1 boxes above ``head.score_threshold`` after per-sample class-wise NMS (``head.nms_iou``),
-        at most ``head.max_proposals`` per sample (and class, ``head.max_proposals_per``), grouped by sample
-        and sorted by score."""
+        at most ``head.max_proposals`` per sample (and class or task head, ``head.max_proposals_per``),
+        grouped by sample and sorted by score."""
         cfg = self.config.head
         every = Proposals(preds.boxes, torch.sigmoid(preds.logits), preds.labels, preds.batch_idx)
+        cap = self._cap_group
         keep = select_boxes(
             every.boxes,
             every.scores,
@@ -367,7 +389,8 @@ class FSD(nn.Module):
             cfg.score_threshold,
             cfg.max_proposals,
             cfg.pre_nms_top_k,
-            cap_per_label=cfg.max_proposals_per == "class",
+            cap_per_label=cap is not None,
+            cap_labels=cap[every.labels] if cap is not None else None,
         )
         return every[keep]
 

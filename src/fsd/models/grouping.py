@@ -7,10 +7,16 @@ linearly from ``buffer_start`` to 0 over ``buffer_decay_iters`` steps. In traini
 sample is kept. Voted centres of a class are voxelized (``vote_voxel_sizes``), voxels with fewer than
 ``min_votes`` votes are dropped, and voxel means connected when closer than ``connect_dists`` in xy. A group
 is keyed by (class, sample, component); a point selected for two classes appears in two groups.
+
+With class groups (``FSDConfig.class_groups``, the release's AV2 tasks; :class:`ClassGroups`) every step above
+runs per group instead of per class: the group's score is the sum of its classes' softmax probabilities (the
+max of sigmoid ones), its points vote with the offsets of their arg-max member, and a group of the
+:class:`Grouping` is keyed by (class group, sample, component).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -112,13 +118,77 @@ def select_foreground(
     return pi, ci
 
 
+@dataclass(frozen=True)
+class ClassGroups:
+    """Which classes select foreground, vote and run CCL together: ``members[g]`` the class indices of group g
+    (K classes in G groups). Where every class is its own group in class order (``identity``) every method
+    hands its input back unchanged."""
+
+    members: tuple[tuple[int, ...], ...]
+
+    @property
+    def num_groups(self) -> int:
+        return len(self.members)
+
+    @property
+    def identity(self) -> bool:
+        return all(m == (i,) for i, m in enumerate(self.members))
+
+    def group_of(self, device: torch.device | str | None = None) -> torch.Tensor:
+        """(K,) int64 the group of each class."""
+        k = sum(len(m) for m in self.members)
+        out = torch.zeros(k, dtype=torch.long, device=device)
+        for g, m in enumerate(self.members):
+            out[list(m)] = g
+        return out
+
+    def scores(self, class_scores: torch.Tensor, exclusive: bool) -> torch.Tensor:
+        """(P, K) class probabilities -> (P, G) group scores: the sum of the members' probabilities where they
+        are exclusive (a softmax: the release's ``gather_group_by_names``), else their max."""
+        if self.identity:
+            return class_scores
+        cols = [class_scores[:, list(m)] for m in self.members]
+        return torch.stack([c.sum(1) if exclusive else c.max(1).values for c in cols], dim=1)
+
+    def votes(self, logits: torch.Tensor, votes: torch.Tensor) -> torch.Tensor:
+        """(P, L) logits, (P, 3L) metric votes -> (P, 3G): each point's vote for group g is that of g's member
+        with the highest logit (the release's ``offset_weight='max'``; a tie, of measure zero, takes the first
+        member)."""
+        if self.identity:
+            return votes
+        p = votes.shape[0]
+        out = []
+        for m in self.members:
+            idx = torch.tensor(m, dtype=torch.long, device=logits.device)
+            best = idx[logits.index_select(1, idx).argmax(dim=1)]  # (P,) class index
+            chan = 3 * best[:, None] + torch.arange(3, device=logits.device)[None]
+            out.append(votes.gather(1, chan))
+        return torch.cat(out, dim=1) if out else votes.new_zeros(p, 0)
+
+    def grouping_config(self, cfg: GroupingConfig) -> GroupingConfig:
+        """``cfg`` with its per-class values per group (each group's first member's; FSDConfig checks that the
+        members agree)."""
+        if self.identity:
+            return cfg
+
+        first = [m[0] for m in self.members]
+        return dataclasses.replace(
+            cfg,
+            score_thresholds=tuple(cfg.score_thresholds[i] for i in first),
+            warmup_topk=tuple(cfg.warmup_topk[i] for i in first),
+            vote_voxel_sizes=tuple(cfg.vote_voxel_sizes[i] for i in first),
+            connect_dists=tuple(cfg.connect_dists[i] for i in first),
+        )
+
+
 @dataclass
 class Grouping:
     """Groups of (point, class) copies.
 
     point_idx (S,) into the pre-voxelized points; class_idx (S,); centres (S, 3) voted centres; group_ids (S,)
     in 0..M-1, non-decreasing (the copies are in group order); groups: the Groups of group_ids
-    (``sorted_rows``); group_class (M,), group_batch (M,); group_centre (M, 3) mean voted centre.
+    (``sorted_rows``); group_class (M,), group_batch (M,); group_centre (M, 3) mean voted centre. With class
+    groups, class_idx and group_class are class-group indices.
     """
 
     point_idx: torch.Tensor

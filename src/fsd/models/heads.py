@@ -5,7 +5,11 @@ the release's 2 x 128): a score logit, centre offset (3), log size (3) and (sin,
 the group centre (see :mod:`fsd.models.box_coding`), optionally a direction logit. With
 ``score_all_classes`` (the release) every class head scores and regresses every group
 (:meth:`SparseHead.forward_all`, flattened to one row per (group, class) by :func:`all_class_rows`);
-otherwise a group uses the outputs of the class it was grouped under (:meth:`SparseHead.forward`).
+otherwise a group uses the outputs of the class it was grouped under (:meth:`SparseHead.forward`). With class
+groups (the release's AV2 ``tasks``) a :class:`TaskHead` per group scores each of its classes and regresses
+one box for all of them, on every group; :meth:`SparseHead.forward_all` still returns one column per class
+(the classes of a task share its box code), and positives follow the release's per-task assignment
+(:func:`assign_groups_to_task_gt`).
 
 A row (group, class k) is positive when the group centre lies inside a GT box of class k and its sample; its
 regression target is that box. Losses: focal on the score, normalised by the number of groups (``cls_norm:
@@ -107,6 +111,53 @@ def all_class_rows(
     )
 
 
+def assign_groups_to_task_gt(
+    centres: torch.Tensor,
+    row_class: torch.Tensor,
+    row_batch: torch.Tensor,
+    gt_boxes: list[torch.Tensor],
+    gt_labels: list[torch.Tensor],
+    class_groups: tuple[tuple[int, ...], ...],
+    rule: str = "first",
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The release's per-task assignment (SparseClusterHeadV2 ``modify_gt_for_single_task`` and
+    ``assign_single``) on rows (group, class k): among the GT boxes of the row's sample whose class is in k's
+    task and that contain the centre (R, 3), one box: the first in the task's order (by the class's place in
+    the task, then GT order; ``rule="first"``) or the nearest centre. The row is positive when that box's
+    class is k.
+
+    Returns (positive (R,) bool, target boxes (R, 7), zero where negative): a group is positive for at most
+    one class of each task."""
+    r = centres.shape[0]
+    dev = centres.device
+    k = sum(len(m) for m in class_groups)
+    task = torch.zeros(k, dtype=torch.long, device=dev)
+    rank = torch.zeros(k, dtype=torch.long, device=dev)
+    for g, members in enumerate(class_groups):
+        for i, c in enumerate(members):
+            task[c], rank[c] = g, i
+    pos = torch.zeros(r, dtype=torch.bool, device=dev)
+    target = centres.new_zeros(r, 7)
+    for b, (boxes, lab) in enumerate(zip(gt_boxes, gt_labels)):
+        valid = lab >= 0
+        boxes, lab = boxes[valid][:, :7].to(centres.dtype), lab[valid]
+        sel = (row_batch == b).nonzero().flatten()
+        if boxes.shape[0] == 0 or sel.numel() == 0:
+            continue
+        inside = points_in_boxes_mask(centres[sel], boxes)
+        inside &= task[row_class[sel]][:, None] == task[lab][None, :]
+        if rule == "first":
+            n = boxes.shape[0]
+            key = (rank[lab] * n + torch.arange(n, device=dev)).to(centres.dtype)[None].expand_as(inside)
+        else:
+            key = torch.cdist(centres[sel], boxes[:, :3])
+        best = torch.where(inside, key, torch.full_like(key, float("inf"))).argmin(dim=1)
+        ok = inside.any(dim=1) & (lab[best] == row_class[sel])
+        pos[sel[ok]] = True
+        target[sel[ok]] = boxes[best[ok]]
+    return pos, target
+
+
 def _out_layer(seq: nn.Sequential) -> nn.Linear:
     last = seq[-1]
     assert isinstance(last, nn.Linear)
@@ -125,9 +176,11 @@ class ClassHead(nn.Module):
     """One class's outputs from shared features (M, C): score logit (M,), code (M, 8), direction (M,) or
     None; one MLP per attribute."""
 
-    def __init__(self, c_in: int, hidden: tuple[int, ...], act: str, direction: bool) -> None:
+    def __init__(
+        self, c_in: int, hidden: tuple[int, ...], act: str, direction: bool, num_scores: int = 1
+    ) -> None:
         super().__init__()
-        self.score = _attr_mlp(c_in, hidden, 1, act)
+        self.score = _attr_mlp(c_in, hidden, num_scores, act)
         self.center = _attr_mlp(c_in, hidden, 3, act)
         self.size = _attr_mlp(c_in, hidden, 3, act)
         self.rot = _attr_mlp(c_in, hidden, 2, act)
@@ -143,10 +196,34 @@ class ClassHead(nn.Module):
         return self.score(h).squeeze(1), code, direction
 
 
-class SparseHead(nn.Module):
-    """(M, in_channels) group features -> per class score logits, box codes and direction logits."""
+class TaskHead(ClassHead):
+    """One class group's head (the release's FSDSeparateHead of a task): from shared features (M, C), a score
+    logit for each of its n classes (M, n) and one box code (M, 8) / direction logit (M,) or None for all of
+    them; one MLP per attribute."""
 
-    def __init__(self, in_channels: int, num_classes: int, cfg: HeadConfig) -> None:
+    def __init__(
+        self, c_in: int, hidden: tuple[int, ...], act: str, direction: bool, num_classes: int
+    ) -> None:
+        super().__init__(c_in, hidden, act, direction, num_scores=num_classes)
+
+    def forward(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        code = torch.cat([self.center(h), self.size(h), self.rot(h)], dim=1)
+        direction = self.direction(h).squeeze(1) if self.direction is not None else None
+        return self.score(h), code, direction
+
+
+class SparseHead(nn.Module):
+    """(M, in_channels) group features -> per class score logits, box codes and direction logits.
+
+    ``class_groups`` (class indices per group; None: a head per class): one :class:`TaskHead` per group."""
+
+    def __init__(
+        self,
+        in_channels: int,
+        num_classes: int,
+        cfg: HeadConfig,
+        class_groups: tuple[tuple[int, ...], ...] | None = None,
+    ) -> None:
         super().__init__()
         self.cfg = cfg
         self.num_classes = num_classes
@@ -154,7 +231,21 @@ class SparseHead(nn.Module):
         c = cfg.shared[-1] if cfg.shared else in_channels
         self.has_direction = cfg.direction_weight > 0
         self.classes: nn.ModuleList | None = None
-        if cfg.class_hidden:
+        self.tasks: nn.ModuleList | None = None
+        self.class_groups = class_groups
+        # Regression normaliser of each class (``cls_norm: clusters``): its own positives, or its task's.
+        reg_group = torch.arange(num_classes)
+        class_order: torch.Tensor | None = None
+        if class_groups is not None:
+            self.tasks = nn.ModuleList(
+                TaskHead(c, cfg.class_hidden, cfg.activation, self.has_direction, len(m))
+                for m in class_groups
+            )
+            for g, members in enumerate(class_groups):
+                reg_group[list(members)] = g
+            # forward_all's columns: the tasks' classes side by side -> class order
+            class_order = torch.argsort(torch.tensor([i for m in class_groups for i in m]))
+        elif cfg.class_hidden:
             self.classes = nn.ModuleList(
                 ClassHead(c, cfg.class_hidden, cfg.activation, self.has_direction) for _ in range(num_classes)
             )
@@ -167,12 +258,18 @@ class SparseHead(nn.Module):
             nn.init.normal_(self.reg.weight, std=1e-3)
             nn.init.zeros_(self.reg.bias)
             self.direction = nn.Linear(c, num_classes) if self.has_direction else None
+        self._reg_group: torch.Tensor
+        self._class_order: torch.Tensor | None
+        self.register_buffer("_reg_group", reg_group, persistent=False)
+        self.register_buffer("_class_order", class_order, persistent=False)
 
     def forward(
         self, feats: torch.Tensor, group_class: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Outputs of each group's own class: logits (M,), codes (M, 8), direction (M,) or None. With hidden
         layers each class head runs only on its own groups."""
+        if self.tasks is not None:
+            raise ValueError("SparseHead.forward: task heads score every group (use forward_all)")
         h = self.shared(feats)
         m = feats.shape[0]
         if self.classes is None:
@@ -196,9 +293,17 @@ class SparseHead(nn.Module):
         return logits, codes, dir_out
 
     def forward_all(self, feats: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """Every class head on every group: logits (M, K), codes (M, K, 8), direction (M, K) or None."""
+        """Every class head on every group: logits (M, K), codes (M, K, 8), direction (M, K) or None. With
+        task heads the classes of a task share its code and direction."""
         h = self.shared(feats)
         m = feats.shape[0]
+        if self.tasks is not None and self._class_order is not None:
+            outs = [task(h) for task in self.tasks]
+            order = self._class_order
+            logits = torch.cat([o[0] for o in outs], dim=1)[:, order]
+            codes = torch.cat([o[1][:, None].expand(-1, o[0].shape[1], -1) for o in outs], dim=1)[:, order]
+            dirs = [o[2][:, None].expand(-1, o[0].shape[1]) for o in outs if o[2] is not None]
+            return logits, codes, torch.cat(dirs, dim=1)[:, order] if dirs else None
         if self.classes is None:
             direction = self.direction(h) if self.direction is not None else None
             return self.cls(h), self.reg(h).view(m, self.num_classes, CODE_SIZE), direction
@@ -207,6 +312,24 @@ class SparseHead(nn.Module):
         codes = torch.stack([o[1] for o in outs], dim=1)
         dirs = [o[2] for o in outs if o[2] is not None]
         return logits, codes, torch.stack(dirs, dim=1) if dirs else None
+
+    def targets(
+        self,
+        centres: torch.Tensor,
+        labels: torch.Tensor,
+        batch_idx: torch.Tensor,
+        gt_boxes: list[torch.Tensor],
+        gt_labels: list[torch.Tensor],
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Positives (R,) and target boxes (R, 7) of rows (group, class): per class
+        (:func:`assign_groups_to_gt`), or per task where the head has class groups
+        (:func:`assign_groups_to_task_gt`); ``head.assign_rule`` picks among several containing boxes."""
+        rule = self.cfg.assign_rule
+        if self.class_groups is not None:
+            return assign_groups_to_task_gt(
+                centres, labels, batch_idx, gt_boxes, gt_labels, self.class_groups, rule
+            )
+        return assign_groups_to_gt(centres, labels, batch_idx, gt_boxes, gt_labels, rule)
 
     @staticmethod
     def decode(
@@ -243,8 +366,9 @@ class SparseHead(nn.Module):
             cls = focal / max(int(num_groups if num_groups is not None else logits.shape[0]), 1)
             # the release's regression: per class, summed over the positives of that class / their count
             lab = labels[pos] if labels is not None else torch.zeros_like(pos.nonzero().squeeze(1))
-            count = torch.bincount(lab, minlength=self.num_classes).clamp(min=1).to(logits.dtype)
-            w = (1.0 / count)[lab][:, None]
+            grp = self._reg_group[lab]  # the row's class, or its task (class groups: one avg factor per task)
+            count = torch.bincount(grp, minlength=self.num_classes).clamp(min=1).to(logits.dtype)
+            w = (1.0 / count)[grp][:, None]
             norm = torch.ones((), dtype=logits.dtype, device=logits.device)
         else:
             cls = focal / num_pos

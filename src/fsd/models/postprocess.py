@@ -18,6 +18,7 @@ def select_boxes(
     max_per_sample: int,
     pre_nms_top_k: int | None = None,
     cap_per_label: bool = False,
+    cap_labels: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Indices (K,) of boxes kept by score threshold, per-sample class-wise rotated BEV NMS and a per-sample
     cap.
@@ -26,7 +27,8 @@ def select_boxes(
     only that many highest-scoring boxes of a sample before NMS (None: all), which bounds the NMS's quadratic
     cost when every voxel proposes a box (FSD_plain). Kept indices are grouped by sample and sorted by score
     within each sample. ``cap_per_label``: the cap applies to each label of a sample separately (the
-    release's proposals: ``max_num`` per task head and sample).
+    release's proposals: ``max_num`` per task head and sample); ``cap_labels`` (R,): what that cap counts by
+    instead of the labels (a task head's classes share one cap).
     """
     keep_all = []
     for b in torch.unique(batch_idx).tolist():
@@ -43,7 +45,7 @@ def select_boxes(
             kept = idx[batched_nms_rotated(boxes[idx], scores[idx], labels[idx], iou_threshold)]
         if cap_per_label:
             # kept is score-descending: a box's rank among the kept boxes of its label
-            lab = labels[kept]
+            lab = labels[kept] if cap_labels is None else cap_labels[kept]
             onehot = lab[:, None] == torch.unique(lab)[None, :]
             rank = (onehot.cumsum(0) * onehot).sum(1) - 1
             keep_all.append(kept[rank < max_per_sample])

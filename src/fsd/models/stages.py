@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -21,11 +22,12 @@ class PointFields:
     """Named per-point fields. N points (or pre-voxels), K classes.
 
     xyz (N, 3) metres; batch_idx (N,) int64; scaled_xyz (N, 3) xyz divided by ``sir.coord_scale``; channels
-    (N, C - 3) the prepared input channels after x, y, z (intensity, ...); seg_logits (N, K) segmentation
-    logits; votes (N, 3K) metric offsets from the point to its object centre, class by class; features (N, F)
+    (N, C - 3) the prepared input channels after x, y, z (intensity, ...); seg_logits (N, L) segmentation
+    logits (L = K, or K + 1 with a softmax's background last); votes (N, 3L) metric offsets from the point to
+    its object centre, logit by logit; features (N, F)
     point features (encoder voxel feature + offset to the voxel centre).
 
-    ``packed``: the :attr:`COLUMNS` side by side, (N, 3 + C - 3 + 4K + F), where the fields are views of one
+    ``packed``: the :attr:`COLUMNS` side by side, (N, 3 + C - 3 + 4L + F), where the fields are views of one
     buffer (after :meth:`pool`); SIR reads them as one tensor.
     """
 
@@ -54,6 +56,10 @@ class PointFields:
     def rows(self, index: Tensor) -> Tensor:
         """(S, F_all) the stacked fields of the points ``index`` (S,)."""
         return self.stacked().index_select(0, index)
+
+    def with_votes(self, votes: Tensor) -> PointFields:
+        """These fields with other (N, 3G) votes (e.g. one per class group), no longer packed."""
+        return dataclasses.replace(self, votes=votes, packed=None)
 
     def class_votes(self, point_idx: Tensor, class_idx: Tensor) -> Tensor:
         """(S, 3) the vote of point ``point_idx[s]`` for class ``class_idx[s]``."""
