@@ -613,8 +613,13 @@ def test_task_heads_score_every_class_of_their_task_for_every_cluster() -> None:
             torch.testing.assert_close(direction[:, c], task.direction(h)[:, 0])  # type: ignore[misc]
     rows = all_class_rows(logits, codes, direction, torch.randn(m, 3), torch.zeros(m, dtype=torch.long))
     assert rows.label.tolist() == list(range(k)) * m and rows.group.tolist() == sorted(list(range(m)) * k)
-    with pytest.raises(ValueError, match="forward_all"):
-        head(feats, torch.zeros(m, dtype=torch.long))
+    # the own-class form: each group's column of the every-class outputs
+    group_class = torch.tensor([0, 4, 2, 1, 3, 0, 2, 4, 1])
+    own_logits, own_codes, own_dir = head(feats, group_class)
+    rows_m = torch.arange(m)
+    torch.testing.assert_close(own_logits, logits[rows_m, group_class])
+    torch.testing.assert_close(own_codes, codes[rows_m, group_class])
+    torch.testing.assert_close(own_dir, direction[rows_m, group_class])
 
 
 def test_task_assignment_and_per_task_regression_normaliser() -> None:

@@ -269,7 +269,11 @@ class SparseHead(nn.Module):
         """Outputs of each group's own class: logits (M,), codes (M, 8), direction (M,) or None. With hidden
         layers each class head runs only on its own groups."""
         if self.tasks is not None:
-            raise ValueError("SparseHead.forward: task heads score every group (use forward_all)")
+            # a task head runs on every group anyway: the class's column of its outputs
+            all_logits, all_codes, all_dir = self.forward_all(feats)
+            rows = torch.arange(feats.shape[0], device=feats.device)
+            own_dir = all_dir[rows, group_class] if all_dir is not None else None
+            return all_logits[rows, group_class], all_codes[rows, group_class], own_dir
         h = self.shared(feats)
         m = feats.shape[0]
         if self.classes is None:
