@@ -731,6 +731,24 @@ def test_av2_preset_builds_the_release_model_widths() -> None:
     assert tasks == 3_560_778
     assert model.head.tasks is not None and len(model.head.tasks) == 6
 
+    # the other modules, from the same config (mmdet3d's bias-free convs / Linears with BatchNorm):
+    def conv(c_in: int, c_out: int) -> int:  # a 3x3x3 sparse conv and its norm
+        return 27 * c_in * c_out + 2 * c_out
+
+    # SimpleSparseUNet: input conv, encoder (64,), (64,) x3, (64,) x3, (128,) x3; decoder per stage a
+    # SparseBasicBlock lateral, a merge conv from twice the width and an up conv (conv_out removed)
+    encoder = conv(64, 64) + 7 * conv(64, 64) + conv(64, 128) + 2 * conv(128, 128)
+    decoder = 2 * conv(128, 128) + conv(256, 128) + conv(128, 64) + 3 * (3 * conv(64, 64) + conv(128, 64))
+    assert sum(p.numel() for p in model.encoder.parameters()) == encoder + decoder == 5_644_416
+    # DynamicScatterVFE [64, 64] on 4 + 3 + 3 channels, the pooled feature concatenated before the second
+    assert sum(p.numel() for p in model.vfe.parameters()) == (10 * 64 + 128) + (128 * 64 + 128)
+    # SIR: the release's bias-free Linears; fsd's six block Linears carry a bias (docs/model.md)
+    sir_release = sum(
+        (3 * 16 + 32) + (16 * 32 + 64) + (32 * c + 2 * c) + (c * 128 + 256) + (256 * 128 + 256)
+        for c in (179, 132, 132)
+    )
+    assert sum(p.numel() for p in model.sir.parameters()) == sir_release + 6 * 128  # type: ignore[union-attr]
+
 
 def test_av2_presets_train_a_few_steps_on_a_tiny_synthetic_set(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
