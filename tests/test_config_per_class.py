@@ -132,3 +132,21 @@ def test_reordered_class_names_keep_each_class_value(name: str) -> None:
             assert before == after, f"{name}: model.{section}.{key}"
     corner = [names[i] for i in base.gc.corner_classes]
     assert [order[i] for i in moved.gc.corner_classes] == corner
+
+
+def test_reordered_class_names_keep_the_class_groups() -> None:
+    base = load_run_config("av2").model
+    order = list(base.class_names)[::-1]
+    moved = load_run_config("av2", [f"model.class_names=[{', '.join(order)}]"]).model
+
+    def by_name(cfg: FSDConfig) -> list[list[str]]:
+        return [[cfg.class_names[i] for i in members] for members in cfg.group_members()]
+
+    assert by_name(moved) == by_name(base) == [list(g.classes) for g in base.class_groups]
+    assert [len(m) for m in base.group_members()] == [1, 4, 6, 9, 5, 1]
+    # every class of a group keeps the group's thresholds under the new order
+    for cfg in (base, moved):
+        for members in cfg.group_members():
+            assert len({cfg.grouping.score_thresholds[i] for i in members}) == 1
+    with pytest.raises(ConfigError, match="unknown class name"):
+        load_run_config("av2", ["model.class_names=[A, B]"])
