@@ -175,7 +175,8 @@ class SoftmaxSegVoteHead(SegVoteHead):
     def seg_loss(self, logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
         """(1 / N) sum_i w[y_i] * -log softmax(z_i)[y_i]: y_i the class, or background (index K) for
         BACKGROUND points; w 1 per class, ``background_weight`` for background; IGNORE points count 0 but stay
-        in N (mmseg's cross_entropy: class weights inside, a plain mean over the points outside)."""
+        in N (mmseg 0.14's cross_entropy, the release's: class weights inside, a plain mean over the points
+        outside)."""
         k = self.num_classes
         target = torch.where(labels == BACKGROUND, torch.full_like(labels, k), labels)
         target = torch.where(labels == IGNORE, torch.full_like(labels, -100), target)
