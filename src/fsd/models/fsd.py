@@ -102,10 +102,9 @@ class FSD(nn.Module):
         self.seg_head = build_seg_head(self.point_feat_channels, k, cfg.seg)
         # Channels of PointFields.stacked(): scaled xyz, other channels, seg logits, votes, point features.
         self.field_channels = c_in + 4 * self.seg_head.num_logits + self.point_feat_channels
-        # Classes that select foreground, vote and run CCL together, and the grouping settings per group
-        # (every class its own group unless ``class_groups``).
+        # Classes that select foreground, vote, run CCL and share a head together (every class its own group
+        # unless ``class_groups``).
         self.class_groups = ClassGroups(cfg.group_members())
-        self.group_config = self.class_groups.grouping_config(cfg.grouping)
         # The variant, chosen once here: grouping rule, group-feature extractor, group correction or not.
         self.group_rule: GroupRule = point_groups if cfg.variant == "plain" else ccl_groups
         self.sir: SIR | None = None
@@ -132,12 +131,8 @@ class FSD(nn.Module):
         self.loss_keys: tuple[str, ...] = keys
         self._coord_scale: torch.Tensor
         self.register_buffer("_coord_scale", torch.tensor(cfg.sir.coord_scale), persistent=False)
-        # What the stage-1 cap (head.max_proposals) counts by, per class: the class, its task head, or None
-        # (per sample).
-        per = cfg.head.max_proposals_per
-        cap = {"class": torch.arange(k), "task": self.class_groups.group_of(), "sample": None}[per]
-        self._cap_group: torch.Tensor | None
-        self.register_buffer("_cap_group", cap, persistent=False)
+        self._class_group: torch.Tensor  # (K,) the class group of each class
+        self.register_buffer("_class_group", self.class_groups.group_of(), persistent=False)
 
     # ------------------------------------------------------------------ training
     def forward(self, batch: PointBatch, step: int = 0) -> dict[str, torch.Tensor]:
@@ -340,11 +335,12 @@ class FSD(nn.Module):
         group unless ``class_groups``: then a group's score is its classes' summed softmax probability and its
         points vote with their arg-max member's offsets (``ClassGroups``)."""
         cg = self.class_groups
+        group_cfg = cg.grouping_config(self.config.grouping)  # the per-class values per group
         logits = fields.seg_logits.detach()
         scores = cg.scores(self.seg_head.class_scores(logits), self.seg_head.exclusive_scores)
-        pi, gi = select_foreground(scores, fields.batch_idx, batch_size, self.group_config, step, training)
+        pi, gi = select_foreground(scores, fields.batch_idx, batch_size, group_cfg, step, training)
         voting = fields if cg.identity else fields.with_votes(cg.votes(logits, fields.votes.detach()))
-        return self.group_rule(voting, pi, gi, cg.num_groups, self.group_config)
+        return self.group_rule(voting, pi, gi, cg.num_groups, group_cfg)
 
     def recognise(self, fields: PointFields, grouping: Grouping) -> GroupPredictions:
         """Group features (the variant's extractor) and the stage-1 head: one box per group of its class, or
@@ -379,7 +375,9 @@ class FSD(nn.Module):
         grouped by sample and sorted by score."""
         cfg = self.config.head
         every = Proposals(preds.boxes, torch.sigmoid(preds.logits), preds.labels, preds.batch_idx)
-        cap = self._cap_group
+        # what the cap counts by: the class, its task head (class group) or nothing (per sample)
+        per = cfg.max_proposals_per
+        cap = None if per == "sample" else every.labels if per == "class" else self._class_group[every.labels]
         keep = select_boxes(
             every.boxes,
             every.scores,
@@ -390,7 +388,7 @@ class FSD(nn.Module):
             cfg.max_proposals,
             cfg.pre_nms_top_k,
             cap_per_label=cap is not None,
-            cap_labels=cap[every.labels] if cap is not None else None,
+            cap_labels=cap,
         )
         return every[keep]
 
