@@ -93,3 +93,60 @@ def test_an_override_inside_a_section_keeps_the_sections_other_defaults() -> Non
     assert cfg.model.gc.sir.hidden == 32
     assert cfg.model.gc.sir.num_blocks == base.num_blocks == 6
     assert dataclasses.replace(cfg.model.gc.sir, hidden=base.hidden) == base
+
+
+# Every packaged FSD preset writes each per-class field by class name, so that reordering class_names moves
+# each value with its class (lists by position would silently change their meaning).
+_PER_CLASS = {
+    "grouping": ("score_thresholds", "warmup_topk", "vote_voxel_sizes", "connect_dists"),
+    "gc": ("assign_iou", "release_pos_iou", "release_neg_iou"),
+}
+_FSD_PRESETS = ("small", "waymo", "waymo_fsdpp", "waymo_sst", "av2", "av2_fsdpp", "av2_seg_pretrain")
+
+
+@pytest.mark.parametrize("name", _FSD_PRESETS)
+def test_packaged_presets_key_every_per_class_setting_by_class_name(name: str) -> None:
+    import yaml
+
+    path = Path(__file__).resolve().parents[1] / f"src/fsd/configs/{name}.yaml"
+    model = yaml.safe_load(path.read_text())["model"]
+    names = list(model["class_names"])
+    for section, keys in _PER_CLASS.items():
+        for key in keys:
+            value = model[section][key]
+            assert isinstance(value, dict) and list(value) == names, f"{name}: model.{section}.{key}"
+    assert all(isinstance(c, str) for c in model["gc"]["corner_classes"]), f"{name}: gc.corner_classes"
+
+
+@pytest.mark.parametrize("name", _FSD_PRESETS)
+def test_reordered_class_names_keep_each_class_value(name: str) -> None:
+    base = load_run_config(name).model
+    names = list(base.class_names)
+    order = names[::-1]
+    moved = load_run_config(name, [f"model.class_names=[{', '.join(order)}]"]).model
+    assert moved.class_names == tuple(order)
+    for section, keys in _PER_CLASS.items():
+        for key in keys:
+            before = dict(zip(names, getattr(getattr(base, section), key)))
+            after = dict(zip(order, getattr(getattr(moved, section), key)))
+            assert before == after, f"{name}: model.{section}.{key}"
+    corner = [names[i] for i in base.gc.corner_classes]
+    assert [order[i] for i in moved.gc.corner_classes] == corner
+
+
+def test_reordered_class_names_keep_the_class_groups() -> None:
+    base = load_run_config("av2").model
+    order = list(base.class_names)[::-1]
+    moved = load_run_config("av2", [f"model.class_names=[{', '.join(order)}]"]).model
+
+    def by_name(cfg: FSDConfig) -> list[list[str]]:
+        return [[cfg.class_names[i] for i in members] for members in cfg.group_members()]
+
+    assert by_name(moved) == by_name(base) == [list(g.classes) for g in base.class_groups]
+    assert [len(m) for m in base.group_members()] == [1, 4, 6, 9, 5, 1]
+    # every class of a group keeps the group's thresholds under the new order
+    for cfg in (base, moved):
+        for members in cfg.group_members():
+            assert len({cfg.grouping.score_thresholds[i] for i in members}) == 1
+    with pytest.raises(ConfigError, match="unknown class name"):
+        load_run_config("av2", ["model.class_names=[A, B]"])
