@@ -124,7 +124,7 @@ def _waymo_like() -> FSDConfig:
 # reproduce the model of cf14860 for every one of them.
 RELEASE_SWITCHES = {
     "unet": ("input_conv", "lateral", "no_z_pad_stages", "grid_z"),
-    "sst": ("attention", "norm"),
+    "sst": ("attention", "norm", "position", "token_caps_train", "token_caps_test"),
     "seg": ("seg_norm",),
     "sir": ("refeed_raw", "concat_rel", "rel_mlp_norm"),
     "head": ("class_hidden", "score_all_classes", "cls_norm", "assign_rule", "max_proposals_per"),
@@ -162,6 +162,8 @@ def pre_release_switches(cfg: FSDConfig) -> FSDConfig:
     return dataclasses.replace(
         cfg,
         encoder=encoder,
+        # FSD_plain over pre-voxels (the small preset builds no plain model, so it is named here)
+        grouping=dataclasses.replace(cfg.grouping, plain_units="pre_voxels"),
         seg=copy(cfg.seg, small.seg, sw["seg"]),
         sir=copy(cfg.sir, small.sir, sw["sir"]),
         head=copy(cfg.head, small.head, sw["head"]),

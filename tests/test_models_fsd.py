@@ -55,8 +55,15 @@ def tiny_config(variant: str = "fsd", kind: str = "sst") -> FSDConfig:
             voxel_size=(0.4, 0.4, 6.0) if kind == "sst" else (0.4, 0.4, 0.4),
             vfe=VFEConfig((16, 16)),
             unet=UNetConfig((8, 16), (1, 1), 16),
+            # the learned position these tests were written with (the release's sine: its own tests)
             sst=SSTConfig(
-                d_model=16, num_heads=2, num_layers=2, ffn_channels=32, window=(8, 8), out_channels=16
+                d_model=16,
+                num_heads=2,
+                num_layers=2,
+                ffn_channels=32,
+                window=(8, 8),
+                out_channels=16,
+                position="learned",
             ),
         ),
         seg=SegVoteConfig(hidden=(32,)),

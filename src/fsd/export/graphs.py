@@ -75,6 +75,8 @@ class SSTGraph(nn.Module):
     def __init__(self, encoder: nn.Module) -> None:
         super().__init__()
         assert isinstance(encoder, SSTEncoder)
+        if encoder.pos is None:
+            raise ValueError("SSTGraph: only the learned SST position exports (sst.position: learned)")
         self.encoder = encoder
 
     def forward(self, feats: torch.Tensor, *plan: torch.Tensor) -> torch.Tensor:
@@ -83,6 +85,7 @@ class SSTGraph(nn.Module):
         d = x.shape[1]
         for i, layer in enumerate(enc.layers):
             rel, slot, pad = plan[3 * i : 3 * i + 3]
+            assert enc.pos is not None
             pos = enc.pos(rel)
             index = slot[:, None].expand(-1, d)
             flat = pad.reshape(-1)

@@ -64,6 +64,27 @@ class SSTConfig:
     attention: Literal["dot", "cosine"] = "cosine"
     tau_min: float = 0.01
     norm: Literal["layer", "batch"] = "batch"
+    # Position of a voxel in its window, added to the queries and keys: "sine" (the release's SSTInputLayerV2:
+    # sin / cos of the voxel's in-window x and y offsets from the window centre, in voxels, at frequencies
+    # pos_temperature ** (-2j / (d / 2)), the first half of the channels for x, the second for y) or
+    # "learned" (an MLP of the normalised in-window x, y and z).
+    position: Literal["sine", "learned"] = "sine"
+    pos_temperature: float = 1000.0
+    # Token drop and window batching (the release's drop_info): level i holds the windows with
+    # caps[i - 1] <= voxels < caps[i] (level 0 from 0, the last level without an upper bound) and keeps at
+    # most caps[i] voxels per window, a random subset (the release shuffles the voxels and keeps the first
+    # ones); the voxels dropped in either shift, and their points, leave the model. Training and test caps
+    # differ. None: nothing dropped, windows padded in power-of-two size buckets.
+    token_caps_train: tuple[int, ...] | None = (30, 60, 100)
+    token_caps_test: tuple[int, ...] | None = (30, 60, 100, 144)
+
+    def __post_init__(self) -> None:
+        for name in ("token_caps_train", "token_caps_test"):
+            caps = getattr(self, name)
+            if caps is not None and (not caps or caps[0] < 1 or any(a >= b for a, b in zip(caps, caps[1:]))):
+                raise ValueError(f"SSTConfig.{name}: {caps} must be increasing positive voxel counts")
+        if self.position == "sine" and self.d_model % 4:
+            raise ValueError(f"SSTConfig.d_model {self.d_model}: the sine position needs a multiple of 4")
 
 
 @dataclass(frozen=True)
@@ -103,6 +124,11 @@ class GroupingConfig:
     vote_voxel_sizes: tuple[float, ...] = (0.3, 0.05, 0.2)
     connect_dists: tuple[float, ...] = (0.6, 0.1, 0.4)
     min_votes: int = 2
+    # FSD_plain (variant "plain", paper Sec. 5.2: "after the sparse voxel encoder, FSD_plain directly predicts
+    # the box from each voxel"): "encoder_voxels" = every field averaged per encoder voxel, each foreground
+    # voxel a group centred at its voted centre (voxel mean + its class's vote); "pre_voxels" = each
+    # foreground pre-voxel (``pre_voxel_size``) a group centred on itself (fsd's FSD_plain before #17).
+    plain_units: Literal["encoder_voxels", "pre_voxels"] = "encoder_voxels"
 
 
 @dataclass(frozen=True)
@@ -242,6 +268,10 @@ class FSDConfig:
     tanh_channels: tuple[str, ...] = ("intensity", "elongation")
     point_range: tuple[float, float, float, float, float, float] = (-80.0, -80.0, -2.0, 80.0, 80.0, 4.0)
     variant: Variant = "fsd"
+    # Every input point channel averaged per voxel of this size (metres) before voxelization, in training and
+    # test (the release's FSD++ segmentor ``voxel_downsampling_size`` 0.05 m: after the tanh of the channels
+    # and after the temporal input is built). None: off.
+    input_voxel_size: tuple[float, float, float] | None = None
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     seg: SegVoteConfig = field(default_factory=SegVoteConfig)
     grouping: GroupingConfig = field(default_factory=GroupingConfig)
@@ -276,6 +306,12 @@ class FSDConfig:
         if len(u.stage_channels) != len(u.stage_blocks) or not u.stage_channels:
             raise ValueError(
                 "FSDConfig.encoder.unet: stage_channels and stage_blocks must have the same length"
+            )
+        if self.input_voxel_size is not None and (
+            len(self.input_voxel_size) != 3 or min(self.input_voxel_size) <= 0
+        ):
+            raise ValueError(
+                f"FSDConfig.input_voxel_size {self.input_voxel_size} must be 3 sizes > 0 (metres)"
             )
         if self.gc.refine_rounds < 1:
             raise ValueError(f"FSDConfig.gc.refine_rounds must be >= 1, got {self.gc.refine_rounds}")
@@ -336,6 +372,9 @@ def small_config(**overrides: object) -> FSDConfig:
                 out_channels=32,
                 attention="dot",
                 norm="layer",
+                position="learned",
+                token_caps_train=None,
+                token_caps_test=None,
             ),
         ),
         seg=SegVoteConfig(hidden=(64,), seg_norm="foreground"),

@@ -30,11 +30,15 @@ from fsd.models.group_correction import GroupCorrection, sample_rois, training_r
 from fsd.models.group_features import (
     GroupFeatures,
     GroupRule,
+    GroupUnits,
     MaxPooledFields,
     PointFieldsPerGroup,
+    PreVoxels,
     SIRFeatures,
     ccl_groups,
+    encoder_voxel_fields,
     point_groups,
+    voted_point_groups,
 )
 from fsd.models.grouping import Grouping, select_foreground
 from fsd.models.heads import SparseHead, all_class_rows, assign_groups_to_gt
@@ -43,6 +47,7 @@ from fsd.models.postprocess import refined_nms, select_boxes, to_detections
 from fsd.models.segmentation import SegVoteHead, point_targets
 from fsd.models.sir import SIR
 from fsd.models.stages import GroupPredictions, Intermediates, PointFields, Proposals
+from fsd.ops.voxelize import voxel_downsample
 from fsd.structures.batch import Detections, PointBatch
 
 LOSS_KEYS_STAGE1 = ("loss_seg", "loss_vote", "loss_cls", "loss_center", "loss_size", "loss_rot")
@@ -102,8 +107,15 @@ class FSD(nn.Module):
         self.seg_head = SegVoteHead(self.point_feat_channels, k, cfg.seg)
         # Channels of PointFields.stacked(): scaled xyz, other channels, seg logits, votes, point features.
         self.field_channels = c_in + 4 * k + self.point_feat_channels
-        # The variant, chosen once here: grouping rule, group-feature extractor, group correction or not.
-        self.group_rule: GroupRule = point_groups if cfg.variant == "plain" else ccl_groups
+        # The variant, chosen once here: the units it groups, grouping rule, group-feature extractor, group
+        # correction or not. FSD_plain per encoder voxel (the paper's) groups the encoder voxels.
+        per_voxel = cfg.variant == "plain" and cfg.grouping.plain_units == "encoder_voxels"
+        self.group_units: GroupUnits = (
+            encoder_voxel_fields if per_voxel else PreVoxels(cfg.grouping.pre_voxel_size, cfg.point_range)
+        )
+        self.group_rule: GroupRule = ccl_groups
+        if cfg.variant == "plain":
+            self.group_rule = voted_point_groups if per_voxel else point_groups
         self.sir: SIR | None = None
         self.group_features: GroupFeatures
         if cfg.variant == "plain":
@@ -140,13 +152,14 @@ class FSD(nn.Module):
         if pts.shape[0] < 2:
             return self._empty_losses()
         grid = self.voxelize(pts, bidx, batch.batch_size)
+        pts, bidx, grid = self.drop_voxels(pts, bidx, grid)
         if grid.coords.shape[0] < 2:
             return self._empty_losses()
         points, vote_codes = self.segment(pts, bidx, self.encode(pts, grid))
         labels, offsets = point_targets(points.xyz, bidx, batch.gt_boxes, batch.gt_labels)
         losses = dict(self.seg_head.loss(points.seg_logits, vote_codes, labels, offsets))
-        fields = self.pre_voxelize(points)
-        del points, vote_codes  # pooled now (see predict)
+        fields = self.group_units(points, grid)
+        del points, vote_codes, grid  # pooled now (see predict)
         grouping = self.group(fields, batch.batch_size, step, training=True)
         preds = self.recognise(fields, grouping)
         p = preds
@@ -252,15 +265,17 @@ class FSD(nn.Module):
                 Detections.empty(cfg.class_names, pts.device) for _ in range(bsz)
             ], empty if keep else None
         grid = self.voxelize(pts, bidx, bsz)
+        pts, bidx, grid = self.drop_voxels(pts, bidx, grid)
         feats = self.encode(pts, grid)
         timer.mark("voxelize+encoder")
         points, _ = self.segment(pts, bidx, feats)
-        del feats, grid
+        del feats
         timer.mark("seg+vote")
         seen = (
             (points.xyz, points.batch_idx, torch.sigmoid(points.seg_logits), points.votes) if keep else None
         )
-        fields = self.pre_voxelize(points)
+        fields = self.group_units(points, grid)
+        del grid
         # The per-point fields are pooled now: drop them (about 30 MB on an 80k-point sweep) before SIR and
         # group correction, whose temporaries would otherwise stack on top of them.
         del points
@@ -282,15 +297,33 @@ class FSD(nn.Module):
 
     # ------------------------------------------------------------------ the stages
     def prepare(self, batch: PointBatch) -> tuple[torch.Tensor, torch.Tensor]:
-        """The configured channels, cropped to the range, tanh where configured: points (N, C) float32
-        (x, y, z in metres first), batch_idx (N,) int64."""
+        """The configured channels, cropped to the range, tanh where configured, then (``input_voxel_size``,
+        the release's FSD++) every channel averaged per input voxel: points (N, C) float32 (x, y, z in metres
+        first), batch_idx (N,) int64."""
         cfg = self.config
-        return prepare_points(batch, cfg.point_channels, cfg.point_range, cfg.tanh_channels)
+        pts, bidx = prepare_points(batch, cfg.point_channels, cfg.point_range, cfg.tanh_channels)
+        if cfg.input_voxel_size is not None:
+            pts, bidx = voxel_downsample(pts, bidx, cfg.input_voxel_size, cfg.point_range)
+        return pts, bidx
 
     def voxelize(self, points: torch.Tensor, batch_idx: torch.Tensor, batch_size: int) -> VoxelGrid:
         """The encoder's voxels (``encoder.voxel_size`` metres) of points (N, C) inside the range."""
         cfg = self.config
         return make_grid(points[:, :3], batch_idx, batch_size, cfg.encoder.voxel_size, cfg.point_range)
+
+    def drop_voxels(
+        self, points: torch.Tensor, batch_idx: torch.Tensor, grid: VoxelGrid
+    ) -> tuple[torch.Tensor, torch.Tensor, VoxelGrid]:
+        """The encoder's token drop (SST: at most the cap of voxels per window, ``encoder.sst.token_caps_*``):
+        the points of the dropped voxels leave the model, as in the release (its Voxel2PointScatterNeck masks
+        them out of the segmentation, its targets and everything after), and the grid is rebuilt over the
+        rest. Unchanged where the encoder keeps every voxel."""
+        keep = self.encoder.keep_voxels(grid.coords)
+        if keep is None or bool(keep.all()):
+            return points, batch_idx, grid
+        on = keep[grid.point2voxel]
+        points, batch_idx = points[on], batch_idx[on]
+        return points, batch_idx, self.voxelize(points, batch_idx, grid.batch_size)
 
     def encode(self, points: torch.Tensor, grid: VoxelGrid) -> torch.Tensor:
         """VFE, voxel encoder, then per point (N, point_feat_channels): its voxel's feature and its offset

@@ -1,9 +1,10 @@
 """How FSD turns groups into features (the paper's ablations, Table 3 / 6), and how it groups.
 
-Each variant is a pair chosen by :class:`fsd.models.fsd.FSD`'s constructor: a grouping rule (CCL on voted
-centres, or every foreground pre-voxel its own group) and a group-feature extractor:
+Each variant is a triple chosen by :class:`fsd.models.fsd.FSD`'s constructor: the units it groups (the points
+averaged per pre-voxel, or, for FSD_plain, per encoder voxel), a grouping rule (CCL on voted centres, or every
+foreground unit its own group) and a group-feature extractor:
 
-- :class:`PointFieldsPerGroup` (FSD_plain): the stacked point fields of the single point of each group;
+- :class:`PointFieldsPerGroup` (FSD_plain): the stacked fields of the single unit of each group;
 - :class:`MaxPooledFields` (FSD_agg): max over each group's stacked fields and offsets to the group centre;
 - :class:`SIRFeatures` (FSD_nogc, FSD): sparse instance recognition (Sec. 3.3).
 
@@ -13,16 +14,47 @@ The extractors hold no parameters of their own (``SIRFeatures`` uses the ``SIR``
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Protocol
 
 import torch
 from torch import Tensor
 
 from fsd.models.config import GroupingConfig
+from fsd.models.encoders.voxel_feature import VoxelGrid
 from fsd.models.grouping import Grouping, make_groups, singleton_groups
 from fsd.models.sir import SIR
 from fsd.models.stages import PointFields
-from fsd.ops.scatter import scatter_amax
+from fsd.ops.scatter import scatter_amax, scatter_mean
+
+
+class GroupUnits(Protocol):
+    def __call__(self, points: PointFields, grid: VoxelGrid) -> PointFields:
+        """The units that grouping selects from: the N points' fields (``points``, voxelized in ``grid``) ->
+        P units' fields."""
+        ...
+
+
+class PreVoxels:
+    """Every field averaged per cubic pre-voxel of ``voxel_size`` metres (None: the points themselves);
+    FSD, FSD_nogc, FSD_agg and the pre-voxel FSD_plain."""
+
+    def __init__(self, voxel_size: float | None, point_range: Sequence[float]) -> None:
+        self.voxel_size, self.point_range = voxel_size, tuple(point_range)
+
+    def __call__(self, points: PointFields, grid: VoxelGrid) -> PointFields:
+        return points.pool(self.voxel_size, self.point_range)
+
+
+def encoder_voxel_fields(points: PointFields, grid: VoxelGrid) -> PointFields:
+    """FSD_plain's units: every field averaged per encoder voxel, V rows in ``grid.coords`` order. A point's
+    feature is its voxel's encoder feature and its offset to the voxel centre, so the unit's feature is the
+    voxel's encoder feature and the offset of its point mean."""
+    cols = points.columns()
+    packed = torch.cat([scatter_mean(c, grid.groups) for c in cols], dim=1)
+    scaled, channels, logits, votes, features = torch.split(packed, [int(c.shape[1]) for c in cols], 1)
+    xyz = scatter_mean(points.xyz, grid.groups)
+    return PointFields(xyz, grid.coords[:, 0].clone(), scaled, channels, logits, votes, features, packed)
 
 
 class GroupRule(Protocol):
@@ -47,6 +79,15 @@ def point_groups(
 ) -> Grouping:
     """Every selected copy its own group, centred on its point (FSD_plain)."""
     return singleton_groups(point_idx, class_idx, fields.xyz[point_idx].detach(), fields.batch_idx[point_idx])
+
+
+def voted_point_groups(
+    fields: PointFields, point_idx: Tensor, class_idx: Tensor, num_classes: int, cfg: GroupingConfig
+) -> Grouping:
+    """Every selected copy its own group, centred on its voted centre: the unit's mean point plus its vote
+    for the copy's class (FSD_plain per encoder voxel)."""
+    centres = fields.xyz[point_idx].detach() + fields.class_votes(point_idx, class_idx).detach()
+    return singleton_groups(point_idx, class_idx, centres, fields.batch_idx[point_idx])
 
 
 class GroupFeatures(Protocol):

@@ -15,7 +15,7 @@ from fsd.ops.points_in_boxes import (
 from fsd.ops.rpp import ProbeInfo, residual_points, residual_points_with_info
 from fsd.ops.scatter import Groups, broadcast, scatter_amax, scatter_max, scatter_mean, scatter_sum
 from fsd.ops.sparse_conv import SparseTensor, sparse_conv3d, sparse_inverse_conv3d, subm_conv3d
-from fsd.ops.voxelize import Voxels, voxel_mean, voxelize
+from fsd.ops.voxelize import Voxels, voxel_downsample, voxel_mean, voxelize
 
 __all__ = [
     "Groups",
@@ -43,6 +43,7 @@ __all__ = [
     "sparse_conv3d",
     "sparse_inverse_conv3d",
     "subm_conv3d",
+    "voxel_downsample",
     "voxel_mean",
     "voxelize",
 ]

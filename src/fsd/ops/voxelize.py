@@ -165,3 +165,20 @@ def voxel_mean(values: Tensor, voxels: Voxels) -> Tensor:
             f"voxel_mean: values has {values.shape[0]} rows, voxels has {voxels.kept.shape[0]} points"
         )
     return scatter_mean(values[voxels.kept], voxels.groups())
+
+
+def voxel_downsample(
+    points: Tensor,
+    batch_idx: Tensor,
+    voxel_size: Sequence[float] | Tensor,
+    point_range: Sequence[float] | Tensor,
+) -> tuple[Tensor, Tensor]:
+    """Every channel of the points averaged per voxel (the release's FSD++ input downsampling,
+    ``voxel_downsampling_size``): points (N, C) with x, y, z in metres first, inside ``point_range``,
+    batch_idx (N,) int64 -> (M, C) one row per occupied voxel of each sample (the mean of all C channels of
+    its points) and its (M,) sample, sorted by sample, then voxel z, y, x. Voxel index per axis
+    floor((p - min) / size), clamped to the grid as :func:`voxelize`'s "clamp" policy."""
+    if points.shape[0] == 0:
+        return points, batch_idx
+    vox = voxelize(points, batch_idx, voxel_size, point_range, policy="clamp")
+    return voxel_mean(points, vox), vox.coords[:, 0].clone()

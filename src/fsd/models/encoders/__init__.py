@@ -2,7 +2,9 @@
 
 Every voxel encoder has one interface, :class:`VoxelEncoder`: ``encoder(voxel_features (V, C_in),
 coords (V, 4) int64 [b, z, y, x], batch_size) -> (V, out_channels)`` features at the same voxels, in the same
-order. :func:`build_encoder` makes the configured one (``EncoderConfig.kind``).
+order; ``encoder.keep_voxels(coords) -> (V,) bool | None``: the voxels it keeps (SST's token drop; None: all),
+which the detector applies before the VFE. :func:`build_encoder` makes the configured one
+(``EncoderConfig.kind``).
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ class VoxelEncoder(Protocol):
     out_channels: int
 
     def __call__(self, feats: Tensor, coords: Tensor, batch_size: int) -> Tensor: ...
+
+    def keep_voxels(self, coords: Tensor) -> Tensor | None: ...
 
 
 def build_encoder(

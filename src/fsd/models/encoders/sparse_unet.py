@@ -95,6 +95,10 @@ class SparseUNet(nn.Module):
         self.out = _subm(ch[0], cfg.out_channels, "subm0")
         self.out_channels = cfg.out_channels
 
+    def keep_voxels(self, coords: torch.Tensor) -> torch.Tensor | None:
+        """The U-Net drops no voxel (the :class:`fsd.models.encoders.VoxelEncoder` interface)."""
+        return None
+
     def forward(self, feats: torch.Tensor, coords: torch.Tensor, batch_size: int) -> torch.Tensor:
         x = SparseTensor(feats, coords, self.spatial_shape, batch_size)
         if self.input_conv is not None:

@@ -1,19 +1,62 @@
 """SST-style single-stride sparse regional attention encoder (FSD_sst).
 
 Voxels are split into BEV windows of ``window`` voxels (x, y); self-attention runs among the voxels of each
-window, the windows shifted by half a window every second layer (SST / Swin). Windows are padded in buckets of
-similar size so that a few huge windows do not pad all the others. Positions enter as a learned embedding of
-the voxel's position inside its window.
+window, the windows shifted by half a window every second layer (SST / Swin). Windows are batched by their
+number of voxels: in the release's levels (``SSTConfig.token_caps_train`` / ``token_caps_test``), whose last
+cap bounds the voxels a window keeps (:meth:`SSTEncoder.keep_voxels`, the release's token drop), or in
+power-of-two buckets without a drop. Positions enter the queries and keys as the release's sine embedding of
+the in-window offset (:func:`sine_position`) or a learned embedding of the in-window position.
 """
 
 from __future__ import annotations
 
 import torch
-from torch import nn
+from torch import Tensor, nn
 
 from fsd.models.config import SSTConfig
 
 _BUCKETS = (16, 32, 64, 128, 256, 512, 1024, 1 << 30)
+# Eval-mode token drop: a fixed seed, so that inference repeats (the release draws a new shuffle per call).
+_EVAL_DROP_SEED = 0
+
+
+def sine_position(local: Tensor, window: tuple[int, int], channels: int, temperature: float) -> Tensor:
+    """The release's sine position embedding (SSTInputLayerV2, 2-D windows): local (V, 2) in-window (x, y)
+    voxel indices -> (V, channels) float32. Offsets from the window centre u = x - wx / 2 (voxels, not
+    normalised); with h = channels / 2 and f_j = temperature ** (2 j / h), channels [2j, 2j + 1] are
+    (sin(u / f_j), cos(u / f_j)) for j < h / 2, the first h channels for x and the next h for y."""
+    half = channels // 2
+    i = torch.arange(half, dtype=torch.float32, device=local.device)
+    freq = temperature ** (2.0 * torch.div(i, 2, rounding_mode="floor") / half)
+    parts = []
+    for axis, size in enumerate(window):
+        angle = (local[:, axis].to(torch.float32) - size / 2)[:, None] / freq[None]
+        parts.append(torch.stack([angle[:, 0::2].sin(), angle[:, 1::2].cos()], dim=-1).flatten(1))
+    return torch.cat(parts, dim=1)
+
+
+def window_levels(counts: Tensor, caps: tuple[int, ...] | None) -> Tensor:
+    """(W,) voxels per window -> (W,) batching level: with ``caps``, level i holds caps[i - 1] <= count <
+    caps[i] (the release's drop ranges; the last level unbounded); None: the power-of-two bucket with
+    count <= bucket."""
+    if caps is None:
+        return torch.searchsorted(torch.tensor(_BUCKETS, device=counts.device), counts)
+    lower = torch.tensor(caps[:-1], dtype=counts.dtype, device=counts.device)
+    return torch.searchsorted(lower, counts, right=True)
+
+
+def token_keep(win: Tensor, priority: Tensor, caps: tuple[int, ...]) -> Tensor:
+    """One shift of the release's token drop: win (V,) window ids (dense 0..W-1), priority (V,) distinct
+    ranks (the release's shuffled order) -> (V,) bool, True for the voxels each window keeps: the ``cap`` of
+    lowest priority, cap = caps[level of the window's voxel count] (:func:`window_levels`)."""
+    counts = torch.bincount(win)
+    cap = torch.tensor(caps, dtype=torch.long, device=win.device)[window_levels(counts, caps)]
+    by_priority = torch.argsort(priority)
+    order = by_priority[torch.argsort(win[by_priority], stable=True)]
+    starts = torch.cumsum(counts, 0) - counts
+    rank = torch.empty_like(win)
+    rank[order] = torch.arange(win.shape[0], device=win.device) - starts[win[order]]
+    return rank < cap[win]
 
 
 class _CosineAttention(nn.Module):
@@ -97,7 +140,9 @@ def window_partition(
 
 
 class SSTEncoder(nn.Module):
-    """(V, in_channels) voxel features + coords -> (V, out_channels) voxel features (same voxels)."""
+    """(V, in_channels) voxel features + coords -> (V, out_channels) voxel features (same voxels). The
+    release's token drop is a separate step, :meth:`keep_voxels`, which the detector runs before the VFE so
+    that the dropped voxels and their points leave the model."""
 
     def __init__(self, in_channels: int, cfg: SSTConfig, grid_z: int) -> None:
         super().__init__()
@@ -105,7 +150,9 @@ class SSTEncoder(nn.Module):
         d = cfg.d_model
         self.grid_z = max(grid_z, 1)
         self.proj_in = nn.Linear(in_channels, d)
-        self.pos = nn.Sequential(nn.Linear(3, d), nn.ReLU(inplace=True), nn.Linear(d, d))
+        self.pos: nn.Module | None = None
+        if cfg.position == "learned":
+            self.pos = nn.Sequential(nn.Linear(3, d), nn.ReLU(inplace=True), nn.Linear(d, d))
         self.layers = nn.ModuleList(
             [_AttentionLayer(d, cfg.num_heads, cfg.ffn_channels, cfg) for _ in range(cfg.num_layers)]
         )
@@ -114,6 +161,43 @@ class SSTEncoder(nn.Module):
         )
         self.out_channels = cfg.out_channels
 
+    @property
+    def token_caps(self) -> tuple[int, ...] | None:
+        """The caps of the current mode (training or test)."""
+        return self.cfg.token_caps_train if self.training else self.cfg.token_caps_test
+
+    @torch.no_grad()
+    def keep_voxels(self, coords: Tensor) -> Tensor | None:
+        """The release's token drop (SSTInputLayerV2.drop_voxel): coords (V, 4) [b, z, y, x] -> (V,) bool,
+        True for the voxels kept, or None where nothing is dropped (no caps, or no window over the last cap).
+        The voxels get a random order
+        (training: the global generator; eval: a fixed seed); each window of the unshifted partition keeps the
+        first cap of them, then each window of the shifted partition the first cap of the survivors."""
+        caps = self.token_caps
+        v = coords.shape[0]
+        if caps is None or v == 0:
+            return None
+        # No window over the last cap in either partition: nothing to drop (and no random draw spent).
+        fits = [
+            int(torch.bincount(window_partition(coords, self.cfg.window, shift)[0]).max()) <= caps[-1]
+            for shift in (False, True)
+        ]
+        if all(fits):
+            return None
+        if self.training:
+            perm = torch.randperm(v, device=coords.device)
+        else:
+            gen = torch.Generator().manual_seed(_EVAL_DROP_SEED)
+            perm = torch.randperm(v, generator=gen).to(coords.device)
+        priority = torch.empty_like(perm)
+        priority[perm] = torch.arange(v, device=coords.device)
+        keep = torch.ones(v, dtype=torch.bool, device=coords.device)
+        for shift in (False, True):
+            idx = keep.nonzero().squeeze(1)
+            win, _ = window_partition(coords[idx], self.cfg.window, shift)
+            keep[idx[~token_keep(win, priority[idx], caps)]] = False
+        return keep
+
     def forward(
         self, feats: torch.Tensor, coords: torch.Tensor, batch_size: int | None = None
     ) -> torch.Tensor:  # batch_size: the VoxelEncoder interface's; windows are keyed by coords[:, 0]
@@ -121,38 +205,46 @@ class SSTEncoder(nn.Module):
         if x.shape[0] == 0:
             return self.proj_out(x)
         wx, wy = self.cfg.window
+        caps = self.token_caps
         for i in range(len(self.layers)):
             layer = self.layers[i]
             assert isinstance(layer, _AttentionLayer)
             win, local = window_partition(coords, self.cfg.window, shift=i % 2 == 1)
-            rel = torch.stack(
-                [
-                    local[:, 0] / wx - 0.5,
-                    local[:, 1] / wy - 0.5,
-                    coords[:, 1].to(x.dtype) / self.grid_z - 0.5,
-                ],
-                1,
-            ).to(x.dtype)
-            x = self._windowed(layer, x, self.pos(rel), win)
+            if self.pos is None:
+                pos = sine_position(local, self.cfg.window, x.shape[1], self.cfg.pos_temperature).to(x.dtype)
+            else:
+                rel = torch.stack(
+                    [
+                        local[:, 0] / wx - 0.5,
+                        local[:, 1] / wy - 0.5,
+                        coords[:, 1].to(x.dtype) / self.grid_z - 0.5,
+                    ],
+                    1,
+                ).to(x.dtype)
+                pos = self.pos(rel)
+            x = self._windowed(layer, x, pos, win, caps)
         return self.proj_out(x)
 
     @staticmethod
     def _windowed(
-        layer: _AttentionLayer, x: torch.Tensor, pos: torch.Tensor, win: torch.Tensor
+        layer: _AttentionLayer,
+        x: torch.Tensor,
+        pos: torch.Tensor,
+        win: torch.Tensor,
+        caps: tuple[int, ...] | None,
     ) -> torch.Tensor:
+        """Attention within each window, the windows batched by level (:func:`window_levels`), each level's
+        windows padded to its largest."""
         order = torch.argsort(win, stable=True)
         win_sorted = win[order]
         num_win = int(win_sorted[-1]) + 1
         counts = torch.bincount(win_sorted, minlength=num_win)
         starts = torch.cumsum(counts, 0) - counts
         rank = torch.arange(win.shape[0], device=x.device) - starts[win_sorted]
+        levels = window_levels(counts, caps)
         out = x.clone()
-        lower = 0
-        for cap in _BUCKETS:
-            sel_win = ((counts > lower) & (counts <= cap)).nonzero().flatten()
-            lower = cap
-            if sel_win.numel() == 0:
-                continue
+        for level in torch.unique(levels).tolist():
+            sel_win = (levels == level).nonzero().flatten()
             t = int(counts[sel_win].max())
             slot = torch.full((num_win,), -1, dtype=torch.long, device=x.device)
             slot[sel_win] = torch.arange(sel_win.numel(), device=x.device)
