@@ -2,7 +2,8 @@
 # (configs/fsdpp/fsdpp_waymoD1_1x_7f_6base.py: 5 base frames, 6 skeleton frames, max age 1, 128 random
 # skeleton points per box enlarged 1 m, 5 % point drop, 0.25 x 0.25 x 0.4 m residual probing cells). The
 # release has no AV2 FSD++ config; its Waymo FSD++ changes that carry over are applied here (the "time"
-# channel, point drop, multi-sweep copy-paste). See docs/model.md, "Settings".
+# channel, point drop, multi-sweep copy-paste, and the segmentor's 0.05 m input voxel average of the merged
+# frames, model.input_voxel_size). See docs/model.md, "Settings".
 # Below: the av2 preset.
 # Argoverse 2 FSD, the authors' release settings (single stage: variant nogc).
 # 26 competition classes in the authors' 6 groups, in group order:
@@ -55,6 +56,7 @@ model:
   tanh_channels: []
   point_range: [-204.8, -204.8, -3.2, 204.8, 204.8, 3.2]
   variant: nogc
+  input_voxel_size: [0.05, 0.05, 0.05]   # FSD++'s (the release's Waymo FSD++ segmentor); the av2 FSD has none
   encoder:
     kind: unet
     voxel_size: [0.2, 0.2, 0.2]

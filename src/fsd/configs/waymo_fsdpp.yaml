@@ -7,8 +7,8 @@
 # sample. Training: 5 % of the input points dropped at random, copy-paste, lr base 3e-5.
 # Needs offline predictions of a trained FSD on the training split (temporal.offline_predictions, written by
 # `fsd predict waymo --ckpt ...`) and, for `fsd stream`, the seeding FSD (temporal.seed_checkpoint).
-# Not reproduced: the release's 0.05 m voxel downsampling of the input before voxelization
-# (segmentor voxel_downsampling_size); see docs/model.md, "Settings".
+# Every input channel is averaged per 0.05 m voxel before voxelization, in training and test, after the
+# temporal input is built (the release's segmentor voxel_downsampling_size; model.input_voxel_size).
 data:
   root: data/waymo
   train_split: training
@@ -32,6 +32,7 @@ model:
   tanh_channels: [intensity, elongation]
   point_range: [-80.0, -80.0, -2.0, 80.0, 80.0, 4.0]
   variant: fsd
+  input_voxel_size: [0.05, 0.05, 0.05]
   encoder:
     kind: unet
     voxel_size: [0.2, 0.2, 0.2]

@@ -3,11 +3,10 @@
 # 12 x 12 windows (d_model 128, 8 heads, 4 blocks of 2 shifted layers, FFN 256), VFE 64/64/128, encoder
 # output 128, segmentation thresholds 0.5 / 0.25 / 0.25, warm-up 9000 steps then a buffer over 20000, batch 1,
 # lr base 1e-5. Group correction as FSD (6 SIR2 blocks).
-# fsd's SST layer differs from the release's (docs/model.md, "Settings"): scaled dot-product attention with
-# LayerNorm (release: cosine attention with a learned temperature >= 0.01 and BatchNorm), windows padded in
-# size buckets without dropping tokens (release: at most 30 / 60 / 100 voxels per window in training,
-# 30 / 60 / 100 / 144 at test, the rest dropped), a learned position embedding (release: sine, temperature
-# 1000).
+# The release's SST layer and input layer (SSTInputLayerV2): cosine attention with a learned temperature
+# >= 0.01, BatchNorm, the sine position embedding (temperature 1000) and the token drop: windows batched in
+# levels of at most 30 / 60 / 100 voxels in training (30 / 60 / 100 / 144 at test), the voxels beyond a
+# window's cap dropped at random with their points (the encoder.sst defaults; docs/model.md, "Settings").
 data:
   root: data/waymo
   train_split: training

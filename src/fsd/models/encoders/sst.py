@@ -112,13 +112,28 @@ class _AttentionLayer(nn.Module):
         self.norm2: nn.Module = nn.BatchNorm1d(d) if cfg.norm == "batch" else nn.LayerNorm(d)
         self.ffn = nn.Sequential(nn.Linear(d, ffn), nn.GELU(), nn.Linear(ffn, d))
 
-    def forward(self, x: torch.Tensor, pos: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
-        """x, pos: (W, T, d); pad: (W, T) bool, True = padding."""
+    def attend(self, x: torch.Tensor, pos: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
+        """The attention output (before the residual): x, pos (W, T, d) with the position added to the queries
+        and keys, not the values; pad (W, T) bool, True = padding."""
         q = x + pos
         if isinstance(self.attn, nn.MultiheadAttention):
             y, _ = self.attn(q, q, x, key_padding_mask=pad, need_weights=False)
-        else:
-            y = self.attn(q, x, pad)
+            return y
+        out: torch.Tensor = self.attn(q, x, pad)
+        return out
+
+    def update(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """Residual, norm, FFN, residual, norm of (V, d) tokens ``x`` and their attention output ``y``: over
+        the flat voxels, as the release (its BatchNorm statistics are those of every voxel, not of one
+        window batch)."""
+        x = self.norm1(x + y)
+        out: torch.Tensor = self.norm2(x + self.ffn(x))
+        return out
+
+    def forward(self, x: torch.Tensor, pos: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
+        """One batch of windows: x, pos (W, T, d); pad (W, T) bool, True = padding; the norms see the real
+        tokens only."""
+        y = self.attend(x, pos, pad)
         x = _token_norm(self.norm1, x + y, pad)
         return _token_norm(self.norm2, x + self.ffn(x), pad)
 
@@ -234,7 +249,7 @@ class SSTEncoder(nn.Module):
         caps: tuple[int, ...] | None,
     ) -> torch.Tensor:
         """Attention within each window, the windows batched by level (:func:`window_levels`), each level's
-        windows padded to its largest."""
+        windows padded to its largest; the rest of the layer over the flat voxels."""
         order = torch.argsort(win, stable=True)
         win_sorted = win[order]
         num_win = int(win_sorted[-1]) + 1
@@ -242,7 +257,7 @@ class SSTEncoder(nn.Module):
         starts = torch.cumsum(counts, 0) - counts
         rank = torch.arange(win.shape[0], device=x.device) - starts[win_sorted]
         levels = window_levels(counts, caps)
-        out = x.clone()
+        y_flat = torch.zeros_like(x)
         for level in torch.unique(levels).tolist():
             sel_win = (levels == level).nonzero().flatten()
             t = int(counts[sel_win].max())
@@ -257,6 +272,6 @@ class SSTEncoder(nn.Module):
             dense[w_i, r_i] = x[idx]
             dense_pos[w_i, r_i] = pos[idx]
             pad[w_i, r_i] = False
-            y = layer(dense, dense_pos, pad)
-            out[idx] = y[w_i, r_i]
-        return out
+            y = layer.attend(dense, dense_pos, pad)
+            y_flat[idx] = y[w_i, r_i]
+        return layer.update(x, y_flat)
