@@ -64,7 +64,7 @@ class VFEGraph(nn.Module):
 
 
 class SSTGraph(nn.Module):
-    """SSTEncoder: voxel features (V, F) and, per attention layer, the in-window position ``rel_i`` (V, 3),
+    """SSTEncoder: voxel features (V, F) and, per attention layer, the position input ``rel_i`` (V, 3 or d),
     the voxel's slot ``slot_i`` (V,) in the (W_i, T_i) window tensor and its padding mask ``pad_i`` (W_i, T_i)
     -> (V, out_channels).
 
@@ -75,8 +75,6 @@ class SSTGraph(nn.Module):
     def __init__(self, encoder: nn.Module) -> None:
         super().__init__()
         assert isinstance(encoder, SSTEncoder)
-        if encoder.pos is None:
-            raise ValueError("SSTGraph: only the learned SST position exports (sst.position: learned)")
         self.encoder = encoder
 
     def forward(self, feats: torch.Tensor, *plan: torch.Tensor) -> torch.Tensor:
@@ -85,8 +83,7 @@ class SSTGraph(nn.Module):
         d = x.shape[1]
         for i, layer in enumerate(enc.layers):
             rel, slot, pad = plan[3 * i : 3 * i + 3]
-            assert enc.pos is not None
-            pos = enc.pos(rel)
+            pos = enc.position(rel)
             index = slot[:, None].expand(-1, d)
             flat = pad.reshape(-1)
             dense = torch.zeros_like(flat, dtype=x.dtype)[:, None].expand(-1, d).scatter(0, index, x)

@@ -60,16 +60,12 @@ def _vfe_inputs(module: nn.Module, args: tuple[Any, ...]) -> Feeds:
 
 
 def sst_plan(encoder: SSTEncoder, coords: torch.Tensor, dtype: torch.dtype) -> Feeds:
-    """Per attention layer i: ``rel_i`` (V, 3), ``slot_i`` (V,) = window * T_i + rank in window, and
-    ``pad_i`` (W_i, T_i) True where a window has no voxel."""
-    wx, wy = encoder.cfg.window
+    """Per attention layer i: ``rel_i`` (``SSTEncoder.position_input``), ``slot_i`` (V,) = window * T_i + rank
+    in window, and ``pad_i`` (W_i, T_i) True where a window has no voxel."""
     out: Feeds = {}
     for i in range(len(encoder.layers)):
         win, local = window_partition(coords, encoder.cfg.window, shift=i % 2 == 1)
-        # as SSTEncoder.forward computes it
-        rel = torch.stack(
-            [local[:, 0] / wx - 0.5, local[:, 1] / wy - 0.5, coords[:, 1].to(dtype) / encoder.grid_z - 0.5], 1
-        ).to(dtype)
+        rel = encoder.position_input(local, coords, dtype)  # as SSTEncoder.forward computes it
         order = torch.argsort(win, stable=True)
         counts = torch.bincount(win)
         starts = torch.cumsum(counts, 0) - counts

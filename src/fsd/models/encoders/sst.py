@@ -219,26 +219,28 @@ class SSTEncoder(nn.Module):
         x = self.proj_in(feats)
         if x.shape[0] == 0:
             return self.proj_out(x)
-        wx, wy = self.cfg.window
         caps = self.token_caps
         for i in range(len(self.layers)):
             layer = self.layers[i]
             assert isinstance(layer, _AttentionLayer)
             win, local = window_partition(coords, self.cfg.window, shift=i % 2 == 1)
-            if self.pos is None:
-                pos = sine_position(local, self.cfg.window, x.shape[1], self.cfg.pos_temperature).to(x.dtype)
-            else:
-                rel = torch.stack(
-                    [
-                        local[:, 0] / wx - 0.5,
-                        local[:, 1] / wy - 0.5,
-                        coords[:, 1].to(x.dtype) / self.grid_z - 0.5,
-                    ],
-                    1,
-                ).to(x.dtype)
-                pos = self.pos(rel)
+            pos = self.position(self.position_input(local, coords, x.dtype))
             x = self._windowed(layer, x, pos, win, caps)
         return self.proj_out(x)
+
+    def position_input(self, local: Tensor, coords: Tensor, dtype: torch.dtype) -> Tensor:
+        """What the position embedding reads per voxel, from its in-window (x, y) ``local`` (V, 2) and coords
+        (V, 4): the sine embedding itself (V, d_model) (no parameters), or for the learned one the in-window
+        x, y and the z cell, each normalised to [-0.5, 0.5) (V, 3)."""
+        if self.pos is None:
+            return sine_position(local, self.cfg.window, self.cfg.d_model, self.cfg.pos_temperature).to(dtype)
+        wx, wy = self.cfg.window
+        rel = [local[:, 0] / wx - 0.5, local[:, 1] / wy - 0.5, coords[:, 1].to(dtype) / self.grid_z - 0.5]
+        return torch.stack(rel, 1).to(dtype)
+
+    def position(self, position_input: Tensor) -> Tensor:
+        """(V, d_model) position embedding from :meth:`position_input`."""
+        return position_input if self.pos is None else self.pos(position_input)
 
     @staticmethod
     def _windowed(
