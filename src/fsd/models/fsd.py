@@ -1,9 +1,11 @@
 """The Fully Sparse Detector (paper Sec. 3) as stages with typed hand-offs (``fsd.models.stages``)::
 
-    PointBatch -> prepare (channels, range crop)            points (N, C), batch_idx (N,)
-      -> voxelize -> VFE -> encoder -> point features       VoxelGrid, (N, F)
+    PointBatch -> prepare (channels, range crop,            points (N, C), batch_idx (N,)
+                  input voxel average where configured)
+      -> voxelize -> drop voxels (SST's token drop)         VoxelGrid (and the points of the kept voxels)
+      -> VFE -> encoder -> point features                   (N, F)
       -> segment and vote                                   PointFields (N points)
-      -> pre-voxelize                                       PointFields (P pre-voxels)
+      -> group units: pre-voxels (FSD_plain: encoder voxels) PointFields (P units)
       -> select foreground, group                           Grouping (M groups)
       -> recognise (group features + stage-1 head)          GroupPredictions
       -> propose (class-wise NMS)                           Proposals
@@ -12,8 +14,8 @@
 
 ``FSD.forward`` (training) runs the stages up to the losses; ``FSD.predict`` (inference) up to the
 detections. The paper's ablations (``config.variant``: plain / agg / nogc / fsd) are chosen once in the
-constructor: a grouping rule, a group-feature extractor (``fsd.models.group_features``) and whether a
-group-correction module exists.
+constructor: the units grouping selects from, a grouping rule, a group-feature extractor
+(``fsd.models.group_features``) and whether a group-correction module exists.
 """
 
 from __future__ import annotations
