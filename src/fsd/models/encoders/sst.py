@@ -185,9 +185,9 @@ class SSTEncoder(nn.Module):
     def keep_voxels(self, coords: Tensor) -> Tensor | None:
         """The release's token drop (SSTInputLayerV2.drop_voxel): coords (V, 4) [b, z, y, x] -> (V,) bool,
         True for the voxels kept, or None where nothing is dropped (no caps, or no window over the last cap).
-        The voxels get a random order
-        (training: the global generator; eval: a fixed seed); each window of the unshifted partition keeps the
-        first cap of them, then each window of the shifted partition the first cap of the survivors."""
+        The voxels get a random order (training: the global generator; eval: a fixed seed); each window of
+        the unshifted partition keeps the first cap of them, then each window of the shifted partition the
+        first cap of the survivors."""
         caps = self.token_caps
         v = coords.shape[0]
         if caps is None or v == 0:
