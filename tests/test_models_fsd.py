@@ -55,15 +55,8 @@ def tiny_config(variant: str = "fsd", kind: str = "sst") -> FSDConfig:
             voxel_size=(0.4, 0.4, 6.0) if kind == "sst" else (0.4, 0.4, 0.4),
             vfe=VFEConfig((16, 16)),
             unet=UNetConfig((8, 16), (1, 1), 16),
-            # the learned position these tests were written with (the release's sine: its own tests)
             sst=SSTConfig(
-                d_model=16,
-                num_heads=2,
-                num_layers=2,
-                ffn_channels=32,
-                window=(8, 8),
-                out_channels=16,
-                position="learned",
+                d_model=16, num_heads=2, num_layers=2, ffn_channels=32, window=(8, 8), out_channels=16
             ),
         ),
         seg=SegVoteConfig(hidden=(32,)),
@@ -333,6 +326,8 @@ def test_group_correction_refine_rounds_and_stage1_score_weight():
         base,
         grouping=dataclasses.replace(base.grouping, score_thresholds=(0.0, 0.0)),
         head=dataclasses.replace(base.head, score_threshold=0.0),
+        # without the second NMS, which may remove a refined box that now overlaps another (tested on its own)
+        gc=dataclasses.replace(base.gc, final_nms_iou=None),
     )
     model, batch = _briefly_trained(cfg)
     model.eval()

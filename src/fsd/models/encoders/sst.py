@@ -259,7 +259,11 @@ class SSTEncoder(nn.Module):
         starts = torch.cumsum(counts, 0) - counts
         rank = torch.arange(win.shape[0], device=x.device) - starts[win_sorted]
         levels = window_levels(counts, caps)
-        y_flat = torch.zeros_like(x)
+        # BatchNorm: attention per window batch, the rest over the flat voxels, so that its statistics are
+        # those of every voxel (the release). LayerNorm is per token: the whole layer on the window batches
+        # gives the same values (and keeps the small preset's numbers bit for bit).
+        flat = isinstance(layer.norm1, nn.BatchNorm1d)
+        out = torch.zeros_like(x) if flat else x.clone()
         for level in torch.unique(levels).tolist():
             sel_win = (levels == level).nonzero().flatten()
             t = int(counts[sel_win].max())
@@ -274,6 +278,6 @@ class SSTEncoder(nn.Module):
             dense[w_i, r_i] = x[idx]
             dense_pos[w_i, r_i] = pos[idx]
             pad[w_i, r_i] = False
-            y = layer.attend(dense, dense_pos, pad)
-            y_flat[idx] = y[w_i, r_i]
-        return layer.update(x, y_flat)
+            y = layer.attend(dense, dense_pos, pad) if flat else layer(dense, dense_pos, pad)
+            out[idx] = y[w_i, r_i]
+        return layer.update(x, out) if flat else out
