@@ -326,6 +326,8 @@ def test_group_correction_refine_rounds_and_stage1_score_weight():
         base,
         grouping=dataclasses.replace(base.grouping, score_thresholds=(0.0, 0.0)),
         head=dataclasses.replace(base.head, score_threshold=0.0),
+        # without the second NMS, which may remove a refined box that now overlaps another (tested on its own)
+        gc=dataclasses.replace(base.gc, final_nms_iou=None),
     )
     model, batch = _briefly_trained(cfg)
     model.eval()

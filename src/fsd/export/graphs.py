@@ -64,7 +64,7 @@ class VFEGraph(nn.Module):
 
 
 class SSTGraph(nn.Module):
-    """SSTEncoder: voxel features (V, F) and, per attention layer, the in-window position ``rel_i`` (V, 3),
+    """SSTEncoder: voxel features (V, F) and, per attention layer, the position input ``rel_i`` (V, 3 or d),
     the voxel's slot ``slot_i`` (V,) in the (W_i, T_i) window tensor and its padding mask ``pad_i`` (W_i, T_i)
     -> (V, out_channels).
 
@@ -83,7 +83,7 @@ class SSTGraph(nn.Module):
         d = x.shape[1]
         for i, layer in enumerate(enc.layers):
             rel, slot, pad = plan[3 * i : 3 * i + 3]
-            pos = enc.pos(rel)
+            pos = enc.position(rel)
             index = slot[:, None].expand(-1, d)
             flat = pad.reshape(-1)
             dense = torch.zeros_like(flat, dtype=x.dtype)[:, None].expand(-1, d).scatter(0, index, x)
