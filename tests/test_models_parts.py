@@ -14,11 +14,13 @@ from fsd.data.transforms import points_in_boxes as np_points_in_boxes
 from fsd.models.box_coding import (
     decode_group,
     decode_residual,
+    direction_bin,
     encode_group,
     encode_residual,
     flip_min_corner_loss,
     flip_min_l1,
     flip_to_nearest,
+    heading_from_bin,
 )
 from fsd.models.config import GroupingConfig, HeadConfig, SegVoteConfig, SIRConfig, SSTConfig, UNetConfig
 from fsd.models.encoders.sst import SSTEncoder, window_partition
@@ -77,8 +79,57 @@ def test_flip_aware_yaw_helpers_against_loops():
     np.testing.assert_allclose(flip_min_corner_loss(shifted, boxes).numpy(), 0.125, atol=1e-9)
 
 
+def test_direction_bin_and_decode_round_trip_every_heading():
+    # Reference by formula: the half-turn index floor(((yaw - offset) mod 2 pi) / pi); the decoded heading is
+    # the regressed axis (either mode, any wrap) put into that half-turn, i.e. the GT heading itself.
+    g = torch.Generator().manual_seed(0)
+    yaw = (torch.rand(4000, generator=g, dtype=torch.float64) * 6 - 3) * math.pi
+    for offset in (0.0, math.pi / 4, -1.0):
+        ref = [math.floor(math.fmod(y - offset + 8 * math.pi, 2 * math.pi) / math.pi) == 1 for y in yaw.tolist()]
+        upper = direction_bin(yaw, offset)
+        assert upper.tolist() == ref
+        for shift in (0.0, math.pi, -math.pi, 2 * math.pi):
+            back = heading_from_bin(yaw + shift, upper, offset)
+            err = torch.remainder(back - yaw + math.pi, 2 * math.pi) - math.pi
+            assert err.abs().max() < 1e-9 and back.min() >= -math.pi and back.max() < math.pi
+        # the decoded heading lies in the chosen half-turn
+        for flag in (False, True):
+            out = heading_from_bin(yaw, torch.full_like(upper, flag), offset)
+            assert bool((direction_bin(out, offset) == flag).all())
+
+
+def test_direction_bin_target_ignores_the_regressed_mode_and_decodes_the_gt():
+    cfg = HeadConfig(shared=(16,), yaw_loss="flip_min", direction_weight=0.2, direction_target="bin")
+    head = SparseHead(8, 1, cfg)
+    g = torch.Generator().manual_seed(3)
+    n = 64
+    gt = random_boxes(n, g).float()
+    centres = gt[:, :3].clone()
+    pos = torch.ones(n, dtype=torch.bool)
+    logits = torch.zeros(n)
+    direction = torch.randn(n, generator=g)
+    codes = encode_group(gt, centres)
+    flipped = codes.clone()
+    flipped[:, 6:8] = -flipped[:, 6:8]  # the other mode of the axis: yaw + pi
+    a = head.loss(logits, codes, centres, pos, gt, direction)
+    b = head.loss(logits, flipped, centres, pos, gt, direction)
+    # flip_min: both modes are exact; the direction target is the GT's half-turn in both cases
+    assert float(a["loss_rot"]) < 1e-5 and float(b["loss_rot"]) < 1e-5
+    assert torch.equal(a["loss_dir"], b["loss_dir"])
+    upper = direction_bin(gt[:, 6], cfg.direction_offset).float()
+    ref = 0.2 * torch.nn.functional.binary_cross_entropy_with_logits(direction, upper, reduction="sum") / n
+    torch.testing.assert_close(a["loss_dir"], ref)
+    # a logit that agrees with the target decodes the GT heading from either mode
+    sure = (upper * 2 - 1) * 5
+    for c in (codes, flipped):
+        err = torch.remainder(head.decode(c, centres, sure)[:, 6] - gt[:, 6] + math.pi, 2 * math.pi) - math.pi
+        assert err.abs().max() < 1e-4
+
+
 def test_direction_logit_flips_decoded_heading():
-    head = SparseHead(8, 2, HeadConfig(shared=(16,), yaw_loss="flip_min", direction_weight=0.2))
+    head = SparseHead(
+        8, 2, HeadConfig(shared=(16,), yaw_loss="flip_min", direction_weight=0.2, direction_target="regressed")
+    )
     codes = torch.zeros(3, 8)
     codes[:, 7] = 1.0  # yaw 0
     boxes = head.decode(codes, torch.zeros(3, 3), torch.tensor([-1.0, 2.0, 0.5]))

@@ -40,9 +40,11 @@ model:
     buffer_start: 0.2
     buffer_decay_iters: 200
   sir: {hidden: 64, refeed_raw: false, concat_rel: true, rel_mlp_norm: false}
-  # Flip-aware yaw: most synthetic cars look the same from the front and the back (see box_coding).
+  # Flip-aware yaw (the axis, either mode) plus a direction logit whose target is the half-turn of the GT
+  # heading alone (direction_target bin, as SECOND / mmdet3d; see box_coding and docs/model.md).
   head: {shared: [128, 128], class_hidden: [], score_all_classes: false, cls_norm: positives,
-    assign_rule: nearest, max_proposals_per: sample, yaw_loss: flip_min, direction_weight: 0.2, activation: gelu, nms_iou: 0.7}
+    assign_rule: nearest, max_proposals_per: sample, yaw_loss: flip_min, direction_weight: 0.2,
+    direction_target: bin, activation: gelu, nms_iou: 0.7}
   # nms_iou 0.7 (authors 0.25): overlapping stage-1 proposals all reach group correction, which picks the
   # best; on held-out logs of another seed Vehicle AP@0.7 0.249 -> 0.298 with the same weights (docs/training.md).
   gc:
@@ -69,6 +71,8 @@ model:
     iou_weight: 2.0
     add_gt_rois: true
     flip_residual: true
+    # A direction logit in the RoI's frame (turns the refined box by pi; release: none): docs/model.md.
+    direction_weight: 1.0
     activation: gelu
     # Test time: two rounds of group correction (the second re-gathers the points inside the first round's
     # boxes) and a score that keeps some of stage 1's ranking. Same weights, held-out logs of another seed:

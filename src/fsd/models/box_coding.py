@@ -10,7 +10,9 @@ heading first flipped by pi when that brings it within pi/2 of the RoI (7 number
 A symmetric object (most cars from a single sweep) looks the same at yaw and yaw + pi. Plain L1 on (sin, cos)
 then pulls the prediction towards the mean of the two, (0, 0), where the decoded angle is arbitrary; the
 flip-aware losses compare against the nearer of the two headings (``flip_to_nearest``, ``flip_min_l1``) and a
-separate direction logit decides the sign.
+separate direction logit decides the sign. Its target depends on the GT heading alone (``direction_bin``, as
+SECOND / mmdet3d's direction classifier): which half-turn of width pi, starting at an offset, the heading lies
+in; ``heading_from_bin`` puts the regressed axis into that half-turn, whichever of its two modes was regressed.
 """
 
 from __future__ import annotations
@@ -97,6 +99,20 @@ def flip_to_nearest(yaw: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
     """``yaw`` or ``yaw + pi``, whichever is nearer to ``reference`` (same shapes, radians), wrapped."""
     flip = wrap_angle(yaw - reference).abs() > torch.pi / 2
     return wrap_angle(torch.where(flip, yaw + torch.pi, yaw))
+
+
+def direction_bin(yaw: torch.Tensor, offset: float) -> torch.Tensor:
+    """(M,) headings (radians) -> (M,) bool: the heading lies in [offset + pi, offset + 2 pi) (mod 2 pi)
+    rather than in [offset, offset + pi)."""
+    return torch.remainder(yaw - offset, 2 * torch.pi) >= torch.pi
+
+
+def heading_from_bin(yaw: torch.Tensor, upper: torch.Tensor, offset: float) -> torch.Tensor:
+    """(M,) regressed headings whose axis (yaw mod pi) is kept, (M,) bool half-turns of
+    :func:`direction_bin` -> (M,) headings in [-pi, pi): the axis moved into [offset, offset + pi), plus pi
+    where ``upper``. ``heading_from_bin(y, direction_bin(y, o), o) == wrap_angle(y)`` for every y."""
+    axis = torch.remainder(yaw - offset, torch.pi) + offset
+    return wrap_angle(axis + torch.pi * upper.to(yaw.dtype))
 
 
 def flip_min_l1(pred_sincos: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:

@@ -8,6 +8,7 @@ is a CPU preset for tests and the demo. Per-class tuples follow ``FSDConfig.clas
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -154,8 +155,17 @@ class HeadConfig:
     # "l1": L1 on (sin, cos) of yaw, as the release. "flip_min": L1 to the nearer of yaw and yaw + pi, so that
     # a front/back-symmetric object still gets a sharp axis; the sign then comes from the direction logit.
     yaw_loss: Literal["l1", "flip_min"] = "l1"
-    # Direction logit (weight > 0 turns it on): does the decoded heading point backwards? Flipped at decode.
+    # Direction logit (weight > 0 turns it on; the release has none). Its target: "bin" (SECOND / mmdet3d's
+    # direction classifier), the half-turn [offset, offset + pi) or [offset + pi, offset + 2 pi) that the GT
+    # heading lies in, decoded as the regressed axis put into that half-turn (box_coding.heading_from_bin);
+    # "regressed": whether the (detached) regressed heading points away from the GT, flipped by pi at decode.
+    # Under yaw_loss flip_min the regression picks either mode of the axis, row by row, so the "regressed"
+    # target is the XOR of that pick and the true front: in make demo it stayed at chance (0.2 ln 2).
     direction_weight: float = 0.0
+    direction_target: Literal["bin", "regressed"] = "bin"
+    # Start of the "bin" half-turns (radians). pi/4 puts their boundaries on the diagonals, away from the
+    # headings along and across a street (0, pi, +-pi/2), where a small axis error would flip the bin.
+    direction_offset: float = math.pi / 4
     # Hidden activation of the MLPs (the release: ReLU). GELU cannot die: at the small preset's high learning
     # rate most ReLU units of the regression branches went silent and the box outputs became constants.
     activation: Literal["relu", "gelu"] = "relu"
@@ -204,6 +214,12 @@ class GroupCorrectionConfig:
     # Residual yaw target: the GT heading or its flip, whichever is nearer the RoI (|dyaw| <= pi/2), so that
     # the correction refines the axis and keeps the proposal's direction (as PV-RCNN / Part-A2 RoI heads).
     flip_residual: bool = False
+    # Direction logit of the refined box (weight > 0 turns it on; the release has none): does the GT heading
+    # point against the RoI's (|dyaw| > pi/2)? It is learned in the RoI's frame, where a car's front lies
+    # at +x or at -x whatever its heading (a stage-1 logit must tell it from ego-frame offsets); a positive
+    # logit turns the refined box by pi. The regression's last output column; the jittered GT RoIs
+    # (add_gt_rois) are turned by pi with probability 1/2 so that both answers are seen.
+    direction_weight: float = 0.0
     # The release's corner loss (Huber, delta 1 m, min over the GT and its heading-flipped copy) on the
     # positives of these classes (release: Car only).
     corner_weight: float = 1.0
@@ -359,6 +375,7 @@ def small_config(**overrides: object) -> FSDConfig:
             max_proposals_per="sample",
             yaw_loss="flip_min",
             direction_weight=0.2,
+            direction_target="bin",
             activation="gelu",
             nms_iou=0.7,
         ),
@@ -381,6 +398,7 @@ def small_config(**overrides: object) -> FSDConfig:
             iou_weight=2.0,
             add_gt_rois=True,
             flip_residual=True,
+            direction_weight=1.0,
             activation="gelu",
             refine_rounds=2,
             refine_classes=(0, 2),

@@ -23,6 +23,7 @@ import time
 import torch
 from torch import nn
 
+from fsd.models.box_coding import wrap_angle
 from fsd.models.config import FSDConfig
 from fsd.models.encoders import build_encoder
 from fsd.models.encoders.voxel_feature import DynamicVFE, VoxelGrid, grid_shape, make_grid
@@ -65,6 +66,15 @@ class _Timer:
         now = time.perf_counter()
         self.times[name] = self.times.get(name, 0.0) + now - self._t
         self._t = now
+
+
+def turn_half(boxes: torch.Tensor) -> torch.Tensor:
+    """(M, 7) boxes, each turned by pi with probability 1/2 (RoIs for group correction's direction logit,
+    which then sees both answers)."""
+    turn = torch.rand(boxes.shape[0], device=boxes.device) < 0.5
+    out = boxes.clone()
+    out[:, 6] = wrap_angle(torch.where(turn, boxes[:, 6] + torch.pi, boxes[:, 6]))
+    return out
 
 
 def jitter_boxes(boxes: torch.Tensor, copies: int) -> torch.Tensor:
@@ -124,6 +134,7 @@ class FSD(nn.Module):
         keys = LOSS_KEYS_STAGE1 + (("loss_dir",) if cfg.head.direction_weight > 0 else ())
         if self.gc is not None:
             keys += LOSS_KEYS_GC + (("loss_corner",) if cfg.gc.corner_weight > 0 else ())
+            keys += ("loss_gc_dir",) if cfg.gc.direction_weight > 0 else ()
         self.loss_keys: tuple[str, ...] = keys
         self._coord_scale: torch.Tensor
         self.register_buffer("_coord_scale", torch.tensor(cfg.sir.coord_scale), persistent=False)
@@ -184,6 +195,8 @@ class FSD(nn.Module):
             for b, (boxes, lab) in enumerate(zip(batch.gt_boxes, batch.gt_labels)):
                 ok = lab >= 0
                 jit = jitter_boxes(boxes[ok].to(rois.boxes.dtype), cfg.gt_roi_copies)
+                if cfg.direction_weight > 0:
+                    jit = turn_half(jit)
                 n = jit.shape[0]
                 sample = torch.full((n,), b, dtype=torch.long, device=jit.device)
                 parts.append(Proposals(jit, jit.new_ones(n), lab[ok].repeat(cfg.gt_roi_copies), sample))

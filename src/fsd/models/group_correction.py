@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from fsd.models.box_coding import (
@@ -25,6 +26,7 @@ from fsd.models.box_coding import (
     flip_min_corner_loss,
     flip_to_nearest,
     rotate_z,
+    wrap_angle,
 )
 from fsd.models.config import GroupCorrectionConfig
 from fsd.models.losses import l1_sum, paper_iou_label, release_iou_label, soft_bce_excess_sum
@@ -179,7 +181,9 @@ class GroupCorrection(nn.Module):
     """SIR2 on the points of each enlarged RoI.
 
     forward(rois (R, 7), roi_batch (R,), xyz (P, 3), batch_idx (P,), point_feats (P, F), raw (P, raw_channels)
-    or None) -> (iou logits (R,), residual codes (R, code_size), has_points (R,) bool). With
+    or None) -> (iou logits (R,), residual codes (R, out_size), has_points (R,) bool); out_size is code_size
+    plus, with ``cfg.direction_weight > 0``, a last column: the direction logit (positive: the box is turned
+    by pi at decode). With
     ``raw_channels`` > 0 (the release) SIR2's input is [raw channels, point features, geometry / 10] and its
     later blocks see [raw channels, geometry / 10] again; otherwise [point features, geometry / 10].
     """
@@ -189,6 +193,8 @@ class GroupCorrection(nn.Module):
         self.cfg = cfg
         self.raw_channels = raw_channels if cfg.raw_channels else 0
         self.code_size = RELEASE_RESIDUAL_SIZE if cfg.residual_code == "release" else CODE_SIZE
+        self.has_direction = cfg.direction_weight > 0
+        self.out_size = self.code_size + int(self.has_direction)
         self.sir = SIR(
             self.raw_channels + point_channels + GEOMETRY_CHANNELS,
             GEOMETRY_CHANNELS,
@@ -203,7 +209,7 @@ class GroupCorrection(nn.Module):
             mlp([c, *hidden], norm="ln", act=act), nn.Dropout(cfg.dropout), nn.Linear(last, 1)
         )
         self.reg = nn.Sequential(
-            mlp([c, *hidden], norm="ln", act=act), nn.Dropout(cfg.dropout), nn.Linear(last, self.code_size)
+            mlp([c, *hidden], norm="ln", act=act), nn.Dropout(cfg.dropout), nn.Linear(last, self.out_size)
         )
         reg_out = self.reg[-1]
         assert isinstance(reg_out, nn.Linear)
@@ -245,10 +251,17 @@ class GroupCorrection(nn.Module):
         return self.cls(g).squeeze(1), self.reg(g), has_points
 
     def decode(self, codes: torch.Tensor, rois: torch.Tensor) -> torch.Tensor:
-        """Residual codes (R, code_size) on rois (R, 7) -> boxes (R, 7)."""
+        """Residual codes (R, out_size) on rois (R, 7) -> boxes (R, 7); a positive direction logit (the last
+        column, where the head has one) turns the box by pi."""
+        res = codes[:, : self.code_size]
         if self.cfg.residual_code == "release":
-            return decode_residual_release(codes, rois)
-        return decode_residual(codes, rois)
+            boxes = decode_residual_release(res, rois)
+        else:
+            boxes = decode_residual(res, rois)
+        if self.has_direction:
+            yaw = wrap_angle(torch.where(codes[:, self.code_size] > 0, boxes[:, 6] + torch.pi, boxes[:, 6]))
+            boxes = torch.cat([boxes[:, :6], yaw[:, None]], dim=1)
+        return boxes
 
     def encode(self, gt: torch.Tensor, rois: torch.Tensor) -> torch.Tensor:
         """Target boxes (R, 7) on rois (R, 7) -> residual codes (R, code_size). The release's code always
@@ -286,8 +299,12 @@ class GroupCorrection(nn.Module):
         p = targets.positive & keep
         num_pos = p.sum().clamp(min=1).to(codes.dtype)
         gt, r = targets.gt[p], rois[p].detach()
-        res = l1_sum(codes[p], self.encode(gt, r)) / num_pos
+        res = l1_sum(codes[p][:, : self.code_size], self.encode(gt, r)) / num_pos
         out = {"loss_iou": cfg.iou_weight * iou_loss, "loss_res": cfg.reg_weight * res}
+        if self.has_direction:
+            against = (wrap_angle(gt[:, 6] - r[:, 6]).abs() > torch.pi / 2).to(codes.dtype)
+            bce = F.binary_cross_entropy_with_logits(codes[p][:, self.code_size], against, reduction="sum")
+            out["loss_gc_dir"] = cfg.direction_weight * bce / num_pos
         if cfg.corner_weight > 0:
             classes = torch.tensor(cfg.corner_classes, dtype=roi_class.dtype, device=roi_class.device)
             sel = torch.isin(roi_class[p], classes)

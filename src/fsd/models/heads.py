@@ -12,8 +12,9 @@ regression target is that box. Losses: focal on the score, normalised by the num
 clusters``, the release, whose regression terms are then normalised per class by that class's positives) or
 by the positives; L1 (or smooth L1) on centre offset, log size and (sin, cos) of yaw over the positives
 (``yaw_loss="flip_min"``: to the nearer of yaw and yaw + pi). With ``direction_weight > 0`` a per-class
-direction logit learns whether the decoded heading points backwards (BCE over the positives) and flips it at
-decode time.
+direction logit (BCE over the positives) learns which half-turn of width pi the GT heading lies in
+(``direction_target="bin"``; decode puts the regressed axis into it) or whether the regressed heading points
+backwards (``"regressed"``; decode flips it).
 """
 
 from __future__ import annotations
@@ -24,7 +25,15 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from fsd.models.box_coding import CODE_SIZE, decode_group, encode_group, flip_min_l1, wrap_angle
+from fsd.models.box_coding import (
+    CODE_SIZE,
+    decode_group,
+    direction_bin,
+    encode_group,
+    flip_min_l1,
+    heading_from_bin,
+    wrap_angle,
+)
 from fsd.models.config import HeadConfig
 from fsd.models.losses import l1_sum, sigmoid_focal_loss, smooth_l1_sum
 from fsd.models.segmentation import mlp
@@ -208,15 +217,19 @@ class SparseHead(nn.Module):
         dirs = [o[2] for o in outs if o[2] is not None]
         return logits, codes, torch.stack(dirs, dim=1) if dirs else None
 
-    @staticmethod
     def decode(
-        codes: torch.Tensor, centres: torch.Tensor, direction: torch.Tensor | None = None
+        self, codes: torch.Tensor, centres: torch.Tensor, direction: torch.Tensor | None = None
     ) -> torch.Tensor:
-        """Boxes (M, 7); headings whose direction logit is positive ("points backwards") are turned by pi."""
+        """Boxes (M, 7) of codes (M, 8) and centres (M, 3). With direction logits (M,): ``direction_target``
+        "bin" puts the regressed axis into the half-turn the logit picks (positive: [offset + pi, offset +
+        2 pi)); "regressed" turns the headings whose logit is positive ("points backwards") by pi."""
         boxes = decode_group(codes, centres)
         if direction is not None:
-            yaw = torch.where(direction > 0, boxes[:, 6] + torch.pi, boxes[:, 6])
-            boxes = torch.cat([boxes[:, :6], wrap_angle(yaw)[:, None]], dim=1)
+            if self.cfg.direction_target == "bin":
+                yaw = heading_from_bin(boxes[:, 6], direction > 0, self.cfg.direction_offset)
+            else:
+                yaw = wrap_angle(torch.where(direction > 0, boxes[:, 6] + torch.pi, boxes[:, 6]))
+            boxes = torch.cat([boxes[:, :6], yaw[:, None]], dim=1)
         return boxes
 
     def loss(
@@ -264,9 +277,14 @@ class SparseHead(nn.Module):
             "loss_rot": cfg.rot_weight * rot / norm,
         }
         if direction is not None:
-            # Target: the regressed heading points away from the GT heading (a flip fixes it).
-            regressed = torch.atan2(pcode[:, 6], pcode[:, 7]).detach()
-            backwards = (wrap_angle(regressed - target[pos, 6]).abs() > torch.pi / 2).to(logits.dtype)
+            if cfg.direction_target == "bin":
+                # Target: the half-turn of the GT heading, whatever the regression does (learnable from
+                # the object's front / back cues alone).
+                backwards = direction_bin(target[pos, 6], cfg.direction_offset).to(logits.dtype)
+            else:
+                # Target: the regressed heading points away from the GT heading (a flip fixes it).
+                regressed = torch.atan2(pcode[:, 6], pcode[:, 7]).detach()
+                backwards = (wrap_angle(regressed - target[pos, 6]).abs() > torch.pi / 2).to(logits.dtype)
             if w is None:
                 bce = F.binary_cross_entropy_with_logits(direction[pos], backwards, reduction="sum")
             else:
