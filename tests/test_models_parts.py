@@ -85,7 +85,7 @@ def test_direction_bin_and_decode_round_trip_every_heading():
     g = torch.Generator().manual_seed(0)
     yaw = (torch.rand(4000, generator=g, dtype=torch.float64) * 6 - 3) * math.pi
     for offset in (0.0, math.pi / 4, -1.0):
-        ref = [math.floor(math.fmod(y - offset + 8 * math.pi, 2 * math.pi) / math.pi) == 1 for y in yaw.tolist()]
+        ref = [math.fmod(y - offset + 8 * math.pi, 2 * math.pi) // math.pi == 1 for y in yaw.tolist()]
         upper = direction_bin(yaw, offset)
         assert upper.tolist() == ref
         for shift in (0.0, math.pi, -math.pi, 2 * math.pi):
@@ -127,9 +127,8 @@ def test_direction_bin_target_ignores_the_regressed_mode_and_decodes_the_gt():
 
 
 def test_direction_logit_flips_decoded_heading():
-    head = SparseHead(
-        8, 2, HeadConfig(shared=(16,), yaw_loss="flip_min", direction_weight=0.2, direction_target="regressed")
-    )
+    cfg = HeadConfig(shared=(16,), yaw_loss="flip_min", direction_weight=0.2, direction_target="regressed")
+    head = SparseHead(8, 2, cfg)
     codes = torch.zeros(3, 8)
     codes[:, 7] = 1.0  # yaw 0
     boxes = head.decode(codes, torch.zeros(3, 3), torch.tensor([-1.0, 2.0, 0.5]))
@@ -494,3 +493,55 @@ def test_soft_bce_excess_is_the_kl_divergence_with_the_cross_entropys_gradient()
     # zero at the label (the interior labels; 0 and 1 are reached only in the limit)
     inner = q[1:4]
     assert abs(float(soft_bce_excess_sum(torch.logit(inner), inner))) < 1e-12
+
+
+@pytest.mark.parametrize("residual_code", ["metric", "release"])
+def test_group_correction_direction_logit_turns_the_box_and_its_target(residual_code: str) -> None:
+    """gc.direction_weight > 0: one more regression column, a logit whose target is whether the GT heading
+    points against the RoI's (|wrapped dyaw| > pi/2); decode turns the residual box by pi where it is
+    positive."""
+    from fsd.models.config import GroupCorrectionConfig, SIRConfig
+    from fsd.models.group_correction import GroupCorrection, RoiTargets
+
+    cfg = GroupCorrectionConfig(
+        sir=SIRConfig(num_blocks=2, hidden=8), mlp=(8,), dropout=0.0, assign_iou=(0.45,), corner_weight=0.0,
+        residual_code=residual_code, flip_residual=True, direction_weight=1.5,  # type: ignore[arg-type]
+    )  # fmt: skip
+    gc = GroupCorrection(4, cfg)
+    assert gc.out_size == gc.code_size + 1 and gc.reg[-1].out_features == gc.out_size
+    g = torch.Generator().manual_seed(5)
+    n = 40
+    rois = random_boxes(n, g).float()
+    gt = rois.clone()
+    gt[:, :3] += torch.rand(n, 3, generator=g) * 0.2
+    gt[:, 6] = rois[:, 6] + (torch.rand(n, generator=g) * 2 - 1) * math.pi  # any heading difference
+    res = gc.encode(gt, rois)
+    pairs = zip(gt[:, 6].tolist(), rois[:, 6].tolist())
+    against = [abs(math.remainder(a - b, 2 * math.pi)) > math.pi / 2 for a, b in pairs]
+    logit = torch.tensor([4.0 if a else -4.0 for a in against])
+    codes = torch.cat([res, logit[:, None]], dim=1)
+    # the residual keeps the RoI's direction (flip_residual); the logit turns the box onto the GT heading
+    out = gc.decode(codes, rois)
+    err = torch.remainder(out[:, 6] - gt[:, 6] + math.pi, 2 * math.pi) - math.pi
+    assert err.abs().max() < 1e-4
+    torch.testing.assert_close(out[:, :6], gc.decode(torch.cat([res, -logit[:, None]], 1), rois)[:, :6])
+    targets = RoiTargets(torch.arange(n), torch.full((n,), 0.7), gt, torch.ones(n, dtype=torch.bool))
+    direction = torch.randn(n, generator=g)
+    codes = torch.cat([res, direction[:, None]], dim=1)
+    loss = gc.loss(torch.zeros(n), codes, rois, torch.zeros(n, dtype=torch.long), targets)
+    bce = torch.nn.functional.binary_cross_entropy_with_logits
+    ref = bce(direction, torch.tensor(against).float(), reduction="sum")
+    torch.testing.assert_close(loss["loss_gc_dir"], 1.5 * ref / n)
+    assert float(loss["loss_res"]) < 1e-4  # the extra column is not part of the residual
+
+
+def test_turn_half_turns_by_pi_or_not() -> None:
+    from fsd.models.fsd import turn_half
+
+    torch.manual_seed(0)
+    boxes = random_boxes(400, torch.Generator().manual_seed(2)).float()
+    out = turn_half(boxes)
+    torch.testing.assert_close(out[:, :6], boxes[:, :6])
+    d = (torch.remainder(out[:, 6] - boxes[:, 6] + math.pi / 2, 2 * math.pi) - math.pi / 2).abs()
+    turned = d > math.pi / 2
+    assert bool(((d < 1e-5) | ((d - math.pi).abs() < 1e-5)).all()) and 150 < int(turned.sum()) < 250

@@ -640,6 +640,38 @@ def test_car_front_and_rear_differ_in_the_points(seed: int) -> None:
     assert bright["rear"] > 1.5 * bright["front"] + 5, bright
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_augmentations_keep_the_hood_at_the_box_front(seed: int) -> None:
+    """Flips in x and y, a rotation, a scaling and their composition move a car's points and its box together:
+    in the transformed box's frame the hood (front quarter) is still lower than the roof, and the front / rear
+    mean height difference is unchanged (the heading the model learns from stays where the label says)."""
+    from fsd.data.transforms import flip, rotate, scale
+
+    shape = vehicle_shape(np.random.default_rng(seed))
+    f = _sweep(_scene([(shape, 3.0, 8.0, 0.7)]), seed=seed).frame
+
+    def profile(frame: object) -> tuple[float, float]:
+        pts = frame.points[frame.point_labels == 0]  # type: ignore[attr-defined]
+        box = frame.boxes.tensor[0]  # type: ignore[attr-defined]
+        local = _box_frame(pts, box)
+        half = box[3] / 2
+        front = local[local[:, 0] > half / 2, 2].max()
+        middle = local[np.abs(local[:, 0]) < half / 4, 2].max()
+        return float(front), float(middle)
+
+    ref = profile(f)
+    assert ref[0] < ref[1] - 0.25
+    for t in (
+        lambda g: flip(g, "x"),
+        lambda g: flip(g, "y"),
+        lambda g: rotate(g, 2.5),
+        lambda g: scale(g, 1.0),
+        lambda g: rotate(flip(flip(g, "x"), "y"), -1.2),
+    ):
+        got = profile(t(f))
+        np.testing.assert_allclose(got, ref, atol=2e-3)
+
+
 def test_vehicle_shapes_have_their_heading_cues() -> None:
     """Parts in the box frame: a car's glass steps rise from the hood back to the roof (the windshield
     slopes), its retro-reflective rear lights span the rear face; a truck's cab is ahead of and lower than its

@@ -132,6 +132,22 @@ def heading_summary(metrics: dict) -> dict:
     return out
 
 
+def direction_loss_summary(history: list[dict], weights: dict[str, float]) -> list[str]:
+    """'stage-1 direction loss A -> B (chance w ln 2 = C)' and the same for group correction's: first and last
+    logged values of each direction loss of ``weights`` (loss key -> its weight w) present in ``history``
+    (the training log's rows)."""
+    import math
+
+    names = {"loss_dir": "stage-1 direction loss", "loss_gc_dir": "group-correction direction loss"}
+    out = []
+    for key, w in weights.items():
+        values = [h[key] for h in history if key in h]
+        if values:
+            chance = f"chance {w:g} ln 2 = {w * math.log(2):.4f}"
+            out.append(f"{names[key]} {values[0]:.4f} -> {values[-1]:.4f} ({chance})")
+    return out
+
+
 def _bev_images(out: Path, frames: list[Frame], dets: list[Detections], count: int, thr: float) -> list[Path]:
     from fsd.viz.bev import draw_bev
 
@@ -167,6 +183,7 @@ def run(args: argparse.Namespace) -> int:
     from fsd.engine.evaluate import evaluate
     from fsd.engine.train import seed_everything, train
     from fsd.models.build import build_model
+    from fsd.models.config import FSDConfig
 
     t_start = time.monotonic()
     budget_s = args.budget_minutes * 60.0
@@ -252,7 +269,10 @@ def run(args: argparse.Namespace) -> int:
     heading = heading_summary(ev.metrics)
     first = result.history[0]["loss"] if result.history else float("nan")
     last = result.history[-1]["loss"] if result.history else float("nan")
-    loss_dir = [h["loss_dir"] for h in result.history if "loss_dir" in h]
+    weights = {}
+    if isinstance(cfg.model, FSDConfig):
+        weights = {"loss_dir": cfg.model.head.direction_weight, "loss_gc_dir": cfg.model.gc.direction_weight}
+    direction_losses = direction_loss_summary(result.history, weights)
     verdict = "n/a" if ap is None else ("meets" if ap >= TARGET_AP else "does NOT meet")
     ratio = heading.get("aph_ratio")
     h_verdict = "n/a" if ratio is None else ("meets" if ratio >= TARGET_APH_RATIO else "does NOT meet")
@@ -265,11 +285,7 @@ def run(args: argparse.Namespace) -> int:
         f"**Heading: Vehicle L1 APH {_fmt(heading.get('aph'))}, APH / AP {_fmt(ratio)}** ({h_verdict} the "
         f"target of {TARGET_APH_RATIO}); AV2-style AOE (rad): "
         + ", ".join(f"{k} {v:.3f}" for k, v in heading.get("aoe", {}).items())
-        + (
-            f"; direction loss {loss_dir[0]:.4f} -> {loss_dir[-1]:.4f} (chance 0.2 ln 2 = 0.1386)"
-            if loss_dir
-            else ""
-        )
+        + "".join(f"; {d}" for d in direction_losses)
         + ".",
         "",
         f"- data: {args.train_logs} training logs x {args.frames} sweeps, {args.val_logs} held-out logs x "

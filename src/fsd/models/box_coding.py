@@ -11,8 +11,9 @@ A symmetric object (most cars from a single sweep) looks the same at yaw and yaw
 then pulls the prediction towards the mean of the two, (0, 0), where the decoded angle is arbitrary; the
 flip-aware losses compare against the nearer of the two headings (``flip_to_nearest``, ``flip_min_l1``) and a
 separate direction logit decides the sign. Its target depends on the GT heading alone (``direction_bin``, as
-SECOND / mmdet3d's direction classifier): which half-turn of width pi, starting at an offset, the heading lies
-in; ``heading_from_bin`` puts the regressed axis into that half-turn, whichever of its two modes was regressed.
+SECOND / mmdet3d's direction classifier): which half-turn of width pi, starting at an offset, the heading
+lies in; ``heading_from_bin`` puts the regressed axis into that half-turn, whichever of its two modes was
+regressed.
 """
 
 from __future__ import annotations
