@@ -166,6 +166,20 @@ def evaluate_checkpoint(label: str, ckpt: Path, av2_root: Path, out: Path, recip
     return row
 
 
+def with_final_nms(ckpt: Path, iou: float, out: Path) -> Path:
+    """A copy of ``ckpt`` at ``out`` whose stored model config has ``gc.final_nms_iou = iou`` (the second NMS
+    on the refined boxes, a test-time setting; the weights are the same)."""
+    from fsd.engine.checkpoint import load_checkpoint, save_checkpoint
+
+    state = load_checkpoint(ckpt)
+    state.pop("format_version", None)
+    gc = state.get("config", {}).get("model", {}).get("gc")
+    if not isinstance(gc, dict):
+        raise SystemExit(f"--final-nms-iou: {ckpt} stores no model.gc config (not an FSD checkpoint)")
+    gc["final_nms_iou"] = iou
+    return save_checkpoint(out, state)
+
+
 def _demo_recipe(ckpt: Path) -> str:
     demo = ckpt.parent.parent / "demo.json"
     try:
@@ -191,6 +205,12 @@ def main() -> None:
     parser.add_argument("--av2", type=Path, default=DEFAULT_AV2, help="real AV2 root (a val/ split inside)")
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "sim_to_real")
     parser.add_argument("--no-write", action="store_true", help="print only, do not touch docs/benchmarks.md")
+    parser.add_argument(
+        "--final-nms-iou",
+        type=float,
+        default=None,
+        help="also evaluate every checkpoint with this second NMS on the refined boxes (gc.final_nms_iou)",
+    )
     args = parser.parse_args()
     if not (args.av2 / "val").is_dir():
         raise SystemExit(f"--av2 {args.av2}: no val/ split (the real AV2 sample is not there)")
@@ -199,15 +219,25 @@ def main() -> None:
     for c in args.ckpt:
         if not c.is_file():
             raise SystemExit(f"--ckpt {c}: no such file")
+    if args.final_nms_iou is not None and not 0.0 < args.final_nms_iou <= 1.0:
+        raise SystemExit(f"--final-nms-iou {args.final_nms_iou}: must lie in (0, 1]")
     args.out.mkdir(parents=True, exist_ok=True)
-    rows = [
-        evaluate_checkpoint(f"ckpt{i}", c, args.av2, args.out, _demo_recipe(c))
-        for i, c in enumerate(args.ckpt)
-    ]
+    runs = [(f"ckpt{i}", c, _demo_recipe(c)) for i, c in enumerate(args.ckpt)]
     if args.train_minutes > 0:
         ckpt = train_with_demo(args.out / "long", args.train_minutes, args.train_logs, args.seed)
         recipe = f"`fsd demo --budget-minutes {args.train_minutes:g} --train-logs {args.train_logs}`"
-        rows.append(evaluate_checkpoint("long", ckpt, args.av2, args.out, f"{recipe}: {_demo_recipe(ckpt)}"))
+        runs.append(("long", ckpt, f"{recipe}: {_demo_recipe(ckpt)}"))
+    rows = []
+    for label, c, recipe in runs:
+        rows.append(evaluate_checkpoint(label, c, args.av2, args.out, recipe))
+        if args.final_nms_iou is not None:
+            nms = with_final_nms(c, args.final_nms_iou, args.out / f"{label}_final_nms.pt")
+            rows.append(
+                evaluate_checkpoint(
+                    f"{label}_final_nms", nms, args.av2, args.out,
+                    f"{recipe}, tested with the second NMS {args.final_nms_iou:g} (`gc.final_nms_iou`)",
+                )
+            )  # fmt: skip
     (args.out / "sim_to_real.json").write_text(json.dumps(rows, indent=2))
 
     def f(v: Any) -> str:

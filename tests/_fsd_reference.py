@@ -158,6 +158,8 @@ def pre_release_switches(cfg: FSDConfig) -> FSDConfig:
         sst=copy(enc.sst, small.encoder.sst, sw["sst"]),
     )
     gc = copy(cfg.gc, small.gc, sw["gc"])
+    # cf14860's model had no second NMS; the small preset has had the release's since issue #21.
+    gc = dataclasses.replace(gc, final_nms_iou=None)  # type: ignore[type-var]
     gc = dataclasses.replace(gc, sir=copy(cfg.gc.sir, small.gc.sir, sw["sir"]))  # type: ignore[arg-type]
     return dataclasses.replace(
         cfg,

@@ -60,8 +60,11 @@ model:
     drop_empty_rois: false
     residual_code: metric
     raw_channels: false
-    final_nms_iou: null
-    final_nms_rank: final      # (when final_nms_iou is set) ranked on the reported score, no threshold
+    # The release's second NMS on the refined boxes, ranked on the reported score, no threshold. Same demo
+    # checkpoint: held-out synthetic Vehicle L1 AP 0.687 -> 0.697, real AV2 sweeps 84.5 -> 60 false
+    # positives per sweep (docs/benchmarks.md, sim_to_real).
+    final_nms_iou: 0.25
+    final_nms_rank: final
     final_score_threshold: 0.0
     gt_roi_copies: 8
     # Twice the release's weights (2, 1) on the residual L1 and the IoU-score BCE: group correction makes the

@@ -390,7 +390,7 @@ def small_config(**overrides: object) -> FSDConfig:
             drop_empty_rois=False,
             residual_code="metric",
             raw_channels=False,
-            final_nms_iou=None,
+            final_nms_iou=0.25,
             final_nms_rank="final",
             final_score_threshold=0.0,
             gt_roi_copies=8,
