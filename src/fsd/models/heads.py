@@ -280,16 +280,16 @@ class SparseHead(nn.Module):
             if cfg.direction_target == "bin":
                 # Target: the half-turn of the GT heading, whatever the regression does (learnable from
                 # the object's front / back cues alone).
-                backwards = direction_bin(target[pos, 6], cfg.direction_offset).to(logits.dtype)
+                want = direction_bin(target[pos, 6], cfg.direction_offset).to(logits.dtype)
             else:
                 # Target: the regressed heading points away from the GT heading (a flip fixes it).
                 regressed = torch.atan2(pcode[:, 6], pcode[:, 7]).detach()
-                backwards = (wrap_angle(regressed - target[pos, 6]).abs() > torch.pi / 2).to(logits.dtype)
+                want = (wrap_angle(regressed - target[pos, 6]).abs() > torch.pi / 2).to(logits.dtype)
             if w is None:
-                bce = F.binary_cross_entropy_with_logits(direction[pos], backwards, reduction="sum")
+                bce = F.binary_cross_entropy_with_logits(direction[pos], want, reduction="sum")
             else:
                 bce = (
-                    F.binary_cross_entropy_with_logits(direction[pos], backwards, reduction="none") * w[:, 0]
+                    F.binary_cross_entropy_with_logits(direction[pos], want, reduction="none") * w[:, 0]
                 ).sum()
             out["loss_dir"] = cfg.direction_weight * bce / norm
         return out
