@@ -845,7 +845,8 @@ def test_cli_synth_presets(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
 def test_demo_report_states_each_direction_loss_against_its_chance() -> None:
     from fsd.cli.demo import direction_loss_summary
 
-    history = [{"loss_dir": 0.14, "loss_gc_dir": 0.69}, {"loss": 1.0}, {"loss_dir": 0.13, "loss_gc_dir": 0.45}]
+    history = [{"loss_dir": 0.14, "loss_gc_dir": 0.69}, {"loss": 1.0}]
+    history.append({"loss_dir": 0.13, "loss_gc_dir": 0.45})
     got = direction_loss_summary(history, {"loss_dir": 0.2, "loss_gc_dir": 1.0})
     assert got == [
         "stage-1 direction loss 0.1400 -> 0.1300 (chance 0.2 ln 2 = 0.1386)",
