@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -38,3 +39,14 @@ def kitti_root() -> Path:
 @pytest.fixture
 def waymo_fixture() -> Path:
     return _require(WAYMO_FIXTURE)
+
+
+@pytest.fixture
+def one_thread_seed0() -> Iterator[None]:
+    """One torch thread and torch's seed 0 for the test (model outputs compared to references at 2 threads
+    differ in the last bits with the reduction order), restored after."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    yield
+    torch.set_num_threads(old)

@@ -33,13 +33,7 @@ from fsd.structures import Detections, PointBatch
 CHANNELS = ("x", "y", "z", "intensity")
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    torch.manual_seed(0)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread_seed0")
 
 
 def tiny_config(variant: str = "fsd", kind: str = "sst") -> FSDConfig:

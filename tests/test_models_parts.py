@@ -35,14 +35,7 @@ from fsd.ops.iou3d import box_corners
 from fsd.ops.scatter import Groups
 from fsd.structures import Boxes3D
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    torch.manual_seed(0)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread_seed0")
 
 
 def random_boxes(n: int, gen: torch.Generator) -> torch.Tensor:

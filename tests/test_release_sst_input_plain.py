@@ -19,13 +19,7 @@ TRAIN_CAPS = (30, 60, 100)
 TEST_CAPS = (30, 60, 100, 144)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    torch.manual_seed(0)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread_seed0")
 
 
 # ------------------------------------------------------------------ sine position
