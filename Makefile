@@ -35,11 +35,13 @@ demo: $(RUN_STAMP)
 demo-temporal: $(RUN_STAMP)
 	$(VENV)/bin/fsd demo-temporal --out runs/demo_temporal
 
-test: $(STAMP)
+# CI runs `make test`: the lint checks run first, so that ruff, mypy and the layer contracts hold in CI.
+test: lint
 	$(PY) -m pytest -q -p no:cacheprovider
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check src tests benchmarks
+	$(VENV)/bin/ruff check src tests benchmarks tools
+	$(VENV)/bin/ruff format --check src tests benchmarks tools
 	$(VENV)/bin/mypy
 	$(VENV)/bin/lint-imports
 

@@ -185,23 +185,27 @@ def section(results: dict[str, dict[str, object]], args: argparse.Namespace, n_v
         la, cr, ov, tr = r["length_ap"], r["centre_recall"], r["overall_ap"], r["train"]
         assert isinstance(la, dict) and isinstance(cr, dict) and isinstance(ov, dict) and isinstance(tr, dict)
         ap_cells = [la.get(f"VEHICLE_LENGTH_{b}_LEVEL_2", {}).get("AP", float("nan")) for b in bins]
-        rows.append([
-            name,
-            *[round(v, 3) for v in ap_cells],
-            round(ov.get("OBJECT_TYPE_TYPE_VEHICLE_LEVEL_2", float("nan")), 3),
-            round(ov.get("OBJECT_TYPE_TYPE_VEHICLE_LEVEL_1", float("nan")), 3),
-            round(ov.get("OBJECT_TYPE_TYPE_PEDESTRIAN_LEVEL_2", float("nan")), 3),
-            round(ov.get("OBJECT_TYPE_TYPE_CYCLIST_LEVEL_2", float("nan")), 3),
-            r["num_dets"],
-            round(tr["train_s"] / 60.0, 1),
-            round(1000 * float(r["predict_cpu_s_per_frame"]), 0),  # type: ignore[arg-type]
-        ])
-        loc_rows.append([
-            name,
-            *[round(cr[b], 2) for b in bins],
-            *[round(cr.get(f"iou_med_{b}", float("nan")), 2) for b in bins],
-            *[round(cr.get(f"iou70_{b}", float("nan")), 2) for b in bins],
-        ])
+        rows.append(
+            [
+                name,
+                *[round(v, 3) for v in ap_cells],
+                round(ov.get("OBJECT_TYPE_TYPE_VEHICLE_LEVEL_2", float("nan")), 3),
+                round(ov.get("OBJECT_TYPE_TYPE_VEHICLE_LEVEL_1", float("nan")), 3),
+                round(ov.get("OBJECT_TYPE_TYPE_PEDESTRIAN_LEVEL_2", float("nan")), 3),
+                round(ov.get("OBJECT_TYPE_TYPE_CYCLIST_LEVEL_2", float("nan")), 3),
+                r["num_dets"],
+                round(tr["train_s"] / 60.0, 1),
+                round(1000 * float(r["predict_cpu_s_per_frame"]), 0),  # type: ignore[arg-type]
+            ]
+        )
+        loc_rows.append(
+            [
+                name,
+                *[round(cr[b], 2) for b in bins],
+                *[round(cr.get(f"iou_med_{b}", float("nan")), 2) for b in bins],
+                *[round(cr.get(f"iou70_{b}", float("nan")), 2) for b in bins],
+            ]
+        )
     n_gt = results[next(iter(results))]["centre_recall"]
     assert isinstance(n_gt, dict)
     headers = [

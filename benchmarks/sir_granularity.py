@@ -100,8 +100,11 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     world = large_vehicle_world()
     train_logs = synthetic_logs(world, "large40", range(args.train_logs), args.frames, 5)
-    val = [f for log in synthetic_logs(world, "large40", range(1000, 1000 + args.val_logs), args.frames, 5)
-           for f in log]
+    val = [
+        f
+        for log in synthetic_logs(world, "large40", range(1000, 1000 + args.val_logs), args.frames, 5)
+        for f in log
+    ]
     gt = cropped_frames(val, SMALL_RANGE)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout
     raw: dict[str, dict[str, object]] = {}
@@ -120,8 +123,9 @@ def main() -> None:
         what = "0.2 m weights" if test_time else f"training {args.steps} steps"
         print(f"pre_voxel_size={pv}: {what}", flush=True)
         trained_key = "default" if test_time else key
-        model, info = trained("FSD", "large40", train_logs, args.steps, pre_voxel_size=trained_key,
-                              any_recipe=args.any_recipe)
+        model, info = trained(
+            "FSD", "large40", train_logs, args.steps, pre_voxel_size=trained_key, any_recipe=args.any_recipe
+        )
         cfg = model_config("FSD", steps=args.steps, pre_voxel_size=key)
         if test_time:
             state = model.state_dict()
@@ -181,26 +185,40 @@ def section(raw: dict[str, dict[str, object]], args: argparse.Namespace, n_val: 
         def med(k: str, r: dict[str, object] = r) -> float:
             return round(float(np.median(r[k])), 1)  # type: ignore[arg-type]
 
-        rows.append([
-            ("raw points" if pv is None else f"{pv} m") + (" (0.2 m weights)" if suffix else ""),
-            med("sir_points"),
-            med("sir_ms"),
-            med("gc_ms"),
-            med("total_ms"),
-            ap_of("OBJECT_TYPE_TYPE_VEHICLE_LEVEL_1"),
-            ap_of("OBJECT_TYPE_TYPE_VEHICLE_LEVEL_2"),
-            round(la.get("VEHICLE_LENGTH_[8, 12)_LEVEL_2", {}).get("AP", float("nan")), 3),
-            round(la.get("VEHICLE_LENGTH_[12, +inf)_LEVEL_2", {}).get("AP", float("nan")), 3),
-            ap_of("OBJECT_TYPE_TYPE_PEDESTRIAN_LEVEL_2"),
-            ap_of("OBJECT_TYPE_TYPE_CYCLIST_LEVEL_2"),
-            int(r["steps"]),  # type: ignore[call-overload]
-            round(float(tr["train_s"]) / 60.0, 1),
-            "; ".join(tr.get("recipe_diff", [])) or "-",
-        ])
-    headers = ["SIR input", "SIR points / frame", "SIR ms", "group correction ms", "FSD total ms",
-               "Vehicle AP L1", "Vehicle AP L2", "Vehicle AP L2 [8, 12)", "Vehicle AP L2 [12, +inf)",
-               "Pedestrian AP L2", "Cyclist AP L2", "steps", "train min",
-               "trained with (cached -> current recipe)"]
+        rows.append(
+            [
+                ("raw points" if pv is None else f"{pv} m") + (" (0.2 m weights)" if suffix else ""),
+                med("sir_points"),
+                med("sir_ms"),
+                med("gc_ms"),
+                med("total_ms"),
+                ap_of("OBJECT_TYPE_TYPE_VEHICLE_LEVEL_1"),
+                ap_of("OBJECT_TYPE_TYPE_VEHICLE_LEVEL_2"),
+                round(la.get("VEHICLE_LENGTH_[8, 12)_LEVEL_2", {}).get("AP", float("nan")), 3),
+                round(la.get("VEHICLE_LENGTH_[12, +inf)_LEVEL_2", {}).get("AP", float("nan")), 3),
+                ap_of("OBJECT_TYPE_TYPE_PEDESTRIAN_LEVEL_2"),
+                ap_of("OBJECT_TYPE_TYPE_CYCLIST_LEVEL_2"),
+                int(r["steps"]),  # type: ignore[call-overload]
+                round(float(tr["train_s"]) / 60.0, 1),
+                "; ".join(tr.get("recipe_diff", [])) or "-",
+            ]
+        )
+    headers = [
+        "SIR input",
+        "SIR points / frame",
+        "SIR ms",
+        "group correction ms",
+        "FSD total ms",
+        "Vehicle AP L1",
+        "Vehicle AP L2",
+        "Vehicle AP L2 [8, 12)",
+        "Vehicle AP L2 [12, +inf)",
+        "Pedestrian AP L2",
+        "Cyclist AP L2",
+        "steps",
+        "train min",
+        "trained with (cached -> current recipe)",
+    ]
     return (
         "Rows of earlier invocations with the same --out file are merged in.\n\n"
         "SIR's input voxelized at 0.3 / 0.2 / 0.1 m vs raw points (`FSDConfig.grouping.pre_voxel_size`, None "

@@ -32,6 +32,6 @@ def test_in_tree_modules_are_imported_plainly() -> None:
     hooks = [
         str(p.relative_to(ROOT))
         for p in (ROOT / "src" / "fsd").rglob("*.py")
-        if "importlib.import_module(\"fsd" in p.read_text() or "import_module(name)" in p.read_text()
+        if 'importlib.import_module("fsd' in p.read_text() or "import_module(name)" in p.read_text()
     ]
     assert hooks == []

@@ -96,9 +96,7 @@ def numeric_column(table: pa.Table, name: str, path: Path, dtype: type = np.floa
 def string_column(table: pa.Table, name: str, path: Path) -> NDArray[np.str_]:
     col = table.column(name)
     if not (
-        pa.types.is_string(col.type)
-        or pa.types.is_large_string(col.type)
-        or pa.types.is_dictionary(col.type)
+        pa.types.is_string(col.type) or pa.types.is_large_string(col.type) or pa.types.is_dictionary(col.type)
     ):
         raise ValueError(f"{path}: column {name!r} has type {col.type}, expected a string")
     if col.null_count:
@@ -190,9 +188,7 @@ def poses_at(
     idx = np.searchsorted(pose_ts, timestamps_ns)
     idx_c = np.clip(idx, 0, max(len(pose_ts) - 1, 0))
     ok = (
-        (idx < len(pose_ts)) & (pose_ts[idx_c] == timestamps_ns)
-        if len(pose_ts)
-        else np.zeros(len(idx), bool)
+        (idx < len(pose_ts)) & (pose_ts[idx_c] == timestamps_ns) if len(pose_ts) else np.zeros(len(idx), bool)
     )
     if not ok.all():
         missing = int(timestamps_ns[np.argmin(ok)])
