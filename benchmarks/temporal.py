@@ -195,7 +195,25 @@ def _train_one(overrides: list[str], out: Path, init: Path | None) -> None:
     train(cfg, model, dataset, out)
 
 
-MODELS = ("fsdpp", "fsdpp_init", "fsdpp_init_false_seeds", "fsdpp_init_false_seeds_paste", "fsd6f")
+MODELS = (
+    "fsdpp",
+    "fsdpp_release",
+    "fsdpp_init",
+    "fsdpp_init_false_seeds",
+    "fsdpp_init_false_seeds_paste",
+    "fsd6f",
+)
+# The waymo_fsdpp preset's training and input settings that carry over to the small CPU model (the release's
+# configs/fsdpp/fsdpp_waymoD1_1x_7f_6base.py): every channel averaged per 0.05 m voxel, 5 % of the points
+# dropped, copy-paste of objects cut from the FSD++ inputs, 512 RoIs per sample, max age 1. Its 0.2 m voxels,
+# thresholds and top-k belong to the full-size model and stay the small preset's.
+RELEASE_FSDPP = (
+    "model.input_voxel_size=[0.05, 0.05, 0.05]",
+    "data.augment.point_dropout=0.05",
+    "data.copy_paste.multi_sweep=true",
+    "model.gc.rois_per_sample=512",
+    "temporal.stream.max_age=1",
+)
 FALSE_SEEDS = 0.5  # temporal.stream.train_seed_insert_fraction of "fsdpp_init_false_seeds"
 
 
@@ -247,6 +265,7 @@ def _train_models(
         ],
         "fsd6f": ["temporal.input=concat", "temporal.concat_frames=6", f"train.max_steps={steps_6f}"],
     }
+    runs["fsdpp_release"] = [*runs["fsdpp"], *RELEASE_FSDPP]
     # FSD++ initialised from the trained FSD's weights (not in the paper), then the same schedule as "fsdpp":
     # its weights have seen the FSD's steps plus its own.
     runs["fsdpp_init"] = runs["fsdpp"]
@@ -321,6 +340,7 @@ class _GTSeeds:
 DETECTOR_STAGES = ("voxelize+encoder", "seg+vote", "grouping", "sir", "nms", "group_correction")
 LABELS = {
     "fsdpp": "FSD++ from scratch",
+    "fsdpp_release": "FSD++ release settings",
     "fsdpp_init": "FSD++ init from FSD",
     "fsdpp_init_false_seeds": f"FSD++ init from FSD, {FALSE_SEEDS:g} false training seeds",
     "fsdpp_init_false_seeds_paste": f"FSD++ init from FSD, {FALSE_SEEDS:g} false training seeds, copy-paste",

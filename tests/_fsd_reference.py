@@ -125,9 +125,16 @@ def _waymo_like() -> FSDConfig:
 RELEASE_SWITCHES = {
     "unet": ("input_conv", "lateral", "no_z_pad_stages", "grid_z"),
     "sst": ("attention", "norm", "position", "token_caps_train", "token_caps_test"),
-    "seg": ("seg_norm",),
+    "seg": ("seg_norm", "output_init"),
     "sir": ("refeed_raw", "concat_rel", "rel_mlp_norm"),
-    "head": ("class_hidden", "score_all_classes", "cls_norm", "assign_rule", "max_proposals_per"),
+    "head": (
+        "class_hidden",
+        "score_all_classes",
+        "cls_norm",
+        "assign_rule",
+        "max_proposals_per",
+        "output_init",
+    ),
     "gc": (
         "train_score_threshold",
         "train_max_proposals",
@@ -137,6 +144,7 @@ RELEASE_SWITCHES = {
         "final_nms_iou",
         "final_nms_rank",
         "final_score_threshold",
+        "output_init",
     ),
 }
 

@@ -183,7 +183,8 @@ def test_vfe_matches_reference():
         torch.testing.assert_close(out[v], h2.max(0).values, atol=1e-5, rtol=1e-5)
 
 
-def test_point_targets_and_vote_loss_masking():
+@pytest.mark.parametrize("ignored_boxes", ["background", "ignore"])
+def test_point_targets_and_vote_loss_masking(ignored_boxes):
     g = torch.Generator().manual_seed(3)
     boxes = torch.tensor(
         [
@@ -195,11 +196,14 @@ def test_point_targets_and_vote_loss_masking():
     labels = torch.tensor([0, 1, -1])
     xyz = torch.rand(500, 3, generator=g) * torch.tensor([12.0, 12.0, 2.0]) - torch.tensor([3.0, 3.0, 1.0])
     b = torch.zeros(500, dtype=torch.long)
-    lab, off = point_targets(xyz, b, [boxes], [labels])
+    lab, off = point_targets(xyz, b, [boxes], [labels], ignored_boxes)
     inside = np_points_in_boxes(xyz.numpy(), boxes.numpy())
     expect = np.full(500, BACKGROUND)
     for j in range(3):
+        if labels[j] < 0 and ignored_boxes == "background":
+            continue  # the release drops boxes labelled -1 before the targets: their points stay background
         expect[inside[:, j] & (expect == BACKGROUND)] = labels[j].item() if labels[j] >= 0 else IGNORE
+    assert (expect == IGNORE).any() == (ignored_boxes == "ignore")
     np.testing.assert_array_equal(lab.numpy(), expect)
     fg = lab >= 0
     torch.testing.assert_close(off[fg], boxes[lab[fg], :3] - xyz[fg])

@@ -788,3 +788,65 @@ def test_av2_presets_train_a_few_steps_on_a_tiny_synthetic_set(
     pts[:, 2] = pts[:, 2] / 10
     dets = model.predict(PointBatch.from_points([pts], ("x", "y", "z", "intensity")))
     assert len(dets) == 1 and bool((dets[0].labels < 26).all())
+
+
+def _pytorch_default_bound(layer: torch.nn.Linear) -> float:
+    # nn.Linear.reset_parameters: weights and bias uniform in +-1 / sqrt(fan_in)
+    return 1.0 / math.sqrt(layer.in_features)
+
+
+@pytest.mark.parametrize("output_init", ["release", "prior"])
+def test_output_layer_initialisation(output_init: str) -> None:
+    """``output_init: release`` leaves the release's initialisation: VoteSegHead.init_weights' N(0, 0.01) with
+    bias 0 on the segmentation logits, PyTorch's defaults on the vote, stage-1 and group-correction output
+    layers (the release's heads initialise nothing). ``prior``: the focal-loss prior bias -2.19 on the score
+    layers, N(0, 1e-3) box outputs."""
+    torch.manual_seed(0)
+    seg = SegVoteHead(64, 3, SegVoteConfig(hidden=(64,), output_init=output_init))  # type: ignore[arg-type]
+    head = SparseHead(32, 3, HeadConfig(shared=(64,), class_hidden=(128, 128), output_init=output_init))  # type: ignore[arg-type]
+    gc_cfg = GroupCorrectionConfig(mlp=(64,), residual_code="metric", output_init=output_init)  # type: ignore[arg-type]
+    gc = GroupCorrection(4, gc_cfg)
+    assert head.classes is not None
+    score = head.classes[0].score[-1]
+    box = [head.classes[0].center[-1], head.classes[0].size[-1], head.classes[0].rot[-1]]
+    gc_reg = gc.reg[-1]
+    torch.set_grad_enabled(False)  # reading parameters only (restored below)
+    try:
+        _check_output_init(output_init, seg, score, box, gc_reg)
+    finally:
+        torch.set_grad_enabled(True)
+
+
+def _check_output_init(output_init: str, seg, score, box, gc_reg) -> None:  # type: ignore[no-untyped-def]
+    if output_init == "release":
+        assert float(seg.seg.bias.abs().max()) == 0.0
+        assert 0.008 < float(seg.seg.weight.std()) < 0.012
+        for layer in [seg.vote, score, *box, gc_reg]:
+            bound = _pytorch_default_bound(layer)
+            assert float(layer.weight.abs().max()) <= bound
+            # spread over the bound, as uniform draws are (std bound / sqrt 3), not the prior's 1e-3
+            assert float(layer.weight.std()) > 0.4 * bound
+            assert float(layer.bias.abs().max()) <= bound and float(layer.bias.abs().max()) > 0
+    else:
+        torch.testing.assert_close(seg.seg.bias, torch.full_like(seg.seg.bias, -2.19))
+        torch.testing.assert_close(score.bias, torch.full_like(score.bias, -2.19))
+        for layer in [seg.vote, *box, gc_reg]:
+            assert float(layer.weight.std()) < 2e-3
+        for layer in [seg.vote, *box]:
+            assert float(layer.bias.abs().max()) == 0.0
+        # the metric residual code starts at its RoI: cos(dyaw) = 1
+        assert float(gc_reg.bias[7]) == 1.0 and float(gc_reg.bias[:7].abs().max()) == 0.0
+
+
+def test_presets_initialise_and_label_as_the_release() -> None:
+    """Every release preset starts from the release's initialisation and counts points of ignored boxes as
+    background; the small CPU preset keeps its own (named) initialisation."""
+    from fsd.engine.config import load_run_config
+
+    for name in ("waymo", "av2", "waymo_fsdpp", "av2_fsdpp", "waymo_sst", "av2_seg_pretrain"):
+        m = load_run_config(name, []).model
+        assert (m.seg.output_init, m.head.output_init, m.gc.output_init) == ("release",) * 3, name
+        assert m.seg.ignored_boxes == "background", name
+    m = load_run_config("small", []).model
+    assert (m.seg.output_init, m.head.output_init, m.gc.output_init) == ("prior",) * 3
+    assert m.seg.ignored_boxes == "background"

@@ -32,7 +32,9 @@ model:
       attention: dot, norm: layer, position: learned, token_caps_train: null, token_caps_test: null}
   # The small preset keeps its own choices where the release differs (docs/model.md, "Settings"): these
   # are the settings the CPU demo was tuned and measured with.
-  seg: {hidden: [64], seg_norm: foreground}
+  # The output layers start from the focal-loss prior (the release: PyTorch's defaults), as the demo's
+  # figures were measured (docs/model.md); likewise head.output_init and gc.output_init.
+  seg: {hidden: [64], seg_norm: foreground, output_init: prior}
   grouping:
     pre_voxel_size: 0.2
     score_thresholds: {Vehicle: 0.3, Pedestrian: 0.25, Cyclist: 0.25}
@@ -47,7 +49,7 @@ model:
   # heading alone (direction_target bin, as SECOND / mmdet3d; see box_coding and docs/model.md).
   head: {shared: [128, 128], class_hidden: [], score_all_classes: false, cls_norm: positives,
     assign_rule: nearest, max_proposals_per: sample, yaw_loss: flip_min, direction_weight: 0.2,
-    direction_target: bin, activation: gelu, nms_iou: 0.7}
+    direction_target: bin, activation: gelu, nms_iou: 0.7, output_init: prior}
   # nms_iou 0.7 (authors 0.25): overlapping stage-1 proposals all reach group correction, which picks the
   # best; on held-out logs of another seed Vehicle AP@0.7 0.249 -> 0.298 with the same weights (docs/training.md).
   gc:
@@ -84,6 +86,7 @@ model:
     # A direction logit in the RoI's frame (turns the refined box by pi; release: none): docs/model.md.
     direction_weight: 1.0
     activation: gelu
+    output_init: prior
     # Test time: two rounds of group correction (the second re-gathers the points inside the first round's
     # boxes) and a score that keeps some of stage 1's ranking. Same weights, held-out logs of another seed:
     # Vehicle AP@0.7 0.373 -> 0.557 (docs/training.md). Paper and release: 1 round, weight 0.

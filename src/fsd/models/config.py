@@ -117,6 +117,14 @@ class SegVoteConfig:
     # Normaliser of the segmentation focal loss: "elements" (the release: mean over all N x K logits) or
     # "foreground" (sum / number of foreground points).
     seg_norm: Literal["elements", "foreground"] = "elements"
+    # Points inside GT boxes labelled -1 (a category the model does not detect, kept in the frame):
+    # "background" (the release: VoteSegHead.get_targets drops those boxes first, so their points are
+    # background) or "ignore" (they count in neither the segmentation nor the vote loss).
+    ignored_boxes: Literal["background", "ignore"] = "background"
+    # Output layers at initialisation: "release" (VoteSegHead.init_weights: segmentation logits N(0, 0.01),
+    # bias 0; the vote layer PyTorch's default) or "prior" (segmentation bias -2.19, RetinaNet's focal-loss
+    # prior of 0.1; vote weights N(0, 1e-3), bias 0). The softmax head always starts as the release's.
+    output_init: Literal["release", "prior"] = "release"
 
 
 @dataclass(frozen=True)
@@ -211,6 +219,10 @@ class HeadConfig:
     # Highest-scoring stage-1 boxes per sample that enter NMS (None: all). The release's FSD has no such cap;
     # a per-voxel head (variant "plain") needs one, since its NMS is quadratic in the foreground voxels.
     pre_nms_top_k: int | None = None
+    # Score and box output layers at initialisation: "release" (PyTorch's default: SparseClusterHeadV2 and
+    # its FSDSeparateHead initialise nothing themselves) or "prior" (score bias -2.19, RetinaNet's focal-loss
+    # prior of 0.1; box weights N(0, 1e-3), bias 0).
+    output_init: Literal["release", "prior"] = "release"
 
 
 @dataclass(frozen=True)
@@ -259,6 +271,10 @@ class GroupCorrectionConfig:
     corner_weight: float = 1.0
     corner_classes: tuple[int, ...] = (0,)
     activation: Literal["relu", "gelu"] = "relu"  # of the classification / regression MLPs (see HeadConfig)
+    # Residual output layer at initialisation: "release" (PyTorch's default: FullySparseBboxHead.init_weights
+    # adds nothing) or "prior" (weights N(0, 1e-3), bias 0, the metric code's cos(dyaw) bias 1: each box
+    # starts at its RoI).
+    output_init: Literal["release", "prior"] = "release"
     add_gt_rois: bool = False
     gt_roi_copies: int = 2  # jittered copies of each GT box added as RoIs when add_gt_rois
     # The release's second class-wise rotated NMS, on the refined boxes (test time). None: off.
@@ -457,7 +473,7 @@ def small_config(**overrides: object) -> FSDConfig:
                 token_caps_test=None,
             ),
         ),
-        seg=SegVoteConfig(hidden=(64,), seg_norm="foreground"),
+        seg=SegVoteConfig(hidden=(64,), seg_norm="foreground", output_init="prior"),
         grouping=GroupingConfig(
             pre_voxel_size=0.2,
             score_thresholds=(0.3, 0.25, 0.25),
@@ -481,6 +497,7 @@ def small_config(**overrides: object) -> FSDConfig:
             direction_target="bin",
             activation="gelu",
             nms_iou=0.7,
+            output_init="prior",
         ),
         gc=GroupCorrectionConfig(
             max_points_per_roi=64,
@@ -503,6 +520,7 @@ def small_config(**overrides: object) -> FSDConfig:
             flip_residual=True,
             direction_weight=1.0,
             activation="gelu",
+            output_init="prior",
             refine_rounds=2,
             refine_classes=(0, 2),
             stage1_score_weight=0.3,

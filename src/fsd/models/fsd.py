@@ -175,7 +175,9 @@ class FSD(nn.Module):
         if grid.coords.shape[0] < 2:
             return self._empty_losses()
         points, vote_codes = self.segment(pts, bidx, self.encode(pts, grid))
-        labels, offsets = point_targets(points.xyz, bidx, batch.gt_boxes, batch.gt_labels)
+        labels, offsets = point_targets(
+            points.xyz, bidx, batch.gt_boxes, batch.gt_labels, self.config.seg.ignored_boxes
+        )
         losses = dict(self.seg_head.loss(points.seg_logits, vote_codes, labels, offsets))
         fields = self.group_units(points, grid)
         del points, vote_codes, grid  # pooled now (see predict)

@@ -213,11 +213,12 @@ class GroupCorrection(nn.Module):
         )
         reg_out = self.reg[-1]
         assert isinstance(reg_out, nn.Linear)
-        nn.init.normal_(reg_out.weight, std=1e-3)
-        with torch.no_grad():
-            reg_out.bias.zero_()
-            if self.code_size == CODE_SIZE:
-                reg_out.bias[7] = 1.0  # cos(dyaw) = 1: start at the RoI
+        if cfg.output_init == "prior":
+            nn.init.normal_(reg_out.weight, std=1e-3)
+            with torch.no_grad():
+                reg_out.bias.zero_()
+                if self.code_size == CODE_SIZE:
+                    reg_out.bias[7] = 1.0  # cos(dyaw) = 1: start at the RoI
 
     def forward(
         self,

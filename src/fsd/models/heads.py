@@ -181,12 +181,27 @@ def _attr_mlp(c_in: int, hidden: tuple[int, ...], c_out: int, act: str) -> nn.Se
     return nn.Sequential(*layers)
 
 
+def prior_init(score: nn.Linear, boxes: list[nn.Linear]) -> None:
+    """``output_init: prior``: the score bias at RetinaNet's focal-loss prior (probability 0.1), box outputs
+    near zero (weights N(0, 1e-3), bias 0). ``release`` leaves PyTorch's defaults, as the release does."""
+    nn.init.constant_(score.bias, -2.19)
+    for layer in boxes:
+        nn.init.normal_(layer.weight, std=1e-3)
+        nn.init.zeros_(layer.bias)
+
+
 class ClassHead(nn.Module):
     """One class's outputs from shared features (M, C): score logit (M,), code (M, 8), direction (M,) or
     None; one MLP per attribute."""
 
     def __init__(
-        self, c_in: int, hidden: tuple[int, ...], act: str, direction: bool, num_scores: int = 1
+        self,
+        c_in: int,
+        hidden: tuple[int, ...],
+        act: str,
+        direction: bool,
+        num_scores: int = 1,
+        output_init: str = "release",
     ) -> None:
         super().__init__()
         self.score = _attr_mlp(c_in, hidden, num_scores, act)
@@ -194,10 +209,8 @@ class ClassHead(nn.Module):
         self.size = _attr_mlp(c_in, hidden, 3, act)
         self.rot = _attr_mlp(c_in, hidden, 2, act)
         self.direction = _attr_mlp(c_in, hidden, 1, act) if direction else None
-        nn.init.constant_(_out_layer(self.score).bias, -2.19)  # focal-loss prior (RetinaNet)
-        for reg in (self.center, self.size, self.rot):
-            nn.init.normal_(_out_layer(reg).weight, std=1e-3)
-            nn.init.zeros_(_out_layer(reg).bias)
+        if output_init == "prior":
+            prior_init(_out_layer(self.score), [_out_layer(r) for r in (self.center, self.size, self.rot)])
 
     def forward(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         code = torch.cat([self.center(h), self.size(h), self.rot(h)], dim=1)
@@ -211,9 +224,15 @@ class TaskHead(ClassHead):
     them; one MLP per attribute."""
 
     def __init__(
-        self, c_in: int, hidden: tuple[int, ...], act: str, direction: bool, num_classes: int
+        self,
+        c_in: int,
+        hidden: tuple[int, ...],
+        act: str,
+        direction: bool,
+        num_classes: int,
+        output_init: str = "release",
     ) -> None:
-        super().__init__(c_in, hidden, act, direction, num_scores=num_classes)
+        super().__init__(c_in, hidden, act, direction, num_scores=num_classes, output_init=output_init)
 
     def forward(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         code = torch.cat([self.center(h), self.size(h), self.rot(h)], dim=1)
@@ -247,7 +266,7 @@ class SparseHead(nn.Module):
         class_order: torch.Tensor | None = None
         if class_groups is not None:
             self.tasks = nn.ModuleList(
-                TaskHead(c, cfg.class_hidden, cfg.activation, self.has_direction, len(m))
+                TaskHead(c, cfg.class_hidden, cfg.activation, self.has_direction, len(m), cfg.output_init)
                 for m in class_groups
             )
             for g, members in enumerate(class_groups):
@@ -256,16 +275,16 @@ class SparseHead(nn.Module):
             class_order = torch.argsort(torch.tensor([i for m in class_groups for i in m]))
         elif cfg.class_hidden:
             self.classes = nn.ModuleList(
-                ClassHead(c, cfg.class_hidden, cfg.activation, self.has_direction) for _ in range(num_classes)
+                ClassHead(c, cfg.class_hidden, cfg.activation, self.has_direction, 1, cfg.output_init)
+                for _ in range(num_classes)
             )
         else:
             # No hidden layers: one linear layer per class, stored as one Linear with K (score) and 8K (box)
             # outputs (the layout, and so the initialisation and checkpoints, of the pre-#17 head).
             self.cls = nn.Linear(c, num_classes)
             self.reg = nn.Linear(c, num_classes * CODE_SIZE)
-            nn.init.constant_(self.cls.bias, -2.19)
-            nn.init.normal_(self.reg.weight, std=1e-3)
-            nn.init.zeros_(self.reg.bias)
+            if cfg.output_init == "prior":
+                prior_init(self.cls, [self.reg])
             self.direction = nn.Linear(c, num_classes) if self.has_direction else None
         self._reg_group: torch.Tensor
         self._class_order: torch.Tensor | None

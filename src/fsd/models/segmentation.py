@@ -53,14 +53,21 @@ def decode_votes(codes: torch.Tensor, sqrt: bool) -> torch.Tensor:
 
 
 def point_targets(
-    xyz: torch.Tensor, batch_idx: torch.Tensor, gt_boxes: list[torch.Tensor], gt_labels: list[torch.Tensor]
+    xyz: torch.Tensor,
+    batch_idx: torch.Tensor,
+    gt_boxes: list[torch.Tensor],
+    gt_labels: list[torch.Tensor],
+    ignored_boxes: str = "background",
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Per point: label (N,) int64 (class index, BACKGROUND, or IGNORE) and centre offset (N, 3) (zero on
-    bg)."""
+    bg). Boxes labelled -1: dropped first (``ignored_boxes`` "background", the release), or their points
+    IGNORE ("ignore")."""
     n = xyz.shape[0]
     labels = torch.full((n,), BACKGROUND, dtype=torch.long, device=xyz.device)
     offsets = xyz.new_zeros(n, 3)
     for b, (boxes, lab) in enumerate(zip(gt_boxes, gt_labels)):
+        if ignored_boxes == "background":
+            boxes, lab = boxes[lab >= 0], lab[lab >= 0]
         if boxes.shape[0] == 0:
             continue
         sel = (batch_idx == b).nonzero().flatten()
@@ -96,12 +103,18 @@ class SegVoteHead(nn.Module):
         self.seg = nn.Linear(c, self.num_logits)
         self.vote = nn.Linear(c, 3 * self.num_logits)
         self._init_seg()
-        nn.init.normal_(self.vote.weight, std=1e-3)
-        nn.init.zeros_(self.vote.bias)
+        if cfg.output_init == "prior":
+            nn.init.normal_(self.vote.weight, std=1e-3)
+            nn.init.zeros_(self.vote.bias)
 
     def _init_seg(self) -> None:
-        # Focal-loss prior: start with a low foreground probability (RetinaNet init).
-        nn.init.constant_(self.seg.bias, -2.19)
+        if self.cfg.output_init == "prior":
+            # Focal-loss prior: start with a low foreground probability (RetinaNet init).
+            nn.init.constant_(self.seg.bias, -2.19)
+        else:
+            # the release's VoteSegHead.init_weights (no init_bias in its configs): normal_init, std 0.01
+            nn.init.normal_(self.seg.weight, std=0.01)
+            nn.init.zeros_(self.seg.bias)
 
     def class_scores(self, logits: torch.Tensor) -> torch.Tensor:
         """(N, L) logits -> (N, K) foreground probability of each class."""
@@ -164,7 +177,8 @@ class SoftmaxSegVoteHead(SegVoteHead):
     exclusive_scores = True
 
     def _init_seg(self) -> None:
-        # the release's VoteSegHead.init_weights: normal_init(conv_seg, std=0.01), bias 0
+        # the release's VoteSegHead.init_weights: normal_init(conv_seg, std=0.01), bias 0 (under either
+        # output_init: a focal prior has no meaning for a softmax)
         nn.init.normal_(self.seg.weight, std=0.01)
         nn.init.zeros_(self.seg.bias)
 
