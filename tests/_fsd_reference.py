@@ -124,7 +124,7 @@ def _waymo_like() -> FSDConfig:
 # reproduce the model of cf14860 for every one of them.
 RELEASE_SWITCHES = {
     "unet": ("input_conv", "lateral", "no_z_pad_stages", "grid_z"),
-    "sst": ("attention", "norm", "position", "token_caps_train", "token_caps_test"),
+    "sst": ("attention", "norm", "position", "token_caps_train", "token_caps_test", "projections"),
     "seg": ("seg_norm", "output_init"),
     "sir": ("refeed_raw", "concat_rel", "rel_mlp_norm"),
     "head": (

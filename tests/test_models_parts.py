@@ -374,7 +374,9 @@ def test_sst_windows_and_locality():
     assert win_s[1] == win_s[2]
     # attention never crosses windows: with one layer, changing a voxel in another window changes nothing
     enc = SSTEncoder(
-        4, SSTConfig(d_model=16, num_heads=2, num_layers=1, ffn_channels=16, out_channels=8), 1
+        4,
+        SSTConfig(d_model=16, num_heads=2, num_layers=1, ffn_channels=16, out_channels=8, projections=True),
+        1,
     ).eval()
     feats = torch.randn(4, 4, requires_grad=True)
     out = enc(feats, coords)

@@ -39,9 +39,13 @@ def test_sine_position_matches_the_release_formula() -> None:
 
 
 def test_sine_encoder_has_no_position_parameters_and_rejects_odd_widths() -> None:
-    enc = SSTEncoder(4, SSTConfig(d_model=16, num_heads=2, num_layers=2, ffn_channels=16), 1)
+    enc = SSTEncoder(
+        4, SSTConfig(d_model=16, num_heads=2, num_layers=2, ffn_channels=16, projections=True), 1
+    )
     assert enc.pos is None and not any("pos" in n for n, _ in enc.named_parameters())
-    learned = SSTEncoder(4, SSTConfig(d_model=16, num_heads=2, num_layers=2, position="learned"), 1)
+    learned = SSTEncoder(
+        4, SSTConfig(d_model=16, num_heads=2, num_layers=2, position="learned", projections=True), 1
+    )
     assert learned.pos is not None
     with pytest.raises(ValueError, match="multiple of 4"):
         SSTConfig(d_model=18, num_heads=2)
@@ -98,7 +102,7 @@ def _crowded_coords(gen: np.random.Generator) -> np.ndarray:
 def test_token_drop_keeps_at_most_the_cap_and_drops_the_release_choice() -> None:
     gen = np.random.default_rng(1)
     coords = _crowded_coords(gen)
-    cfg = SSTConfig(d_model=16, num_heads=2, num_layers=2, ffn_channels=16)
+    cfg = SSTConfig(d_model=16, num_heads=2, num_layers=2, ffn_channels=16, projections=True)
     assert (cfg.token_caps_train, cfg.token_caps_test) == (TRAIN_CAPS, TEST_CAPS)  # the release's drop_info
     enc = SSTEncoder(4, cfg, 4).train()
     c = torch.as_tensor(coords)
@@ -147,7 +151,7 @@ def test_encoder_output_under_every_cap_equals_the_no_drop_path() -> None:
     c = torch.as_tensor(coords)
     # pillars (z = 0): no 12 x 12 window holds more than 144; drop the windows over 100 so both caps fit
     c = torch.unique(torch.cat([c[:, :1], torch.zeros_like(c[:, :1]), c[:, 2:]], 1), dim=0)
-    cfg = SSTConfig(d_model=16, num_heads=2, num_layers=4, ffn_channels=16, out_channels=8)
+    cfg = SSTConfig(d_model=16, num_heads=2, num_layers=4, ffn_channels=16, out_channels=8, projections=True)
     probe = SSTEncoder(4, cfg, 1).train()
     for shift in (False, True):
         win = window_partition(c, cfg.window, shift)[0]
@@ -295,3 +299,26 @@ def test_plain_over_pre_voxels_is_a_named_switch() -> None:
     model = FSD(old)
     assert isinstance(model.group_units, PreVoxels) and model.group_rule is point_groups
     assert isinstance(FSD(_tiny("fsd")).group_units, PreVoxels)
+
+
+def test_waymo_sst_encoder_is_the_release_sstv2_without_projections() -> None:
+    """The release's SSTv2 (configs/fsd/fsd_waymoD1_1x_sst_encoder.py): the VFE ends at d_model = 128, the
+    encoder is its 8 attention layers only, no Linear before or after them; per layer the attention's in / out
+    projections (4 d^2 + 4 d), one cosine temperature per head, the FFN (2 d f + f + d) and two BatchNorms
+    (4 d). A width mismatch without projections is refused before any work."""
+    from fsd.engine.checkpoint import build_model
+    from fsd.engine.config import load_run_config
+    from fsd.models.config import EncoderConfig, VFEConfig
+
+    cfg = load_run_config("waymo_sst", [])
+    sst = cfg.model.encoder.sst
+    assert not sst.projections and cfg.model.encoder.vfe.channels[-1] == sst.d_model == sst.out_channels
+    model = build_model(cfg)
+    enc = model.encoder
+    assert isinstance(enc, SSTEncoder)
+    assert isinstance(enc.proj_in, torch.nn.Identity) and isinstance(enc.proj_out, torch.nn.Identity)
+    d, h, f = sst.d_model, sst.num_heads, sst.ffn_channels
+    per_layer = (4 * d * d + 4 * d) + h + (2 * d * f + f + d) + 4 * d
+    assert sum(p.numel() for p in enc.parameters()) == sst.num_layers * per_layer == 1_059_904
+    with pytest.raises(ValueError, match=r"vfe.channels\[-1\] \(64\).*d_model \(128\)"):
+        EncoderConfig(kind="sst", vfe=VFEConfig((64, 64)), sst=SSTConfig(out_channels=128))

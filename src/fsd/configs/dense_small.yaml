@@ -33,7 +33,7 @@ dense:
   bev_stride: 4
   vfe: {channels: [16, 32]}
   encoder: {stage_channels: [16, 32, 64], stage_blocks: [1, 2, 2]}
-  sst: {d_model: 32, num_heads: 4, num_layers: 2, ffn_channels: 64, out_channels: 32}
+  sst: {d_model: 32, num_heads: 4, num_layers: 2, ffn_channels: 64, out_channels: 32, projections: true}
   neck: {channels: [64, 128], layers: [2, 2], up_channels: [64, 64]}
   head: {shared_channels: 32, head_channels: 32}
 train:

@@ -29,7 +29,8 @@ model:
     unet: {stage_channels: [16, 32, 64], stage_blocks: [1, 2, 2], out_channels: 32, input_conv: false,
       lateral: subm, no_z_pad_stages: [], grid_z: null}
     sst: {d_model: 32, num_heads: 4, num_layers: 2, ffn_channels: 64, window: [8, 8], out_channels: 32,
-      attention: dot, norm: layer, position: learned, token_caps_train: null, token_caps_test: null}
+      attention: dot, norm: layer, position: learned, token_caps_train: null, token_caps_test: null,
+      projections: true}
   # The small preset keeps its own choices where the release differs (docs/model.md, "Settings"): these
   # are the settings the CPU demo was tuned and measured with.
   # The output layers start from the focal-loss prior (the release: PyTorch's defaults), as the demo's

@@ -78,6 +78,10 @@ class SSTConfig:
     # differ. None: nothing dropped, windows padded in power-of-two size buckets.
     token_caps_train: tuple[int, ...] | None = (30, 60, 100)
     token_caps_test: tuple[int, ...] | None = (30, 60, 100, 144)
+    # False (the release's SSTv2, whose VFE ends at d_model and whose output is the last layer's): no layer
+    # around the attention layers, so the VFE's last width and out_channels must equal d_model. True: a Linear
+    # from the VFE width to d_model before them and Linear -> LayerNorm -> GELU to out_channels after.
+    projections: bool = False
 
     def __post_init__(self) -> None:
         for name in ("token_caps_train", "token_caps_test"):
@@ -95,6 +99,15 @@ class EncoderConfig:
     vfe: VFEConfig = field(default_factory=VFEConfig)
     unet: UNetConfig = field(default_factory=UNetConfig)
     sst: SSTConfig = field(default_factory=SSTConfig)
+
+    def __post_init__(self) -> None:
+        if self.kind == "sst" and not self.sst.projections:
+            d, vfe_out, out = self.sst.d_model, self.vfe.channels[-1], self.sst.out_channels
+            if vfe_out != d or out != d:
+                raise ValueError(
+                    f"EncoderConfig: sst.projections false needs vfe.channels[-1] ({vfe_out}) and "
+                    f"sst.out_channels ({out}) equal to sst.d_model ({d})"
+                )
 
 
 @dataclass(frozen=True)
@@ -471,6 +484,7 @@ def small_config(**overrides: object) -> FSDConfig:
                 position="learned",
                 token_caps_train=None,
                 token_caps_test=None,
+                projections=True,
             ),
         ),
         seg=SegVoteConfig(hidden=(64,), seg_norm="foreground", output_init="prior"),

@@ -120,7 +120,7 @@ def small_dense_config(variant: DenseVariant = "centerpoint", **overrides: objec
         bev_stride=4 if variant == "centerpoint" else 1,
         vfe=VFEConfig(channels=(16, 32)),
         encoder=UNetConfig(stage_channels=(16, 32, 64), stage_blocks=(1, 2, 2), out_channels=32),
-        # the learned position and size buckets the dense baselines were measured with
+        # the learned position, size buckets and projections the dense baselines were measured with
         sst=SSTConfig(
             d_model=32,
             num_heads=4,
@@ -131,6 +131,7 @@ def small_dense_config(variant: DenseVariant = "centerpoint", **overrides: objec
             position="learned",
             token_caps_train=None,
             token_caps_test=None,
+            projections=True,
         ),
         neck=NeckConfig(channels=(64, 128), layers=(2, 2), up_channels=(64, 64)),
         head=CenterHeadConfig(shared_channels=32, head_channels=32),

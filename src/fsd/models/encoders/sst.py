@@ -164,15 +164,23 @@ class SSTEncoder(nn.Module):
         self.cfg = cfg
         d = cfg.d_model
         self.grid_z = max(grid_z, 1)
-        self.proj_in = nn.Linear(in_channels, d)
+        if not cfg.projections and (in_channels != d or cfg.out_channels != d):
+            raise ValueError(
+                f"SSTEncoder: sst.projections false needs in_channels ({in_channels}) and "
+                f"sst.out_channels ({cfg.out_channels}) equal to sst.d_model ({d})"
+            )
+        # nn.Identity where cfg.projections is false (EncoderConfig checks the widths match)
+        self.proj_in: nn.Module = nn.Linear(in_channels, d) if cfg.projections else nn.Identity()
         self.pos: nn.Module | None = None
         if cfg.position == "learned":
             self.pos = nn.Sequential(nn.Linear(3, d), nn.ReLU(inplace=True), nn.Linear(d, d))
         self.layers = nn.ModuleList(
             [_AttentionLayer(d, cfg.num_heads, cfg.ffn_channels, cfg) for _ in range(cfg.num_layers)]
         )
-        self.proj_out = nn.Sequential(
-            nn.Linear(d, cfg.out_channels), nn.LayerNorm(cfg.out_channels), nn.GELU()
+        self.proj_out: nn.Module = (
+            nn.Sequential(nn.Linear(d, cfg.out_channels), nn.LayerNorm(cfg.out_channels), nn.GELU())
+            if cfg.projections
+            else nn.Identity()
         )
         self.out_channels = cfg.out_channels
 
