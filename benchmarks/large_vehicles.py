@@ -105,7 +105,13 @@ def main() -> None:
     ap.add_argument("--any-recipe", action="store_true", help="use cached weights of an older recipe (noted)")
     ap.add_argument("--no-section", action="store_true", help="do not write docs/benchmarks.md")
     ap.add_argument("--note", default="", help="a paragraph appended to the section (e.g. what was not run)")
-    ap.add_argument("--from-json", type=Path, default=None, help="rewrite the section from a saved --out")
+    ap.add_argument(
+        "--from-json",
+        type=Path,
+        nargs="+",
+        default=None,
+        help="rewrite the section from saved --out files (any number, e.g. one per seed and model set)",
+    )
     ap.add_argument("--seed", type=int, default=None, help="train.seed (weights cached apart; default: 0)")
     ap.add_argument(
         "--set",
@@ -122,10 +128,16 @@ def main() -> None:
     )
     args = ap.parse_args()
     if args.from_json:
-        saved = json.loads(args.from_json.read_text())
-        commit = str(next(iter(saved.values()))["commit"])
+        saved = [json.loads(p.read_text()) for p in args.from_json]
+        runs = [(name, int(r.get("seed") or 0), r) for d in saved for name, r in d.items()]
+        dup = {(n, sd) for n, sd, _ in runs if sum(1 for m, t, _ in runs if (m, t) == (n, sd)) > 1}
+        if dup:
+            ap.error(f"--from-json: {sorted(dup)} appear in more than one file")
+        commits = sorted({str(r["commit"]) for _, _, r in runs})
         write_section(
-            "large_vehicles", section(saved, args, args.val_logs * args.frames, commit), shown_command()
+            "large_vehicles",
+            section(runs, args, args.val_logs * args.frames, ", ".join(commits)),
+            shown_command(),
         )
         return
     torch.set_num_threads(args.threads)
@@ -175,16 +187,64 @@ def main() -> None:
         if args.out:
             args.out.write_text(json.dumps(results, indent=1))
     if not args.no_section:
-        write_section("large_vehicles", section(results, args, len(val), commit.strip()), shown_command())
+        runs = [(name, int(args.seed or 0), r) for name, r in results.items()]
+        write_section("large_vehicles", section(runs, args, len(val), commit.strip()), shown_command())
 
 
-def section(results: dict[str, dict[str, object]], args: argparse.Namespace, n_val: int, commit: str) -> str:
+# Paper Table 3 on the large-vehicle bins: FSD > FSD_nogc > CenterPoint (their dense baseline) > FSD_plain.
+PAPER_ORDER = ("FSD", "FSD_nogc", "CenterPoint", "FSD_plain")
+
+
+def _bin_ap(r: dict[str, object], b: str) -> float:
+    la = r["length_ap"]
+    assert isinstance(la, dict)
+    return float(la.get(f"VEHICLE_LENGTH_{b}_LEVEL_2", {}).get("AP", float("nan")))
+
+
+def orderings(runs: list[tuple[str, int, dict[str, object]]], bins: list[str]) -> str:
+    """Per length bin: each seed's ranking by Vehicle AP L2, whether it is the same in every seed, and each
+    adjacent pair of the paper's order (``PAPER_ORDER``) as it falls in each seed."""
+    seeds = sorted({sd for _, sd, _ in runs})
+    ap = {(n, sd, b): _bin_ap(r, b) for n, sd, r in runs for b in bins}
+    models = [m for m in PAPER_ORDER if any(n == m for n, _, _ in runs)]
+    rank_rows, pair_rows = [], []
+    for b in bins:
+        ranks = []
+        for sd in seeds:
+            have = [m for m in models if (m, sd, b) in ap]
+            ranks.append(" > ".join(sorted(have, key=lambda m: -ap[(m, sd, b)])))
+        same = "yes" if len(set(ranks)) == 1 else "no"
+        rank_rows.append([b, *ranks, same])
+    for hi, lo in zip(models, models[1:]):
+        cells = []
+        for b in bins:
+            got = [
+                ap[(hi, sd, b)] > ap[(lo, sd, b)] for sd in seeds if (hi, sd, b) in ap and (lo, sd, b) in ap
+            ]
+            cells.append(" / ".join("yes" if g else "no" for g in got))
+        pair_rows.append([f"{hi} > {lo}", *cells])
+    return (
+        "Orderings by Vehicle AP L2 per length bin (computed from the tables above):\n\n"
+        + markdown_table(["bin", *[f"seed {sd}" for sd in seeds], "same in every seed"], rank_rows)
+        + "\n\nThe paper's order (Table 3: FSD > FSD_nogc > CenterPoint > FSD_plain), pair by pair, "
+        + "per seed ("
+        + " / ".join(f"seed {sd}" for sd in seeds)
+        + "):\n\n"
+        + markdown_table(["pair", *bins], pair_rows)
+    )
+
+
+def section(
+    runs: list[tuple[str, int, dict[str, object]]], args: argparse.Namespace, n_val: int, commit: str
+) -> str:
+    """The markdown of ``runs`` (model, seed, saved result), one row per model and seed."""
     bins = [bin_name(lo, hi) for lo, hi in LENGTH_BINS_M]
     rows, loc_rows = [], []
+    results = {f"{name} (seed {sd})": r for name, sd, r in sorted(runs, key=lambda t: t[1])}
     for name, r in results.items():
         la, cr, ov, tr = r["length_ap"], r["centre_recall"], r["overall_ap"], r["train"]
         assert isinstance(la, dict) and isinstance(cr, dict) and isinstance(ov, dict) and isinstance(tr, dict)
-        ap_cells = [la.get(f"VEHICLE_LENGTH_{b}_LEVEL_2", {}).get("AP", float("nan")) for b in bins]
+        ap_cells = [_bin_ap(r, b) for b in bins]
         rows.append(
             [
                 name,
@@ -228,6 +288,7 @@ def section(results: dict[str, dict[str, object]], args: argparse.Namespace, n_v
     cfg = run_config("FSD", steps=args.steps)
     tc = cfg.train
     return (
+        f"Trained and evaluated at commit {commit} (the saved runs' `commit`). "
         f"Synthetic split rich in large vehicles (`WorldConfig.large_vehicles_rich(cpu_demo(40.0))`: the "
         f"demo's 32-beam, 40 m world with about half of the vehicles 8-18 m long): {args.train_logs} "
         f"training logs x {args.frames} sweeps, {args.val_logs} held-out logs x {args.frames} sweeps "
@@ -254,6 +315,8 @@ def section(results: dict[str, dict[str, object]], args: argparse.Namespace, n_v
         + markdown_table(headers, rows)
         + "\n\n"
         + markdown_table(loc_headers, loc_rows)
+        + "\n\n"
+        + orderings(runs, bins)
         + "".join(
             f"\n\n{name} weights come from an earlier recipe: " + "; ".join(r["train"]["recipe_diff"])  # type: ignore[index]
             for name, r in results.items()
