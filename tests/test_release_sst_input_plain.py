@@ -249,13 +249,20 @@ def test_fsd_averages_every_channel_before_voxelization_in_training_and_test() -
 
 
 # ------------------------------------------------------------------ FSD_plain per encoder voxel
-def test_plain_predicts_one_box_per_foreground_encoder_voxel_at_its_vote() -> None:
+@pytest.mark.parametrize("centre", ["voxel", "vote"])
+def test_plain_predicts_one_box_per_foreground_encoder_voxel(centre: str) -> None:
+    """Paper Sec. 5.2: FSD_plain "directly predicts the box from each voxel. The voxels inside ground-truth
+    boxes are assigned as positive" (``grouping.plain_centre: voxel``, the default); ``vote`` codes the box
+    from the voxel's voted centre instead."""
     from _fsd_reference import _tiny, reference_batch
     from fsd.models.fsd import FSD
+    from fsd.ops.points_in_boxes import points_in_boxes_mask
 
     cfg = _tiny("plain")
     cfg = dataclasses.replace(
-        cfg, head=dataclasses.replace(cfg.head, score_all_classes=False, center_weight=0.5)
+        cfg,
+        head=dataclasses.replace(cfg.head, score_all_classes=False, center_weight=0.5),
+        grouping=dataclasses.replace(cfg.grouping, plain_centre=centre),  # type: ignore[arg-type]
     )
     assert cfg.grouping.plain_units == "encoder_voxels"
     model = FSD(cfg).eval()
@@ -279,9 +286,18 @@ def test_plain_predicts_one_box_per_foreground_encoder_voxel_at_its_vote() -> No
     assert got == sorted(map(tuple, fg.tolist()))
     k = grouping.class_idx
     vote = votes[grouping.point_idx[:, None], 3 * k[:, None] + torch.arange(3)]
-    torch.testing.assert_close(grouping.group_centre, units.xyz[grouping.point_idx] + vote)
+    voxel_mean = units.xyz[grouping.point_idx]
+    torch.testing.assert_close(grouping.group_centre, voxel_mean + vote if centre == "vote" else voxel_mean)
     torch.testing.assert_close(preds.centres, grouping.group_centre)
-    # a box code of zero offset decodes to a box centred at its voxel's vote
+    # positive: the group's centre (the voxel's point mean, for "voxel") inside a GT box of its class
+    pos, _ = model.head.targets(preds.centres, preds.labels, preds.batch_idx, batch.gt_boxes, batch.gt_labels)
+    expect = torch.zeros(preds.num_groups, dtype=torch.bool)
+    for b, (boxes, lab) in enumerate(zip(batch.gt_boxes, batch.gt_labels)):
+        rows = (preds.batch_idx == b).nonzero().flatten()
+        inside = points_in_boxes_mask(preds.centres[rows], boxes[:, :7].to(preds.centres.dtype))
+        expect[rows] = (inside & (lab[None, :] == preds.labels[rows, None])).any(dim=1)
+    assert pos.dtype == torch.bool and torch.equal(pos, expect) and bool(expect.any())
+    # a box code of zero offset decodes to a box centred at its group's centre
     zero = torch.zeros_like(preds.codes)
     torch.testing.assert_close(model.head.decode(zero, preds.centres)[:, :3], grouping.group_centre)
     offset = preds.boxes[:, :3] - preds.centres
@@ -294,7 +310,9 @@ def test_plain_over_pre_voxels_is_a_named_switch() -> None:
     from fsd.models.group_features import PreVoxels, encoder_voxel_fields, point_groups, voted_point_groups
 
     cfg = _tiny("plain")
-    assert FSD(cfg).group_units is encoder_voxel_fields and FSD(cfg).group_rule is voted_point_groups
+    assert FSD(cfg).group_units is encoder_voxel_fields and FSD(cfg).group_rule is point_groups
+    voted = dataclasses.replace(cfg, grouping=dataclasses.replace(cfg.grouping, plain_centre="vote"))
+    assert FSD(voted).group_rule is voted_point_groups
     old = dataclasses.replace(cfg, grouping=dataclasses.replace(cfg.grouping, plain_units="pre_voxels"))
     model = FSD(old)
     assert isinstance(model.group_units, PreVoxels) and model.group_rule is point_groups

@@ -154,10 +154,15 @@ class GroupingConfig:
     connect_dists: tuple[float, ...] = (0.6, 0.1, 0.4)
     min_votes: int = 2
     # FSD_plain (variant "plain", paper Sec. 5.2: "after the sparse voxel encoder, FSD_plain directly predicts
-    # the box from each voxel"): "encoder_voxels" = every field averaged per encoder voxel, each foreground
-    # voxel a group centred at its voted centre (voxel mean + its class's vote); "pre_voxels" = each
-    # foreground pre-voxel (``pre_voxel_size``) a group centred on itself (fsd's FSD_plain before #17).
+    # the box from each voxel. The voxels inside ground-truth boxes are assigned as positive"; the release
+    # has no FSD_plain): "encoder_voxels" = every field averaged per encoder voxel, each foreground voxel a
+    # group; "pre_voxels" = each foreground pre-voxel (``pre_voxel_size``) a group centred on itself (fsd's
+    # FSD_plain before #17).
     plain_units: Literal["encoder_voxels", "pre_voxels"] = "encoder_voxels"
+    # Centre of an encoder-voxel group, which its box is coded from and which must lie in a GT box for it to
+    # be positive: "voxel" (the paper's: the voxel's point mean) or "vote" (the voxel's voted centre, mean +
+    # its class's vote: a box regressed from where the voxel votes, not from the voxel).
+    plain_centre: Literal["voxel", "vote"] = "voxel"
 
 
 @dataclass(frozen=True)

@@ -130,7 +130,8 @@ class FSD(nn.Module):
         )
         self.group_rule: GroupRule = ccl_groups
         if cfg.variant == "plain":
-            self.group_rule = voted_point_groups if per_voxel else point_groups
+            voted = per_voxel and cfg.grouping.plain_centre == "vote"
+            self.group_rule = voted_point_groups if voted else point_groups
         self.sir: SIR | None = None
         self.group_features: GroupFeatures
         if cfg.variant == "plain":
