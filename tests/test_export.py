@@ -332,8 +332,13 @@ def test_every_graph_computes_its_modules_method(preset: str) -> None:
 # SIR with re-fed raw channels and the normed relative MLP; per-class heads scoring every group; SIR2 with raw
 # channels, the release's residual code and the second NMS) at small widths and a 40 m range: the full-size
 # export (below) takes minutes, this one seconds.
+# An untrained model at the release's initialisation (PyTorch's default output layers) regresses boxes and
+# votes tens of metres off, where float32 rounding alone exceeds the metric tolerances; the focal-prior start
+# keeps them near their groups (the initialisation is no part of the exported graphs).
+PRIOR_INIT = ["model.seg.output_init=prior", "model.head.output_init=prior", "model.gc.output_init=prior"]
 WAYMO_SMALL = [
     *LOW,
+    *PRIOR_INIT,
     "model.point_range=[-20.0, -20.0, -2.0, 20.0, 20.0, 4.0]",
     "model.encoder.voxel_size=[0.4, 0.4, 0.2]",
     "model.encoder.vfe.channels=[16, 16]",
@@ -355,6 +360,7 @@ WAYMO_SMALL = [
 # waymo_sst's switches (SST with cosine attention and BatchNorm, the rest as waymo) at small width
 WAYMO_SST_SMALL = [
     *LOW,
+    *PRIOR_INIT,
     "model.point_range=[-20.0, -20.0, -2.0, 20.0, 20.0, 4.0]",
     "model.encoder.vfe.channels=[16, 16, 32]",
     "model.encoder.sst.d_model=32",
@@ -437,7 +443,7 @@ def test_waymo_preset_onnxruntime_equals_pytorch(tmp_path: Path, av2_log: Path) 
 
     from fsd.data.av2 import read_sweep
 
-    cfg = load_run_config("waymo", ONE_GROUPING_CLASS)
+    cfg = load_run_config("waymo", [*ONE_GROUPING_CLASS, *PRIOR_INIT])
     torch.manual_seed(0)
     model = build_model(cfg)
     assert isinstance(model, FSD)
