@@ -247,12 +247,29 @@ TEST_TIME_KEYS = (
 UNBUILT_SECTIONS = {"nogc": ("gc",), "plain": ("gc", "sir"), "agg": ("gc", "sir")}
 
 
+# Fields added after weights were cached, with the value that computes what the code did before them: a
+# cached run config without the field equals a current one holding that value. (The engine drops boxes of
+# unmapped classes before the model, so "background" was already what training saw.)
+ADDED_FIELDS: dict[str, object] = {
+    "model.encoder.sst.projections": True,
+    "dense.sst.projections": True,
+    "model.seg.output_init": "prior",
+    "model.head.output_init": "prior",
+    "model.gc.output_init": "prior",
+    "model.seg.ignored_boxes": "background",
+    "model.grouping.plain_centre": "vote",
+}
+
+
 def recipe_diff(cached: object, current: object, where: str = "") -> list[str]:
-    """``key: cached -> current`` for every training-relevant entry where two run config dicts differ."""
+    """``key: cached -> current`` for every training-relevant entry where two run config dicts differ (a
+    field of :data:`ADDED_FIELDS` missing from ``cached`` counts as its listed value)."""
     if isinstance(cached, dict) and isinstance(current, dict):
         out = []
         for k in sorted(set(cached) | set(current)):
-            out += recipe_diff(cached.get(k), current.get(k), f"{where}.{k}" if where else k)
+            at = f"{where}.{k}" if where else k
+            old = cached.get(k, ADDED_FIELDS.get(at))
+            out += recipe_diff(old, current.get(k), at)
         return out
     return [] if cached == current else [f"{where}: {cached} -> {current}"]
 
@@ -269,9 +286,17 @@ def _training_part(run_cfg: object, drop_unbuilt: bool = True) -> object:
         # Single-sweep training (fsd.engine.data.train_dataset) reads no other temporal (FSD++) setting.
         out["temporal"] = {"input": "single"}
     model = out.get("model")
-    if drop_unbuilt and out.get("architecture", "fsd") == "fsd" and isinstance(model, dict):
-        for section in UNBUILT_SECTIONS.get(str(model.get("variant")), ()):
-            model.pop(section, None)
+    fsd = out.get("architecture", "fsd") == "fsd"
+    # an FSD run builds no dense model and a dense run no FSD
+    out.pop("dense" if fsd else "model", None)
+    if fsd and isinstance(model, dict):
+        grouping = model.get("grouping")
+        if model.get("variant") != "plain" and isinstance(grouping, dict):
+            grouping.pop("plain_units", None)  # FSD_plain's settings only
+            grouping.pop("plain_centre", None)
+        if drop_unbuilt:
+            for section in UNBUILT_SECTIONS.get(str(model.get("variant")), ()):
+                model.pop(section, None)
     for path in TEST_TIME_KEYS:
         d = out
         for k in path[:-1]:
