@@ -603,6 +603,15 @@ def models_part(
     budgets = [f"FSD {steps} steps ({minutes['fsd']:.1f} min)"]
     if "fsdpp" in models:
         budgets.append(f"FSD++ from scratch {steps} steps ({minutes['fsdpp']:.1f} min)")
+    if "fsdpp_release" in models:
+        budgets.append(
+            f"FSD++ with the release's settings from scratch {steps} steps "
+            f"({minutes['fsdpp_release']:.1f} min): the small model with the waymo_fsdpp preset's input and "
+            "training settings that carry over to it (`RELEASE_FSDPP`: "
+            + ", ".join(f"`{o}`" for o in RELEASE_FSDPP)
+            + "; the copy-paste pastes the demo's counts, objects cut from the FSD++ inputs with every "
+            "sweep's points and time offsets)"
+        )
     if "fsdpp_init" in models:
         budgets.append(
             f"FSD++ init from FSD: the FSD's {steps} steps, then {steps} FSD++ steps with the same schedule "
@@ -715,6 +724,11 @@ if __name__ == "__main__":
         default=Path(tempfile.gettempdir()) / "fsd_temporal_bench",
         help="data and trained models (part models); existing checkpoints are reused",
     )
+    ap.add_argument(
+        "--section",
+        default="FSD++ accuracy, latency and max age",
+        help="part models: the docs/benchmarks.md section to write (another name keeps the default one)",
+    )
     ap.add_argument("--logs", type=int, default=3, help="synthetic logs for part residual")
     ap.add_argument("--frames", type=int, default=12, help="sweeps per synthetic log for part residual")
     args = ap.parse_args()
@@ -742,4 +756,4 @@ if __name__ == "__main__":
             tuple(int(k) for k in args.skeleton_caps.split(",") if k),
         )
         print(text)
-        write_section("FSD++ accuracy, latency and max age", text)
+        write_section(args.section, text)
