@@ -13,7 +13,6 @@ foreground and would be artificially fast) and a changed recipe retrains instead
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import hashlib
 import io
@@ -30,7 +29,7 @@ from torch import nn
 from fsd.config import to_dict
 from fsd.data.dataset import ClassMap, DetectionDataset, collate
 from fsd.data.synthetic import WorldConfig, simulate_log
-from fsd.engine.config import RunConfig, load_run_config
+from fsd.engine.config import RunConfig, load_run_config, with_added_fields
 from fsd.models.build import model_device
 from fsd.models.config import FSDConfig
 from fsd.models.dense import DenseConfig
@@ -247,29 +246,12 @@ TEST_TIME_KEYS = (
 UNBUILT_SECTIONS = {"nogc": ("gc",), "plain": ("gc", "sir"), "agg": ("gc", "sir")}
 
 
-# Fields added after weights were cached, with the value that computes what the code did before them: a
-# cached run config without the field equals a current one holding that value. (The engine drops boxes of
-# unmapped classes before the model, so "background" was already what training saw.)
-ADDED_FIELDS: dict[str, object] = {
-    "model.encoder.sst.projections": True,
-    "dense.sst.projections": True,
-    "model.seg.output_init": "prior",
-    "model.head.output_init": "prior",
-    "model.gc.output_init": "prior",
-    "model.seg.ignored_boxes": "background",
-    "model.grouping.plain_centre": "vote",
-}
-
-
 def recipe_diff(cached: object, current: object, where: str = "") -> list[str]:
-    """``key: cached -> current`` for every training-relevant entry where two run config dicts differ (a
-    field of :data:`ADDED_FIELDS` missing from ``cached`` counts as its listed value)."""
+    """``key: cached -> current`` for every training-relevant entry where two run config dicts differ."""
     if isinstance(cached, dict) and isinstance(current, dict):
         out = []
         for k in sorted(set(cached) | set(current)):
-            at = f"{where}.{k}" if where else k
-            old = cached.get(k, ADDED_FIELDS.get(at))
-            out += recipe_diff(old, current.get(k), at)
+            out += recipe_diff(cached.get(k), current.get(k), f"{where}.{k}" if where else k)
         return out
     return [] if cached == current else [f"{where}: {cached} -> {current}"]
 
@@ -280,7 +262,8 @@ def _training_part(run_cfg: object, drop_unbuilt: bool = True) -> object:
     (:data:`UNBUILT_SECTIONS`): the part that decides the trained weights."""
     if not isinstance(run_cfg, dict):
         return run_cfg
-    out = copy.deepcopy(run_cfg)
+    # a config cached before a field existed holds the value that reproduces it (fsd.engine.config)
+    out = with_added_fields(run_cfg)
     temporal = out.get("temporal")
     if isinstance(temporal, dict) and temporal.get("input", "single") == "single":
         # Single-sweep training (fsd.engine.data.train_dataset) reads no other temporal (FSD++) setting.

@@ -850,3 +850,31 @@ def test_presets_initialise_and_label_as_the_release() -> None:
     m = load_run_config("small", []).model
     assert (m.seg.output_init, m.head.output_init, m.gc.output_init) == ("prior",) * 3
     assert m.seg.ignored_boxes == "background"
+
+
+def test_checkpoints_stored_before_the_added_fields_load_as_trained(tmp_path: Path) -> None:
+    """A config stored before a field existed (here: the small preset's checkpoint without this stop's
+    fields) gets the value that reproduces the old model (``fsd.engine.config.ADDED_FIELDS``), not today's
+    default: the SST keeps its projections, so the weights fit; FSD_plain keeps its voted centres."""
+    from fsd.config import to_dict
+    from fsd.engine.checkpoint import build_model, model_from_checkpoint, save_checkpoint
+    from fsd.engine.config import ADDED_FIELDS, load_run_config
+
+    cfg = load_run_config("small", ["model.variant=plain"])
+    model = build_model(cfg)
+    stored = to_dict(cfg)
+    for dotted in ADDED_FIELDS:
+        *parents, leaf = dotted.split(".")
+        d = stored
+        for p in parents:
+            d = d[p]
+        del d[leaf]
+    save_checkpoint(tmp_path / "old.pt", {"model": model.state_dict(), "config": stored})
+    loaded, got = model_from_checkpoint(tmp_path / "old.pt")
+    assert got.model.encoder.sst.projections and got.model.grouping.plain_centre == "vote"
+    assert got.model.seg.output_init == "prior" and got.model.seg.ignored_boxes == "background"
+    for k, v in model.state_dict().items():
+        torch.testing.assert_close(loaded.state_dict()[k], v)
+    # a config that names the fields keeps its own values
+    save_checkpoint(tmp_path / "new.pt", {"model": model.state_dict(), "config": to_dict(cfg)})
+    assert model_from_checkpoint(tmp_path / "new.pt")[1].model.grouping.plain_centre == "voxel"

@@ -15,8 +15,7 @@ import numpy as np
 import torch
 
 from fsd.atomic import atomic_path
-from fsd.config import from_dict
-from fsd.engine.config import RunConfig
+from fsd.engine.config import RunConfig, stored_run_config
 from fsd.models.build import build_model
 from fsd.models.dense.model import DenseDetector
 from fsd.models.fsd import FSD
@@ -87,7 +86,7 @@ def model_from_checkpoint(
     state = load_checkpoint(path, map_location=device)
     if "config" not in state:
         raise ValueError(f"checkpoint {path}: no 'config' entry; it was not written by fsd train")
-    cfg = from_dict(RunConfig, state["config"])
+    cfg = stored_run_config(state["config"], f"checkpoint {path}")
     model = build_model(cfg)
     try:
         model.load_state_dict(state["model"])

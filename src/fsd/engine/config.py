@@ -5,11 +5,13 @@ The ``model`` section is :class:`fsd.models.config.FSDConfig`; everything else i
 
 from __future__ import annotations
 
+import copy
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
-from fsd.config import load_config
+from fsd.config import from_dict, load_config
 from fsd.data.copy_paste import CopyPasteConfig
 from fsd.data.transforms import AugmentConfig
 from fsd.models.config import FSDConfig
@@ -136,3 +138,38 @@ class RunConfig:
 def load_run_config(path: str | Path | None, overrides: list[str] | None = None) -> RunConfig:
     """A :class:`RunConfig` from a YAML file or packaged name (small / waymo / av2) plus overrides."""
     return load_config(RunConfig, path, overrides)
+
+
+# Fields added after configs were first stored (in checkpoints, run folders and export manifests), with the
+# value that computes what the code did before the field existed. A stored config without one gets that
+# value, not today's default, so an older checkpoint builds and predicts as it was trained. ("background":
+# `fsd train` drops the boxes of unmapped classes before the model, so that is what training saw.)
+ADDED_FIELDS: dict[str, object] = {
+    "model.encoder.sst.projections": True,
+    "dense.sst.projections": True,
+    "model.grouping.plain_centre": "vote",
+    "model.seg.output_init": "prior",
+    "model.head.output_init": "prior",
+    "model.gc.output_init": "prior",
+    "model.seg.ignored_boxes": "background",
+}
+
+
+def with_added_fields(stored: Mapping[str, Any]) -> dict[str, Any]:
+    """A copy of the stored config dict ``stored`` with every :data:`ADDED_FIELDS` entry it lacks (inside a
+    section it has) set to the entry's value."""
+    out: dict[str, Any] = copy.deepcopy(dict(stored))
+    for dotted, value in ADDED_FIELDS.items():
+        *parents, leaf = dotted.split(".")
+        d: Any = out
+        for p in parents:
+            d = d.get(p) if isinstance(d, dict) else None
+        if isinstance(d, dict) and leaf not in d:
+            d[leaf] = value
+    return out
+
+
+def stored_run_config(stored: Mapping[str, Any], where: str = "") -> RunConfig:
+    """The :class:`RunConfig` of a config dict stored by an earlier run (checkpoint, run folder, export
+    manifest): :func:`with_added_fields`, then :func:`fsd.config.from_dict`."""
+    return from_dict(RunConfig, with_added_fields(stored), where)

@@ -45,7 +45,7 @@ from fsd import atomic
 from fsd.config import ConfigError, from_dict, to_dict
 from fsd.data.dataset import DetectionDataset, collate
 from fsd.engine.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
-from fsd.engine.config import RunConfig, TrainConfig
+from fsd.engine.config import RunConfig, TrainConfig, stored_run_config
 from fsd.engine.distributed import DistInfo, any_true, barrier, init_distributed, unwrap_model, wrap_model
 
 log = logging.getLogger(__name__)
@@ -215,10 +215,10 @@ def stored_config(out_dir: str | Path) -> RunConfig | None:
     if (out / CHECKPOINT_NAME).exists():
         state = load_checkpoint(out / CHECKPOINT_NAME)
         if "config" in state:
-            return from_dict(RunConfig, state["config"])
+            return stored_run_config(state["config"])
     if (out / CONFIG_NAME).exists():
         data = yaml.safe_load((out / CONFIG_NAME).read_text()) or {}
-        return from_dict(RunConfig, data, str(out / CONFIG_NAME))
+        return stored_run_config(data, str(out / CONFIG_NAME))
     return None
 
 
@@ -476,7 +476,7 @@ def train(
         if ckpt_path.exists():
             state = load_checkpoint(ckpt_path, map_location=device)
             if "config" in state:
-                stored = from_dict(RunConfig, state["config"], f"checkpoint {ckpt_path}")
+                stored = stored_run_config(state["config"], f"checkpoint {ckpt_path}")
                 cfg, changes = resumed_config(stored, cfg, ckpt_path)
                 for line in changes:
                     log.warning("--resume: %s changed (allowed): %s", ckpt_path, line)

@@ -15,8 +15,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from fsd.config import from_dict
-from fsd.engine.config import RunConfig
+from fsd.engine.config import stored_run_config
 from fsd.export.stages import Stage, stages_of, submodule
 from fsd.models.fsd import FSD
 from fsd.structures.batch import Detections, PointBatch
@@ -78,7 +77,7 @@ class OnnxDetector:
     def __init__(self, folder: str | Path, threads: int | None = None) -> None:
         folder = Path(folder)
         manifest = read_manifest(folder)
-        self.config = from_dict(RunConfig, manifest["config"])
+        self.config = stored_run_config(manifest["config"], f"{folder}")
         model = FSD(self.config.model).eval()
         with torch.no_grad():
             # The skeleton's own weights are never used: NaN makes any use show in the outputs.
