@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import subprocess
 import sys
@@ -202,8 +203,8 @@ def _bin_ap(r: dict[str, object], b: str) -> float:
 
 
 def orderings(runs: list[tuple[str, int, dict[str, object]]], bins: list[str]) -> str:
-    """Per length bin: each seed's ranking by Vehicle AP L2, whether it is the same in every seed, and each
-    adjacent pair of the paper's order (``PAPER_ORDER``) as it falls in each seed."""
+    """Per length bin: each seed's ranking by Vehicle AP L2, whether it is the same in every seed, and every
+    pair of the paper's order (``PAPER_ORDER``) as it falls in each seed."""
     seeds = sorted({sd for _, sd, _ in runs})
     ap = {(n, sd, b): _bin_ap(r, b) for n, sd, r in runs for b in bins}
     models = [m for m in PAPER_ORDER if any(n == m for n, _, _ in runs)]
@@ -215,7 +216,7 @@ def orderings(runs: list[tuple[str, int, dict[str, object]]], bins: list[str]) -
             ranks.append(" > ".join(sorted(have, key=lambda m: -ap[(m, sd, b)])))
         same = "yes" if len(set(ranks)) == 1 else "no"
         rank_rows.append([b, *ranks, same])
-    for hi, lo in zip(models, models[1:]):
+    for hi, lo in itertools.combinations(models, 2):
         cells = []
         for b in bins:
             got = [
