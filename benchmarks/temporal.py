@@ -192,7 +192,8 @@ def _train_one(overrides: list[str], out: Path, init: Path | None) -> None:
         )
         assert not left, f"not initialised from {init}: {left}"
     dataset = train_dataset(cfg, open_split(cfg.data.root, cfg.data.train_split))
-    train(cfg, model, dataset, out)
+    # a run killed part-way (its train_minutes.txt not written) continues from its last checkpoint
+    train(cfg, model, dataset, out, resume=(out / "last.pt").exists())
 
 
 MODELS = (
