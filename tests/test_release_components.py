@@ -873,6 +873,9 @@ def test_checkpoints_stored_before_the_added_fields_load_as_trained(tmp_path: Pa
     loaded, got = model_from_checkpoint(tmp_path / "old.pt")
     assert got.model.encoder.sst.projections and got.model.grouping.plain_centre == "vote"
     assert got.model.seg.output_init == "prior" and got.model.seg.ignored_boxes == "background"
+    # fields of #17 and #21 too: the pre-release switch values, the regressed stage-1 direction target
+    assert got.model.grouping.plain_units == "pre_voxels" and got.model.head.direction_target == "regressed"
+    assert not got.model.sir.refeed_raw and got.model.gc.residual_code == "metric"
     for k, v in model.state_dict().items():
         torch.testing.assert_close(loaded.state_dict()[k], v)
     # a config that names the fields keeps its own values

@@ -142,16 +142,49 @@ def load_run_config(path: str | Path | None, overrides: list[str] | None = None)
 
 # Fields added after configs were first stored (in checkpoints, run folders and export manifests), with the
 # value that computes what the code did before the field existed. A stored config without one gets that
-# value, not today's default, so an older checkpoint builds and predicts as it was trained. ("background":
-# `fsd train` drops the boxes of unmapped classes before the model, so that is what training saw.)
+# value, not today's default, so an older checkpoint builds and predicts as it was trained. Fields whose
+# default is their old behaviour (e.g. ``model.input_voxel_size`` None, ``model.class_groups`` empty) and
+# settings without effect under the old values (``sst.tau_min`` with dot attention) are not listed.
+# ("background": `fsd train` drops the boxes of unmapped classes before the model, so that is what training
+# saw.) Issue #17's release components: the values of ``RELEASE_SWITCHES`` in tests/_fsd_reference.py,
+# which reproduce the model of cf14860; #21: the stage-1 direction target; this stop: the rest.
+_UNET_BEFORE = {"input_conv": False, "lateral": "subm", "no_z_pad_stages": [], "grid_z": None}
+_SST_BEFORE = {
+    "attention": "dot",
+    "norm": "layer",
+    "position": "learned",
+    "token_caps_train": None,
+    "token_caps_test": None,
+    "projections": True,
+}
+_SIR_BEFORE = {"refeed_raw": False, "concat_rel": True, "rel_mlp_norm": False}
 ADDED_FIELDS: dict[str, object] = {
-    "model.encoder.sst.projections": True,
-    "dense.sst.projections": True,
-    "model.grouping.plain_centre": "vote",
+    **{f"model.encoder.unet.{k}": v for k, v in _UNET_BEFORE.items()},
+    **{f"dense.encoder.{k}": v for k, v in _UNET_BEFORE.items()},
+    **{f"model.encoder.sst.{k}": v for k, v in _SST_BEFORE.items()},
+    **{f"dense.sst.{k}": v for k, v in _SST_BEFORE.items()},
+    **{f"model.sir.{k}": v for k, v in _SIR_BEFORE.items()},
+    **{f"model.gc.sir.{k}": v for k, v in _SIR_BEFORE.items()},
+    "model.seg.seg_norm": "foreground",
     "model.seg.output_init": "prior",
-    "model.head.output_init": "prior",
-    "model.gc.output_init": "prior",
     "model.seg.ignored_boxes": "background",
+    "model.grouping.plain_units": "pre_voxels",
+    "model.grouping.plain_centre": "vote",
+    "model.head.class_hidden": [],
+    "model.head.score_all_classes": False,
+    "model.head.cls_norm": "positives",
+    "model.head.assign_rule": "nearest",
+    "model.head.max_proposals_per": "sample",
+    "model.head.direction_target": "regressed",
+    "model.head.output_init": "prior",
+    "model.gc.train_score_threshold": None,
+    "model.gc.train_max_proposals": None,
+    "model.gc.drop_empty_rois": False,
+    "model.gc.residual_code": "metric",
+    "model.gc.raw_channels": False,
+    "model.gc.final_nms_rank": "final",
+    "model.gc.final_score_threshold": 0.0,
+    "model.gc.output_init": "prior",
 }
 
 
