@@ -198,7 +198,7 @@ def with_added_fields(stored: Mapping[str, Any]) -> dict[str, Any]:
         for p in parents:
             d = d.get(p) if isinstance(d, dict) else None
         if isinstance(d, dict) and leaf not in d:
-            d[leaf] = value
+            d[leaf] = copy.deepcopy(value)  # the table's lists stay unshared
     return out
 
 
