@@ -29,10 +29,11 @@ def main() -> None:
 
     from fsd.data.dataset import collate
     from fsd.data.synthetic import SceneConfig, SensorConfig, WorldConfig, write_dataset
+    from fsd.determinism import deterministic_algorithms
     from fsd.engine.checkpoint import build_model
     from fsd.engine.config import load_run_config
     from fsd.engine.data import open_split, train_dataset
-    from fsd.engine.train import build_optimizer, deterministic_algorithms
+    from fsd.engine.train import build_optimizer
 
     with tempfile.TemporaryDirectory() as tmp:
         world = WorldConfig(

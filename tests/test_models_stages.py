@@ -142,3 +142,26 @@ def test_sst_and_unet_share_the_encoder_interface():
         enc = build_encoder(5, enc_cfg, (4, 8, 8))
         out = enc(feats, coords, 2)
         assert out.shape == (3, enc.out_channels)
+
+
+def test_cpu_prediction_repeats_at_two_threads_and_restores_the_mode() -> None:
+    """With two threads some CPU kernel's reduction order varied between calls (10 of 15 repeats of a demo
+    sweep differed in group correction); ``FSD.predict`` runs deterministic kernels on CPU, and leaves
+    ``torch.use_deterministic_algorithms`` as it found it."""
+    from _fsd_reference import _small, reference_batch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        torch.manual_seed(0)
+        model = FSD(_small())
+        batch = reference_batch(len(model.config.class_names))
+        before = torch.are_deterministic_algorithms_enabled()
+        first = model.predict(batch)
+        for _ in range(4):
+            again = model.predict(batch)
+            for a, b in zip(first, again, strict=True):
+                assert torch.equal(a.boxes, b.boxes) and torch.equal(a.scores, b.scores)
+        assert torch.are_deterministic_algorithms_enabled() == before
+    finally:
+        torch.set_num_threads(threads)

@@ -30,7 +30,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, Literal
@@ -44,6 +44,7 @@ from torch.utils.data import DataLoader, DistributedSampler
 from fsd import atomic
 from fsd.config import ConfigError, from_dict, to_dict
 from fsd.data.dataset import DetectionDataset, collate
+from fsd.determinism import deterministic_algorithms
 from fsd.engine.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from fsd.engine.config import RunConfig, TrainConfig, stored_run_config
 from fsd.engine.distributed import DistInfo, any_true, barrier, init_distributed, unwrap_model, wrap_model
@@ -335,29 +336,6 @@ def build_scheduler(
         final_div_factor=cfg.final_div_factor,
         cycle_momentum=False,
     )
-
-
-def deterministic_algorithms(on: bool) -> Callable[[], None]:
-    """Switch ``torch.use_deterministic_algorithms``; returns the function restoring the previous setting.
-
-    Without it, two CPU runs with two or more threads differ from the second step (a kernel whose parallel
-    reduction order varies). Uninitialised memory is not filled with NaN (what deterministic mode does by
-    default): fsd never reads it, and the fills cost time on every allocation.
-    """
-    import torch.utils.deterministic as det
-
-    fill = "fill_uninitialized_memory"  # a module property torch's stubs do not declare
-    before = (torch.are_deterministic_algorithms_enabled(), bool(getattr(det, fill)))
-    if on and torch.cuda.is_available():
-        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")  # cuBLAS's condition for determinism
-    torch.use_deterministic_algorithms(on)
-    setattr(det, fill, False)
-
-    def restore() -> None:
-        torch.use_deterministic_algorithms(before[0])
-        setattr(det, fill, before[1])
-
-    return restore
 
 
 def _load_model_state(model: nn.Module, weights: dict[str, torch.Tensor], path: Path) -> None:

@@ -25,6 +25,7 @@ import time
 import torch
 from torch import nn
 
+from fsd.determinism import deterministic_on_cpu
 from fsd.models.box_coding import wrap_angle
 from fsd.models.config import FSDConfig
 from fsd.models.encoders import build_encoder
@@ -269,7 +270,9 @@ class FSD(nn.Module):
         was_training = self.training
         self.eval()
         try:
-            return self._detect(batch, _Timer(batch.device, keep), keep)
+            # on CPU, deterministic kernels: with two or more threads a prediction otherwise varies
+            with deterministic_on_cpu(batch.device):
+                return self._detect(batch, _Timer(batch.device, keep), keep)
         finally:
             self.train(was_training)
 

@@ -88,7 +88,8 @@ def points_in_rois(
         key = torch.rand(pts.shape[0], device=dev)
     else:
         key = ((pts * 2654435761) % 1000003).to(torch.float32)
-    order = torch.argsort(key)
+    # stable: the hash has ties, which an unstable multi-threaded sort orders differently from call to call
+    order = torch.argsort(key, stable=True)
     order = order[torch.argsort(roi[order], stable=True)]
     pts, roi = pts[order], roi[order]
     counts = torch.bincount(roi, minlength=rois.shape[0])
