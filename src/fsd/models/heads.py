@@ -39,6 +39,7 @@ from fsd.models.box_coding import (
     wrap_angle,
 )
 from fsd.models.config import HeadConfig
+from fsd.models.grouping import ClassGroups
 from fsd.models.losses import l1_sum, sigmoid_focal_loss, smooth_l1_sum
 from fsd.models.segmentation import mlp
 from fsd.ops.points_in_boxes import points_in_boxes_mask
@@ -139,12 +140,10 @@ def assign_groups_to_task_gt(
     one class of each task."""
     r = centres.shape[0]
     dev = centres.device
-    k = sum(len(m) for m in class_groups)
-    task = torch.zeros(k, dtype=torch.long, device=dev)
-    rank = torch.zeros(k, dtype=torch.long, device=dev)
-    for g, members in enumerate(class_groups):
-        for i, c in enumerate(members):
-            task[c], rank[c] = g, i
+    task = ClassGroups(class_groups).group_of(dev)
+    rank = torch.zeros_like(task)  # a class's place in its task
+    for members in class_groups:
+        rank[list(members)] = torch.arange(len(members), device=dev)
     pos = torch.zeros(r, dtype=torch.bool, device=dev)
     target = centres.new_zeros(r, 7)
     for b, (boxes, lab) in enumerate(zip(gt_boxes, gt_labels)):
@@ -212,32 +211,24 @@ class ClassHead(nn.Module):
         if output_init == "prior":
             prior_init(_out_layer(self.score), [_out_layer(r) for r in (self.center, self.size, self.rot)])
 
-    def forward(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        code = torch.cat([self.center(h), self.size(h), self.rot(h)], dim=1)
-        direction = self.direction(h).squeeze(1) if self.direction is not None else None
-        return self.score(h).squeeze(1), code, direction
-
-
-class TaskHead(ClassHead):
-    """One class group's head (the release's FSDSeparateHead of a task): from shared features (M, C), a score
-    logit for each of its n classes (M, n) and one box code (M, 8) / direction logit (M,) or None for all of
-    them; one MLP per attribute."""
-
-    def __init__(
-        self,
-        c_in: int,
-        hidden: tuple[int, ...],
-        act: str,
-        direction: bool,
-        num_classes: int,
-        output_init: str = "release",
-    ) -> None:
-        super().__init__(c_in, hidden, act, direction, num_scores=num_classes, output_init=output_init)
-
-    def forward(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    def outputs(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """Score logits (M, num_scores), code (M, 8), direction (M,) or None."""
         code = torch.cat([self.center(h), self.size(h), self.rot(h)], dim=1)
         direction = self.direction(h).squeeze(1) if self.direction is not None else None
         return self.score(h), code, direction
+
+    def forward(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        score, code, direction = self.outputs(h)
+        return score.squeeze(1), code, direction
+
+
+class TaskHead(ClassHead):
+    """One class group's head (the release's FSDSeparateHead of a task), built with ``num_scores`` = its n
+    classes: from shared features (M, C), a score logit for each of them (M, n) and one box code (M, 8) /
+    direction logit (M,) or None for all of them; one MLP per attribute."""
+
+    def forward(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        return self.outputs(h)
 
 
 class SparseHead(nn.Module):
@@ -269,8 +260,7 @@ class SparseHead(nn.Module):
                 TaskHead(c, cfg.class_hidden, cfg.activation, self.has_direction, len(m), cfg.output_init)
                 for m in class_groups
             )
-            for g, members in enumerate(class_groups):
-                reg_group[list(members)] = g
+            reg_group = ClassGroups(class_groups).group_of()
             # forward_all's columns: the tasks' classes side by side -> class order
             class_order = torch.argsort(torch.tensor([i for m in class_groups for i in m]))
         elif cfg.class_hidden:

@@ -102,19 +102,17 @@ class SegVoteHead(nn.Module):
         c = hidden[-1] if hidden else in_channels
         self.seg = nn.Linear(c, self.num_logits)
         self.vote = nn.Linear(c, 3 * self.num_logits)
-        self._init_seg()
-        if cfg.output_init == "prior":
-            nn.init.normal_(self.vote.weight, std=1e-3)
-            nn.init.zeros_(self.vote.bias)
-
-    def _init_seg(self) -> None:
-        if self.cfg.output_init == "prior":
+        # a focal prior has no meaning for a softmax: that head always starts as the release's
+        if cfg.output_init == "prior" and not self.background_logit:
             # Focal-loss prior: start with a low foreground probability (RetinaNet init).
             nn.init.constant_(self.seg.bias, -2.19)
         else:
             # the release's VoteSegHead.init_weights (no init_bias in its configs): normal_init, std 0.01
             nn.init.normal_(self.seg.weight, std=0.01)
             nn.init.zeros_(self.seg.bias)
+        if cfg.output_init == "prior":
+            nn.init.normal_(self.vote.weight, std=1e-3)
+            nn.init.zeros_(self.vote.bias)
 
     def class_scores(self, logits: torch.Tensor) -> torch.Tensor:
         """(N, L) logits -> (N, K) foreground probability of each class."""
@@ -175,12 +173,6 @@ class SoftmaxSegVoteHead(SegVoteHead):
 
     background_logit = True
     exclusive_scores = True
-
-    def _init_seg(self) -> None:
-        # the release's VoteSegHead.init_weights: normal_init(conv_seg, std=0.01), bias 0 (under either
-        # output_init: a focal prior has no meaning for a softmax)
-        nn.init.normal_(self.seg.weight, std=0.01)
-        nn.init.zeros_(self.seg.bias)
 
     def class_scores(self, logits: torch.Tensor) -> torch.Tensor:
         """(N, K + 1) logits -> (N, K) softmax probabilities of the K classes (background's left out)."""
