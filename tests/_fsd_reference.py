@@ -123,10 +123,11 @@ def _waymo_like() -> FSDConfig:
 # The switches of issue #17's release components, by config section; the small preset keeps the values that
 # reproduce the model of cf14860 for every one of them.
 RELEASE_SWITCHES = {
-    "unet": ("input_conv", "lateral", "no_z_pad_stages", "grid_z"),
+    "vfe": ("norm_momentum",),
+    "unet": ("input_conv", "lateral", "no_z_pad_stages", "grid_z", "norm_momentum"),
     "sst": ("attention", "norm", "position", "token_caps_train", "token_caps_test", "projections"),
-    "seg": ("seg_norm", "output_init"),
-    "sir": ("refeed_raw", "concat_rel", "rel_mlp_norm"),
+    "seg": ("seg_norm", "output_init", "norm_eps"),
+    "sir": ("refeed_raw", "concat_rel", "rel_mlp_norm", "linear_bias"),
     "head": (
         "class_hidden",
         "score_all_classes",
@@ -134,6 +135,7 @@ RELEASE_SWITCHES = {
         "assign_rule",
         "max_proposals_per",
         "output_init",
+        "norm_eps",
     ),
     "gc": (
         "train_score_threshold",
@@ -145,6 +147,7 @@ RELEASE_SWITCHES = {
         "final_nms_rank",
         "final_score_threshold",
         "output_init",
+        "soft_label",
     ),
 }
 
@@ -162,6 +165,7 @@ def pre_release_switches(cfg: FSDConfig) -> FSDConfig:
     enc = cfg.encoder
     encoder = dataclasses.replace(
         enc,
+        vfe=copy(enc.vfe, small.encoder.vfe, sw["vfe"]),
         unet=copy(enc.unet, small.encoder.unet, sw["unet"]),
         sst=copy(enc.sst, small.encoder.sst, sw["sst"]),
     )

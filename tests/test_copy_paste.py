@@ -9,7 +9,7 @@ import shapely.geometry as sg
 
 from fsd.data.copy_paste import CopyPasteConfig, GTDatabase, bev_overlaps
 from fsd.data.dataset import ClassMap, DetectionDataset, collate
-from fsd.data.transforms import points_in_boxes
+from fsd.data.transforms import AugmentConfig, points_in_boxes
 from fsd.structures import Boxes3D, Frame, Sequence
 
 
@@ -111,7 +111,7 @@ def test_dataset_switches_copy_paste_off_in_last_epoch_and_collates() -> None:
     ds.set_epoch(0)
     pasted = sum(len(ds[i].boxes) - 6 for i in range(len(ds)))  # 5 vehicles + 1 pedestrian per sweep
     assert pasted > 0
-    ds.set_epoch(5, last_epoch=True)
+    ds.set_epoch(5, paste=False)
     assert [len(ds[i].boxes) for i in range(len(ds))] == [6] * 4
     # Repeatable: the same epoch and index give the same sample.
     ds.set_epoch(1)
@@ -120,3 +120,25 @@ def test_dataset_switches_copy_paste_off_in_last_epoch_and_collates() -> None:
     assert batch.batch_size == 2 and batch.points.shape[1] == 3
     assert batch.batch_idx.tolist().count(0) == ds[0].num_points
     assert batch.gt_labels[0].tolist().count(1) == 1  # one Pedestrian per sample
+
+
+def test_dataset_switches_the_global_augmentation_off_and_keeps_the_point_dropout() -> None:
+    """``set_epoch(transform=False)``: the release's last epoch (no RandomFlip3D, no GlobalRotScaleTrans);
+    the sample is the raw sweep less the dropped points, its boxes untouched."""
+    rng = np.random.default_rng(4)
+    frames = [_scene(rng, "a", t) for t in range(3)]
+    seq = Sequence("a", np.arange(3), np.tile(np.eye(4), (3, 1, 1)), lambda t: frames[int(t)])
+    cmap = ClassMap(("Vehicle", "Pedestrian", "Cyclist"))
+    aug = AugmentConfig(flip_x=1.0, rotation=(0.3, 0.3), scaling=(1.1, 1.1), point_dropout=0.2)
+    ds = DetectionDataset([seq], cmap, (-50, -50, -3, 50, 50, 3), aug, seed=1)
+    for i, raw in enumerate(frames):
+        ds.set_epoch(2)
+        moved = ds[i]
+        assert not np.allclose(moved.boxes.tensor[:, :2], raw.boxes.tensor[:, :2])
+        ds.set_epoch(2, transform=False)
+        plain = ds[i]
+        np.testing.assert_array_equal(plain.boxes.tensor, raw.boxes.tensor)
+        # every point kept is a raw point, unmoved, and about 20 % are dropped
+        kept = {tuple(p) for p in raw.points.tolist()}
+        assert all(tuple(p) in kept for p in plain.points.tolist())
+        assert 0.6 * raw.num_points < plain.num_points < 0.95 * raw.num_points

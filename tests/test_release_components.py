@@ -575,7 +575,8 @@ def test_fsd_groups_by_class_group_with_the_argmax_members_votes() -> None:
     votes = torch.randn(p, 3 * (k + 1))
     # each point's arg-max member votes for one centre per class (so that CCL keeps them: >= 2 votes per cell)
     member = torch.tensor([0] * 4 + [1] * 4 + [2] * 2)
-    centre = torch.tensor([[5.0, 5.0, 0.0], [-5.0, 5.0, 0.0], [-5.0, -5.0, 0.0]])
+    # away from every vote-voxel boundary (a centre on one splits its votes between two cells by rounding)
+    centre = torch.tensor([[5.013, 5.013, 0.0], [-5.013, 5.013, 0.0], [-5.013, -5.013, 0.0]])
     for i in range(10):
         c = int(member[i])
         votes[i, 3 * c : 3 * c + 3] = centre[c] - xyz[i]
@@ -742,12 +743,14 @@ def test_av2_preset_builds_the_release_model_widths() -> None:
     assert sum(p.numel() for p in model.encoder.parameters()) == encoder + decoder == 5_644_416
     # DynamicScatterVFE [64, 64] on 4 + 3 + 3 channels, the pooled feature concatenated before the second
     assert sum(p.numel() for p in model.vfe.parameters()) == (10 * 64 + 128) + (128 * 64 + 128)
-    # SIR: the release's bias-free Linears; fsd's six block Linears carry a bias (docs/model.md)
+    # SIR: the release's bias-free Linears, each with its LayerNorm
     sir_release = sum(
         (3 * 16 + 32) + (16 * 32 + 64) + (32 * c + 2 * c) + (c * 128 + 256) + (256 * 128 + 256)
         for c in (179, 132, 132)
     )
-    assert sum(p.numel() for p in model.sir.parameters()) == sir_release + 6 * 128  # type: ignore[union-attr]
+    assert sum(p.numel() for p in model.sir.parameters()) == sir_release  # type: ignore[union-attr]
+    # the whole model: the count computed from the release's config
+    assert sum(p.numel() for p in model.parameters()) == 11_266_364
 
 
 def test_av2_presets_train_a_few_steps_on_a_tiny_synthetic_set(
@@ -881,3 +884,92 @@ def test_checkpoints_stored_before_the_added_fields_load_as_trained(tmp_path: Pa
     # a config that names the fields keeps its own values
     save_checkpoint(tmp_path / "new.pt", {"model": model.state_dict(), "config": to_dict(cfg)})
     assert model_from_checkpoint(tmp_path / "new.pt")[1].model.grouping.plain_centre == "voxel"
+
+
+@pytest.mark.parametrize("soft_label", ["release", "paper"])
+def test_iou_score_label_as_the_release_or_the_paper(soft_label: str) -> None:
+    """The release's multi-class label (FullySparseBboxHead.get_multi_class_soft_label): positives get
+    clip((IoU - neg) / (pos - neg)) with their class's thresholds, every sampled negative 0; the paper's
+    min(1, max(0, 2 IoU - 0.5)) on every RoI. Checked through the score loss against numpy."""
+    cfg = GroupCorrectionConfig(
+        sir=SIRConfig(num_blocks=1, hidden=8),
+        mlp=(8,),
+        dropout=0.0,
+        assign_iou=(0.45, 0.35),
+        release_pos_iou=(0.8, 0.65),
+        release_neg_iou=(0.2, 0.15),
+        soft_label=soft_label,  # type: ignore[arg-type]
+    )
+    gc = GroupCorrection(4, cfg)
+    iou = torch.tensor([0.9, 0.6, 0.45, 0.4, 0.3, 0.1, 0.5, 0.36, 0.3, 0.7])
+    roi_class = torch.tensor([0, 0, 0, 0, 0, 0, 1, 1, 1, 1])
+    positive = iou >= torch.tensor(cfg.assign_iou)[roi_class]
+    boxes = torch.tensor([[0.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.0]]).repeat(10, 1)
+    targets = RoiTargets(torch.arange(10), iou, boxes, positive)
+    logits = torch.linspace(-2.0, 2.0, 10)
+    out = gc.loss(logits, torch.zeros(10, gc.code_size), boxes, roi_class, targets)
+
+    i, c, pos = iou.numpy().astype(np.float64), roi_class.numpy(), positive.numpy()
+    if soft_label == "release":
+        hi, lo = np.array([0.8, 0.65])[c], np.array([0.2, 0.15])[c]
+        q = np.where(pos, np.clip((i - lo) / (hi - lo), 0, 1), 0.0)
+        assert q[3] == 0.0 and q[8] == 0.0  # negatives above the ramp's start
+    else:
+        q = np.clip(2 * i - 0.5, 0, 1)
+    p = 1 / (1 + np.exp(-logits.numpy().astype(np.float64)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ent = -np.nan_to_num(q * np.log(q)) - np.nan_to_num((1 - q) * np.log(1 - q))
+    kl = -(q * np.log(p) + (1 - q) * np.log(1 - p)) - ent
+    np.testing.assert_allclose(float(out["loss_iou"]), cfg.iou_weight * kl.sum() / 10, rtol=1e-5)
+
+
+def test_norm_layers_as_the_release() -> None:
+    """The release's norms (W, P, S, A): VFE and U-Net BatchNorm eps 1e-3, momentum 0.01; the segmentation
+    head's naiveSyncBN1d at its defaults (eps 1e-5, momentum 0.1); LayerNorm eps 1e-5 in the stage-1 head
+    (`LN` without arguments), 1e-3 in SIR and SIR2. The small preset keeps momentum 0.1 and eps 1e-3."""
+    from torch import nn
+
+    from fsd.engine.config import load_run_config
+    from fsd.models.build import build_model
+
+    def norms(module: nn.Module, kind: type[nn.Module]) -> set[tuple[float, float | None]]:
+        return {(m.eps, getattr(m, "momentum", None)) for m in module.modules() if isinstance(m, kind)}
+
+    for name in ("waymo", "av2", "waymo_fsdpp"):
+        model = build_model(load_run_config(name, []))
+        assert norms(model.vfe, nn.BatchNorm1d) == {(1e-3, 0.01)}, name
+        assert norms(model.encoder, nn.BatchNorm1d) == {(1e-3, 0.01)}, name
+        assert norms(model.seg_head, nn.BatchNorm1d) == {(1e-5, 0.1)}, name
+        assert {e for e, _ in norms(model.head, nn.LayerNorm)} == {1e-5}, name
+        assert {e for e, _ in norms(model.sir, nn.LayerNorm)} == {1e-3}, name
+        if model.gc is not None:
+            assert {e for e, _ in norms(model.gc, nn.LayerNorm)} == {1e-3}, name
+    small = build_model(load_run_config("small", []))
+    assert norms(small.vfe, nn.BatchNorm1d) == {(1e-3, 0.1)}
+    assert norms(small.seg_head, nn.BatchNorm1d) == {(1e-3, 0.1)}
+    assert {e for e, _ in norms(small.head, nn.LayerNorm)} == {1e-3}
+    unet_over = ["model.encoder.kind=unet", "model.encoder.voxel_size=[0.3,0.3,0.3]"]
+    unet_small = build_model(load_run_config("small", unet_over))
+    assert norms(unet_small.encoder, nn.BatchNorm1d) == {(1e-3, 0.1)}
+    # the dense baseline: its VFE at 0.1 as before, its encoder and neck at 0.01 as before
+    dense = build_model(load_run_config("dense_small", []))
+    assert norms(dense.vfe, nn.BatchNorm1d) == {(1e-3, 0.1)}
+    assert norms(dense.encoder, nn.BatchNorm1d) == {(1e-3, 0.01)}
+
+
+def test_presets_train_and_label_as_the_release() -> None:
+    """The release's final epoch (DisableAugmentationHook in W, P, S: copy-paste, flips and rotation /
+    scaling off; none in the AV2 configs) and its IoU label; the small preset keeps its augmentation and the
+    paper's label."""
+    from fsd.engine.config import load_run_config
+
+    for name in ("waymo", "waymo_fsdpp", "waymo_sst"):
+        cfg = load_run_config(name, [])
+        assert (cfg.train.copy_paste_off_epochs, cfg.train.augment_off_epochs) == (1, 1), name
+        assert cfg.model.gc.soft_label == "release", name
+    for name in ("av2", "av2_fsdpp", "av2_seg_pretrain"):
+        cfg = load_run_config(name, [])
+        assert (cfg.train.copy_paste_off_epochs, cfg.train.augment_off_epochs) == (0, 0), name
+    small = load_run_config("small", [])
+    assert (small.train.copy_paste_off_epochs, small.train.augment_off_epochs) == (1, 0)
+    assert small.model.gc.soft_label == "paper"

@@ -138,6 +138,8 @@ train:
   betas: [0.9, 0.999]
   amp: false
   grad_clip: 10.0
+  copy_paste_off_epochs: 0  # the release's AV2 configs have no DisableAugmentationHook
+  augment_off_epochs: 0
 eval:
   split: val
   max_range: 200.0

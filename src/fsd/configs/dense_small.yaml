@@ -31,7 +31,7 @@ dense:
   variant: centerpoint
   voxel_size: [0.3, 0.3, 0.3]
   bev_stride: 4
-  vfe: {channels: [16, 32]}
+  vfe: {channels: [16, 32], norm_momentum: 0.1}
   encoder: {stage_channels: [16, 32, 64], stage_blocks: [1, 2, 2]}
   sst: {d_model: 32, num_heads: 4, num_layers: 2, ffn_channels: 64, out_channels: 32, projections: true}
   neck: {channels: [64, 128], layers: [2, 2], up_channels: [64, 64]}
@@ -48,5 +48,6 @@ train:
   log_every: 10
   ckpt_every: 100
   device: auto
+  augment_off_epochs: 0  # as small.yaml
 eval:
   split: val

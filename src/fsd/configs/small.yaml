@@ -25,9 +25,10 @@ model:
   encoder:
     kind: sst
     voxel_size: [0.4, 0.4, 6.0]
-    vfe: {channels: [16, 32]}
+    # BatchNorm momentum 0.1 (the release: 0.01), with which the running statistics settle in a short run.
+    vfe: {channels: [16, 32], norm_momentum: 0.1}
     unet: {stage_channels: [16, 32, 64], stage_blocks: [1, 2, 2], out_channels: 32, input_conv: false,
-      lateral: subm, no_z_pad_stages: [], grid_z: null}
+      lateral: subm, no_z_pad_stages: [], grid_z: null, norm_momentum: 0.1}
     sst: {d_model: 32, num_heads: 4, num_layers: 2, ffn_channels: 64, window: [8, 8], out_channels: 32,
       attention: dot, norm: layer, position: learned, token_caps_train: null, token_caps_test: null,
       projections: true}
@@ -35,7 +36,8 @@ model:
   # are the settings the CPU demo was tuned and measured with.
   # The output layers start from the focal-loss prior (the release: PyTorch's defaults), as the demo's
   # figures were measured (docs/model.md); likewise head.output_init and gc.output_init.
-  seg: {hidden: [64], seg_norm: foreground, output_init: prior}
+  # norm_eps 1e-3 in the seg and stage-1 head norms (the release: 1e-5), as the demo was measured.
+  seg: {hidden: [64], seg_norm: foreground, output_init: prior, norm_eps: 1.0e-3}
   grouping:
     pre_voxel_size: 0.2
     score_thresholds: {Vehicle: 0.3, Pedestrian: 0.25, Cyclist: 0.25}
@@ -45,12 +47,12 @@ model:
     warmup_topk: {Vehicle: 300, Pedestrian: 100, Cyclist: 100}  # per-class settings by class name
     buffer_start: 0.2
     buffer_decay_iters: 200
-  sir: {hidden: 64, refeed_raw: false, concat_rel: true, rel_mlp_norm: false}
+  sir: {hidden: 64, refeed_raw: false, concat_rel: true, rel_mlp_norm: false, linear_bias: true}
   # Flip-aware yaw (the axis, either mode) plus a direction logit whose target is the half-turn of the GT
   # heading alone (direction_target bin, as SECOND / mmdet3d; see box_coding and docs/model.md).
   head: {shared: [128, 128], class_hidden: [], score_all_classes: false, cls_norm: positives,
     assign_rule: nearest, max_proposals_per: sample, yaw_loss: flip_min, direction_weight: 0.2,
-    direction_target: bin, activation: gelu, nms_iou: 0.7, output_init: prior}
+    direction_target: bin, activation: gelu, nms_iou: 0.7, output_init: prior, norm_eps: 1.0e-3}
   # nms_iou 0.7 (authors 0.25): overlapping stage-1 proposals all reach group correction, which picks the
   # best; on held-out logs of another seed Vehicle AP@0.7 0.249 -> 0.298 with the same weights (docs/training.md).
   gc:
@@ -61,7 +63,8 @@ model:
     release_pos_iou: {Vehicle: 0.8, Pedestrian: 0.65, Cyclist: 0.65}
     release_neg_iou: {Vehicle: 0.2, Pedestrian: 0.15, Cyclist: 0.15}
     corner_classes: [Vehicle]
-    sir: {num_blocks: 3, hidden: 64, refeed_raw: false, concat_rel: true, rel_mlp_norm: false}
+    sir: {num_blocks: 3, hidden: 64, refeed_raw: false, concat_rel: true, rel_mlp_norm: false,
+      linear_bias: true}
     mlp: [128, 128]
     dropout: 0.0
     rois_per_sample: 256
@@ -88,6 +91,7 @@ model:
     direction_weight: 1.0
     activation: gelu
     output_init: prior
+    soft_label: paper  # the paper's IoU label min(1, max(0, 2 IoU - 0.5)) (release: its clipped ramp)
     # Test time: two rounds of group correction (the second re-gathers the points inside the first round's
     # boxes) and a score that keeps some of stage 1's ranking. Same weights, held-out logs of another seed:
     # Vehicle AP@0.7 0.373 -> 0.557 (docs/training.md). Paper and release: 1 round, weight 0.
@@ -106,5 +110,6 @@ train:
   log_every: 10
   ckpt_every: 100
   device: auto
+  augment_off_epochs: 0  # the release switches flips / rotation / scaling off in the last epoch
 eval:
   split: val

@@ -51,6 +51,8 @@ train:
   betas: [0.9, 0.999]
   grad_clip: 10.0
   amp: false               # the release trains in fp32 (its fp16 line is commented out); bf16: amp=true
+  # the release's DisableAugmentationHook: ObjectSample, RandomFlip3D, GlobalRotScaleTrans off in the last epoch
   copy_paste_off_epochs: 1
+  augment_off_epochs: 1
 eval:
   split: validation

@@ -70,6 +70,8 @@ train:
   betas: [0.9, 0.999]
   grad_clip: 10.0
   amp: false
+  # the release's DisableAugmentationHook: ObjectSample, RandomFlip3D, GlobalRotScaleTrans off in the last epoch
   copy_paste_off_epochs: 1
+  augment_off_epochs: 1
 eval:
   split: validation

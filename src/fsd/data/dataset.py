@@ -17,7 +17,7 @@ import torch
 from numpy.typing import NDArray
 
 from fsd.data.copy_paste import CopyPasteConfig, GTDatabase
-from fsd.data.transforms import AugmentConfig, augment, range_crop
+from fsd.data.transforms import AugmentConfig, augment, dropout_only, range_crop
 from fsd.structures import Frame, PointBatch, Sequence
 from fsd.structures.classes import THREE_CLASS_MAPPING
 
@@ -74,8 +74,9 @@ class DetectionDataset(torch.utils.data.Dataset[Frame]):
     """Every ``frame_stride``-th sweep of the given sequences, processed for training or evaluation.
 
     ``cache=True`` keeps every raw frame in memory after its first read.
-    Training order per sample: copy-paste (if a database is given and it is not the last epoch), global
-    augmentation, range crop, unmapped boxes dropped. Evaluation: range crop and unmapped boxes dropped only.
+    Training order per sample: copy-paste (if a database is given and :meth:`set_epoch` did not switch it
+    off), global augmentation (flips, rotation, scaling, translation unless switched off; point dropout),
+    range crop, unmapped boxes dropped. Evaluation: range crop and unmapped boxes dropped only.
     """
 
     def __init__(
@@ -106,16 +107,16 @@ class DetectionDataset(torch.utils.data.Dataset[Frame]):
         # Raw frames kept in memory after the first read (small datasets: the demo, tests).
         self._cache: dict[int, Frame] | None = {} if cache else None
         self.paste_enabled = database is not None and copy_paste is not None and copy_paste.enabled
+        self.transform_enabled = True
 
-    def set_epoch(self, epoch: int, last_epoch: bool = False) -> None:
-        """Seeds the epoch's randomness; copy-paste is off in the last epoch (as the authors train)."""
+    def set_epoch(self, epoch: int, paste: bool = True, transform: bool = True) -> None:
+        """Seeds the epoch's randomness. ``paste`` False: no copy-paste this epoch; ``transform`` False: no
+        flip, rotation, scaling or translation (the point dropout stays), as the release's final epoch."""
         self.epoch = epoch
         self.paste_enabled = (
-            self.database is not None
-            and self.copy_paste is not None
-            and self.copy_paste.enabled
-            and not last_epoch
+            self.database is not None and self.copy_paste is not None and self.copy_paste.enabled and paste
         )
+        self.transform_enabled = transform
 
     def share_cache(self, other: DetectionDataset) -> None:
         """Use ``other``'s cache of raw frames (same sequences and stride)."""
@@ -142,7 +143,8 @@ class DetectionDataset(torch.utils.data.Dataset[Frame]):
                 keep_mapped_boxes(frame, self.class_map), self.copy_paste.sample_counts, rng
             )
         if self.augment_config is not None:
-            frame = augment(frame, self.augment_config, rng)
+            cfg = self.augment_config if self.transform_enabled else dropout_only(self.augment_config)
+            frame = augment(frame, cfg, rng)
         return keep_mapped_boxes(range_crop(frame, self.point_range), self.class_map)
 
 

@@ -138,6 +138,18 @@ def drop_points(frame: Frame, rate: float, rng: np.random.Generator) -> Frame:
     return frame.select_points(rng.random(frame.num_points) >= rate)
 
 
+def dropout_only(config: AugmentConfig) -> AugmentConfig:
+    """``config`` without its flips, rotation, scaling and translation: only the point dropout is left."""
+    return replace(
+        config,
+        flip_x=0.0,
+        flip_y=0.0,
+        rotation=(0.0, 0.0),
+        scaling=(1.0, 1.0),
+        translation_std=(0.0, 0.0, 0.0),
+    )
+
+
 def augment(frame: Frame, config: AugmentConfig, rng: np.random.Generator) -> Frame:
     """Random flips, then rotation, scaling, translation, then point dropout; all draws come from ``rng``.
 

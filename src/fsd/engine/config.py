@@ -55,7 +55,11 @@ class TrainConfig:
 
     batch_size is per process; the global batch is ``batch_size * world_size``. ``max_steps`` (when set)
     replaces ``epochs`` as the length of the run. ``lr`` is the peak of the one-cycle schedule.
-    ``copy_paste_off_epochs``: copy-paste (and nothing else) is switched off for this many final epochs.
+    ``copy_paste_off_epochs``: copy-paste is switched off for this many final epochs;
+    ``augment_off_epochs``: the flips, rotation, scaling and translation (``data.augment``) for this many (the
+    release's DisableAugmentationHook skips ObjectSample, RandomFlip3D and GlobalRotScaleTrans in the last
+    Waymo epoch; its AV2 configs have no such hook). The point dropout stays on, as the release's FSD++ point
+    drop (a model setting, not a pipeline step) does.
     ``deterministic``: ``torch.use_deterministic_algorithms`` during training, so that a run (and a killed and
     resumed run) is bit-identical at any thread count; None = on for CPU, off for CUDA (see
     docs/reliability.md for its cost).
@@ -83,6 +87,7 @@ class TrainConfig:
     log_every: int = 10
     ckpt_every: int = 500
     copy_paste_off_epochs: int = 1
+    augment_off_epochs: int = 1
     deterministic: bool | None = None
 
     def __post_init__(self) -> None:
@@ -94,6 +99,9 @@ class TrainConfig:
             raise ValueError(f"train.max_steps must be >= 1, got {self.max_steps}")
         if self.ckpt_every < 1 or self.log_every < 1:
             raise ValueError("train.ckpt_every and train.log_every must be >= 1")
+        for name in ("copy_paste_off_epochs", "augment_off_epochs"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"train.{name} must be >= 0, got {getattr(self, name)}")
 
 
 @dataclass(frozen=True)
@@ -157,7 +165,7 @@ _SST_BEFORE = {
     "token_caps_test": None,
     "projections": True,
 }
-_SIR_BEFORE = {"refeed_raw": False, "concat_rel": True, "rel_mlp_norm": False}
+_SIR_BEFORE = {"refeed_raw": False, "concat_rel": True, "rel_mlp_norm": False, "linear_bias": True}
 ADDED_FIELDS: dict[str, object] = {
     **{f"model.encoder.unet.{k}": v for k, v in _UNET_BEFORE.items()},
     **{f"dense.encoder.{k}": v for k, v in _UNET_BEFORE.items()},
@@ -185,6 +193,13 @@ ADDED_FIELDS: dict[str, object] = {
     "model.gc.final_nms_rank": "final",
     "model.gc.final_score_threshold": 0.0,
     "model.gc.output_init": "prior",
+    "model.encoder.vfe.norm_momentum": 0.1,
+    "dense.vfe.norm_momentum": 0.1,
+    "model.encoder.unet.norm_momentum": 0.1,
+    "dense.encoder.norm_momentum": 0.01,  # the dense encoder's norms had the release's momentum already
+    "model.seg.norm_eps": 1e-3,
+    "model.head.norm_eps": 1e-3,
+    "train.augment_off_epochs": 0,
 }
 
 

@@ -541,7 +541,11 @@ def train(
     try:
         while step < total:
             epoch = step // steps_per_epoch
-            dataset.set_epoch(epoch, last_epoch=epoch >= num_epochs - tc.copy_paste_off_epochs)
+            dataset.set_epoch(
+                epoch,
+                paste=epoch < num_epochs - tc.copy_paste_off_epochs,
+                transform=epoch < num_epochs - tc.augment_off_epochs,
+            )
             sampler.set_epoch(epoch, skip=(step % steps_per_epoch) * tc.batch_size)
             for batch in loader:
                 batch = batch.to(device)

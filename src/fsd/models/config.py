@@ -23,6 +23,9 @@ class VFEConfig:
     centre]."""
 
     channels: tuple[int, ...] = (64, 64)
+    # BatchNorm momentum (PyTorch's convention: the weight of the new batch in the running statistics). The
+    # release's naiveSyncBN1d(eps 1e-3, momentum 0.01); 0.1 settles the statistics within a short run.
+    norm_momentum: float = 0.01
 
 
 @dataclass(frozen=True)
@@ -46,6 +49,8 @@ class UNetConfig:
     # z cells of the sparse grid (None: from the range and voxel size). The release's grid has 32 (its
     # 6 m / 0.2 m = 30 cells padded to 32).
     grid_z: int | None = 32
+    # BatchNorm momentum of every conv's norm (the release: naiveSyncBN1d, eps 1e-3, momentum 0.01).
+    norm_momentum: float = 0.01
 
 
 @dataclass(frozen=True)
@@ -138,6 +143,8 @@ class SegVoteConfig:
     # bias 0; the vote layer PyTorch's default) or "prior" (segmentation bias -2.19, RetinaNet's focal-loss
     # prior of 0.1; vote weights N(0, 1e-3), bias 0). The softmax head always starts as the release's.
     output_init: Literal["release", "prior"] = "release"
+    # eps of the hidden layers' BatchNorm (the release's naiveSyncBN1d without arguments: 1e-5).
+    norm_eps: float = 1e-5
 
 
 @dataclass(frozen=True)
@@ -184,6 +191,10 @@ class SIRConfig:
     # Relative-position MLP as the release: bias-free Linear -> LayerNorm -> GELU on every layer
     # (3 -> 16 -> 32 -> C). False: Linear / ReLU with a plain last layer.
     rel_mlp_norm: bool = True
+    # Bias of the blocks' Linear layers (each followed by LayerNorm). The release's DynamicVFELayerV2 has
+    # none. A Linear without bias followed by LayerNorm cannot tell an input from a multiple of it, which in
+    # the small preset's group correction hid the metric size of the relative coordinates.
+    linear_bias: bool = False
 
 
 @dataclass(frozen=True)
@@ -194,6 +205,8 @@ class HeadConfig:
     # Per class, every attribute (score, centre, size, rotation[, direction]) has its own MLP of these hidden
     # widths after the shared MLP (the release: 2 x 128, LayerNorm, ReLU). (): one linear layer per class.
     class_hidden: tuple[int, ...] = (128, 128)
+    # eps of the LayerNorms of the shared and per-class MLPs (the release's LN without arguments: 1e-5).
+    norm_eps: float = 1e-5
     # The release scores and regresses every group with every class's head (a group of the Vehicle
     # grouping also gets a Pedestrian score and box); positives of class k are the groups whose centre lies in
     # a GT box of class k. False: a group only gets the outputs of the class it was grouped under.
@@ -253,7 +266,11 @@ class GroupCorrectionConfig:
     mlp: tuple[int, ...] = (512, 512)
     dropout: float = 0.1
     assign_iou: tuple[float, ...] = (0.45, 0.35, 0.35)
-    soft_label: Literal["paper", "release"] = "paper"
+    # Target of the IoU score: "release" = clip((IoU - neg) / (pos - neg)) with the class's release_pos_iou
+    # / release_neg_iou on the positive RoIs and 0 on the negatives (FullySparseBboxHead's
+    # get_multi_class_soft_label), "paper" = min(1, max(0, 2 IoU - 0.5)) on every RoI (Sec. 3.4; the
+    # release has it commented out).
+    soft_label: Literal["paper", "release"] = "release"
     release_pos_iou: tuple[float, ...] = (0.8, 0.65, 0.65)
     release_neg_iou: tuple[float, ...] = (0.2, 0.15, 0.15)
     # The release's sampler draws 256 RoIs per sample (mmdet samplers run per sample).
@@ -448,7 +465,9 @@ def waymo_config() -> FSDConfig:
 
 # The small preset's SIR / SIR2: the paper's Eq. 1 input (relative coordinates concatenated), raw channels
 # only in the first block, a plain ReLU relative-position MLP: what the CPU demo was tuned with.
-_SMALL_SIR = SIRConfig(num_blocks=3, hidden=64, refeed_raw=False, concat_rel=True, rel_mlp_norm=False)
+_SMALL_SIR = SIRConfig(
+    num_blocks=3, hidden=64, refeed_raw=False, concat_rel=True, rel_mlp_norm=False, linear_bias=True
+)
 
 
 def small_config(**overrides: object) -> FSDConfig:
@@ -467,7 +486,7 @@ def small_config(**overrides: object) -> FSDConfig:
         encoder=EncoderConfig(
             kind="sst",
             voxel_size=(0.4, 0.4, 6.0),
-            vfe=VFEConfig(channels=(16, 32)),
+            vfe=VFEConfig(channels=(16, 32), norm_momentum=0.1),
             unet=UNetConfig(
                 stage_channels=(16, 32, 64),
                 stage_blocks=(1, 2, 2),
@@ -476,6 +495,7 @@ def small_config(**overrides: object) -> FSDConfig:
                 lateral="subm",
                 no_z_pad_stages=(),
                 grid_z=None,
+                norm_momentum=0.1,
             ),
             sst=SSTConfig(
                 d_model=32,
@@ -492,7 +512,7 @@ def small_config(**overrides: object) -> FSDConfig:
                 projections=True,
             ),
         ),
-        seg=SegVoteConfig(hidden=(64,), seg_norm="foreground", output_init="prior"),
+        seg=SegVoteConfig(hidden=(64,), seg_norm="foreground", output_init="prior", norm_eps=1e-3),
         grouping=GroupingConfig(
             pre_voxel_size=0.2,
             score_thresholds=(0.3, 0.25, 0.25),
@@ -517,6 +537,7 @@ def small_config(**overrides: object) -> FSDConfig:
             activation="gelu",
             nms_iou=0.7,
             output_init="prior",
+            norm_eps=1e-3,
         ),
         gc=GroupCorrectionConfig(
             max_points_per_roi=64,
@@ -540,6 +561,7 @@ def small_config(**overrides: object) -> FSDConfig:
             direction_weight=1.0,
             activation="gelu",
             output_init="prior",
+            soft_label="paper",
             refine_rounds=2,
             refine_classes=(0, 2),
             stage1_score_weight=0.3,

@@ -114,7 +114,7 @@ class FSD(nn.Module):
         c_in = len(cfg.point_channels)
         enc = cfg.encoder
         self.spatial_shape = grid_shape(enc.voxel_size, cfg.point_range)
-        self.vfe = DynamicVFE(c_in, enc.vfe.channels)
+        self.vfe = DynamicVFE(c_in, enc.vfe.channels, enc.vfe.norm_momentum)
         self.encoder = build_encoder(self.vfe.out_channels, enc, self.spatial_shape)
         self.point_feat_channels = int(self.encoder.out_channels) + 3
         self.seg_head = build_seg_head(self.point_feat_channels, k, cfg.seg)

@@ -292,7 +292,9 @@ class GroupCorrection(nn.Module):
         else:
             pos = torch.tensor(cfg.release_pos_iou, dtype=rois.dtype, device=rois.device)[roi_class]
             neg = torch.tensor(cfg.release_neg_iou, dtype=rois.dtype, device=rois.device)[roi_class]
-            q = release_iou_label(targets.iou, pos, neg)
+            # the release's multi-class label (get_multi_class_soft_label): the ramp on the positives, 0 on
+            # every sampled negative whatever its IoU
+            q = torch.where(targets.positive, release_iou_label(targets.iou, pos, neg), 0.0)
         n = max(int(logits.shape[0]), 1)
         keep = torch.ones_like(targets.positive)
         if cfg.drop_empty_rois and has_points is not None:

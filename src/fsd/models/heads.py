@@ -172,10 +172,10 @@ def _out_layer(seq: nn.Sequential) -> nn.Linear:
     return last
 
 
-def _attr_mlp(c_in: int, hidden: tuple[int, ...], c_out: int, act: str) -> nn.Sequential:
-    """hidden Linear -> LayerNorm -> act layers, then a plain Linear to ``c_out`` (the release's build_mlp
-    with is_head)."""
-    layers: list[nn.Module] = [mlp([c_in, *hidden], norm="ln", act=act)] if hidden else []
+def _attr_mlp(c_in: int, hidden: tuple[int, ...], c_out: int, act: str, eps: float) -> nn.Sequential:
+    """hidden Linear -> LayerNorm(eps) -> act layers, then a plain Linear to ``c_out`` (the release's
+    build_mlp with is_head)."""
+    layers: list[nn.Module] = [mlp([c_in, *hidden], norm="ln", act=act, eps=eps)] if hidden else []
     layers.append(nn.Linear(hidden[-1] if hidden else c_in, c_out))
     return nn.Sequential(*layers)
 
@@ -201,13 +201,14 @@ class ClassHead(nn.Module):
         direction: bool,
         num_scores: int = 1,
         output_init: str = "release",
+        norm_eps: float = 1e-5,
     ) -> None:
         super().__init__()
-        self.score = _attr_mlp(c_in, hidden, num_scores, act)
-        self.center = _attr_mlp(c_in, hidden, 3, act)
-        self.size = _attr_mlp(c_in, hidden, 3, act)
-        self.rot = _attr_mlp(c_in, hidden, 2, act)
-        self.direction = _attr_mlp(c_in, hidden, 1, act) if direction else None
+        self.score = _attr_mlp(c_in, hidden, num_scores, act, norm_eps)
+        self.center = _attr_mlp(c_in, hidden, 3, act, norm_eps)
+        self.size = _attr_mlp(c_in, hidden, 3, act, norm_eps)
+        self.rot = _attr_mlp(c_in, hidden, 2, act, norm_eps)
+        self.direction = _attr_mlp(c_in, hidden, 1, act, norm_eps) if direction else None
         if output_init == "prior":
             prior_init(_out_layer(self.score), [_out_layer(r) for r in (self.center, self.size, self.rot)])
 
@@ -246,7 +247,7 @@ class SparseHead(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.num_classes = num_classes
-        self.shared = mlp([in_channels, *cfg.shared], norm="ln", act=cfg.activation)
+        self.shared = mlp([in_channels, *cfg.shared], norm="ln", act=cfg.activation, eps=cfg.norm_eps)
         c = cfg.shared[-1] if cfg.shared else in_channels
         self.has_direction = cfg.direction_weight > 0
         self.classes: nn.ModuleList | None = None
@@ -257,7 +258,15 @@ class SparseHead(nn.Module):
         class_order: torch.Tensor | None = None
         if class_groups is not None:
             self.tasks = nn.ModuleList(
-                TaskHead(c, cfg.class_hidden, cfg.activation, self.has_direction, len(m), cfg.output_init)
+                TaskHead(
+                    c,
+                    cfg.class_hidden,
+                    cfg.activation,
+                    self.has_direction,
+                    len(m),
+                    cfg.output_init,
+                    cfg.norm_eps,
+                )
                 for m in class_groups
             )
             reg_group = ClassGroups(class_groups).group_of()
@@ -265,7 +274,9 @@ class SparseHead(nn.Module):
             class_order = torch.argsort(torch.tensor([i for m in class_groups for i in m]))
         elif cfg.class_hidden:
             self.classes = nn.ModuleList(
-                ClassHead(c, cfg.class_hidden, cfg.activation, self.has_direction, 1, cfg.output_init)
+                ClassHead(
+                    c, cfg.class_hidden, cfg.activation, self.has_direction, 1, cfg.output_init, cfg.norm_eps
+                )
                 for _ in range(num_classes)
             )
         else:

@@ -28,8 +28,10 @@ _ROWS = 8192  # points per block of the inference forward
 BACKGROUND = -1
 
 
-def mlp(channels: list[int], norm: str = "ln", act: str = "relu", last_plain: bool = False) -> nn.Sequential:
-    """Linear -> Norm -> Act stack over ``channels`` (in, h1, ..., out)."""
+def mlp(
+    channels: list[int], norm: str = "ln", act: str = "relu", last_plain: bool = False, eps: float = 1e-3
+) -> nn.Sequential:
+    """Linear -> Norm(eps) -> Act stack over ``channels`` (in, h1, ..., out); BatchNorm momentum 0.1."""
     layers: list[nn.Module] = []
     for i in range(len(channels) - 1):
         plain = last_plain and i == len(channels) - 2
@@ -37,9 +39,9 @@ def mlp(channels: list[int], norm: str = "ln", act: str = "relu", last_plain: bo
         if plain:
             continue
         if norm == "ln":
-            layers.append(nn.LayerNorm(channels[i + 1], eps=1e-3))
+            layers.append(nn.LayerNorm(channels[i + 1], eps=eps))
         else:
-            layers.append(nn.BatchNorm1d(channels[i + 1], eps=1e-3, momentum=0.1))
+            layers.append(nn.BatchNorm1d(channels[i + 1], eps=eps, momentum=0.1))
         layers.append(nn.GELU() if act == "gelu" else nn.ReLU(inplace=True))
     return nn.Sequential(*layers)
 
@@ -98,7 +100,7 @@ class SegVoteHead(nn.Module):
         self.num_classes = num_classes
         self.num_logits = num_classes + int(self.background_logit)
         hidden = list(cfg.hidden)
-        self.trunk = mlp([in_channels, *hidden], norm="bn")
+        self.trunk = mlp([in_channels, *hidden], norm="bn", eps=cfg.norm_eps)
         c = hidden[-1] if hidden else in_channels
         self.seg = nn.Linear(c, self.num_logits)
         self.vote = nn.Linear(c, 3 * self.num_logits)

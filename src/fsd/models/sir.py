@@ -5,12 +5,12 @@ One block, for points F (S, C) in groups I (S,) with relative coordinates R = X 
     F'  = LinNormAct(IN)                              (Eq. 1, IN = CAT(F, R) in the paper)
     F'' = LinNormAct(CAT(F', p_max(F', I)[I]))        (Eq. 2)
 
-LinNormAct = Linear -> LayerNorm -> GELU. The release (and ``SIRConfig`` by default) differs from Eq. 1 in
-three ways: IN = F (no CAT with R, ``concat_rel``); IN is multiplied element-wise by an MLP of R / 10
-(``rel_mlp``: 3 -> 16 -> 32 -> C, bias-free Linear -> LayerNorm -> GELU on every layer, ``rel_mlp_norm``);
-and every block after the first sees the raw channels again, IN = CAT(raw, F) (``refeed_raw``; the caller
-passes them as ``refeed``). The block's group feature is CAT(p_max(F'), p_max(F'')); the SIR group feature
-concatenates those of all blocks.
+LinNormAct = Linear -> LayerNorm -> GELU, the Linear bias-free as the release's (``linear_bias``). The
+release (and ``SIRConfig`` by default) differs from Eq. 1 in three ways: IN = F (no CAT with R,
+``concat_rel``); IN is multiplied element-wise by an MLP of R / 10 (``rel_mlp``: 3 -> 16 -> 32 -> C,
+bias-free Linear -> LayerNorm -> GELU on every layer, ``rel_mlp_norm``); and every block after the first sees
+the raw channels again, IN = CAT(raw, F) (``refeed_raw``; the caller passes them as ``refeed``). The block's
+group feature is CAT(p_max(F'), p_max(F'')); the SIR group feature concatenates those of all blocks.
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ _ROWS = 4096
 
 
 class LinNormAct(nn.Sequential):
-    def __init__(self, c_in: int, c_out: int, eps: float) -> None:
-        super().__init__(nn.Linear(c_in, c_out), nn.LayerNorm(c_out, eps=eps), nn.GELU())
+    def __init__(self, c_in: int, c_out: int, eps: float, bias: bool) -> None:
+        super().__init__(nn.Linear(c_in, c_out, bias=bias), nn.LayerNorm(c_out, eps=eps), nn.GELU())
 
 
 def rel_position_mlp(rel_channels: int, c_out: int, normed: bool, eps: float) -> nn.Sequential:
@@ -61,8 +61,8 @@ class SIRBlock(nn.Module):
             rel_position_mlp(rel_channels, c, cfg.rel_mlp_norm, cfg.norm_eps) if cfg.rel_mlp else None
         )
         self.hidden = hidden
-        self.lin1 = LinNormAct(c, hidden, cfg.norm_eps)
-        self.lin2 = LinNormAct(2 * hidden, hidden, cfg.norm_eps)
+        self.lin1 = LinNormAct(c, hidden, cfg.norm_eps, cfg.linear_bias)
+        self.lin2 = LinNormAct(2 * hidden, hidden, cfg.norm_eps, cfg.linear_bias)
 
     def forward(
         self, feats: torch.Tensor, rel: torch.Tensor, ids: torch.Tensor, groups: Groups

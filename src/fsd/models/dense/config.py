@@ -118,7 +118,7 @@ def small_dense_config(variant: DenseVariant = "centerpoint", **overrides: objec
         variant=variant,
         voxel_size=(0.3, 0.3, 0.3) if variant == "centerpoint" else sst_voxel,
         bev_stride=4 if variant == "centerpoint" else 1,
-        vfe=VFEConfig(channels=(16, 32)),
+        vfe=VFEConfig(channels=(16, 32), norm_momentum=0.1),
         encoder=UNetConfig(stage_channels=(16, 32, 64), stage_blocks=(1, 2, 2), out_channels=32),
         # the learned position, size buckets and projections the dense baselines were measured with
         sst=SSTConfig(

@@ -30,6 +30,7 @@ from fsd.models.dense.targets import (
     penalty_reduced_focal_loss,
     topk_peaks,
 )
+from fsd.models.encoders.sparse_unet import set_norm_momentum
 from fsd.models.encoders.voxel_feature import DynamicVFE, grid_shape, make_grid
 from fsd.models.inputs import prepare_points
 from fsd.models.postprocess import select_boxes, to_detections
@@ -84,6 +85,7 @@ class SparseEncoder3d(nn.Module):
             stages.append(nn.Sequential(*layers))
         self.stages = nn.ModuleList(stages)
         self.out_channels = ch[-1]
+        set_norm_momentum(self, cfg.norm_momentum)
 
     def forward(self, feats: torch.Tensor, coords: torch.Tensor, batch_size: int) -> SparseTensor:
         x = SparseTensor(feats, coords, self.spatial_shape, batch_size)
@@ -158,7 +160,7 @@ class DenseDetector(nn.Module):
         self.config = cfg = config
         self.num_classes = len(cfg.class_names)
         self.spatial_shape = grid_shape(cfg.voxel_size, cfg.point_range)
-        self.vfe = DynamicVFE(len(cfg.point_channels), cfg.vfe.channels)
+        self.vfe = DynamicVFE(len(cfg.point_channels), cfg.vfe.channels, cfg.vfe.norm_momentum)
         self.encoder: nn.Module
         self.neck: nn.Module
         if cfg.variant == "centerpoint":

@@ -56,6 +56,14 @@ class _BasicBlock(nn.Module):
         return y.replace_features(torch.relu(self.norm2(y.features) + x.features))
 
 
+def set_norm_momentum(net: nn.Module, momentum: float) -> None:
+    """Every BatchNorm of ``net`` with this momentum (one setting for the whole network, as the release's
+    ``norm_cfg``)."""
+    for m in net.modules():
+        if isinstance(m, nn.BatchNorm1d):
+            m.momentum = momentum
+
+
 class SparseUNet(nn.Module):
     """(V, in_channels) voxel features at coords (V, 4) [b, z, y, x] -> (V, out_channels) at the same
     voxels."""
@@ -94,6 +102,7 @@ class SparseUNet(nn.Module):
         )
         self.out = _subm(ch[0], cfg.out_channels, "subm0")
         self.out_channels = cfg.out_channels
+        set_norm_momentum(self, cfg.norm_momentum)
 
     def keep_voxels(self, coords: torch.Tensor) -> torch.Tensor | None:
         """The U-Net drops no voxel (the :class:`fsd.models.encoders.VoxelEncoder` interface)."""

@@ -63,9 +63,10 @@ class DynamicVFE(nn.Module):
     """(N, in_channels) points -> (V, channels[-1]) voxel features.
 
     in_channels counts the raw point channels (x, y, z, ...); 6 offset channels are added inside.
+    norm_momentum: of the BatchNorms (eps 1e-3 as the release's).
     """
 
-    def __init__(self, in_channels: int, channels: tuple[int, ...]) -> None:
+    def __init__(self, in_channels: int, channels: tuple[int, ...], norm_momentum: float = 0.01) -> None:
         super().__init__()
         layers = []
         c_in = in_channels + 6
@@ -73,7 +74,7 @@ class DynamicVFE(nn.Module):
             layers.append(
                 nn.Sequential(
                     nn.Linear(c_in, c, bias=False),
-                    nn.BatchNorm1d(c, eps=1e-3, momentum=0.1),
+                    nn.BatchNorm1d(c, eps=1e-3, momentum=norm_momentum),
                     nn.ReLU(inplace=True),
                 )
             )
