@@ -126,7 +126,7 @@ RELEASE_SWITCHES = {
     "vfe": ("norm_momentum",),
     "unet": ("input_conv", "lateral", "no_z_pad_stages", "grid_z", "norm_momentum"),
     "sst": ("attention", "norm", "position", "token_caps_train", "token_caps_test", "projections"),
-    "seg": ("seg_norm", "output_init", "norm_eps"),
+    "seg": ("seg_norm", "output_init", "norm_eps", "handoff"),
     "sir": ("refeed_raw", "concat_rel", "rel_mlp_norm", "linear_bias"),
     "head": (
         "class_hidden",
@@ -140,6 +140,7 @@ RELEASE_SWITCHES = {
     "gc": (
         "train_score_threshold",
         "train_max_proposals",
+        "train_max_proposals_per",
         "drop_empty_rois",
         "residual_code",
         "raw_channels",
@@ -148,6 +149,7 @@ RELEASE_SWITCHES = {
         "final_score_threshold",
         "output_init",
         "soft_label",
+        "corner_loss",
     ),
 }
 

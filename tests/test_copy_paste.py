@@ -105,7 +105,7 @@ def test_dataset_switches_copy_paste_off_in_last_epoch_and_collates() -> None:
         (-50, -50, -3, 50, 50, 3),
         None,
         db,
-        CopyPasteConfig(sample_counts={"Vehicle": 6}),
+        CopyPasteConfig(sample_counts={"Vehicle": 6}, count_rule="add"),
         seed=3,
     )
     ds.set_epoch(0)
@@ -142,3 +142,24 @@ def test_dataset_switches_the_global_augmentation_off_and_keeps_the_point_dropou
         kept = {tuple(p) for p in raw.points.tolist()}
         assert all(tuple(p) in kept for p in plain.points.tolist())
         assert 0.6 * raw.num_points < plain.num_points < 0.95 * raw.num_points
+
+
+def test_copy_paste_draws_the_counts_less_the_sweeps_own_objects() -> None:
+    """The release's rule (mmdet3d DataBaseSampler.sample_all): per class, sample_counts minus the sweep's
+    GT of that class, none once it holds that many; "add" draws the counts whatever the sweep holds."""
+    fill = CopyPasteConfig(sample_counts={"Vehicle": 5, "Pedestrian": 5, "Cyclist": 3})
+    assert fill.draw_counts({"Vehicle": 2, "Cyclist": 4}) == {"Vehicle": 3, "Pedestrian": 5, "Cyclist": 0}
+    add = CopyPasteConfig(sample_counts={"Vehicle": 5}, count_rule="add")
+    assert add.draw_counts({"Vehicle": 9}) == {"Vehicle": 5}
+    # through the dataset: sweeps of 5 vehicles get no vehicle pasted under "fill" when the count is 5
+    rng = np.random.default_rng(5)
+    frames = [_scene(rng, "a", t) for t in range(4)]
+    seq = Sequence("a", np.arange(4), np.tile(np.eye(4), (4, 1, 1)), lambda t: frames[int(t)])
+    cmap = ClassMap(("Vehicle", "Pedestrian", "Cyclist"))
+    db = GTDatabase.build(frames, cmap.model_class)
+    for rule, expect_paste in (("fill", False), ("add", True)):
+        cp = CopyPasteConfig(sample_counts={"Vehicle": 5}, count_rule=rule)  # type: ignore[arg-type]
+        ds = DetectionDataset([seq], cmap, (-50, -50, -3, 50, 50, 3), None, db, cp, seed=3)
+        ds.set_epoch(0)
+        pasted = sum(len(ds[i].boxes) - len(frames[i].boxes) for i in range(len(ds)))
+        assert (pasted > 0) == expect_paste, rule

@@ -426,7 +426,7 @@ def stage1_candidates(model: FSD, batch: PointBatch) -> tuple[Grouping, torch.Te
     with torch.no_grad():
         pts, bidx = model.prepare(batch)
         grid = model.voxelize(pts, bidx, 1)
-        points, _ = model.segment(pts, bidx, model.encode(pts, grid))
+        points, _, _ = model.segment(pts, bidx, model.encode(pts, grid))
         fields = model.pre_voxelize(points)
         grouping = model.group(fields, 1, 0, training=False)
         preds = model.recognise(fields, grouping)

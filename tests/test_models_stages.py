@@ -25,7 +25,7 @@ from fsd.models.group_features import (
     ccl_groups,
     point_groups,
 )
-from fsd.models.stages import PointFields, Proposals
+from fsd.models.stages import Proposals
 
 
 @pytest.fixture(scope="module")
@@ -80,23 +80,33 @@ def test_variants_are_composed_in_the_constructor():
     assert parts["tiny_fsd"] == (SIRFeatures, ccl_groups, True, True)
 
 
-def test_point_fields_pool_into_named_views_of_one_buffer():
+@pytest.mark.parametrize("handoff", ["attached_votes", "detached_codes"])
+def test_point_fields_pool_into_named_views_of_one_buffer(handoff: str):
     cfg = cases()["tiny_fsd"]
+    cfg = dataclasses.replace(cfg, seg=dataclasses.replace(cfg.seg, handoff=handoff))
     model = FSD(cfg).eval()
     batch = reference_batch(2)
     with torch.no_grad():
         pts, bidx = model.prepare(batch)
-        points, vote_codes = model.segment(pts, bidx, model.encode(pts, model.voxelize(pts, bidx, 2)))
+        points, _, vote_codes = model.segment(pts, bidx, model.encode(pts, model.voxelize(pts, bidx, 2)))
         pooled = model.pre_voxelize(points)
     k, n = 2, len(points)
     assert vote_codes.shape == (n, 3 * k) and points.votes.shape == (n, 3 * k)
     assert points.packed is None and pooled.packed is not None
     assert pooled.packed.shape == (len(pooled), model.field_channels)
+    names = ["scaled_xyz", "channels", "seg_logits", "votes", "features"]
+    if handoff == "detached_codes":
+        # SIR reads the vote layer's codes in the votes' place (the release); grouping the metric votes
+        torch.testing.assert_close(points.sir_votes, vote_codes)
+        torch.testing.assert_close(points.votes, model.seg_head.decoded_votes(vote_codes))
+        names.append("sir_votes")
+    else:
+        assert points.sir_votes is None and pooled.sir_votes is None
     # each pooled field is the per-pre-voxel mean of that field, and a view of the packed buffer
     cell = torch.floor((points.xyz - torch.tensor(cfg.point_range[:3])) / cfg.grouping.pre_voxel_size).long()
     ids = torch.unique(torch.cat([points.batch_idx[:, None], cell], 1), dim=0, return_inverse=True)[1]
     assert int(ids.max()) + 1 == len(pooled)
-    for name in PointFields.COLUMNS:
+    for name in names:
         got = getattr(pooled, name)
         assert got.data_ptr() >= pooled.packed.data_ptr()
         mean = torch.zeros(len(pooled), got.shape[1]).index_add_(0, ids, getattr(points, name))

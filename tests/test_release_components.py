@@ -212,6 +212,10 @@ def test_training_rois_filter_by_score_and_count() -> None:
     idx = training_rois(scores, batch, 0.1, 2)
     assert sorted(idx.tolist()) == [1, 3, 4, 5]
     assert training_rois(scores, batch, None, None).tolist() == list(range(7))
+    # per sample and class (the release caps each task head): sample 0's class 1 keeps both its boxes
+    labels = torch.tensor([0, 0, 1, 1, 0, 0, 0])
+    assert training_rois(scores, batch, 0.1, 1, labels).tolist() == [1, 3, 5]
+    assert training_rois(scores, batch, 0.1, 2, labels).tolist() == [1, 2, 3, 4, 5]
 
 
 # ------------------------------------------------------------------ 4. second NMS on refined boxes
@@ -416,6 +420,31 @@ def test_fsd_with_release_components_scores_every_group_per_class_and_trains() -
     assert all(p.grad is not None for p in model.parameters())
     dets = model.predict(batch)
     assert len(dets) == batch.batch_size
+
+
+@pytest.mark.parametrize("handoff", ["detached_codes", "attached_votes"])
+def test_segmentation_handoff_detaches_as_the_release(handoff: str) -> None:
+    """The release hands the later stages the seg logits and votes detached (SingleStageFSD.forward_train
+    ``dict_to_sample``): the stage-1 and group-correction losses reach the encoder through the point features
+    but not the segmentation and vote layers; ``attached_votes`` lets them through."""
+    import dataclasses
+
+    from _fsd_reference import _tiny, reference_batch
+    from fsd.models.fsd import FSD
+
+    torch.manual_seed(0)
+    cfg = _tiny("fsd")
+    cfg = dataclasses.replace(cfg, seg=dataclasses.replace(cfg.seg, handoff=handoff))  # type: ignore[arg-type]
+    model = FSD(cfg).train()
+    batch = reference_batch(len(cfg.class_names))
+    losses = model(batch, step=0)
+    later = sum(v for k, v in losses.items() if k not in ("loss", "loss_seg", "loss_vote"))
+    assert isinstance(later, torch.Tensor) and later.requires_grad
+    later.backward()
+    seg_layers = [model.seg_head.seg.weight, model.seg_head.vote.weight]
+    reached = [p.grad is not None and float(p.grad.abs().sum()) > 0 for p in seg_layers]
+    assert reached == ([False, False] if handoff == "detached_codes" else [True, True])
+    assert model.vfe.layers[0][0].weight.grad is not None  # the point features stay attached
 
 
 # ------------------------------------------------------------------ optimiser
@@ -973,3 +1002,44 @@ def test_presets_train_and_label_as_the_release() -> None:
     small = load_run_config("small", [])
     assert (small.train.copy_paste_off_epochs, small.train.augment_off_epochs) == (1, 0)
     assert small.model.gc.soft_label == "paper"
+
+
+def test_corner_loss_per_corner_and_averaged_over_the_car_positives() -> None:
+    """The release's get_corner_loss_lidar: per corner the nearer of the GT's and its flipped copy's, Huber
+    (delta 1 m), the mean over the Car positives' 8 corners; against numpy corners."""
+    from fsd.models.box_coding import flip_min_corner_loss
+    from fsd.structures import Boxes3D
+
+    g = np.random.default_rng(3)
+    gt = np.concatenate([g.uniform(-5, 5, (6, 3)), g.uniform(1, 5, (6, 3)), g.uniform(-3, 3, (6, 1))], 1)
+    # shifted sideways and turned by about a quarter turn, so that the nearer copy changes across corners
+    turn = np.pi / 2 + g.uniform(-0.3, 0.3, (6, 1))
+    pred = gt + np.concatenate([g.normal(0, 2.0, (6, 3)), g.normal(0, 0.3, (6, 3)), turn], 1)
+    flip = gt.copy()
+    flip[:, 6] += np.pi
+    pc, d = Boxes3D(pred).corners(), []
+    for t in (gt, flip):
+        d.append(np.linalg.norm(pc - Boxes3D(t).corners(), axis=-1))
+    m = np.minimum(d[0], d[1])
+    want = np.where(m < 1, 0.5 * m**2, m - 0.5).mean(axis=1)
+    got = flip_min_corner_loss(torch.from_numpy(pred), torch.from_numpy(gt), per_corner=True)
+    np.testing.assert_allclose(got.numpy(), want, rtol=1e-9, atol=1e-12)
+    # the whole-box rule differs where the nearer copy changes from corner to corner
+    per_box = np.minimum(*(np.where(x < 1, 0.5 * x**2, x - 0.5).mean(axis=1) for x in d))
+    np.testing.assert_allclose(flip_min_corner_loss(torch.from_numpy(pred), torch.from_numpy(gt)), per_box)
+    assert (per_box >= want - 1e-12).all() and (per_box > want + 1e-6).any()
+
+    # normaliser: the mean over the Car (class 0) positives, not the sum over every class's positives
+    cfg = GroupCorrectionConfig(
+        sir=SIRConfig(num_blocks=1, hidden=8), mlp=(8,), dropout=0.0, assign_iou=(0.45, 0.35)
+    )
+    gc = GroupCorrection(4, cfg)
+    rois = torch.from_numpy(gt).float()
+    roi_class = torch.tensor([0, 0, 1, 1, 0, 1])
+    positive = torch.tensor([True, True, True, True, False, False])
+    targets = RoiTargets(torch.arange(6), torch.full((6,), 0.9), torch.from_numpy(pred).float(), positive)
+    codes = torch.zeros(6, gc.code_size)
+    out = gc.loss(torch.zeros(6), codes, rois, roi_class, targets)
+    boxes = gc.decode(codes[:2], rois[:2])
+    expect = flip_min_corner_loss(boxes, targets.gt[:2], per_corner=True).mean()
+    torch.testing.assert_close(out["loss_corner"], cfg.corner_weight * expect)

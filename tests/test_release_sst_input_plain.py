@@ -270,7 +270,7 @@ def test_plain_predicts_one_box_per_foreground_encoder_voxel(centre: str) -> Non
     with torch.no_grad():
         pts, bidx = model.prepare(batch)
         grid = model.voxelize(pts, bidx, batch.batch_size)
-        points, _ = model.segment(pts, bidx, model.encode(pts, grid))
+        points, _, _ = model.segment(pts, bidx, model.encode(pts, grid))
         units = model.group_units(points, grid)
         grouping = model.group(units, batch.batch_size, 0, training=False)
         preds = model.recognise(units, grouping)

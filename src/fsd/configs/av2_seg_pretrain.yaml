@@ -58,7 +58,9 @@ model:
     VEHICULAR_TRAILER, TRUCK_CAB, SCHOOL_BUS, ARTICULATED_BUS, MESSAGE_BOARD_TRAILER, BICYCLE, MOTORCYCLE, WHEELED_DEVICE,
     WHEELCHAIR, STROLLER, DOG]
   point_channels: [x, y, z, intensity]
-  tanh_channels: []
+  # the release's VoteSegmentor: tanh of the channels after x, y, z for 4- or 5-column points (AV2's uint8
+  # intensity 0..255 included; the FSD++ time channel excluded, as P's tanh_dims do)
+  tanh_channels: [intensity]
   point_range: [-204.8, -204.8, -3.2, 204.8, 204.8, 3.2]
   variant: nogc
   encoder:

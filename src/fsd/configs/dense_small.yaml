@@ -19,6 +19,7 @@ data:
     enabled: true
     sample_counts: {Vehicle: 3, Pedestrian: 3, Cyclist: 2}
     min_points: 5
+    count_rule: add  # as small.yaml
 model:  # the data pipeline reads the class list and point channels from here
   class_names: [Vehicle, Pedestrian, Cyclist]
   point_channels: [x, y, z, intensity]

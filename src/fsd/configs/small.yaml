@@ -16,6 +16,7 @@ data:
     enabled: true
     sample_counts: {Vehicle: 3, Pedestrian: 3, Cyclist: 2}
     min_points: 5
+    count_rule: add  # the release draws the counts minus the sweep's own objects (fill)
 model:
   class_names: [Vehicle, Pedestrian, Cyclist]
   point_channels: [x, y, z, intensity]
@@ -37,7 +38,8 @@ model:
   # The output layers start from the focal-loss prior (the release: PyTorch's defaults), as the demo's
   # figures were measured (docs/model.md); likewise head.output_init and gc.output_init.
   # norm_eps 1e-3 in the seg and stage-1 head norms (the release: 1e-5), as the demo was measured.
-  seg: {hidden: [64], seg_norm: foreground, output_init: prior, norm_eps: 1.0e-3}
+  # handoff attached_votes: stage 1's losses reach the seg head and SIR reads metric votes (the release detaches).
+  seg: {hidden: [64], seg_norm: foreground, output_init: prior, norm_eps: 1.0e-3, handoff: attached_votes}
   grouping:
     pre_voxel_size: 0.2
     score_thresholds: {Vehicle: 0.3, Pedestrian: 0.25, Cyclist: 0.25}
@@ -92,6 +94,7 @@ model:
     activation: gelu
     output_init: prior
     soft_label: paper  # the paper's IoU label min(1, max(0, 2 IoU - 0.5)) (release: its clipped ramp)
+    corner_loss: box_min  # the nearer flip per box, over all positives (release: per corner, Car mean)
     # Test time: two rounds of group correction (the second re-gathers the points inside the first round's
     # boxes) and a score that keeps some of stage 1's ranking. Same weights, held-out logs of another seed:
     # Vehicle AP@0.7 0.373 -> 0.557 (docs/training.md). Paper and release: 1 round, weight 0.

@@ -23,7 +23,7 @@ data:
     point_dropout: 0.05
   copy_paste:
     enabled: true
-    sample_counts: {Vehicle: 5, Pedestrian: 5, Cyclist: 3}
+    sample_counts: {Vehicle: 5, Pedestrian: 5, Cyclist: 1}  # P's sample_groups (W: Cyclist 3)
     min_points: 5
     multi_sweep: true
 model:

@@ -10,8 +10,9 @@ The trainer switches the augmentation off for the last epoch.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,12 +31,22 @@ class CopyPasteConfig:
     multi_sweep: multi-sweep inputs (FSD++, FSD_Nf) paste too, objects cut from those inputs themselves (all
                  their points, each with its time offset; not in the paper or the release). Off by default:
                  those inputs train without copy-paste (benchmarks/temporal.py measured no gain for FSD++).
+    count_rule:  "fill" (the release's DataBaseSampler.sample_all: draw sample_counts[c] minus the sweep's
+                 own GT of class c, none when it has that many) or "add" (draw sample_counts[c] whatever the
+                 sweep holds).
     """
 
     enabled: bool = True
     sample_counts: dict[str, int] = field(default_factory=dict)
     min_points: int = 5
     multi_sweep: bool = False
+    count_rule: Literal["fill", "add"] = "fill"
+
+    def draw_counts(self, present: Mapping[str, int]) -> dict[str, int]:
+        """Candidates to draw per class for a sweep holding ``present[c]`` GT objects of class c."""
+        if self.count_rule == "add":
+            return dict(self.sample_counts)
+        return {c: max(0, n - int(present.get(c, 0))) for c, n in self.sample_counts.items()}
 
     def __post_init__(self) -> None:
         if self.min_points < 1:

@@ -8,6 +8,7 @@ sample gets the same augmentation whatever the worker, process count or resume p
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Mapping
 from collections.abc import Sequence as SequenceABC
 from dataclasses import dataclass, field
@@ -139,9 +140,9 @@ class DetectionDataset(torch.utils.data.Dataset[Frame]):
         frame = self.raw_frame(i)
         rng = np.random.default_rng([self.seed, self.epoch, i])
         if self.paste_enabled and self.database is not None and self.copy_paste is not None:
-            frame = self.database.paste(
-                keep_mapped_boxes(frame, self.class_map), self.copy_paste.sample_counts, rng
-            )
+            frame = keep_mapped_boxes(frame, self.class_map)
+            present = Counter(str(self.class_map.model_class(str(n))) for n in frame.class_names)
+            frame = self.database.paste(frame, self.copy_paste.draw_counts(present), rng)
         if self.augment_config is not None:
             cfg = self.augment_config if self.transform_enabled else dropout_only(self.augment_config)
             frame = augment(frame, cfg, rng)

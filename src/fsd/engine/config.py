@@ -198,8 +198,12 @@ ADDED_FIELDS: dict[str, object] = {
     "model.encoder.unet.norm_momentum": 0.1,
     "dense.encoder.norm_momentum": 0.01,  # the dense encoder's norms had the release's momentum already
     "model.seg.norm_eps": 1e-3,
+    "model.seg.handoff": "attached_votes",
     "model.head.norm_eps": 1e-3,
+    "model.gc.corner_loss": "box_min",
+    "model.gc.train_max_proposals_per": "sample",
     "train.augment_off_epochs": 0,
+    "data.copy_paste.count_rule": "add",
 }
 
 

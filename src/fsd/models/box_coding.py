@@ -125,15 +125,20 @@ def flip_min_l1(pred_sincos: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
     return torch.minimum(same, flipped)
 
 
-def flip_min_corner_loss(pred: torch.Tensor, target: torch.Tensor, delta: float = 1.0) -> torch.Tensor:
+def flip_min_corner_loss(
+    pred: torch.Tensor, target: torch.Tensor, delta: float = 1.0, per_corner: bool = False
+) -> torch.Tensor:
     """(M, 7) predicted and target boxes -> (M,) corner loss: mean over the 8 corners of the Huber distance
-    (``delta`` metres), the smaller of the target and its heading-flipped copy (the release's corner
-    loss)."""
+    (``delta`` metres) to the target or its heading-flipped copy, whichever is nearer: for the whole box, or
+    corner by corner with ``per_corner`` (the release's get_corner_loss_lidar)."""
     pc = box_corners(pred)
     flipped = target.clone()
     flipped[:, 6] = flipped[:, 6] + torch.pi
-    losses = []
-    for t in (target, flipped):
-        d = (pc - box_corners(t)).norm(dim=-1)
-        losses.append(torch.where(d < delta, 0.5 * d**2 / delta, d - 0.5 * delta).mean(dim=1))
-    return torch.minimum(losses[0], losses[1])
+    dists = [(pc - box_corners(t)).norm(dim=-1) for t in (target, flipped)]  # (M, 8) each
+
+    def huber(d: torch.Tensor) -> torch.Tensor:
+        return torch.where(d < delta, 0.5 * d**2 / delta, d - 0.5 * delta)
+
+    if per_corner:
+        return huber(torch.minimum(dists[0], dists[1])).mean(dim=1)
+    return torch.minimum(huber(dists[0]).mean(dim=1), huber(dists[1]).mean(dim=1))

@@ -145,6 +145,11 @@ class SegVoteConfig:
     output_init: Literal["release", "prior"] = "release"
     # eps of the hidden layers' BatchNorm (the release's naiveSyncBN1d without arguments: 1e-5).
     norm_eps: float = 1e-5
+    # What the later stages get from this head: "detached_codes" (the release's dict_to_sample: logits and
+    # votes detached, so the head learns from its own losses only, and SIR reads the vote layer's sign-sqrt
+    # codes where grouping uses the metric offsets) or "attached_votes" (both with their gradients, SIR
+    # reading the metric offsets).
+    handoff: Literal["detached_codes", "attached_votes"] = "detached_codes"
 
 
 @dataclass(frozen=True)
@@ -279,6 +284,9 @@ class GroupCorrectionConfig:
     # sample (the release's rpn train_cfg: score_thr 0.1, max_num 500, no NMS). None: every group's box.
     train_score_threshold: float | None = 0.1
     train_max_proposals: int | None = 500
+    # train_max_proposals per sample and "head" (the unit of head.max_proposals_per, as the release's rpn
+    # cfg caps each task head's boxes per sample) or per "sample".
+    train_max_proposals_per: Literal["head", "sample"] = "head"
     # RoIs that received no points are left out of the losses (the release); False: kept (zero feature).
     drop_empty_rois: bool = True
     # Residual code: "release" = [dx / d, dy / d, dz / h, log ratios, dyaw] in the RoI frame with d the
@@ -305,6 +313,10 @@ class GroupCorrectionConfig:
     # positives of these classes (release: Car only).
     corner_weight: float = 1.0
     corner_classes: tuple[int, ...] = (0,)
+    # "release": the nearer of the GT and its flip corner by corner, averaged over the corner classes'
+    # positives (FullySparseBboxHead.get_corner_loss_lidar); "box_min": the nearer for the whole box, summed
+    # and divided by every class's positives.
+    corner_loss: Literal["release", "box_min"] = "release"
     activation: Literal["relu", "gelu"] = "relu"  # of the classification / regression MLPs (see HeadConfig)
     # Residual output layer at initialisation: "release" (PyTorch's default: FullySparseBboxHead.init_weights
     # adds nothing) or "prior" (weights N(0, 1e-3), bias 0, the metric code's cos(dyaw) bias 1: each box
@@ -512,7 +524,9 @@ def small_config(**overrides: object) -> FSDConfig:
                 projections=True,
             ),
         ),
-        seg=SegVoteConfig(hidden=(64,), seg_norm="foreground", output_init="prior", norm_eps=1e-3),
+        seg=SegVoteConfig(
+            hidden=(64,), seg_norm="foreground", output_init="prior", norm_eps=1e-3, handoff="attached_votes"
+        ),
         grouping=GroupingConfig(
             pre_voxel_size=0.2,
             score_thresholds=(0.3, 0.25, 0.25),
@@ -562,6 +576,7 @@ def small_config(**overrides: object) -> FSDConfig:
             activation="gelu",
             output_init="prior",
             soft_label="paper",
+            corner_loss="box_min",
             refine_rounds=2,
             refine_classes=(0, 2),
             stage1_score_weight=0.3,

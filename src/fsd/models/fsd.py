@@ -176,13 +176,13 @@ class FSD(nn.Module):
         pts, bidx, grid = self.drop_voxels(pts, bidx, grid)
         if grid.coords.shape[0] < 2:
             return self._empty_losses()
-        points, vote_codes = self.segment(pts, bidx, self.encode(pts, grid))
+        points, seg_logits, vote_codes = self.segment(pts, bidx, self.encode(pts, grid))
         labels, offsets = point_targets(
             points.xyz, bidx, batch.gt_boxes, batch.gt_labels, self.config.seg.ignored_boxes
         )
-        losses = dict(self.seg_head.loss(points.seg_logits, vote_codes, labels, offsets))
+        losses = dict(self.seg_head.loss(seg_logits, vote_codes, labels, offsets))
         fields = self.group_units(points, grid)
-        del points, vote_codes, grid  # pooled now (see predict)
+        del points, seg_logits, vote_codes, grid  # pooled now (see predict)
         grouping = self.group(fields, batch.batch_size, step, training=True)
         preds = self.recognise(fields, grouping)
         p = preds
@@ -195,9 +195,10 @@ class FSD(nn.Module):
             # gc.train_score_threshold, at most gc.train_max_proposals per sample (None: every one).
             every = Proposals(p.boxes.detach(), torch.sigmoid(p.logits.detach()), p.labels, p.batch_idx)
             gcc = self.config.gc
+            cap = self._proposal_cap_labels(every.labels) if gcc.train_max_proposals_per == "head" else None
             rois = every[
                 training_rois(
-                    every.scores, every.batch_idx, gcc.train_score_threshold, gcc.train_max_proposals
+                    every.scores, every.batch_idx, gcc.train_score_threshold, gcc.train_max_proposals, cap
                 )
             ]
             gc_feats = self.correction_features(fields, grouping, preds)
@@ -293,7 +294,7 @@ class FSD(nn.Module):
         pts, bidx, grid = self.drop_voxels(pts, bidx, grid)
         feats = self.encode(pts, grid)
         timer.mark("voxelize+encoder")
-        points, _ = self.segment(pts, bidx, feats)
+        points, _, _ = self.segment(pts, bidx, feats)
         del feats
         timer.mark("seg+vote")
         k = len(cfg.class_names)
@@ -369,14 +370,29 @@ class FSD(nn.Module):
 
     def segment(
         self, points: torch.Tensor, batch_idx: torch.Tensor, features: torch.Tensor
-    ) -> tuple[PointFields, torch.Tensor]:
-        """Segmentation logits and centre votes from the point features (N, F) -> the points' fields and the
-        (N, 3L) encoded vote codes (what the vote loss reads)."""
+    ) -> tuple[PointFields, torch.Tensor, torch.Tensor]:
+        """Segmentation logits and centre votes from the point features (N, F) -> the points' fields (what
+        the later stages read, per ``seg.handoff``), the (N, L) logits and the (N, 3L) encoded vote codes
+        (what the segmentation losses read)."""
         logits, vote_codes = self.seg_head(features)
         votes = self.seg_head.decoded_votes(vote_codes)
         xyz = points[:, :3]
         scaled = xyz / self._coord_scale.to(points.dtype)
-        return PointFields(xyz, batch_idx, scaled, points[:, 3:], logits, votes, features), vote_codes
+        channels = points[:, 3:]
+        if self.config.seg.handoff == "detached_codes":
+            fields = PointFields(
+                xyz,
+                batch_idx,
+                scaled,
+                channels,
+                logits.detach(),
+                votes.detach(),
+                features,
+                sir_votes=vote_codes.detach(),
+            )
+        else:
+            fields = PointFields(xyz, batch_idx, scaled, channels, logits, votes, features)
+        return fields, logits, vote_codes
 
     def pre_voxelize(self, points: PointFields) -> PointFields:
         """Every field averaged per ``grouping.pre_voxel_size`` pre-voxel (N points -> P pre-voxels)."""
@@ -429,9 +445,7 @@ class FSD(nn.Module):
         grouped by sample and sorted by score."""
         cfg = self.config.head
         every = Proposals(preds.boxes, torch.sigmoid(preds.logits), preds.labels, preds.batch_idx)
-        # what the cap counts by: the class, its task head (class group) or nothing (per sample)
-        per = cfg.max_proposals_per
-        cap = None if per == "sample" else every.labels if per == "class" else self._class_group[every.labels]
+        cap = self._proposal_cap_labels(every.labels)
         keep = select_boxes(
             every.boxes,
             every.scores,
@@ -445,6 +459,12 @@ class FSD(nn.Module):
             cap_labels=cap,
         )
         return every[keep]
+
+    def _proposal_cap_labels(self, labels: torch.Tensor) -> torch.Tensor | None:
+        """What the proposal cap counts by (``head.max_proposals_per``): the class, its task head (class
+        group) or nothing (None: per sample)."""
+        per = self.config.head.max_proposals_per
+        return None if per == "sample" else labels if per == "class" else self._class_group[labels]
 
     def correction_features(
         self, fields: PointFields, grouping: Grouping, preds: GroupPredictions

@@ -158,24 +158,29 @@ def sample_rois(
 
 
 def training_rois(
-    scores: torch.Tensor, batch_idx: torch.Tensor, score_threshold: float | None, max_per_sample: int | None
+    scores: torch.Tensor,
+    batch_idx: torch.Tensor,
+    score_threshold: float | None,
+    max_per_sample: int | None,
+    cap_labels: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Indices (K,) of the stage-1 boxes that become training RoIs: score > ``score_threshold`` and the
-    ``max_per_sample`` best of each sample (the release's rpn train_cfg, no NMS). None: no such filter.
-    scores / batch_idx (R,)."""
+    ``max_per_sample`` best of each sample, or of each (sample, ``cap_labels`` value) (the release's rpn
+    train_cfg, no NMS, per task head). None: no such filter. scores / batch_idx / cap_labels (R,)."""
     keep = torch.ones_like(scores, dtype=torch.bool)
     if score_threshold is not None:
         keep &= scores > score_threshold
     idx = keep.nonzero().squeeze(1)
     if max_per_sample is None or idx.numel() == 0:
         return idx
+    unit = batch_idx[idx] if cap_labels is None else torch.stack([batch_idx[idx], cap_labels[idx]], 1)
     out = []
-    for b in torch.unique(batch_idx[idx]).tolist():
-        sel = idx[batch_idx[idx] == b]
+    for u in torch.unique(unit, dim=0):
+        sel = idx[(unit == u).reshape(len(idx), -1).all(dim=1)]
         if sel.numel() > max_per_sample:
             sel = sel[torch.topk(scores[sel], max_per_sample).indices.sort().values]
         out.append(sel)
-    return torch.cat(out)
+    return torch.cat(out).sort().values
 
 
 class GroupCorrection(nn.Module):
@@ -312,6 +317,9 @@ class GroupCorrection(nn.Module):
         if cfg.corner_weight > 0:
             classes = torch.tensor(cfg.corner_classes, dtype=roi_class.dtype, device=roi_class.device)
             sel = torch.isin(roi_class[p], classes)
-            corner = flip_min_corner_loss(self.decode(codes[p][sel], r[sel]), gt[sel]).sum()
-            out["loss_corner"] = cfg.corner_weight * corner / num_pos
+            release = cfg.corner_loss == "release"
+            corner = flip_min_corner_loss(self.decode(codes[p][sel], r[sel]), gt[sel], per_corner=release)
+            # the release: the mean over the corner classes' positives; else the sum over all positives
+            norm = sel.sum().clamp(min=1).to(codes.dtype) if release else num_pos
+            out["loss_corner"] = cfg.corner_weight * corner.sum() / norm
         return out

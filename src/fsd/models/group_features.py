@@ -50,11 +50,9 @@ def encoder_voxel_fields(points: PointFields, grid: VoxelGrid) -> PointFields:
     """FSD_plain's units: every field averaged per encoder voxel, V rows in ``grid.coords`` order. A point's
     feature is its voxel's encoder feature and its offset to the voxel centre, so the unit's feature is the
     voxel's encoder feature and the offset of its point mean."""
-    cols = points.columns()
-    packed = torch.cat([scatter_mean(c, grid.groups) for c in cols], dim=1)
-    scaled, channels, logits, votes, features = torch.split(packed, [int(c.shape[1]) for c in cols], 1)
+    packed = torch.cat([scatter_mean(c, grid.groups) for c in points.pooled_columns()], dim=1)
     xyz = scatter_mean(points.xyz, grid.groups)
-    return PointFields(xyz, grid.coords[:, 0].clone(), scaled, channels, logits, votes, features, packed)
+    return points.from_pooled(xyz, grid.coords[:, 0].clone(), packed)
 
 
 class GroupRule(Protocol):

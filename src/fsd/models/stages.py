@@ -24,10 +24,11 @@ class PointFields:
     xyz (N, 3) metres; batch_idx (N,) int64; scaled_xyz (N, 3) xyz divided by ``sir.coord_scale``; channels
     (N, C - 3) the prepared input channels after x, y, z (intensity, ...); seg_logits (N, L) segmentation
     logits (L = K, or K + 1 with a softmax's background last); votes (N, 3L) metric offsets from the point to
-    its object centre, logit by logit; features (N, F)
-    point features (encoder voxel feature + offset to the voxel centre).
+    its object centre, logit by logit; features (N, F) point features (encoder voxel feature + offset to the
+    voxel centre); sir_votes (N, 3L) what SIR reads in the votes' place where that differs
+    (``seg.handoff: detached_codes``: the vote layer's codes), else None.
 
-    ``packed``: the :attr:`COLUMNS` side by side, (N, 3 + C - 3 + 4L + F), where the fields are views of one
+    ``packed``: the :meth:`columns` side by side, (N, 3 + C - 3 + 4L + F), where the fields are views of one
     buffer (after :meth:`pool`); SIR reads them as one tensor.
     """
 
@@ -39,15 +40,29 @@ class PointFields:
     votes: Tensor
     features: Tensor
     packed: Tensor | None = None
-
-    #: The fields in the order of :meth:`stacked` (the input of SIR and of the per-point head of FSD_plain).
-    COLUMNS = ("scaled_xyz", "channels", "seg_logits", "votes", "features")
+    sir_votes: Tensor | None = None
 
     def __len__(self) -> int:
         return int(self.xyz.shape[0])
 
     def columns(self) -> list[Tensor]:
-        return [getattr(self, name) for name in self.COLUMNS]
+        """The fields in the order of :meth:`stacked` (the input of SIR and of FSD_plain's per-point head):
+        scaled xyz, channels, seg logits, votes (or ``sir_votes``), features."""
+        votes = self.votes if self.sir_votes is None else self.sir_votes
+        return [self.scaled_xyz, self.channels, self.seg_logits, votes, self.features]
+
+    def pooled_columns(self) -> list[Tensor]:
+        """What :meth:`pool` averages: :meth:`columns`, then the votes where SIR reads other ones."""
+        return self.columns() + ([] if self.sir_votes is None else [self.votes])
+
+    def from_pooled(self, xyz: Tensor, batch_idx: Tensor, buffer: Tensor) -> PointFields:
+        """Fields of P units from a (P, W) buffer of :meth:`pooled_columns` averages (views into it)."""
+        widths = [int(c.shape[1]) for c in self.pooled_columns()]
+        scaled, channels, logits, votes, features, *metric = torch.split(buffer, widths, 1)
+        if not metric:
+            return PointFields(xyz, batch_idx, scaled, channels, logits, votes, features, buffer)
+        packed = buffer[:, : sum(widths[:5])]
+        return PointFields(xyz, batch_idx, scaled, channels, logits, metric[0], features, packed, votes)
 
     def stacked(self) -> Tensor:
         """(N, F_all) the :attr:`COLUMNS` concatenated (no copy where they are already packed)."""
@@ -69,12 +84,8 @@ class PointFields:
     def pool(self, voxel_size: float | None, point_range: Sequence[float]) -> PointFields:
         """Every field averaged per cubic pre-voxel of ``voxel_size`` metres (None: unchanged), P <= N rows;
         the pooled fields are views of one packed buffer."""
-        cols = self.columns()
-        pre = pre_voxelize(self.xyz, self.batch_idx, cols, voxel_size, tuple(point_range))
-        scaled, channels, logits, votes, features = torch.split(
-            pre.fields, [int(c.shape[1]) for c in cols], 1
-        )
-        return PointFields(pre.xyz, pre.batch_idx, scaled, channels, logits, votes, features, pre.fields)
+        pre = pre_voxelize(self.xyz, self.batch_idx, self.pooled_columns(), voxel_size, tuple(point_range))
+        return self.from_pooled(pre.xyz, pre.batch_idx, pre.fields)
 
 
 @dataclass
