@@ -446,7 +446,7 @@ def test_waymo_preset_onnxruntime_equals_pytorch(tmp_path: Path, av2_log: Path) 
     # The segmentation trunk's BatchNorm eps at 1e-3 (the preset: the release's 1e-5): its untrained channels
     # that are near constant on the calibration sweep are scaled by up to 1 / sqrt(eps) on the real one; at
     # 1e-5 (316x) the real sweep's boxes differed by 0.017 m between PyTorch and onnxruntime (both float32;
-    # the synthetic sweeps below held 1e-4; one thread, 22 Dec 2026). A trained trunk has no such channels.
+    # the synthetic sweeps below held 1e-4; one thread, 22 Dec 2026).
     cfg = load_run_config("waymo", [*ONE_GROUPING_CLASS, *PRIOR_INIT, "model.seg.norm_eps=1e-3"])
     torch.manual_seed(0)
     model = build_model(cfg)
