@@ -150,6 +150,7 @@ RELEASE_SWITCHES = {
         "output_init",
         "soft_label",
         "corner_loss",
+        "bottom_frame",
     ),
 }
 

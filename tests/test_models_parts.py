@@ -342,6 +342,10 @@ def test_roi_geometry_and_points_in_rois_copies():
     torch.testing.assert_close(geo[0, :3], torch.tensor([1.5, -0.5, 0.5]))
     torch.testing.assert_close(geo[0, 3:9], torch.tensor([0.5, 1.5, 0.5, 3.5, 0.5, 1.5]))
     assert geo[0, 9] == 0 and geo[0, 12] == pytest.approx(1.5)
+    # the release's last three: the point minus the RoI's bottom centre, not rotated (ego frame)
+    ego = roi_geometry(xyz, rois[:1], "ego")
+    torch.testing.assert_close(ego[0, 10:], torch.tensor([0.5, 1.5, 1.5]))
+    torch.testing.assert_close(ego[0, :10], geo[0, :10])
     outside = roi_geometry(torch.tensor([[0.0, 2.1, 0.0]]), rois[:1])
     assert outside[0, 9] == 1.0
     pts = torch.tensor([[0.5, 0.0, 0.0], [2.5, 0.0, 0.0], [-5.0, 0.0, 0.0]])

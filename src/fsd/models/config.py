@@ -287,6 +287,9 @@ class GroupCorrectionConfig:
     # train_max_proposals per sample and "head" (the unit of head.max_proposals_per, as the release's rpn
     # cfg caps each task head's boxes per sample) or per "sample".
     train_max_proposals_per: Literal["head", "sample"] = "head"
+    # Frame of the last three geometry features, the point minus the RoI's bottom centre: "ego" (the
+    # release's FullySparseBboxHead rel_xyz, not rotated) or "roi" (in the RoI's frame, like the first three).
+    bottom_frame: Literal["ego", "roi"] = "ego"
     # RoIs that received no points are left out of the losses (the release); False: kept (zero feature).
     drop_empty_rois: bool = True
     # Residual code: "release" = [dx / d, dy / d, dz / h, log ratios, dyaw] in the RoI frame with d the
@@ -577,6 +580,7 @@ def small_config(**overrides: object) -> FSDConfig:
             output_init="prior",
             soft_label="paper",
             corner_loss="box_min",
+            bottom_frame="roi",
             refine_rounds=2,
             refine_classes=(0, 2),
             stage1_score_weight=0.3,

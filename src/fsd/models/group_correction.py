@@ -46,13 +46,17 @@ def enlarge_boxes(boxes: torch.Tensor, extra: float) -> torch.Tensor:
     return out
 
 
-def roi_geometry(xyz: torch.Tensor, rois: torch.Tensor) -> torch.Tensor:
-    """(P, 3) points paired with (P, 7) RoIs -> (P, 13) geometry vector (metres; flag 0/1)."""
-    local = rotate_z(xyz - rois[:, :3], -rois[:, 6])
+def roi_geometry(xyz: torch.Tensor, rois: torch.Tensor, bottom_frame: str = "roi") -> torch.Tensor:
+    """(P, 3) points paired with (P, 7) RoIs -> (P, 13) geometry vector (metres; flag 0/1): the point in the
+    RoI frame (from its centre), its distances to the 6 faces, whether it lies outside the RoI, and the point
+    minus the RoI's bottom centre, in the RoI frame (``bottom_frame`` "roi") or the ego frame ("ego", the
+    release's ``rel_xyz``: mmdet3d boxes are bottom-centred and it does not rotate)."""
+    offset = xyz - rois[:, :3]
+    local = rotate_z(offset, -rois[:, 6])
     half = rois[:, 3:6] / 2
     faces = torch.cat([half - local, half + local], dim=1)
     margin = (faces.min(dim=1).values < 0).to(xyz.dtype)[:, None]
-    bottom = local.clone()
+    bottom = (local if bottom_frame == "roi" else offset).clone()
     bottom[:, 2] = bottom[:, 2] + half[:, 2]
     return torch.cat([local, faces, margin, bottom], dim=1)
 
@@ -243,7 +247,7 @@ class GroupCorrection(nn.Module):
         big = enlarge_boxes(rois, self.cfg.enlarge)
         pi, ri = points_in_rois(xyz, batch_idx, big, roi_batch, self.cfg.max_points_per_roi, self.training)
         has_points = torch.bincount(ri, minlength=r) > 0
-        geo = roi_geometry(xyz[pi], rois[ri])
+        geo = roi_geometry(xyz[pi], rois[ri], self.cfg.bottom_frame)
         geo_in = geo / 10.0
         if self.raw_channels:
             assert raw is not None
