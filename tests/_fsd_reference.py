@@ -180,7 +180,9 @@ def pre_release_switches(cfg: FSDConfig) -> FSDConfig:
         cfg,
         encoder=encoder,
         # FSD_plain over pre-voxels (the small preset builds no plain model, so it is named here)
-        grouping=dataclasses.replace(cfg.grouping, plain_units="pre_voxels"),
+        grouping=dataclasses.replace(
+            cfg.grouping, plain_units="pre_voxels", warmup_scope=small.grouping.warmup_scope
+        ),
         seg=copy(cfg.seg, small.seg, sw["seg"]),
         sir=copy(cfg.sir, small.sir, sw["sir"]),
         head=copy(cfg.head, small.head, sw["head"]),

@@ -4,6 +4,7 @@ RoI point sets, SST windows, sparse U-Net shapes and gradients."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -244,6 +245,7 @@ def test_foreground_selection_warmup_threshold_and_buffer():
         score_thresholds=(0.5, 0.5),
         warmup_iters=10,
         warmup_topk=(2, 1),
+        warmup_scope="sample",
         buffer_start=0.2,
         buffer_decay_iters=10,
         vote_voxel_sizes=(0.1, 0.1),
@@ -255,6 +257,10 @@ def test_foreground_selection_warmup_threshold_and_buffer():
     got = set(zip(pi.tolist(), ci.tolist()))
     # top-2 class 0 and top-1 class 1 per sample
     assert got == {(0, 0), (1, 0), (2, 1), (3, 0), (4, 0), (4, 1)}
+    # the release's scope: the k best of the batch per class, then at least one pair per sample
+    batch_cfg = dataclasses.replace(cfg, warmup_scope="batch")
+    pi, ci = select_foreground(scores, b, 2, batch_cfg, step=0, training=True)
+    assert set(zip(pi.tolist(), ci.tolist())) == {(0, 0), (1, 0), (2, 1), (3, 0)}
     assert score_buffer(cfg, 15) == pytest.approx(0.1) and score_buffer(cfg, 25) == 0.0
     pi, ci = select_foreground(scores, b, 2, cfg, step=15, training=True)  # threshold 0.6
     got = set(zip(pi.tolist(), ci.tolist()))

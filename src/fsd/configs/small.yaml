@@ -47,6 +47,7 @@ model:
     connect_dists: {Vehicle: 0.6, Pedestrian: 0.1, Cyclist: 0.4}
     warmup_iters: 100
     warmup_topk: {Vehicle: 300, Pedestrian: 100, Cyclist: 100}  # per-class settings by class name
+    warmup_scope: sample  # the k best of each sample (the release: of the batch)
     buffer_start: 0.2
     buffer_decay_iters: 200
   sir: {hidden: 64, refeed_raw: false, concat_rel: true, rel_mlp_norm: false, linear_bias: true}

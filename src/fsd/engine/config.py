@@ -201,6 +201,7 @@ ADDED_FIELDS: dict[str, object] = {
     "model.seg.handoff": "attached_votes",
     "model.head.norm_eps": 1e-3,
     "model.gc.corner_loss": "box_min",
+    "model.grouping.warmup_scope": "sample",
     "model.gc.bottom_frame": "roi",
     "model.gc.train_max_proposals_per": "sample",
     "train.augment_off_epochs": 0,

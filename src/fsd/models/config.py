@@ -160,6 +160,9 @@ class GroupingConfig:
     score_thresholds: tuple[float, ...] = (0.3, 0.25, 0.25)
     warmup_iters: int = 4000
     warmup_topk: tuple[int, ...] = (600, 200, 200)
+    # The warm-up's k best points per class of the whole "batch" (the release's get_fg_mask with
+    # disable_pretrain) or of each "sample".
+    warmup_scope: Literal["batch", "sample"] = "batch"
     buffer_start: float = 0.3
     buffer_decay_iters: int = 8000
     vote_voxel_sizes: tuple[float, ...] = (0.3, 0.05, 0.2)
@@ -534,6 +537,7 @@ def small_config(**overrides: object) -> FSDConfig:
             pre_voxel_size=0.2,
             score_thresholds=(0.3, 0.25, 0.25),
             warmup_iters=100,
+            warmup_scope="sample",
             warmup_topk=(300, 100, 100),
             buffer_start=0.2,
             buffer_decay_iters=200,

@@ -95,8 +95,11 @@ def select_foreground(
     if p == 0:
         return torch.zeros(0, dtype=torch.long, device=dev), torch.zeros(0, dtype=torch.long, device=dev)
     if training and step < cfg.warmup_iters:
-        for b in range(batch_size):
-            sel = (batch_idx == b).nonzero().flatten()
+        if cfg.warmup_scope == "batch":
+            samples = [torch.arange(p, device=dev)]
+        else:
+            samples = [(batch_idx == b).nonzero().flatten() for b in range(batch_size)]
+        for sel in samples:
             if sel.numel() == 0:
                 continue
             for c in range(k):
