@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from fsd import atomic
 from fsd.config import to_dict
 from fsd.data.dataset import ClassMap, DetectionDataset, collate
 from fsd.data.synthetic import WorldConfig, simulate_log
@@ -173,7 +174,7 @@ def synthetic_logs(
             out.append(pickle.loads(f.read_bytes()))
             continue
         fr = list(simulate_log(world, seed=seed, num_frames=frames * stride, log_index=i))[::stride]
-        f.write_bytes(pickle.dumps(fr))
+        atomic.write_bytes(f, pickle.dumps(fr))
         out.append(fr)
     return out
 
@@ -334,5 +335,6 @@ def trained(
         print(f"  {path.name}: cached weights come from another recipe; retraining", flush=True)
     info = train_model(model, logs, cfg, CACHE / "runs" / f"{tag}_{run}")
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"model": model.state_dict(), "info": info, "run_config": want}, path)
+    with atomic.atomic_path(path) as tmp:
+        torch.save({"model": model.state_dict(), "info": info, "run_config": want}, tmp)
     return model, info

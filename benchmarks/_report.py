@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from fsd import atomic
+
 DOC = Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md"
 HEADER = "# Benchmarks\n\nEach section is written by the script named in it (`make bench` runs them all).\n"
 
@@ -48,7 +50,7 @@ def write_section(name: str, markdown: str, command: str | None = None) -> None:
     pattern = re.compile(rf"<!-- BEGIN {re.escape(name)} -->.*?<!-- END {re.escape(name)} -->\n", re.S)
     text = pattern.sub(lambda _: body, text) if pattern.search(text) else text.rstrip("\n") + "\n\n" + body
     DOC.parent.mkdir(parents=True, exist_ok=True)
-    DOC.write_text(text)
+    atomic.write_text(DOC, text)
 
 
 def markdown_table(headers: list[str], rows: list[list[object]]) -> str:

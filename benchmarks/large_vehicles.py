@@ -41,6 +41,7 @@ from _detectors import (  # noqa: E402
     trained,
 )
 from _report import markdown_table, write_section  # noqa: E402
+from fsd import atomic  # noqa: E402
 from fsd.eval.breakdowns import LENGTH_BINS_M, bin_name, vehicle_length_breakdown  # noqa: E402
 from fsd.eval.io import waymo_tables_from_frames  # noqa: E402
 from fsd.eval.waymo import evaluate_waymo  # noqa: E402
@@ -86,6 +87,28 @@ def centre_recall(
     return out
 
 
+def bootstrap_length_ap(
+    gt: list[Frame], dets: list[Detections], frames_per_log: int, resamples: int, seed: int = 0
+) -> dict[str, list[float]]:
+    """Vehicle AP L2 per length bin on ``resamples`` bootstrap draws of the held-out logs: whole logs drawn
+    with replacement (a log's sweeps share their vehicles, so a sweep is not an independent sample). ``gt``
+    and ``dets`` hold the logs' frames in order, ``frames_per_log`` each. The draws depend only on ``seed``
+    and the number of logs, so models evaluated on the same logs get the same draws: the difference of two
+    models on one draw is a paired sample of their difference."""
+    n_logs = len(gt) // frames_per_log
+    if n_logs * frames_per_log != len(gt) or len(dets) != len(gt):
+        raise ValueError(f"{len(gt)} frames / {len(dets)} detection sets are not {frames_per_log} per log")
+    draws = np.random.default_rng(seed).integers(0, n_logs, size=(resamples, n_logs))
+    names = [bin_name(lo, hi) for lo, hi in LENGTH_BINS_M]
+    out: dict[str, list[float]] = {b: [] for b in names}
+    for draw in draws:
+        idx = [log * frames_per_log + k for log in draw for k in range(frames_per_log)]
+        la = vehicle_length_breakdown([gt[i] for i in idx], [dets[i] for i in idx])
+        for b in names:
+            out[b].append(float(la.get(f"VEHICLE_LENGTH_{b}_LEVEL_2", {}).get("AP", float("nan"))))
+    return out
+
+
 def overall(frames: list[Frame], dets: list[Detections]) -> dict[str, float]:
     """Waymo AP (IoU 0.7 vehicles, 0.5 pedestrians / cyclists) of every class at LEVEL_1 / LEVEL_2."""
     g, p = waymo_tables_from_frames(frames, dets)
@@ -127,6 +150,12 @@ def main() -> None:
         default=PLAIN_PRE_NMS_TOP_K,
         help="FSD_plain's head.pre_nms_top_k at prediction (test-time: the cached weights are used)",
     )
+    ap.add_argument(
+        "--bootstrap",
+        type=int,
+        default=500,
+        help="bootstrap draws of the held-out logs for the per-bin AP intervals (0: none)",
+    )
     args = ap.parse_args()
     if args.from_json:
         saved = [json.loads(p.read_text()) for p in args.from_json]
@@ -134,6 +163,10 @@ def main() -> None:
         dup = {(n, sd) for n, sd, _ in runs if sum(1 for m, t, _ in runs if (m, t) == (n, sd)) > 1}
         if dup:
             ap.error(f"--from-json: {sorted(dup)} appear in more than one file")
+        val_logs = {int(r.get("val_logs") or 6) for _, _, r in runs}  # runs saved before val_logs: 6
+        if len(val_logs) > 1:
+            ap.error(f"--from-json: the runs were evaluated on different numbers of held-out logs {val_logs}")
+        args.val_logs = val_logs.pop()
         commits = sorted({str(r["commit"]) for _, _, r in runs})
         write_section(
             "large_vehicles",
@@ -178,6 +211,8 @@ def main() -> None:
             "length_ap": vehicle_length_breakdown(gt, dets),
             "overall_ap": overall(gt, dets),
             "centre_recall": centre_recall(gt, dets, min_score=args.recall_score),
+            "bootstrap_length_ap": bootstrap_length_ap(gt, dets, args.frames, args.bootstrap),
+            "val_logs": args.val_logs,
             "num_dets": sum(len(d) for d in dets),
             "commit": commit.strip(),
             "pre_nms_top_k": cfg.head.pre_nms_top_k if isinstance(cfg, FSDConfig) else None,
@@ -186,7 +221,7 @@ def main() -> None:
         }
         print(json.dumps(results[name])[:900], flush=True)
         if args.out:
-            args.out.write_text(json.dumps(results, indent=1))
+            atomic.write_text(args.out, json.dumps(results, indent=1))
     if not args.no_section:
         runs = [(name, int(args.seed or 0), r) for name, r in results.items()]
         write_section("large_vehicles", section(runs, args, len(val), commit.strip()), shown_command())
@@ -232,6 +267,49 @@ def orderings(runs: list[tuple[str, int, dict[str, object]]], bins: list[str]) -
         + " / ".join(f"seed {sd}" for sd in seeds)
         + "):\n\n"
         + markdown_table(["pair", *bins], pair_rows)
+    )
+
+
+def bootstrap_pairs(runs: list[tuple[str, int, dict[str, object]]], bins: list[str]) -> str:
+    """Per pair of the paper's order, bin and seed: the AP difference (first minus second) as the median and
+    5-95 % range over the paired bootstrap draws of the held-out logs, and the share of draws in which the
+    first model leads; the last column says whether the pair keeps one order in every seed with each seed's
+    5-95 % range on that side of 0. Empty when the runs carry no draws."""
+    draws = {
+        (n, sd): r["bootstrap_length_ap"]
+        for n, sd, r in runs
+        if isinstance(r.get("bootstrap_length_ap"), dict)
+    }
+    seeds = sorted({sd for _, sd in draws})
+    models = [m for m in PAPER_ORDER if any(n == m for n, _ in draws)]
+    rows = []
+    for hi, lo in itertools.combinations(models, 2):
+        for b in bins:
+            cells, sides = [], []
+            for sd in seeds:
+                if (hi, sd) not in draws or (lo, sd) not in draws:
+                    cells.append("-")
+                    continue
+                d = np.asarray(draws[(hi, sd)][b], float) - np.asarray(draws[(lo, sd)][b], float)  # type: ignore[index]
+                d = d[np.isfinite(d)]
+                if not len(d):
+                    cells.append("-")
+                    continue
+                p5, p50, p95 = np.percentile(d, [5, 50, 95])
+                cells.append(f"{p50:+.3f} [{p5:+.3f}, {p95:+.3f}] {np.mean(d > 0):.0%}")
+                sides.append(1 if p5 > 0 else -1 if p95 < 0 else 0)
+            clear = len(sides) == len(seeds) and len(set(sides)) == 1 and sides[0] != 0
+            held = ("yes, " + (hi if sides[0] > 0 else lo) + " ahead") if clear else "no"
+            rows.append([f"{hi} - {lo}", b, *cells, held])
+    if not rows:
+        return ""
+    n = len(next(iter(draws.values()))[bins[0]])  # type: ignore[index]
+    return (
+        f"\n\nAP L2 differences over {n} bootstrap draws of the held-out logs (whole logs drawn with "
+        "replacement, the same draws for every model of a seed): median [5 %, 95 %] and the share of draws "
+        "in which the first model leads. 'clear in every seed': the 5-95 % range lies on the same side of 0 "
+        "in every seed.\n\n"
+        + markdown_table(["pair", "bin", *[f"seed {sd}" for sd in seeds], "clear in every seed"], rows)
     )
 
 
@@ -319,6 +397,7 @@ def section(
         + markdown_table(loc_headers, loc_rows)
         + "\n\n"
         + orderings(runs, bins)
+        + bootstrap_pairs(runs, bins)
         + "".join(
             f"\n\n{name} weights come from an earlier recipe: " + "; ".join(r["train"]["recipe_diff"])  # type: ignore[index]
             for name, r in results.items()

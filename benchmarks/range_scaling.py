@@ -38,6 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fsd import atomic
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 AV2_LOG = Path("/work/shared/data/av2/val/7fab2350-7eaf-3b7e-a39d-6937a4c1bede")
@@ -263,7 +265,7 @@ def main() -> None:
                 rows.append(res)
                 print(json.dumps(res), flush=True)
     if args.out:
-        args.out.write_text(json.dumps(rows, indent=1))
+        atomic.write_text(args.out, json.dumps(rows, indent=1))
     report(rows, args)
 
 

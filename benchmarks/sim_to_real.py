@@ -32,6 +32,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import markdown_table, write_section  # noqa: E402
+from fsd import atomic  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_AV2 = ROOT.parent / "shared" / "data" / "av2"
@@ -238,7 +239,7 @@ def main() -> None:
                     f"{recipe}, tested with the second NMS {args.final_nms_iou:g} (`gc.final_nms_iou`)",
                 )
             )  # fmt: skip
-    (args.out / "sim_to_real.json").write_text(json.dumps(rows, indent=2))
+    atomic.write_text(args.out / "sim_to_real.json", json.dumps(rows, indent=2))
 
     def f(v: Any) -> str:
         return "-" if v is None else f"{v:.3f}"

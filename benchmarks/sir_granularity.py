@@ -39,6 +39,7 @@ from _detectors import (  # noqa: E402
     trained,
 )
 from _report import markdown_table, write_section  # noqa: E402
+from fsd import atomic  # noqa: E402
 from fsd.data.dataset import ClassMap, DetectionDataset, collate  # noqa: E402
 from fsd.eval.breakdowns import vehicle_length_breakdown  # noqa: E402
 from fsd.eval.io import waymo_tables_from_frames  # noqa: E402
@@ -164,7 +165,7 @@ def main() -> None:
         brief = {k: v for k, v in raw[name].items() if k != "metrics"}
         print(json.dumps(brief)[:800], flush=True)
         if args.out:
-            args.out.write_text(json.dumps(raw, indent=1))
+            atomic.write_text(args.out, json.dumps(raw, indent=1))
     if not args.no_section:
         write_section("sir_granularity", section(raw, args, len(val), commit.strip()), shown_command())
 

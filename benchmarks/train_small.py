@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from fsd import atomic
 from fsd.data.dataset import ClassMap, DetectionDataset, collate
 from fsd.data.synthetic import WorldConfig, simulate_log
 from fsd.data.transforms import AugmentConfig
@@ -46,7 +47,7 @@ def make_frames(
             )
         )
         frames = frames[::stride]
-        f.write_bytes(pickle.dumps(frames))
+        atomic.write_bytes(f, pickle.dumps(frames))
         out.append(frames)
     return out
 
@@ -220,7 +221,8 @@ def main() -> None:
     if args.save:
         from fsd.config import to_dict
 
-        torch.save({"model": model.state_dict(), "config": to_dict(cfg)}, args.save)
+        with atomic.atomic_path(args.save) as tmp:
+            torch.save({"model": model.state_dict(), "config": to_dict(cfg)}, tmp)
     if args.section:
         import sys
 
@@ -263,11 +265,12 @@ def main() -> None:
             ),
         )
     if args.out:
-        args.out.write_text(
+        atomic.write_text(
+            args.out,
             json.dumps(
                 {"result": res, "args": {k: str(v) for k, v in vars(args).items()}},
                 indent=1,
-            )
+            ),
         )
 
 
