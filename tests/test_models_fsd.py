@@ -206,7 +206,7 @@ def test_tiny_scene_overfits_loss_near_zero_and_boxes_are_recovered():
 def _zero_losses(losses: dict[str, torch.Tensor], model: FSD) -> None:
     for k, v in losses.items():
         assert torch.isfinite(v), k
-    assert float(losses["loss"]) >= 0
+    assert float(losses["loss"].detach()) >= 0
     losses["loss"].backward()  # differentiable
     assert all(p.grad is not None for p in model.parameters())
 
@@ -223,7 +223,7 @@ def test_empty_sweep_no_gt_and_out_of_range():
         [torch.zeros(0, dtype=torch.long)],
     )
     losses = model(empty)
-    assert all(float(v) == 0.0 for v in losses.values())
+    assert all(float(v.detach()) == 0.0 for v in losses.values())
     _zero_losses(losses, model)
     dets = model.predict(empty)
     assert len(dets) == 1 and len(dets[0]) == 0  # type: ignore[arg-type]
@@ -232,7 +232,7 @@ def test_empty_sweep_no_gt_and_out_of_range():
     far.points[:, 0] += 500.0
     model.train()
     losses = model(far)
-    assert all(float(v) == 0.0 for v in losses.values())
+    assert all(float(v.detach()) == 0.0 for v in losses.values())
     assert len(model.predict(far)[0]) == 0  # type: ignore[index, arg-type]
     # no GT: losses are finite, regression terms zero
     model.train()
@@ -241,7 +241,7 @@ def test_empty_sweep_no_gt_and_out_of_range():
     nogt.gt_labels = [torch.zeros(0, dtype=torch.long)]
     losses = model(nogt, step=100)
     for k in ("loss_vote", "loss_center", "loss_size", "loss_rot", "loss_res"):
-        assert float(losses[k]) == 0.0, k
+        assert float(losses[k].detach()) == 0.0, k
     _zero_losses(losses, model)
     # a channel the model needs is missing: a KeyError naming it
     bad = PointBatch(torch.zeros(3, 3), torch.zeros(3, dtype=torch.long), 1, ("x", "y", "z"))

@@ -46,8 +46,8 @@ def _set_difference_reference(cur, bases, cell, lo):
 def test_residual_points_on_real_av2_pair(av2_log):
     sweeps = sorted((av2_log / "sensors" / "lidar").glob("*.feather"))
     t0, t1 = (int(p.stem) for p in sweeps)
-    p0 = feather.read_table(sweeps[0]).to_pandas()[["x", "y", "z"]].to_numpy(np.float32)
-    p1 = feather.read_table(sweeps[1]).to_pandas()[["x", "y", "z"]].to_numpy(np.float32)
+    p0 = feather.read_table(sweeps[0]).to_pandas()[["x", "y", "z"]].to_numpy(np.float32, copy=True)
+    p1 = feather.read_table(sweeps[1]).to_pandas()[["x", "y", "z"]].to_numpy(np.float32, copy=True)
     flow = feather.read_table(av2_log / "flow_labels.feather").to_pandas()
     dynamic = flow["dynamic"].to_numpy()
     # The flow labels belong to t0: t0 is the current frame, t1 (moved into t0's frame) the base frame.
