@@ -16,6 +16,7 @@ import argparse
 import dataclasses
 import itertools
 import json
+import math
 import subprocess
 import sys
 import time
@@ -56,12 +57,17 @@ def centre_recall(
     """Per length bin, over Vehicle GT with > 5 points and Vehicle detections with score > ``min_score``:
     ``<bin>`` share of GT with a detection within ``radius`` metres of its BEV centre; ``iou_med_<bin>``
     median over those GT of the best 3D IoU among the detections within ``radius``; ``iou70_<bin>`` share of
-    all GT with a detection at 3D IoU >= 0.7 (the recall that AP at IoU 0.7 can reach); ``n_<bin>`` GT."""
+    all GT with a detection at 3D IoU >= 0.7 (the recall that AP at IoU 0.7 can reach); ``split_<bin>`` share
+    of GT with two or more detections whose BEV centre lies inside the GT box (a vehicle broken into parts);
+    ``short_<bin>`` share of GT whose detection nearest the centre among those inside is shorter than 0.8 of
+    the GT length (a part taken for the whole); ``n_<bin>`` GT."""
     names = [bin_name(lo, hi) for lo, hi in LENGTH_BINS_M]
     hit = {k: 0 for k in names}
     n = {k: 0 for k in names}
     ious: dict[str, list[float]] = {k: [] for k in names}
     tight = {k: 0 for k in names}
+    split = {k: 0 for k in names}
+    short = {k: 0 for k in names}
     for f, d in zip(frames, dets):
         keep = (f.class_names == "Vehicle") & (f.num_interior_pts > 5)
         g = torch.as_tensor(f.boxes.tensor[keep][:, :7], dtype=torch.float32)
@@ -78,11 +84,20 @@ def centre_recall(
                 hit[name] += 1
                 ious[name].append(float(iou[near].max()))
             tight[name] += int(bool((iou >= 0.7).any()))
+            c, s = math.cos(float(box[6])), math.sin(float(box[6]))
+            dx, dy = p[:, 0] - box[0], p[:, 1] - box[1]
+            inside = ((c * dx + s * dy).abs() < box[3] / 2) & ((-s * dx + c * dy).abs() < box[4] / 2)
+            split[name] += int(int(inside.sum()) >= 2)
+            if bool(inside.any()):
+                dist = torch.hypot(dx, dy).masked_fill(~inside, float("inf"))
+                short[name] += int(float(p[int(dist.argmin()), 3]) < 0.8 * float(box[3]))
     out: dict[str, float] = {}
     for k in names:
         out[k] = hit[k] / n[k] if n[k] else float("nan")
         out[f"iou_med_{k}"] = float(np.median(ious[k])) if ious[k] else float("nan")
         out[f"iou70_{k}"] = tight[k] / n[k] if n[k] else float("nan")
+        out[f"split_{k}"] = split[k] / n[k] if n[k] else float("nan")
+        out[f"short_{k}"] = short[k] / n[k] if n[k] else float("nan")
         out[f"n_{k}"] = float(n[k])
     return out
 
@@ -343,6 +358,8 @@ def section(
                 *[round(cr[b], 2) for b in bins],
                 *[round(cr.get(f"iou_med_{b}", float("nan")), 2) for b in bins],
                 *[round(cr.get(f"iou70_{b}", float("nan")), 2) for b in bins],
+                *[round(cr.get(f"split_{b}", float("nan")), 2) for b in bins[2:]],
+                *[round(cr.get(f"short_{b}", float("nan")), 2) for b in bins[2:]],
             ]
         )
     n_gt = results[next(iter(results))]["centre_recall"]
@@ -363,6 +380,8 @@ def section(
         *[f"recall@2m {b}" for b in bins],
         *[f"median IoU {b}" for b in bins],
         *[f"IoU>=0.7 {b}" for b in bins],
+        *[f"split {b}" for b in bins[2:]],
+        *[f"short {b}" for b in bins[2:]],
     ]
     cfg = run_config("FSD", steps=args.steps)
     tc = cfg.train
@@ -390,7 +409,9 @@ def section(
         f"with a vehicle detection (score > {args.recall_score}) whose BEV centre is within 2 m. 'train min' "
         "is wall time on the shared machine."
         " 'median IoU': median over the centre-matched GT of the best 3D IoU of a detection within 2 m; "
-        "'IoU>=0.7': share of the bin's GT with a detection at 3D IoU >= 0.7 (what AP at 0.7 can recall)."
+        "'IoU>=0.7': share of the bin's GT with a detection at 3D IoU >= 0.7 (what AP at 0.7 can recall); "
+        "'split': share with two or more detections centred inside the GT box (BEV); 'short': share whose "
+        "detection nearest the centre among those inside is shorter than 0.8 of the GT length."
         "\n\n"
         + markdown_table(headers, rows)
         + "\n\n"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -12,7 +13,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from fsd.eval.breakdowns import vehicle_length_breakdown  # noqa: E402
 from fsd.structures import Boxes3D, Detections, Frame  # noqa: E402
-from large_vehicles import bootstrap_length_ap, bootstrap_pairs  # noqa: E402
+from large_vehicles import bootstrap_length_ap, bootstrap_pairs, centre_recall  # noqa: E402
 
 NAMES = ("Vehicle", "Pedestrian", "Cyclist")
 BINS = ["[0, 4)", "[4, 8)", "[8, 12)", "[12, +inf)"]
@@ -85,3 +86,26 @@ def test_bad_log_split_is_refused(logs: list[Frame]) -> None:
     dets = [_dets(f, 0.0, np.ones(4, bool)) for f in logs]
     with pytest.raises(ValueError, match="not 3 per log"):
         bootstrap_length_ap(logs, dets, frames_per_log=3, resamples=2)
+
+
+def test_split_and_short_detections_of_a_long_vehicle() -> None:
+    rng = np.random.default_rng(0)
+    f = _frame([14.0], rng)  # one 14 m vehicle at the origin, heading 0
+    exact = _dets(f, 0.0, np.ones(1, bool))
+    halves = torch.tensor([[-3.5, 0.0, 0.0, 7.0, 2.0, 2.0, 0.0], [3.5, 0.0, 0.0, 7.0, 2.0, 2.0, 0.0]])
+    parts = Detections(halves, torch.tensor([0.9, 0.8]), torch.zeros(2, dtype=torch.long), NAMES)
+    assert centre_recall([f], [exact])["split_[12, +inf)"] == 0.0
+    assert centre_recall([f], [exact])["short_[12, +inf)"] == 0.0
+    got = centre_recall([f], [parts])
+    assert got["split_[12, +inf)"] == 1.0 and got["short_[12, +inf)"] == 1.0
+    assert got["[12, +inf)"] == 0.0  # neither half is within 2 m of the centre
+    # turned by 90 degrees, the same parts along y
+    turned = dataclasses.replace(
+        f, boxes=Boxes3D(f.boxes.tensor @ np.diag([1, 1, 1, 1, 1, 1, 0]) + [0, 0, 0, 0, 0, 0, np.pi / 2])
+    )
+    along_y = halves[:, [1, 0, 2, 3, 4, 5, 6]].clone()
+    along_y[:, 6] = np.pi / 2
+    got = centre_recall(
+        [turned], [Detections(along_y, torch.tensor([0.9, 0.8]), torch.zeros(2, dtype=torch.long), NAMES)]
+    )
+    assert got["split_[12, +inf)"] == 1.0
