@@ -238,7 +238,7 @@ def stream_config(base: StreamConfig, overrides: list[str]) -> StreamConfig:
 
 def held_out_frames(cfg: RunConfig, split: Path) -> list[Frame]:
     """The sweeps as the models see them: range-cropped, unmapped boxes dropped, names = model classes."""
-    from fsd.data.dataset import ClassMap, keep_mapped_boxes
+    from fsd.data.dataset import ClassMap, drop_nlz_points, keep_mapped_boxes
     from fsd.data.loading import open_dataset
     from fsd.data.transforms import range_crop
 
@@ -246,7 +246,8 @@ def held_out_frames(cfg: RunConfig, split: Path) -> list[Frame]:
     frames = []
     for seq in open_dataset(split):
         for i in range(len(seq)):
-            f = keep_mapped_boxes(range_crop(seq[i], cfg.crop_range), cmap)
+            f = seq[i] if not cfg.data.drop_nlz_points else drop_nlz_points(seq[i])
+            f = keep_mapped_boxes(range_crop(f, cfg.crop_range), cmap)
             names = np.array([cmap.model_class(str(c)) for c in f.class_names], dtype=str).reshape(-1)
             frames.append(replace(f, class_names=names))
     if not frames:

@@ -8,6 +8,10 @@ data:
   root: ""
   train_split: train
   val_split: val
+  # as small.yaml
+  drop_nlz_points: false
+  drop_empty_boxes: false
+  skip_empty_samples: false
   point_range: [-51.2, -51.2, -3.0, 51.2, 51.2, 3.0]
   augment:
     flip_x: 0.5

@@ -6,6 +6,11 @@ data:
   root: ""
   train_split: train
   val_split: val
+  # The release's converters drop no-label-zone points and boxes without points, and mmdet3d redraws samples
+  # left without GT; off here, as the small preset's checkpoints and benchmark figures were trained.
+  drop_nlz_points: false
+  drop_empty_boxes: false
+  skip_empty_samples: false
   augment:
     flip_x: 0.5
     flip_y: 0.5

@@ -71,10 +71,33 @@ def keep_mapped_boxes(frame: Frame, class_map: ClassMap) -> Frame:
     return frame.select_boxes(class_map.indices(frame.class_names) >= 0)
 
 
+def drop_nlz_points(frame: Frame) -> Frame:
+    """The frame without the points flagged as in a no-label zone (channel ``nlz`` > 0, Waymo); a frame
+    without that channel has no such flag and is returned as it is."""
+    if "nlz" not in frame.channels or frame.num_points == 0:
+        return frame
+    return frame.select_points(frame.channel("nlz") <= 0)
+
+
+def drop_empty_boxes(frame: Frame) -> Frame:
+    """The frame without the boxes known to hold no point (``num_interior_pts`` 0; -1, unknown, is kept)."""
+    if len(frame.boxes) == 0:
+        return frame
+    return frame.select_boxes(frame.num_interior_pts != 0)
+
+
+# Draws of another sample before ``skip_empty_samples`` gives up (the release's loop never does).
+MAX_EMPTY_REDRAWS = 100
+
+
 class DetectionDataset(torch.utils.data.Dataset[Frame]):
     """Every ``frame_stride``-th sweep of the given sequences, processed for training or evaluation.
 
     ``cache=True`` keeps every raw frame in memory after its first read.
+    The raw frame is the sweep as the release's dataset converters leave it: with ``nlz_points=False`` the
+    no-label-zone points are removed (``drop_nlz_points``), with ``empty_boxes=False`` the boxes without
+    points (``drop_empty_boxes``). ``skip_empty_samples`` (training): a sample left without a box of a model
+    class after processing is replaced by another sample drawn at random, as mmdet3d's ``filter_empty_gt``.
     Training order per sample: copy-paste (if a database is given and :meth:`set_epoch` did not switch it
     off), global augmentation (flips, rotation, scaling, translation unless switched off; point dropout),
     range crop, unmapped boxes dropped. Evaluation: range crop and unmapped boxes dropped only.
@@ -91,6 +114,9 @@ class DetectionDataset(torch.utils.data.Dataset[Frame]):
         seed: int = 0,
         frame_stride: int = 1,
         cache: bool = False,
+        nlz_points: bool = True,
+        empty_boxes: bool = True,
+        skip_empty_samples: bool = False,
     ) -> None:
         if frame_stride < 1:
             raise ValueError(f"frame_stride must be >= 1, got {frame_stride}")
@@ -101,6 +127,9 @@ class DetectionDataset(torch.utils.data.Dataset[Frame]):
         self.database = database
         self.copy_paste = copy_paste
         self.seed = seed
+        self.nlz_points = nlz_points
+        self.empty_boxes = empty_boxes
+        self.skip_empty_samples = skip_empty_samples
         self.index = [
             (s, f) for s, seq in enumerate(self.sequences) for f in range(0, len(seq), frame_stride)
         ]
@@ -132,13 +161,31 @@ class DetectionDataset(torch.utils.data.Dataset[Frame]):
             return self._cache[i]
         s, f = self.index[i]
         frame = self.sequences[s][f]
+        if not self.nlz_points:
+            frame = drop_nlz_points(frame)
+        if not self.empty_boxes:
+            frame = drop_empty_boxes(frame)
         if self._cache is not None:
             self._cache[i] = frame
         return frame
 
     def __getitem__(self, i: int) -> Frame:
+        sample = self._sample(i, np.random.default_rng([self.seed, self.epoch, i]))
+        if not self.skip_empty_samples or len(sample.boxes):
+            return sample
+        redraw = np.random.default_rng([self.seed, self.epoch, i, len(self)])
+        for _ in range(MAX_EMPTY_REDRAWS):
+            j = int(redraw.integers(len(self)))
+            sample = self._sample(j, np.random.default_rng([self.seed, self.epoch, j]))
+            if len(sample.boxes):
+                return sample
+        raise ValueError(
+            f"data.skip_empty_samples: sample {i} and {MAX_EMPTY_REDRAWS} samples drawn in its place have no "
+            f"box of the model classes {self.class_map.model_classes} after processing; check data.class_map"
+        )
+
+    def _sample(self, i: int, rng: np.random.Generator) -> Frame:
         frame = self.raw_frame(i)
-        rng = np.random.default_rng([self.seed, self.epoch, i])
         if self.paste_enabled and self.database is not None and self.copy_paste is not None:
             frame = keep_mapped_boxes(frame, self.class_map)
             present = Counter(str(self.class_map.model_class(str(n))) for n in frame.class_names)

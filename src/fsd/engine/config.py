@@ -33,6 +33,13 @@ class DataConfig:
     frame_stride:  use every k-th sweep of each log for training.
     num_workers:   DataLoader worker processes (0 = load in the training process).
     cache:         keep raw sweeps in memory after their first read (small datasets).
+    drop_nlz_points:    remove the points flagged as in a no-label zone (channel ``nlz``, Waymo) from every
+                   training and evaluation sample, as the release's Waymo converter
+                   (``filter_no_label_zone_points``); frames without the channel are unchanged.
+    drop_empty_boxes:   training: remove the GT boxes known to hold no point (``num_interior_pts`` 0), as
+                   the release's converters (Waymo ``filter_empty_3dboxes``, AV2 ``num_interior_pts > 0``).
+    skip_empty_samples: training: a sample with no box of a model class after copy-paste, augmentation and
+                   the range crop is replaced by another drawn at random (mmdet3d's ``filter_empty_gt``).
     """
 
     root: str = ""
@@ -43,6 +50,9 @@ class DataConfig:
     frame_stride: int = 1
     num_workers: int = 0
     cache: bool = False
+    drop_nlz_points: bool = True
+    drop_empty_boxes: bool = True
+    skip_empty_samples: bool = True
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     copy_paste: CopyPasteConfig = field(
         default_factory=lambda: CopyPasteConfig(sample_counts={"Vehicle": 5, "Pedestrian": 5, "Cyclist": 3})
@@ -206,6 +216,9 @@ ADDED_FIELDS: dict[str, object] = {
     "model.gc.train_max_proposals_per": "sample",
     "train.augment_off_epochs": 0,
     "data.copy_paste.count_rule": "add",
+    "data.drop_nlz_points": False,
+    "data.drop_empty_boxes": False,
+    "data.skip_empty_samples": False,
 }
 
 

@@ -123,8 +123,16 @@ def train_dataset(cfg: RunConfig, sequences: list[Sequence]) -> DetectionDataset
         if not cfg.data.copy_paste.multi_sweep:
             cfg = replace(cfg, data=replace(cfg.data, copy_paste=replace(cfg.data.copy_paste, enabled=False)))
     # With data.cache the samples read for the database stay in memory for training.
+    d = cfg.data
+    # The converters' filters apply to the raw frames, so the copy-paste database is cut from filtered sweeps.
     base = DetectionDataset(
-        sequences, cmap, cfg.crop_range, frame_stride=cfg.data.frame_stride, cache=cfg.data.cache
+        sequences,
+        cmap,
+        cfg.crop_range,
+        frame_stride=d.frame_stride,
+        cache=d.cache,
+        nlz_points=not d.drop_nlz_points,
+        empty_boxes=not d.drop_empty_boxes,
     )
     cp = cfg.data.copy_paste
     database = None
@@ -149,16 +157,21 @@ def train_dataset(cfg: RunConfig, sequences: list[Sequence]) -> DetectionDataset
         seed=cfg.train.seed,
         frame_stride=cfg.data.frame_stride,
         cache=cfg.data.cache,
+        nlz_points=not d.drop_nlz_points,
+        empty_boxes=not d.drop_empty_boxes,
+        skip_empty_samples=d.skip_empty_samples,
     )
     ds.share_cache(base)
     return ds
 
 
 def eval_dataset(cfg: RunConfig, sequences: list[Sequence]) -> DetectionDataset:
-    """Un-augmented samples (range crop and class mapping only)."""
+    """Un-augmented samples (range crop and class mapping only; no-label-zone points removed with
+    ``data.drop_nlz_points``, as the release's test samples)."""
     return DetectionDataset(
         model_input_sequences(cfg, sequences),
         class_map(cfg),
         cfg.crop_range,
         frame_stride=cfg.eval.frame_stride,
+        nlz_points=not cfg.data.drop_nlz_points,
     )
