@@ -151,6 +151,7 @@ RELEASE_SWITCHES = {
         "soft_label",
         "corner_loss",
         "bottom_frame",
+        "point_copies",
     ),
 }
 

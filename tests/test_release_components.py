@@ -1043,3 +1043,68 @@ def test_corner_loss_per_corner_and_averaged_over_the_car_positives() -> None:
     boxes = gc.decode(codes[:2], rois[:2])
     expect = flip_min_corner_loss(boxes, targets.gt[:2], per_corner=True).mean()
     torch.testing.assert_close(out["loss_corner"], cfg.corner_weight * expect)
+
+
+def test_group_correction_rows_hold_every_grouped_copy_as_the_release() -> None:
+    """``gc.point_copies: all`` (the release's prepare_multi_class_roi_input): the points in no group with a
+    zero SIR feature, then every (point, class) copy with its own; ``last``: one row per pre-voxel. Without
+    points in two groups both give the same refined boxes."""
+    import dataclasses
+
+    from _fsd_reference import _tiny, reference_batch
+    from fsd.models.fsd import FSD
+
+    torch.manual_seed(0)
+    base = _tiny("fsd")
+    assert base.gc.point_copies == "all"
+    cfg = dataclasses.replace(base, gc=dataclasses.replace(base.gc, max_points_per_roi=10**6))
+    model = FSD(cfg).eval()
+    batch = reference_batch(len(cfg.class_names))
+    with torch.no_grad():
+        pts, bidx = model.prepare(batch)
+        grid = model.voxelize(pts, bidx, batch.batch_size)
+        fields = model.pre_voxelize(model.segment(pts, bidx, model.encode(pts, grid))[0])
+        grouping = model.group(fields, batch.batch_size, 0, training=False)
+        preds = model.recognise(fields, grouping)
+        proposals = model.propose(preds, grouping)
+    idx = grouping.point_idx
+    assert idx.numel() > 0 and len(proposals) > 0
+    assert preds.point_features is not None
+    c_sir = preds.point_features.shape[1]
+    # one point copied into a second group with another SIR feature
+    twice = dataclasses.replace(grouping, point_idx=torch.cat([idx, idx[:1]]))
+    feats = torch.cat([preds.point_features, preds.point_features[:1] + 1.0])
+    twice_preds = dataclasses.replace(preds, point_features=feats)
+    rows = model.correction_points(fields, twice, twice_preds)
+    free = torch.ones(len(fields), dtype=torch.bool)
+    free[idx] = False
+    n_free = int(free.sum())
+    assert len(rows) == n_free + len(idx) + 1
+    torch.testing.assert_close(rows.xyz[:n_free], fields.xyz[free])
+    torch.testing.assert_close(rows.features[:n_free, :c_sir], torch.zeros(n_free, c_sir))
+    torch.testing.assert_close(
+        rows.features[:, c_sir:], torch.cat([fields.features[free], fields.features[twice.point_idx]])
+    )
+    torch.testing.assert_close(rows.features[n_free:, :c_sir], feats)
+    torch.testing.assert_close(rows.xyz[n_free:], fields.xyz[twice.point_idx])
+    assert rows.raw is not None and rows.raw.shape[0] == len(rows)
+    # "last": a row per pre-voxel
+    last = FSD(dataclasses.replace(cfg, gc=dataclasses.replace(cfg.gc, point_copies="last"))).eval()
+    last.load_state_dict(model.state_dict())
+    per_voxel = last.correction_points(fields, twice, twice_preds)
+    assert len(per_voxel) == len(fields)
+    torch.testing.assert_close(per_voxel.features[free, :c_sir], torch.zeros(n_free, c_sir))
+    # the same refined boxes where no point is in two groups (max pooling ignores the row order)
+    assert len(torch.unique(idx)) < len(
+        idx
+    )  # this batch has points in two groups: keep each one's first copy
+    first = torch.tensor([int(v) not in set(idx[:k].tolist()) for k, v in enumerate(idx.tolist())])
+    once = dataclasses.replace(grouping, point_idx=idx[first])
+    once_preds = dataclasses.replace(preds, point_features=preds.point_features[first])
+    with torch.no_grad():
+        a = model.correct(proposals, model.correction_points(fields, once, once_preds))
+        b = last.correct(proposals, last.correction_points(fields, once, once_preds))
+        c = model.correct(proposals, model.correction_points(fields, grouping, preds))
+    torch.testing.assert_close(a.boxes, b.boxes)
+    torch.testing.assert_close(a.scores, b.scores)
+    assert not torch.equal(a.scores, c.scores)  # the second copies change what the RoIs pool

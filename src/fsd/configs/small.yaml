@@ -102,6 +102,7 @@ model:
     soft_label: paper  # the paper's IoU label min(1, max(0, 2 IoU - 0.5)) (release: its clipped ramp)
     corner_loss: box_min  # the nearer flip per box, over all positives (release: per corner, Car mean)
     bottom_frame: roi  # the geometry's offset from the RoI bottom in the RoI frame (release: ego frame)
+    point_copies: last  # a point in two groups enters once, with its last copy's SIR feature (release: all)
     # Test time: two rounds of group correction (the second re-gathers the points inside the first round's
     # boxes) and a score that keeps some of stage 1's ranking. Same weights, held-out logs of another seed:
     # Vehicle AP@0.7 0.373 -> 0.557 (docs/training.md). Paper and release: 1 round, weight 0.

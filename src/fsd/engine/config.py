@@ -213,6 +213,7 @@ ADDED_FIELDS: dict[str, object] = {
     "model.gc.corner_loss": "box_min",
     "model.grouping.warmup_scope": "sample",
     "model.gc.bottom_frame": "roi",
+    "model.gc.point_copies": "last",
     "model.gc.train_max_proposals_per": "sample",
     "train.augment_off_epochs": 0,
     "data.copy_paste.count_rule": "add",

@@ -293,6 +293,10 @@ class GroupCorrectionConfig:
     # Frame of the last three geometry features, the point minus the RoI's bottom centre: "ego" (the
     # release's FullySparseBboxHead rel_xyz, not rotated) or "roi" (in the RoI's frame, like the first three).
     bottom_frame: Literal["ego", "roi"] = "ego"
+    # Rows group correction pools: "all" = the points in no group (zero SIR feature) and every grouped
+    # (point, class) copy with its own SIR feature (the release's prepare_multi_class_roi_input), "last" =
+    # one row per pre-voxel, a point in two groups with its last copy's SIR feature.
+    point_copies: Literal["all", "last"] = "all"
     # RoIs that received no points are left out of the losses (the release); False: kept (zero feature).
     drop_empty_rois: bool = True
     # Residual code: "release" = [dx / d, dy / d, dz / h, log ratios, dyaw] in the RoI frame with d the
@@ -585,6 +589,7 @@ def small_config(**overrides: object) -> FSDConfig:
             soft_label="paper",
             corner_loss="box_min",
             bottom_frame="roi",
+            point_copies="last",
             refine_rounds=2,
             refine_classes=(0, 2),
             stage1_score_weight=0.3,

@@ -50,7 +50,7 @@ from fsd.models.inputs import prepare_points
 from fsd.models.postprocess import refined_nms, select_boxes, to_detections
 from fsd.models.segmentation import build_seg_head, point_targets
 from fsd.models.sir import SIR
-from fsd.models.stages import GroupPredictions, Intermediates, PointFields, Proposals
+from fsd.models.stages import CorrectionPoints, GroupPredictions, Intermediates, PointFields, Proposals
 from fsd.ops.voxelize import voxel_downsample
 from fsd.structures.batch import Detections, PointBatch
 
@@ -201,17 +201,16 @@ class FSD(nn.Module):
                     every.scores, every.batch_idx, gcc.train_score_threshold, gcc.train_max_proposals, cap
                 )
             ]
-            gc_feats = self.correction_features(fields, grouping, preds)
+            gc_points = self.correction_points(fields, grouping, preds)
             del preds
-            losses.update(self.correction_losses(rois, fields, gc_feats, batch))
+            losses.update(self.correction_losses(rois, gc_points, batch))
         return self._total(losses)
 
     def correction_losses(
-        self, rois: Proposals, fields: PointFields, gc_feats: torch.Tensor, batch: PointBatch
+        self, rois: Proposals, gc_points: CorrectionPoints, batch: PointBatch
     ) -> dict[str, torch.Tensor]:
         """Group-correction losses on RoIs sampled from ``rois`` (plus jittered GT copies where
-        ``gc.add_gt_rois``); ``fields``: the pre-voxelized points, ``gc_feats`` their (P, C) features from
-        :meth:`correction_features`."""
+        ``gc.add_gt_rois``); ``gc_points``: the rows the RoIs gather (:meth:`correction_points`)."""
         cfg = self.config.gc
         assert self.gc is not None
         parts = [rois]
@@ -231,8 +230,8 @@ class FSD(nn.Module):
         if targets.index.numel() == 0:
             return {}
         r = candidates[targets.index]
-        raw = self.raw_fields(fields)
-        logits, codes, has_points = self.gc(r.boxes, r.batch_idx, fields.xyz, fields.batch_idx, gc_feats, raw)
+        g = gc_points
+        logits, codes, has_points = self.gc(r.boxes, r.batch_idx, g.xyz, g.batch_idx, g.features, g.raw)
         return self.gc.loss(logits, codes, r.boxes, r.labels, targets, has_points)
 
     def _zero(self) -> torch.Tensor:
@@ -321,9 +320,9 @@ class FSD(nn.Module):
         timer.mark("nms")
         final = proposals
         if self.gc is not None:
-            gc_feats = self.correction_features(fields, grouping, preds)
-            del preds  # only gc_feats is needed from here on
-            final = self.correct(proposals, fields, gc_feats, timer)
+            gc_points = self.correction_points(fields, grouping, preds)
+            del preds  # only gc_points is needed from here on
+            final = self.correct(proposals, gc_points, timer)
         dets = to_detections(final.boxes, final.scores, final.labels, final.batch_idx, bsz, cfg.class_names)
         if seen is None:
             return dets, None
@@ -466,24 +465,40 @@ class FSD(nn.Module):
         per = self.config.head.max_proposals_per
         return None if per == "sample" else labels if per == "class" else self._class_group[labels]
 
-    def correction_features(
+    def correction_points(
         self, fields: PointFields, grouping: Grouping, preds: GroupPredictions
-    ) -> torch.Tensor:
-        """(P, C_sir + point_feat_channels) per pre-voxel: its SIR feature (zero for points in no group; a
-        point in two groups keeps its last copy's) and its point features, what group correction pools."""
+    ) -> CorrectionPoints:
+        """What group correction pools, row by row: the SIR feature (zero for points in no group) and the
+        point features of each pre-voxel (``gc.point_copies: last``: a point in two groups keeps its last
+        copy's SIR feature), or of each point in no group and then every grouped copy with its own SIR
+        feature (``all``, the release)."""
+        assert self.gc is not None
         sir_points = preds.point_features
         if sir_points is None:
-            raise ValueError("FSD.correction_features: group correction needs the SIR point features")
+            raise ValueError("FSD.correction_points: group correction needs the SIR point features")
         c_sir = sir_points.shape[1]
-        # Written in place: no (P, C) intermediate beside it.
-        out = fields.features.new_zeros(len(fields), c_sir + self.point_feat_channels)
-        out[:, c_sir:] = fields.features
-        if grouping.point_idx.numel():
-            out[grouping.point_idx, :c_sir] = sir_points
-        return out
+        raw = self.raw_fields(fields)
+        idx = grouping.point_idx
+        if self.config.gc.point_copies == "last":
+            # Written in place: no (P, C) intermediate beside it.
+            out = fields.features.new_zeros(len(fields), c_sir + self.point_feat_channels)
+            out[:, c_sir:] = fields.features
+            if idx.numel():
+                out[idx, :c_sir] = sir_points
+            return CorrectionPoints(fields.xyz, fields.batch_idx, out, raw)
+        grouped = torch.zeros(len(fields), dtype=torch.bool, device=fields.xyz.device)
+        grouped[idx] = True
+        rows = torch.cat([(~grouped).nonzero().squeeze(1), idx])
+        n_free = len(rows) - len(idx)
+        out = fields.features.new_zeros(len(rows), c_sir + self.point_feat_channels)
+        out[:, c_sir:] = fields.features[rows]
+        out[n_free:, :c_sir] = sir_points
+        return CorrectionPoints(
+            fields.xyz[rows], fields.batch_idx[rows], out, None if raw is None else raw[rows]
+        )
 
     def correct(
-        self, proposals: Proposals, fields: PointFields, gc_feats: torch.Tensor, timer: _Timer | None = None
+        self, proposals: Proposals, gc_points: CorrectionPoints, timer: _Timer | None = None
     ) -> Proposals:
         """Group correction of the stage-1 proposals (RoIs): refined boxes and their scores; RoIs with no
         point are dropped. Test-time options: ``gc.refine_rounds`` (rounds after the first re-gather the
@@ -493,8 +508,8 @@ class FSD(nn.Module):
         assert self.gc is not None
         timer = timer or _Timer(proposals.boxes.device, False)
         rois, rb, rc = proposals.boxes, proposals.batch_idx, proposals.labels
-        raw = self.raw_fields(fields)
-        logits, codes, has_points = self.gc(rois, rb, fields.xyz, fields.batch_idx, gc_feats, raw)
+        g = gc_points
+        logits, codes, has_points = self.gc(rois, rb, g.xyz, g.batch_idx, g.features, g.raw)
         boxes = self.gc.decode(codes, rois)  # RoIs without points are dropped below
         if cfg.gc.refine_rounds > 1:
             again = has_points.clone()
@@ -502,9 +517,7 @@ class FSD(nn.Module):
                 again &= torch.isin(rc, torch.tensor(cfg.gc.refine_classes, device=rc.device))
             idx = again.nonzero().squeeze(1)
             for _ in range(cfg.gc.refine_rounds - 1):
-                r_logits, r_codes, r_has = self.gc(
-                    boxes[idx], rb[idx], fields.xyz, fields.batch_idx, gc_feats, raw
-                )
+                r_logits, r_codes, r_has = self.gc(boxes[idx], rb[idx], g.xyz, g.batch_idx, g.features, g.raw)
                 # A box that lost its points in a later round keeps its earlier refinement and score.
                 idx = idx[r_has]
                 boxes[idx] = self.gc.decode(r_codes[r_has], boxes[idx])

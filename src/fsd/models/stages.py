@@ -109,6 +109,22 @@ class GroupPredictions:
 
 
 @dataclass
+class CorrectionPoints:
+    """The R rows group correction gathers into its RoIs: xyz (R, 3) metres; batch_idx (R,) int64;
+    features (R, C_sir + F) the SIR feature (zero for a point in no group) then the point features; raw
+    (R, C_raw) the raw channels SIR2 re-reads (``gc.raw_channels``), else None. A row is a pre-voxel, or with
+    ``gc.point_copies: all`` a (pre-voxel, class) copy of a grouped point."""
+
+    xyz: Tensor
+    batch_idx: Tensor
+    features: Tensor
+    raw: Tensor | None
+
+    def __len__(self) -> int:
+        return int(self.xyz.shape[0])
+
+
+@dataclass
 class Proposals:
     """R boxes: boxes (R, 7) (x, y, z, l, w, h, yaw; metres, radians); scores (R,) in [0, 1]; labels (R,)
     int64 class indices; batch_idx (R,) int64 samples."""
