@@ -386,7 +386,8 @@ def section(
     cfg = run_config("FSD", steps=args.steps)
     tc = cfg.train
     return (
-        f"Trained and evaluated at commit {commit} (the saved runs' `commit`). "
+        f"Evaluated at commit {commit} (the saved runs' `commit`; the training runs' commits are in the "
+        "provenance below). "
         f"Synthetic split rich in large vehicles (`WorldConfig.large_vehicles_rich(cpu_demo(40.0))`: the "
         f"demo's 32-beam, 40 m world with about half of the vehicles 8-18 m long): {args.train_logs} "
         f"training logs x {args.frames} sweeps, {args.val_logs} held-out logs x {args.frames} sweeps "

@@ -238,16 +238,15 @@ def stream_config(base: StreamConfig, overrides: list[str]) -> StreamConfig:
 
 def held_out_frames(cfg: RunConfig, split: Path) -> list[Frame]:
     """The sweeps as the models see them: range-cropped, unmapped boxes dropped, names = model classes."""
-    from fsd.data.dataset import ClassMap, drop_nlz_points, keep_mapped_boxes
+    from fsd.data.dataset import ClassMap
     from fsd.data.loading import open_dataset
-    from fsd.data.transforms import range_crop
+    from fsd.engine.data import eval_frame
 
     cmap = ClassMap(cfg.model.class_names, cfg.data.class_map)
     frames = []
     for seq in open_dataset(split):
         for i in range(len(seq)):
-            f = seq[i] if not cfg.data.drop_nlz_points else drop_nlz_points(seq[i])
-            f = keep_mapped_boxes(range_crop(f, cfg.crop_range), cmap)
+            f = eval_frame(cfg, seq[i], cmap)
             names = np.array([cmap.model_class(str(c)) for c in f.class_names], dtype=str).reshape(-1)
             frames.append(replace(f, class_names=names))
     if not frames:

@@ -92,10 +92,10 @@ def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from fsd.cli.view import rerun_missing
-    from fsd.data.dataset import ClassMap, drop_nlz_points, keep_mapped_boxes
-    from fsd.data.transforms import range_crop
+    from fsd.data.dataset import ClassMap
     from fsd.engine.checkpoint import model_from_checkpoint
     from fsd.engine.config import load_run_config
+    from fsd.engine.data import eval_frame
     from fsd.engine.distributed import pick_device
     from fsd.engine.predict import PredictionWriter, format_from_path
     from fsd.temporal.stream import Stream
@@ -133,8 +133,7 @@ def run(args: argparse.Namespace) -> int:
     with outputs:
         for seq in logs:
             for i in range(len(seq)):
-                frame = seq[i] if not cfg.data.drop_nlz_points else drop_nlz_points(seq[i])
-                frame = keep_mapped_boxes(range_crop(frame, cfg.crop_range), class_map)
+                frame = eval_frame(cfg, seq[i], class_map)
                 out = stream.step(frame)
                 if preds is not None or rec is not None:
                     names = np.array([class_map.model_class(str(c)) for c in frame.class_names], dtype=str)

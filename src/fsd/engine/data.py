@@ -8,9 +8,10 @@ from dataclasses import replace
 from pathlib import Path
 
 from fsd.data.copy_paste import GTDatabase
-from fsd.data.dataset import ClassMap, DetectionDataset
+from fsd.data.dataset import ClassMap, DetectionDataset, drop_nlz_points, keep_mapped_boxes
+from fsd.data.transforms import range_crop
 from fsd.engine.config import RunConfig
-from fsd.structures import Sequence
+from fsd.structures import Frame, Sequence
 
 log = logging.getLogger(__name__)
 
@@ -134,7 +135,7 @@ def train_dataset(cfg: RunConfig, sequences: list[Sequence]) -> DetectionDataset
         nlz_points=not d.drop_nlz_points,
         empty_boxes=not d.drop_empty_boxes,
     )
-    cp = cfg.data.copy_paste
+    cp = d.copy_paste
     database = None
     if cp.enabled and any(n > 0 for n in cp.sample_counts.values()):
         t0 = time.monotonic()
@@ -155,8 +156,8 @@ def train_dataset(cfg: RunConfig, sequences: list[Sequence]) -> DetectionDataset
         database=database,
         copy_paste=cp if database is not None else None,
         seed=cfg.train.seed,
-        frame_stride=cfg.data.frame_stride,
-        cache=cfg.data.cache,
+        frame_stride=d.frame_stride,
+        cache=d.cache,
         nlz_points=not d.drop_nlz_points,
         empty_boxes=not d.drop_empty_boxes,
         skip_empty_samples=d.skip_empty_samples,
@@ -175,3 +176,12 @@ def eval_dataset(cfg: RunConfig, sequences: list[Sequence]) -> DetectionDataset:
         frame_stride=cfg.eval.frame_stride,
         nlz_points=not cfg.data.drop_nlz_points,
     )
+
+
+def eval_frame(cfg: RunConfig, frame: Frame, class_map: ClassMap) -> Frame:
+    """One sweep as :func:`eval_dataset` presents it: no-label-zone points removed with
+    ``data.drop_nlz_points``, the range crop, boxes of no model class dropped (for loops over sweeps that do
+    not go through a dataset: ``fsd stream``, the temporal demo)."""
+    if cfg.data.drop_nlz_points:
+        frame = drop_nlz_points(frame)
+    return keep_mapped_boxes(range_crop(frame, cfg.crop_range), class_map)
